@@ -1,0 +1,113 @@
+"""MA-POCA centralised critic: group value V(s) and counterfactual baselines b_i (Cohen et al. 2021).
+
+One trunk serves both heads (Cohen et al. 2021, Sec. 4, Eq. 5-6 and Fig. 2):
+
+* ``V(s) = f(RSA({g(o_j) : j active}), n/N)`` over the observations of all active agents;
+* ``b_i(s, a_-i) = f(RSA({g(o_i)} + {h(o_j, a_j) : j != i active}), n/N)``: agent i's own action
+  is marginalised out, the others' (observation, action) pairs stay in.
+
+``g`` is an :class:`ObservationEncoder` over ``(ego, neighbours)``, ``h`` a second one whose ego
+features carry the one-hot action; RSA is the shared :class:`EntityAttention` over agents; ``f``
+the shared head fed the pooled encoding and the active-agent fraction ``n/N``. With a single
+active agent both entity sets are ``{g(o_i)}``, hence ``b_i == V``.
+"""
+from __future__ import annotations
+
+import torch
+from tensordict.nn import TensorDictModule
+from torch import nn
+
+from merge_rl.models.actor import ACTOR_IN_KEYS
+from merge_rl.models.attention import EntityAttention, ObservationEncoder, zero_inactive
+
+#: Input keys of :class:`POCACritic`: the actor's keys plus the actions.
+CRITIC_IN_KEYS = [*ACTOR_IN_KEYS, ("agents", "action")]
+
+
+class POCACritic(nn.Module):
+    """Group value and per-agent baselines over ``N`` agent slots.
+
+    Inputs: ``ego [*B, N, E]``, ``neighbours [*B, N, K, F]``, ``neighbour_mask [*B, N, K]``,
+    ``mask [*B, N]`` (active slots), ``action`` int64 ``[*B, N]``.
+    Outputs of :meth:`forward`: ``V [*B, 1]`` (zero when no agent is active) and
+    ``b [*B, N, 1]`` (zero in inactive slots). Inactive slots never affect active outputs.
+    """
+
+    def __init__(
+        self, ego_dim: int = 3, neighbour_dim: int = 4, hidden: int = 128, heads: int = 4,
+        n_actions: int = 2,
+    ) -> None:
+        super().__init__()
+        self.n_actions = n_actions
+        self.obs_encoder = ObservationEncoder(ego_dim, neighbour_dim, hidden, heads)
+        self.obs_action_encoder = ObservationEncoder(ego_dim + n_actions, neighbour_dim, hidden, heads)
+        self.agents = EntityAttention(hidden, hidden, heads)
+        self.head = nn.Sequential(nn.Linear(hidden + 1, hidden), nn.ReLU(), nn.Linear(hidden, 1))
+
+    def _head(self, entities: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """``entities [..., N, H]``, ``mask [..., N]`` -> ``[..., 1]`` (zero when all masked)."""
+        _, pooled = self.agents(entities, mask)
+        frac = mask.sum(-1, keepdim=True).to(pooled.dtype) / mask.shape[-1]
+        return self.head(torch.cat([pooled, frac], -1)) * (frac > 0)
+
+    def _encode_obs(self, ego, neighbours, neighbour_mask, mask) -> torch.Tensor:
+        return self.obs_encoder(
+            zero_inactive(ego, mask), zero_inactive(neighbours, mask), neighbour_mask
+        )
+
+    def value(self, ego, neighbours, neighbour_mask, mask) -> torch.Tensor:
+        """``V(s)`` ``[*B, 1]``."""
+        return self._head(self._encode_obs(ego, neighbours, neighbour_mask, mask), mask)
+
+    def forward(self, ego, neighbours, neighbour_mask, mask, action) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(V [*B, 1], b [*B, N, 1])``."""
+        obs = self._encode_obs(ego, neighbours, neighbour_mask, mask)  # [*B, N, H]
+        onehot = nn.functional.one_hot(
+            torch.where(mask, action, torch.zeros_like(action)), self.n_actions
+        ).to(ego.dtype)
+        obs_act = self.obs_action_encoder(
+            zero_inactive(torch.cat([ego, onehot], -1), mask),
+            zero_inactive(neighbours, mask),
+            neighbour_mask,
+        )  # [*B, N, H]
+        n = mask.shape[-1]
+        # entities[..., i, j] = g(o_i) if j == i else h(o_j, a_j): row i is agent i's set.
+        eye = torch.eye(n, dtype=torch.bool, device=mask.device).unsqueeze(-1)
+        entities = torch.where(eye, obs.unsqueeze(-3), obs_act.unsqueeze(-3))  # [*B, N, N, H]
+        rows_mask = mask.unsqueeze(-2).expand(*mask.shape, n)  # [*B, N, N]
+        baseline = zero_inactive(self._head(entities, rows_mask), mask)
+        return self._head(obs, mask), baseline
+
+
+class _ValueOnly(nn.Module):
+    """The value path of a :class:`POCACritic` (same parameters)."""
+
+    def __init__(self, critic: POCACritic) -> None:
+        super().__init__()
+        self.critic = critic
+
+    def forward(self, ego, neighbours, neighbour_mask, mask) -> torch.Tensor:
+        return self.critic.value(ego, neighbours, neighbour_mask, mask)
+
+
+def make_critic(
+    ego_dim: int = 3, neighbour_dim: int = 4, hidden: int = 128, heads: int = 4,
+    n_actions: int = 2,
+) -> TensorDictModule:
+    """``TensorDictModule`` over :data:`CRITIC_IN_KEYS` writing root ``"state_value"``
+    ``[*B, 1]`` and ``("agents","baseline")`` ``[*B, N, 1]``; ``.module`` is the
+    :class:`POCACritic`."""
+    return TensorDictModule(
+        POCACritic(ego_dim, neighbour_dim, hidden, heads, n_actions),
+        in_keys=list(CRITIC_IN_KEYS),
+        out_keys=["state_value", ("agents", "baseline")],
+    )
+
+
+def make_value_module(critic: POCACritic | TensorDictModule) -> TensorDictModule:
+    """Value-only ``TensorDictModule`` sharing ``critic``'s parameters: reads
+    :data:`~merge_rl.models.actor.ACTOR_IN_KEYS` (no actions), writes ``"state_value"`` ``[*B, 1]``.
+    Apply it to ``td["next"]`` for ``V(s_{t+1})``."""
+    if isinstance(critic, TensorDictModule):
+        critic = critic.module
+    return TensorDictModule(_ValueOnly(critic), in_keys=list(ACTOR_IN_KEYS), out_keys=["state_value"])

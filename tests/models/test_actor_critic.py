@@ -1,0 +1,155 @@
+"""Actor and MA-POCA critic: masking, permutation, b_i == V alone, counterfactual baseline."""
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from merge_rl.models import make_actor, make_critic, make_value_module
+
+E, F, N, K, H = 3, 4, 5, 6, 16
+
+
+def make_td(batch=(4,), n=N, n_active=3, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    mask = torch.zeros(*batch, n, dtype=torch.bool)
+    mask[..., :n_active] = True
+    return TensorDict(
+        {
+            "agents": TensorDict(
+                {
+                    "ego": torch.randn(*batch, n, E, generator=g),
+                    "neighbours": torch.randn(*batch, n, K, F, generator=g),
+                    "neighbour_mask": torch.rand(*batch, n, K, generator=g) > 0.5,
+                    "mask": mask,
+                    "action": torch.randint(0, 2, (*batch, n), generator=g),
+                },
+                batch_size=(*batch, n),
+            )
+        },
+        batch_size=batch,
+    )
+
+
+def scramble_inactive(td, seed=1):
+    """Replace everything in inactive slots (and masked neighbours) by garbage."""
+    g = torch.Generator().manual_seed(seed)
+    td = td.clone()
+    a = td["agents"]
+    inactive = ~a["mask"]
+    a["ego"][inactive] = 1e3 * torch.randn(a["ego"][inactive].shape, generator=g)
+    a["neighbours"][inactive] = -1e3 * torch.rand(a["neighbours"][inactive].shape, generator=g)
+    a["neighbour_mask"][inactive] = True
+    a["action"][inactive] = 1 - a["action"][inactive]
+    hidden_nb = ~a["neighbour_mask"] & a["mask"].unsqueeze(-1)
+    a["neighbours"][hidden_nb] = 77.0
+    return td
+
+
+@pytest.fixture(scope="module")
+def nets():
+    torch.manual_seed(0)
+    return make_actor(E, F, hidden=H, heads=4), make_critic(E, F, hidden=H, heads=4)
+
+
+def test_actor_writes_keys_and_greedy_is_argmax(nets):
+    actor, _ = nets
+    td = actor(make_td())
+    assert td["agents", "logits"].shape == (4, N, 2)
+    assert td["agents", "action"].dtype == torch.int64 and td["agents", "action"].shape == (4, N)
+    lp = torch.distributions.Categorical(logits=td["agents", "logits"]).log_prob(td["agents", "action"])
+    torch.testing.assert_close(td["agents", "action_log_prob"], lp)
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        td = actor(make_td())
+    assert torch.equal(td["agents", "action"], td["agents", "logits"].argmax(-1))
+
+
+def test_actor_samples_by_default(nets):
+    actor, _ = nets
+    td = make_td(batch=(200,))
+    td["agents", "mask"][:] = False  # zero logits: a fair coin
+    actions = actor(td)["agents", "action"].float()
+    assert 0.4 < actions.mean() < 0.6
+
+
+def test_inactive_slots_and_hidden_neighbours_change_nothing_active(nets):
+    actor, critic = nets
+    td = make_td()
+    with set_exploration_type(ExplorationType.DETERMINISTIC):  # same actions in both
+        clean, dirty = critic(actor(td.clone())), critic(actor(scramble_inactive(td)))
+    m = td["agents", "mask"]
+    torch.testing.assert_close(dirty["agents", "logits"][m], clean["agents", "logits"][m])
+    torch.testing.assert_close(dirty["state_value"], clean["state_value"])
+    torch.testing.assert_close(dirty["agents", "baseline"], clean["agents", "baseline"])
+    assert torch.all(clean["agents", "baseline"][~m] == 0)
+    # the critic alone, with garbage actions left in the inactive slots
+    clean, dirty = critic(td.clone()), critic(scramble_inactive(td))
+    torch.testing.assert_close(dirty["state_value"], clean["state_value"])
+    torch.testing.assert_close(dirty["agents", "baseline"], clean["agents", "baseline"])
+
+
+def test_extra_padding_slots_do_not_change_actor_logits(nets):
+    actor, _ = nets
+    small = make_td(n=3, n_active=3)
+    big = make_td(n=N, n_active=3)
+    big["agents"][..., :3] = small["agents"]
+    torch.testing.assert_close(
+        actor(big)["agents", "logits"][:, :3], actor(small)["agents", "logits"]
+    )
+
+
+def test_permuting_slots_permutes_outputs(nets):
+    actor, critic = nets
+    td = make_td(n_active=4)
+    perm = torch.tensor([4, 2, 0, 3, 1])
+    td_p = td.clone()
+    td_p["agents"] = td["agents"][:, perm]
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        out, out_p = critic(actor(td)), critic(actor(td_p))
+    torch.testing.assert_close(out_p["agents", "logits"], out["agents", "logits"][:, perm])
+    torch.testing.assert_close(out_p["state_value"], out["state_value"])
+    torch.testing.assert_close(out_p["agents", "baseline"], out["agents", "baseline"][:, perm])
+
+
+def test_single_agent_baseline_equals_value(nets):
+    _, critic = nets
+    td = scramble_inactive(make_td(n_active=1))
+    td["agents"] = td["agents"][:, torch.tensor([3, 1, 0, 2, 4])]  # the agent sits in slot 2
+    out = critic(td)
+    torch.testing.assert_close(out["agents", "baseline"][:, 2], out["state_value"], rtol=0, atol=1e-6)
+
+
+def test_baseline_depends_on_others_actions_not_own(nets):
+    _, critic = nets
+    td = make_td(n_active=3)
+    b = critic(td.clone())["agents", "baseline"]
+    own = td.clone()
+    own["agents", "action"][:, 0] = 1 - own["agents", "action"][:, 0]
+    b_own = critic(own)["agents", "baseline"]
+    torch.testing.assert_close(b_own[:, 0], b[:, 0])  # agent 0's own action is marginalised out
+    assert not torch.allclose(b_own[:, 1:3], b[:, 1:3])  # the others see agent 0's action
+
+
+def test_value_module_shares_parameters_and_matches(nets):
+    _, critic = nets
+    value = make_value_module(critic)
+    assert set(map(id, value.parameters())) == set(map(id, critic.parameters()))
+    td = make_td()
+    torch.testing.assert_close(value(td.clone())["state_value"], critic(td)["state_value"])
+
+
+def test_no_active_agent_gives_zeros_and_finite_grads(nets):
+    actor, critic = nets
+    td = make_td(n_active=0)
+    out = critic(actor(td))
+    assert torch.equal(out["state_value"], torch.zeros(4, 1))
+    assert torch.equal(out["agents", "baseline"], torch.zeros(4, N, 1))
+    critic.zero_grad()
+    (out["state_value"].sum() + out["agents", "baseline"].sum() + out["agents", "logits"].sum()).backward()
+    params = [*actor.parameters(), *critic.parameters()]
+    assert all(torch.isfinite(p.grad).all() for p in params if p.grad is not None)
+
+
+def test_works_with_time_and_env_batch_dims(nets):
+    actor, critic = nets
+    out = critic(actor(make_td(batch=(2, 3))))
+    assert out["state_value"].shape == (2, 3, 1) and out["agents", "baseline"].shape == (2, 3, N, 1)
