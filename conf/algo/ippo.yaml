@@ -1,0 +1,2 @@
+# Ablation: TorchRL's IPPOLoss with an independent critic on each agent's own observation.
+name: ippo

@@ -1,0 +1,260 @@
+"""Typed configuration: one dataclass per component, registered in Hydra's ConfigStore.
+
+Hydra type-checks overrides against these schemas (``env.max_agents=abc`` fails while composing);
+the range checks in ``__post_init__`` run when :func:`to_config` turns the composed DictConfig into
+dataclasses, i.e. once, before any SUMO or worker process starts. Every failure is a
+:class:`ConfigError` whose one-line message names the field (``env.max_agents must be > 0, got -1``).
+
+This module is a leaf: it imports nothing of the project.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import Enum
+from pathlib import Path
+from typing import Any, Optional
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import DictConfig, OmegaConf
+
+CONF_DIR = Path(__file__).resolve().parents[1] / "conf"
+
+
+class ConfigError(ValueError):
+    """A configuration value is out of range; the message names the field."""
+
+
+class Backend(str, Enum):
+    libsumo = "libsumo"  # in-process, fast; one simulation per process
+    traci = "traci"  # socket; needed for sumo-gui
+
+
+class Control(str, Enum):
+    rl = "rl"  # AVs: lane-change mode 512, lane changes only on the policy's request
+    lc2013 = "lc2013"  # AVs handed back to SUMO's own LC2013 model (baseline)
+
+
+class CollisionAction(str, Enum):
+    remove = "remove"
+    warn = "warn"
+
+
+def _check(ok: bool, name: str, msg: str, value: Any) -> None:
+    if not ok:
+        raise ConfigError(f"{name} {msg}, got {value!r}")
+
+
+def _finite(name: str, value: float) -> None:
+    _check(isinstance(value, (int, float)) and math.isfinite(value), name, "must be a finite number", value)
+
+
+def _positive(name: str, value: float) -> None:
+    _finite(name, value)
+    _check(value > 0, name, "must be > 0", value)
+
+
+def _fraction(name: str, value: float) -> None:
+    _finite(name, value)
+    _check(0.0 <= value <= 1.0, name, "must be in [0, 1]", value)
+
+
+@dataclass
+class RewardConfig:
+    """Per-agent reward R_t = w_speed * R_s + w_merge * R_c (paper, Sec. II) - collision_penalty."""
+
+    w_speed: float = 1.0  # w1: weight of the mean normalised speed of ego + neighbours
+    w_merge: float = 1.0  # w2: weight of R_c = -((x - d) / d)^2 for x <= d, 0 once merged
+    merge_threshold_m: float = 100.0  # d: distance to the merge point where R_c starts [m]
+    collision_penalty: float = 1.0  # subtracted once from an AV involved in a collision (not in the paper)
+
+    def validate(self, prefix: str = "env.reward") -> None:
+        _finite(f"{prefix}.w_speed", self.w_speed)
+        _finite(f"{prefix}.w_merge", self.w_merge)
+        _positive(f"{prefix}.merge_threshold_m", self.merge_threshold_m)
+        _finite(f"{prefix}.collision_penalty", self.collision_penalty)
+        _check(self.collision_penalty >= 0, f"{prefix}.collision_penalty", "must be >= 0", self.collision_penalty)
+
+
+@dataclass
+class EnvConfig:
+    """The merge scenario and its TorchRL environment (design.md sections 1-2)."""
+
+    backend: Backend = Backend.libsumo
+    control: Control = Control.rl
+    max_agents: int = 16  # padded agent slots
+    max_neighbours: int = 6  # padded neighbour set per agent
+    neighbour_range_m: float = 8.0  # longitudinal range of the local observation [m] (paper: 8 m)
+    step_length_s: float = 0.5  # SUMO step [s]
+    action_interval_s: float = 1.0  # decision period [s]; a multiple of step_length_s
+    episode_s: float = 300.0  # episode horizon in simulated seconds (truncation)
+    approach_length_m: float = 300.0  # length of the two-lane section; the right lane ends here [m]
+    downstream_length_m: float = 500.0  # single-lane section after the merge point [m]
+    speed_limit_mps: float = 25.0  # road speed limit; also the speed normaliser [m/s]
+    demand: str = "medium"  # a key of demand_levels_vph
+    demand_levels_vph: dict[str, float] = field(
+        default_factory=lambda: {"low": 1000.0, "medium": 1800.0, "high": 2500.0}
+    )  # total inflow over both lanes [veh/h]
+    right_lane_share: float = 0.5  # share of the inflow entering on the ending (right) lane
+    av_share: float = 0.3  # probability that a spawned vehicle is an AV
+    flow_episode_jitter: float = 0.2  # per-episode flow factor ~ U(1 - a, 1 + a)
+    flow_segment_jitter: float = 0.3  # within-episode factor ~ U(1 - b, 1 + b), per segment
+    flow_segment_s: float = 60.0  # length of a constant-rate demand segment [s]
+    time_to_teleport_s: float = 120.0  # SUMO's --time-to-teleport (<= 0 disables)
+    stuck_speed_mps: float = 0.5  # a right-lane vehicle slower than this ...
+    stuck_distance_m: float = 10.0  # ... within this distance of the lane end is stuck
+    emergency_decel_mps2: float = 4.5  # braking harder than this counts as an emergency brake [m/s^2]
+    collision_action: CollisionAction = CollisionAction.remove
+    sumo_extra_args: list[str] = field(default_factory=list)  # appended to the SUMO command line
+    reward: RewardConfig = field(default_factory=RewardConfig)
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    @property
+    def flow_vph(self) -> float:
+        return float(self.demand_levels_vph[self.demand])
+
+    @property
+    def steps_per_action(self) -> int:
+        return int(round(self.action_interval_s / self.step_length_s))
+
+    def validate(self, prefix: str = "env") -> None:
+        _check(isinstance(self.max_agents, int) and self.max_agents > 0, f"{prefix}.max_agents", "must be an integer > 0", self.max_agents)
+        _check(isinstance(self.max_neighbours, int) and self.max_neighbours > 0, f"{prefix}.max_neighbours", "must be an integer > 0", self.max_neighbours)
+        for name in ("neighbour_range_m", "step_length_s", "action_interval_s", "episode_s", "approach_length_m",
+                     "downstream_length_m", "speed_limit_mps", "flow_segment_s", "stuck_speed_mps",
+                     "stuck_distance_m", "emergency_decel_mps2"):
+            _positive(f"{prefix}.{name}", getattr(self, name))
+        ratio = self.action_interval_s / self.step_length_s
+        _check(abs(ratio - round(ratio)) < 1e-6, f"{prefix}.action_interval_s", f"must be a multiple of step_length_s={self.step_length_s}", self.action_interval_s)
+        _check(self.demand in self.demand_levels_vph, f"{prefix}.demand", f"must be one of {sorted(self.demand_levels_vph)}", self.demand)
+        for level, vph in self.demand_levels_vph.items():
+            _finite(f"{prefix}.demand_levels_vph.{level}", vph)
+            _check(vph >= 0, f"{prefix}.demand_levels_vph.{level}", "must be >= 0 veh/h", vph)
+        for name in ("right_lane_share", "av_share", "flow_episode_jitter", "flow_segment_jitter"):
+            _fraction(f"{prefix}.{name}", getattr(self, name))
+        _finite(f"{prefix}.time_to_teleport_s", self.time_to_teleport_s)
+        self.reward.validate(f"{prefix}.reward")
+
+
+class Algo(str, Enum):
+    poca = "poca"
+    mappo = "mappo"
+    ippo = "ippo"
+
+
+@dataclass
+class AlgoConfig:
+    """PPO-family hyper-parameters shared by POCA (default) and the MAPPO / IPPO ablations."""
+
+    name: Algo = Algo.poca
+    lr: float = 3e-4
+    clip_epsilon: float = 0.2
+    gamma: float = 0.99
+    lmbda: float = 0.95
+    epochs: int = 3
+    minibatch_size: int = 1024  # env steps (each holding all agent slots) per minibatch
+    entropy_coeff: float = 5e-3
+    critic_coeff: float = 0.5
+    baseline_coeff: float = 0.5
+    clip_value: Optional[float] = 0.2
+    max_grad_norm: float = 0.5
+    group_reward: str = "mean"  # "mean" or "sum" of the active agents' rewards
+    lr_schedule: str = "linear"  # "linear" decay to 0 over the run, or "constant"
+
+    def validate(self, prefix: str = "algo") -> None:
+        for name in ("lr", "clip_epsilon", "max_grad_norm"):
+            _positive(f"{prefix}.{name}", getattr(self, name))
+        for name in ("gamma", "lmbda"):
+            _fraction(f"{prefix}.{name}", getattr(self, name))
+        for name in ("epochs", "minibatch_size"):
+            _check(isinstance(getattr(self, name), int) and getattr(self, name) > 0, f"{prefix}.{name}", "must be an integer > 0", getattr(self, name))
+        for name in ("entropy_coeff", "critic_coeff", "baseline_coeff"):
+            _finite(f"{prefix}.{name}", getattr(self, name))
+        _check(self.group_reward in ("mean", "sum"), f"{prefix}.group_reward", "must be one of ['mean', 'sum']", self.group_reward)
+        _check(self.lr_schedule in ("linear", "constant"), f"{prefix}.lr_schedule", "must be one of ['constant', 'linear']", self.lr_schedule)
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+
+@dataclass
+class ModelConfig:
+    hidden: int = 128  # width of every hidden layer
+    heads: int = 4  # attention heads
+
+    def __post_init__(self) -> None:
+        _check(isinstance(self.hidden, int) and self.hidden > 0, "model.hidden", "must be an integer > 0", self.hidden)
+        _check(isinstance(self.heads, int) and self.heads > 0 and self.hidden % self.heads == 0, "model.heads", f"must be an integer > 0 dividing model.hidden={self.hidden}", self.heads)
+
+
+@dataclass
+class CollectorConfig:
+    workers: int = 2  # SUMO processes (one simulation each); 1 collects in the main process
+    frames_per_batch: int = 2048  # env steps per iteration, over all workers
+    total_frames: int = 200_000  # env steps of the whole run
+
+    def __post_init__(self) -> None:
+        for name in ("workers", "frames_per_batch", "total_frames"):
+            v = getattr(self, name)
+            _check(isinstance(v, int) and v > 0, f"collector.{name}", "must be an integer > 0", v)
+
+
+@dataclass
+class LoggerConfig:
+    backend: str = "csv"  # csv | tensorboard | wandb (offline)
+    checkpoint_every: int = 5  # iterations between checkpoints
+    keep_checkpoints: int = 3
+
+    def __post_init__(self) -> None:
+        _check(self.backend in ("csv", "tensorboard", "wandb"), "logger.backend", "must be one of ['csv', 'tensorboard', 'wandb']", self.backend)
+        for name in ("checkpoint_every", "keep_checkpoints"):
+            v = getattr(self, name)
+            _check(isinstance(v, int) and v > 0, f"logger.{name}", "must be an integer > 0", v)
+
+
+@dataclass
+class Config:
+    """Top-level config of the apps (``python -m merge_rl.train``)."""
+
+    seed: int = 0
+    env: EnvConfig = field(default_factory=EnvConfig)
+    algo: AlgoConfig = field(default_factory=AlgoConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    collector: CollectorConfig = field(default_factory=CollectorConfig)
+    logger: LoggerConfig = field(default_factory=LoggerConfig)
+    policy: str = "always_merge"  # rule policy used by `python -m merge_rl.run_rule`
+    run_dir: Optional[str] = None  # defaults to Hydra's run directory
+    resume: Optional[str] = None  # run dir or checkpoint to continue from
+
+
+def register_configs() -> None:
+    """Register the schemas so that yaml files can start from them (``defaults: [schema, ...]``)."""
+    cs = ConfigStore.instance()
+    cs.store(name="schema", node=Config)
+
+
+register_configs()
+
+
+def to_config(cfg: DictConfig | Config) -> Config:
+    """Composed DictConfig -> validated :class:`Config` dataclasses (raises :class:`ConfigError`)."""
+    if isinstance(cfg, Config):
+        return cfg
+    return OmegaConf.to_object(cfg)
+
+
+def compose(overrides: list[str] | None = None) -> Config:
+    """Compose ``conf/config.yaml`` with command-line style overrides, outside a Hydra app."""
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    overrides = list(overrides or [])
+    if GlobalHydra.instance().is_initialized():
+        cfg = hydra_compose("config", overrides=overrides)
+    else:
+        with initialize_config_dir(str(CONF_DIR), version_base=None):
+            cfg = hydra_compose("config", overrides=overrides)
+    return to_config(cfg)

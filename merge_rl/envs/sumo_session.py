@@ -1,0 +1,199 @@
+"""One SUMO simulation: the command line, start/load, subscriptions, stepping, close.
+
+The only module that imports libsumo / traci (lazily, on first start). libsumo runs in-process
+and allows one simulation per process, so a second live libsumo session in the same process is
+refused with a message pointing at ``ParallelEnv`` or ``env.backend=traci``.
+
+Data comes from subscriptions, not per-vehicle queries: every vehicle is subscribed once, when it
+departs, to ``VEHICLE_VARS``; the simulation itself is subscribed to the per-step id lists
+(departed, arrived, colliding, teleporting). ``advance(n)`` steps SUMO ``n`` times and returns the
+events of those steps; ``vehicles()`` returns the latest ``{id: {var: value}}``.
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from merge_rl.scenario.network import sumo_binary
+
+# TraCI variable ids (traci/constants.py); kept here so the module imports without SUMO.
+VAR_SPEED = 0x40
+VAR_POSITION = 0x42
+VAR_ROAD_ID = 0x50
+VAR_LANE_INDEX = 0x52
+VEHICLE_VARS = (VAR_POSITION, VAR_SPEED, VAR_LANE_INDEX, VAR_ROAD_ID)
+_DEPARTED_IDS = 0x74
+_ARRIVED_IDS = 0x7A
+_TELEPORT_START_IDS = 0x76
+_COLLIDING_IDS = 0x81
+
+_LIBSUMO_OWNER: "SumoSession | None" = None
+
+
+class SumoError(RuntimeError):
+    """SUMO failed; the message names the episode seed and simulation time."""
+
+
+@dataclass
+class StepEvents:
+    """What happened during one ``advance`` (possibly several SUMO steps)."""
+
+    departed: list[str] = field(default_factory=list)
+    arrived: list[str] = field(default_factory=list)
+    teleported: list[str] = field(default_factory=list)
+    colliding: set[str] = field(default_factory=set)
+    depart_times: dict[str, float] = field(default_factory=dict)
+    arrive_times: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class SumoOptions:
+    net_file: str
+    step_length_s: float = 0.5
+    time_to_teleport_s: float = 120.0
+    collision_action: str = "remove"
+    emergency_decel_mps2: float = 4.5
+    gui: bool = False
+    extra_args: tuple[str, ...] = ()
+
+
+def sumo_command(opts: SumoOptions) -> list[str]:
+    """The SUMO command line, built in one place (route file and seed are added per episode)."""
+    binary = sumo_binary("sumo-gui" if opts.gui else "sumo")
+    return [
+        binary,
+        "--net-file", opts.net_file,
+        "--step-length", str(opts.step_length_s),
+        "--time-to-teleport", str(opts.time_to_teleport_s),
+        # physical contact only (design.md 1)
+        "--collision.mingap-factor", "0",
+        "--collision.action", opts.collision_action,
+        "--collision.check-junctions", "true",
+        # SUMO's emergency-braking statistic counts decelerations >= threshold * emergencyDecel (9 m/s^2)
+        "--emergencydecel.warning-threshold", str(opts.emergency_decel_mps2 / 9.0),
+        "--no-step-log", "true",
+        "--no-warnings", "true",
+        "--duration-log.disable", "true",
+        *opts.extra_args,
+    ]
+
+
+class SumoSession:
+    """A lazily started SUMO, reloaded (not restarted) between episodes."""
+
+    def __init__(self, options: SumoOptions, backend: str = "libsumo") -> None:
+        self.options = options
+        self.backend = backend
+        self.command = sumo_command(options)
+        self.api = None
+        self.seed: int | None = None
+        self._label = f"merge_rl_{os.getpid()}_{id(self)}"
+
+    # -- lifecycle -----------------------------------------------------------------------
+    def reset(self, route_file: Path, seed: int, extra: tuple[str, ...] = ()) -> None:
+        """Start SUMO (first call) or load a new episode with ``route_file`` and ``seed``."""
+        args = [*self.command[1:], "--route-files", str(route_file), "--seed", str(int(seed)), *extra]
+        self.seed = int(seed)
+        try:
+            if self.api is None:
+                self._start([self.command[0], *args])
+            else:
+                self.api.load(args)
+            self.api.simulation.subscribe([_DEPARTED_IDS, _ARRIVED_IDS, _TELEPORT_START_IDS, _COLLIDING_IDS])
+        except SumoError:
+            raise
+        except Exception as exc:  # libsumo.TraCIException, traci.FatalTraCIError, ...
+            self.api = None
+            self._release()
+            raise SumoError(f"SUMO failed to start (seed {seed}): {exc}") from exc
+
+    def _start(self, cmd: list[str]) -> None:
+        global _LIBSUMO_OWNER
+        if self.backend == "libsumo":
+            if _LIBSUMO_OWNER is not None and _LIBSUMO_OWNER is not self:
+                raise SumoError(
+                    "libsumo runs one simulation per process and another env holds it: close() it first, "
+                    "batch with ParallelEnv / multi-process collectors, or set env.backend=traci"
+                )
+            import libsumo
+
+            libsumo.start(cmd)
+            self.api = libsumo
+            _LIBSUMO_OWNER = self
+        else:
+            import traci
+
+            traci.start(cmd, label=self._label)
+            self.api = traci.getConnection(self._label)
+
+    def _release(self) -> None:
+        global _LIBSUMO_OWNER
+        if _LIBSUMO_OWNER is self:
+            _LIBSUMO_OWNER = None
+
+    def close(self) -> None:
+        """Close SUMO; safe to call twice."""
+        if self.api is not None:
+            try:
+                self.api.close()
+            except Exception:
+                pass
+            self.api = None
+        self._release()
+
+    # -- stepping ------------------------------------------------------------------------
+    @property
+    def time(self) -> float:
+        return self.api.simulation.getTime()
+
+    def advance(self, n_steps: int) -> StepEvents:
+        """Step SUMO ``n_steps`` times; subscribe newly departed vehicles; return the events."""
+        api = self.api
+        ev = StepEvents()
+        try:
+            for _ in range(n_steps):
+                api.simulationStep()
+                res = api.simulation.getSubscriptionResults()
+                departed = res[_DEPARTED_IDS]
+                if departed:
+                    now = api.simulation.getTime()
+                    for vid in departed:
+                        api.vehicle.subscribe(vid, VEHICLE_VARS)
+                        ev.depart_times[vid] = now
+                    ev.departed.extend(departed)
+                arrived = res[_ARRIVED_IDS]
+                if arrived:
+                    now = api.simulation.getTime()
+                    for vid in arrived:
+                        ev.arrive_times[vid] = now
+                    ev.arrived.extend(arrived)
+                if res[_TELEPORT_START_IDS]:
+                    ev.teleported.extend(res[_TELEPORT_START_IDS])
+                if res[_COLLIDING_IDS]:
+                    ev.colliding.update(res[_COLLIDING_IDS])
+        except Exception as exc:
+            raise SumoError(f"SUMO failed at sim time {self._safe_time()} s (seed {self.seed}): {exc}") from exc
+        return ev
+
+    def _safe_time(self) -> str:
+        try:
+            return f"{self.api.simulation.getTime():.1f}"
+        except Exception:
+            return "?"
+
+    def vehicles(self) -> dict:
+        """``{vehicle_id: {VAR_*: value}}`` for every vehicle in the network."""
+        return self.api.vehicle.getAllSubscriptionResults()
+
+    def statistic(self, name: str) -> float:
+        """A cumulative SUMO statistic, e.g. ``safety.emergencyBraking`` (as in --statistic-output)."""
+        return float(self.api.simulation.getParameter("", f"stats.{name}"))
+
+    # -- control -------------------------------------------------------------------------
+    def set_lane_change_mode(self, vehicle_id: str, mode: int) -> None:
+        self.api.vehicle.setLaneChangeMode(vehicle_id, mode)
+
+    def request_lane_change(self, vehicle_id: str, direction: int, duration_s: float) -> None:
+        """Ask SUMO's lane-change model to move ``direction`` lanes (+1 = left); it keeps safety gaps."""
+        self.api.vehicle.changeLaneRelative(vehicle_id, direction, duration_s)

@@ -1,0 +1,13 @@
+"""The merge road and its demand: SUMO input files built from parameters."""
+from merge_rl.scenario.demand import DemandSpec, is_av, sample_departures, write_routes
+from merge_rl.scenario.network import (
+    APPROACH_EDGE,
+    DOWNSTREAM_EDGE,
+    RoadGeometry,
+    SumoNotFoundError,
+    build_network,
+    sumo_binary,
+)
+
+__all__ = ["APPROACH_EDGE", "DOWNSTREAM_EDGE", "DemandSpec", "RoadGeometry", "SumoNotFoundError",
+           "build_network", "is_av", "sample_departures", "sumo_binary", "write_routes"]
