@@ -5,11 +5,13 @@ controlled zone) holds a slot of ``("agents", ...)``; its action is 0 keep lane 
 left, executed by SUMO's lane-change model with safety gaps (lane-change mode 512). Keys:
 
 - ``("agents","ego")`` [N,3], ``("agents","neighbours")`` [N,K,4], ``("agents","neighbour_mask")``
-  [N,K], ``("agents","mask")`` [N] (slot holds an acting AV), ``("agents","action")`` [N] in {0,1},
+  [N,K], ``("agents","mask")`` [N] (slot holds an acting AV), ``("agents","target_gaps")`` [N,2]
+  (lead/lag time headways in the continuing lane, for the gap-acceptance rule only), ``("agents","action")`` [N] in {0,1},
   ``("agents","reward")`` [N,1], ``("agents","done"|"terminated")`` [N,1]: the vehicle left the
   zone during this step (its slot is masked next step and reusable the step after).
 - root ``done``/``terminated``/``truncated`` [1]: the horizon ``env.episode_s`` (a truncation).
-- ``("metrics", name)`` scalars counted over the step (see ``METRICS``).
+- ``"metrics"`` [M]: traffic counts over the step, named by ``METRICS`` (one packed vector,
+  since per-leaf overhead dominates the step; :func:`metrics_dict` unpacks it).
 
 Specs are built once from the config (the env pickles; SUMO starts lazily in ``_reset``); the
 step clones a cached zero output and fills only live slots (TorchRL's PettingZoo pattern).
@@ -27,7 +29,7 @@ from torchrl.data import Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from merge_rl.config import Control, EnvConfig
-from merge_rl.envs.observation import EGO_DIM, NEIGHBOUR_DIM, ObservationParams, local_view
+from merge_rl.envs.observation import EGO_DIM, NEIGHBOUR_DIM, ObservationParams, local_view, target_lane_gaps
 from merge_rl.envs.slots import SlotTable
 from merge_rl.envs.sumo_session import (
     VAR_LANE_INDEX,
@@ -60,6 +62,11 @@ METRICS = (
     "mean_speed",  # mean speed over the vehicles in the network [m/s]
     "av_collisions",  # AVs among the colliding vehicles
 )
+
+
+def metrics_dict(metrics: torch.Tensor) -> dict[str, torch.Tensor]:
+    """``{name: tensor[...]}`` from a packed ``"metrics"`` tensor of shape ``[..., len(METRICS)]``."""
+    return dict(zip(METRICS, metrics.unbind(-1)))
 
 
 class MergeEnv(EnvBase):
@@ -109,9 +116,10 @@ class MergeEnv(EnvBase):
                 neighbours=Unbounded((N, K, NEIGHBOUR_DIM)),
                 neighbour_mask=Categorical(shape=(N, K), **flag),
                 mask=Categorical(shape=(N,), **flag),
+                target_gaps=Unbounded((N, 2)),
                 shape=(N,),
             ),
-            metrics=Composite({m: Unbounded(()) for m in METRICS}),
+            metrics=Unbounded((len(METRICS),)),
         )
         self.action_spec = Composite(agents=Composite(action=Categorical(2, shape=(N,)), shape=(N,)))
         self.reward_spec = Composite(agents=Composite(reward=Unbounded((N, 1)), shape=(N,)))
@@ -127,8 +135,6 @@ class MergeEnv(EnvBase):
         )
         self._zero_reset = self.observation_spec.zero()
         self._zero_reset.update(self.full_done_spec.zero())
-        self._zero_step = self._zero_reset.clone()
-        self._zero_step.update(self.full_reward_spec.zero())
 
     # -- lifecycle -----------------------------------------------------------------------
     def _set_seed(self, seed: int | None) -> None:
@@ -209,8 +215,8 @@ class MergeEnv(EnvBase):
             if rl and is_av(vid):
                 session.set_lane_change_mode(vid, RL_LANE_CHANGE_MODE)
 
-        # arrays over every vehicle in the network
-        ids = list(veh)
+        # arrays over every vehicle on the road (teleporting vehicles report no road: skipped)
+        ids = [vid for vid, r in veh.items() if r[VAR_ROAD_ID]]
         V = len(ids)
         x = np.empty(V)
         speed = np.empty(V)
@@ -259,44 +265,62 @@ class MergeEnv(EnvBase):
         # one vectorised pass over every AV that needs an observation or a reward
         present_leaving = [(s, v) for s, v in leaving if v in index]
         rows = nxt + present_leaving
-        view = local_view(x, speed, lane, av, [index[v] for _, v in rows], self.obs_params)
+        nxt_idx = [index[v] for _, v in nxt]
+        view = local_view(x, speed, lane, av, nxt_idx + [index[v] for _, v in present_leaving], self.obs_params)
         reward_rows = view.reward(self.obs_params)
 
-        out = self._zero_step.clone()
-        agents = out.get("agents")
+        N = self.n_slots
+        ego = np.zeros((N, EGO_DIM), np.float32)
+        neighbours = np.zeros((N, self.config.max_neighbours, NEIGHBOUR_DIM), np.float32)
+        neighbour_mask = np.zeros((N, self.config.max_neighbours), bool)
+        mask = np.zeros(N, bool)
+        gaps = np.zeros((N, 2), np.float32)
         n_next = len(nxt)
         if n_next:
-            sl = torch.as_tensor([s for s, _ in nxt])
-            agents.get("ego")[sl] = torch.from_numpy(view.ego[:n_next])
-            agents.get("neighbours")[sl] = torch.from_numpy(view.neighbours[:n_next])
-            agents.get("neighbour_mask")[sl] = torch.from_numpy(view.neighbour_mask[:n_next])
-            agents.get("mask")[sl] = True
-            self._lane[sl.numpy()] = lane[[index[v] for _, v in nxt]]
-        reward = np.zeros(self.n_slots, np.float32)
+            sl = [s for s, _ in nxt]
+            ego[sl] = view.ego[:n_next]
+            neighbours[sl] = view.neighbours[:n_next]
+            neighbour_mask[sl] = view.neighbour_mask[:n_next]
+            mask[sl] = True
+            gaps[sl] = target_lane_gaps(x, speed, lane, nxt_idx)
+            self._lane[sl] = lane[nxt_idx]
+        reward = np.zeros((N, 1), np.float32)
         row_of = {s: j for j, (s, _) in enumerate(rows)}
         penalty = cfg.reward.collision_penalty
         for s, v in acting:  # a vanished vehicle (teleport, removal) earns only the penalty
             j = row_of.get(s)
             reward[s] = (reward_rows[j] if j is not None else 0.0) - (penalty if v in ev.colliding else 0.0)
-        agents.get("reward").copy_(torch.from_numpy(reward).unsqueeze(-1))
-        if leaving:
-            ls = torch.as_tensor([s for s, _ in leaving])
-            agents.get("done")[ls] = True
-            agents.get("terminated")[ls] = True
-
-        if now >= cfg.episode_s - 1e-6:
-            out.get("done").fill_(True)
-            out.get("truncated").fill_(True)
+        agent_done = np.zeros((N, 1), bool)
+        agent_done[[s for s, _ in leaving]] = True
+        done = torch.tensor([now >= cfg.episode_s - 1e-6])
 
         collisions, brakes = session.statistic("safety.collisions"), session.statistic("safety.emergencyBraking")
         travel = sum(ev.arrive_times[v] - self._depart_time.pop(v, ev.arrive_times[v]) for v in ev.arrived)
         stuck_zone = (lane == 0) & on_approach & (x >= cfg.approach_length_m - cfg.stuck_distance_m)
-        values = (
+        metrics = np.array((
             now, V, n_next, len(ev.departed), len(ev.arrived), travel,
             collisions - self._stats[0], brakes - self._stats[1], len(ev.teleported),
             merges, failures, int((stuck_zone & (speed < cfg.stuck_speed_mps)).sum()), overflow,
             float(speed.mean()) if V else 0.0, sum(1 for v in ev.colliding if is_av(v)),
-        )
+        ), np.float32)
         self._stats = (collisions, brakes)
-        out.set("metrics", TensorDict(dict(zip(METRICS, torch.tensor(values, dtype=torch.float32).unbind(0))), []))
-        return out
+        agent_done = torch.from_numpy(agent_done)
+        return TensorDict(
+            {
+                "agents": TensorDict({
+                    "ego": torch.from_numpy(ego),
+                    "neighbours": torch.from_numpy(neighbours),
+                    "neighbour_mask": torch.from_numpy(neighbour_mask),
+                    "mask": torch.from_numpy(mask),
+                    "target_gaps": torch.from_numpy(gaps),
+                    "reward": torch.from_numpy(reward),
+                    "done": agent_done,
+                    "terminated": agent_done.clone(),
+                }, batch_size=(N,)),
+                "done": done,
+                "terminated": torch.zeros(1, dtype=torch.bool),
+                "truncated": done.clone(),
+                "metrics": torch.from_numpy(metrics),
+            },
+            batch_size=(),
+        )

@@ -93,3 +93,33 @@ def local_view(x, speed, lane, is_av, agents, p: ObservationParams) -> LocalView
     nb[:, :k, 3] = np.where(valid, np.asarray(is_av, bool)[order], False)
 
     return LocalView(ego, nb, nmask, speed_term, merge_term(dist, merged, p.merge_threshold_m))
+
+
+def target_lane_gaps(x, speed, lane, agents, vehicle_length_m: float = 5.0, cap_s: float = 10.0) -> np.ndarray:
+    """Time headways [s] to the lead and lag vehicle in the continuing lane, ``[A, 2]``.
+
+    Lead: (x_lead - length - x_ego) / v_ego; lag: (x_ego - length - x_lag) / v_lag; speeds
+    floored at 0.1 m/s, overlaps give 0, a missing vehicle or a headway over ``cap_s`` gives
+    ``cap_s``. Used by the gap-acceptance rule, not by the learned policy.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    speed = np.asarray(speed, dtype=np.float64)
+    agents = np.asarray(agents, dtype=np.int64)
+    out = np.full((len(agents), 2), cap_s, np.float32)
+    if len(agents) == 0:
+        return out
+    target = np.asarray(lane) == 1
+    dx = x[None, :] - x[agents][:, None]  # [A, V]
+    target_row = np.broadcast_to(target, dx.shape).copy()
+    target_row[np.arange(len(agents)), agents] = False
+    ahead = np.where(target_row & (dx > 0), dx, np.inf)
+    behind = np.where(target_row & (dx <= 0), -dx, np.inf)
+    j_lead, j_lag = ahead.argmin(1), behind.argmin(1)
+    has_lead = np.isfinite(ahead.min(1))
+    has_lag = np.isfinite(behind.min(1))
+    rows = np.arange(len(agents))
+    lead_s = np.clip(ahead[rows, j_lead] - vehicle_length_m, 0, None) / np.maximum(speed[agents], 0.1)
+    lag_s = np.clip(behind[rows, j_lag] - vehicle_length_m, 0, None) / np.maximum(speed[j_lag], 0.1)
+    out[:, 0] = np.where(has_lead, np.minimum(lead_s, cap_s), cap_s)
+    out[:, 1] = np.where(has_lag, np.minimum(lag_s, cap_s), cap_s)
+    return out

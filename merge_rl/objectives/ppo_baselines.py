@@ -1,0 +1,168 @@
+"""MAPPO and IPPO ablations on TorchRL's losses, with the same actor and data as POCA.
+
+``MAPPOLoss`` (Yu et al. 2022) gets a centralised per-agent value (each agent's value attends over
+all active agents' observations); ``IPPOLoss`` (de Witt et al. 2020) an independent one (own
+observation only). Both keep TorchRL's clipped objective and ``MultiAgentGAE``; this module adds
+what the merge data needs, so the train loop treats all algorithms alike
+(``loss.compute_targets(td)``, then ``loss(minibatch)``):
+
+* Reward: by default the same group reward as POCA (mean of the active agents' rewards, shared
+  by all), so the ablation changes only the critic and the credit of leavers;
+  ``group_reward="none"`` uses each agent's own reward.
+* Dones: an agent's trajectory ends when it leaves (``("agents","done")``) or the episode ends
+  (root ``done``); its bootstrap is zero at ``("agents","terminated")`` or root ``terminated``,
+  the absorbing-state treatment that MA-POCA's posthumous credit replaces (Cohen et al. 2021).
+* Masking: reductions over ``loss_mask_key = ("agents","mask")``; advantages standardised over
+  active slots of the whole batch in :meth:`compute_targets` (TorchRL's own standardisation
+  would include empty slots). TorchRL's diagnostics (``clip_fraction``, ``kl_approx``, ...) are
+  unmasked means.
+"""
+from __future__ import annotations
+
+import contextlib
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModule
+from torch import nn
+from torchrl.objectives.multiagent import IPPOLoss, MAPPOLoss
+from torchrl.objectives.utils import ValueEstimators
+
+from merge_rl.models.actor import ACTOR_IN_KEYS
+from merge_rl.models.attention import EntityAttention, ObservationEncoder, zero_inactive
+from merge_rl.objectives.poca import masked_standardize
+
+
+class AgentValueNet(nn.Module):
+    """Per-agent value ``V_i`` ``[*B, N, 1]`` (zero in inactive slots).
+
+    ``centralised=True``: ``V_i = f(RSA_i({g(o_j): j active}), n/N)`` (agent i's output of the
+    masked attention over all active agents); ``False``: ``V_i = f(g(o_i))``.
+    Inputs as :class:`~merge_rl.models.actor.PolicyNet`.
+    """
+
+    def __init__(
+        self, ego_dim: int = 3, neighbour_dim: int = 4, hidden: int = 128, heads: int = 4,
+        centralised: bool = True,
+    ) -> None:
+        super().__init__()
+        self.encoder = ObservationEncoder(ego_dim, neighbour_dim, hidden, heads)
+        self.agents = EntityAttention(hidden, hidden, heads) if centralised else None
+        width = hidden + 1 if centralised else hidden
+        self.head = nn.Sequential(nn.Linear(width, hidden), nn.ReLU(), nn.Linear(hidden, 1))
+
+    def forward(self, ego, neighbours, neighbour_mask, mask) -> torch.Tensor:
+        h = self.encoder(zero_inactive(ego, mask), zero_inactive(neighbours, mask), neighbour_mask)
+        if self.agents is not None:
+            h, _ = self.agents(h, mask)
+            frac = mask.sum(-1, keepdim=True).to(h.dtype) / mask.shape[-1]
+            h = torch.cat([h, frac.unsqueeze(-1).expand(*h.shape[:-1], 1)], -1)
+        return zero_inactive(self.head(h), mask)
+
+
+def make_agent_value_network(
+    ego_dim: int = 3, neighbour_dim: int = 4, hidden: int = 128, heads: int = 4,
+    centralised: bool = True,
+) -> TensorDictModule:
+    """``TensorDictModule`` over the actor's keys writing ``("agents","state_value")`` ``[*B, N, 1]``."""
+    return TensorDictModule(
+        AgentValueNet(ego_dim, neighbour_dim, hidden, heads, centralised),
+        in_keys=list(ACTOR_IN_KEYS),
+        out_keys=[("agents", "state_value")],
+    )
+
+
+class _MergeTargets:
+    """Shared ``__init__`` defaults and :meth:`compute_targets` for the two TorchRL losses."""
+
+    def __init__(
+        self, actor, critic, *, gamma: float = 0.99, lmbda: float = 0.95,
+        group_reward: str = "mean", normalize_advantage: bool = True,
+        clip_epsilon: float = 0.2, entropy_coeff: float = 5e-3, critic_coeff: float = 0.5,
+        clip_value: float | None = 0.2, loss_critic_type: str = "l2", **kwargs,
+    ) -> None:
+        if group_reward not in ("mean", "sum", "none"):
+            raise ValueError(f"group_reward must be 'mean', 'sum' or 'none', got {group_reward!r}")
+        super().__init__(
+            actor, critic, clip_epsilon=clip_epsilon, entropy_coeff=entropy_coeff,
+            critic_coeff=critic_coeff, clip_value=clip_value, loss_critic_type=loss_critic_type,
+            normalize_advantage=False, log_explained_variance=False, **kwargs,
+        )
+        self.group_reward, self.standardize_advantage = group_reward, normalize_advantage
+        self.loss_mask_key = ("agents", "mask")
+        self.set_keys(
+            value=("agents", "state_value"), advantage=("agents", "advantage"),
+            value_target=("agents", "value_target"), reward=("agents", "gae_reward"),
+            done=("agents", "gae_done"), terminated=("agents", "gae_terminated"),
+        )
+        self.make_value_estimator(ValueEstimators.MAGAE, gamma=gamma, lmbda=lmbda)
+
+    @torch.no_grad()
+    def compute_targets(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """GAE targets (time = last batch dim) from the env keys of the POCA data contract.
+
+        Writes ``("next","agents","gae_reward"|"gae_done"|"gae_terminated")`` ``[*B, T, N, 1]``,
+        then ``("agents","state_value"|"value_target"|"advantage")`` ``[*B, T, N, 1]``.
+        """
+        td, nxt = tensordict, tensordict.get("next")
+        mask = td.get(("agents", "mask"))
+        reward = torch.where(mask.unsqueeze(-1), nxt.get(("agents", "reward")), 0)
+        if self.group_reward != "none":
+            group = reward.sum(-2, keepdim=True)
+            if self.group_reward == "mean":
+                group = group / mask.sum(-1)[..., None, None].clamp_min(1)
+            reward = group.expand_as(reward)
+        false = torch.zeros_like(reward[..., 0, :], dtype=torch.bool)
+        root = {key: nxt.get(key, default=false).unsqueeze(-2) for key in ("done", "terminated")}
+        nxt.set(("agents", "gae_reward"), reward)
+        nxt.set(("agents", "gae_done"), nxt.get(("agents", "done")) | root["done"])
+        nxt.set(("agents", "gae_terminated"), nxt.get(("agents", "terminated")) | root["terminated"])
+        self.value_estimator(
+            td, params=self._cached_critic_network_params_detached,
+            target_params=self.target_critic_network_params,
+        )
+        if self.standardize_advantage:
+            key = self.tensor_keys.advantage
+            td.set(key, masked_standardize(td.get(key), mask))
+        return td
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """TorchRL's loss terms, plus ``approx_kl`` and ``explained_variance`` (of the value
+        w.r.t. its target over active slots) as in :class:`POCALoss`; non-scalar ``ESS`` dropped."""
+        out = super().forward(tensordict)
+        out.set("approx_kl", out.get("kl_approx"))
+        out.exclude("ESS", inplace=True)
+        with torch.no_grad(), (
+            self.critic_network_params.to_module(self.critic_network)
+            if self.functional else contextlib.nullcontext()
+        ):
+            pred = self.critic_network(tensordict.select(*self.critic_network.in_keys))
+        m = tensordict.get(("agents", "mask"))
+        target = tensordict.get(self.tensor_keys.value_target)[m]
+        resid = target - pred.get(self.tensor_keys.value)[m]
+        out.set("explained_variance", 1 - resid.var(correction=0) / (target.var(correction=0) + 1e-8))
+        return out
+
+
+class MergeMAPPOLoss(_MergeTargets, MAPPOLoss):
+    """TorchRL ``MAPPOLoss`` with :meth:`compute_targets` for the merge data (module docstring)."""
+
+
+class MergeIPPOLoss(_MergeTargets, IPPOLoss):
+    """TorchRL ``IPPOLoss`` with :meth:`compute_targets` for the merge data (module docstring)."""
+
+
+def make_mappo_loss(
+    actor, ego_dim: int = 3, neighbour_dim: int = 4, hidden: int = 128, heads: int = 4, **kwargs
+) -> MergeMAPPOLoss:
+    """MAPPO with a centralised attention value; ``kwargs`` go to :class:`MergeMAPPOLoss`."""
+    critic = make_agent_value_network(ego_dim, neighbour_dim, hidden, heads, centralised=True)
+    return MergeMAPPOLoss(actor, critic, **kwargs)
+
+
+def make_ippo_loss(
+    actor, ego_dim: int = 3, neighbour_dim: int = 4, hidden: int = 128, heads: int = 4, **kwargs
+) -> MergeIPPOLoss:
+    """IPPO with an independent (own-observation) value; ``kwargs`` go to :class:`MergeIPPOLoss`."""
+    critic = make_agent_value_network(ego_dim, neighbour_dim, hidden, heads, centralised=False)
+    return MergeIPPOLoss(actor, critic, **kwargs)
