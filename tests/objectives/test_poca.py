@@ -1,0 +1,262 @@
+"""POCALoss: TD(lambda) targets against hand computations, masking, PPO terms, gradients."""
+import math
+
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
+from torch import nn
+
+from merge_rl.models import make_actor, make_critic
+from merge_rl.objectives import POCALoss
+
+E, F, K, H = 3, 4, 5, 16
+
+
+class _Pass(nn.Module):
+    def forward(self, *xs):
+        return xs if len(xs) > 1 else xs[0]
+
+
+def stub_loss(**kw):
+    """POCALoss whose V reads root ``"v"`` and whose b reads ``("agents","b")``."""
+    critic = TensorDictModule(_Pass(), ["v", ("agents", "b")], ["state_value", ("agents", "baseline")])
+    value = TensorDictModule(_Pass(), ["v"], ["state_value"])
+    kw = {"gamma": 0.9, "lmbda": 0.5, "group_reward": "sum", "normalize_advantage": False, **kw}
+    return POCALoss(make_actor(E, F, hidden=H, heads=4), critic, value, **kw)
+
+
+def stub_td(mask, reward, agent_done, next_v, root_done=None, root_term=None, root_trunc=None, b=None):
+    mask = torch.tensor(mask, dtype=torch.bool)
+    batch, n = mask.shape[:-1], mask.shape[-1]
+    false = torch.zeros(*batch, 1, dtype=torch.bool)
+    as_bool = lambda x: false.clone() if x is None else torch.tensor(x).reshape(*batch, 1)  # noqa: E731
+    b = torch.zeros(*batch, n, 1) if b is None else torch.tensor(b).reshape(*batch, n, 1)
+    return TensorDict(
+        {
+            "v": torch.full((*batch, 1), -7.0),  # V(s_t) does not enter G
+            "agents": TensorDict({"mask": mask, "b": b}, (*batch, n)),
+            "next": TensorDict(
+                {
+                    "v": torch.tensor(next_v).reshape(*batch, 1),
+                    "agents": TensorDict(
+                        {
+                            "reward": torch.tensor(reward).reshape(*batch, n, 1),
+                            "done": torch.tensor(agent_done).reshape(*batch, n, 1),
+                        },
+                        (*batch, n),
+                    ),
+                    "done": as_bool(root_done),
+                    "terminated": as_bool(root_term),
+                    "truncated": as_bool(root_trunc),
+                },
+                batch,
+            ),
+        },
+        batch,
+    )
+
+
+def test_targets_leaver_bootstraps_from_group_and_reused_slot_does_not():
+    # slot 0: vehicle A at t=0,1 leaves at t=1; slot empty at t=2 (garbage reward 100);
+    # vehicle C reuses it at t=3,4. Slot 1: vehicle B for the whole batch. gamma=.9, lambda=.5,
+    # summed group reward r = [3, 1.5, -1, 2, 2], V(s_{t+1}) = [10, 20, 30, 40, 50].
+    td = stub_td(
+        mask=[[1, 1], [1, 1], [0, 1], [1, 1], [1, 1]],
+        reward=[[1.0, 2.0], [0.5, 1.0], [100.0, -1.0], [2.0, 0.0], [1.0, 1.0]],
+        agent_done=[[False, False], [True, False], [True, False], [False, False], [False, False]],
+        next_v=[10.0, 20.0, 30.0, 40.0, 50.0],
+    )
+    G = stub_loss().compute_targets(td)["agents", "value_target"].squeeze(-1)
+    # B: G4 = 2 + .9*50 = 47; G3 = 2 + .9*(.5*40 + .5*47) = 41.15;
+    #    G2 = -1 + .9*(.5*30 + .5*41.15) = 31.0175; G1 = 1.5 + .9*(.5*20 + .5*31.0175) = 24.457875;
+    #    G0 = 3 + .9*(.5*10 + .5*24.457875) = 18.50604375.
+    # A: G1 = 1.5 + .9*20 = 19.5 (left: bootstrap from the group's V, not from C's return);
+    #    G0 = 3 + .9*(.5*10 + .5*19.5) = 16.275. C: same as B at t=3,4. Empty slot: 0.
+    expected = torch.tensor(
+        [[16.275, 18.50604375], [19.5, 24.457875], [0.0, 31.0175], [41.15, 41.15], [47.0, 47.0]]
+    )
+    torch.testing.assert_close(G, expected)
+    torch.testing.assert_close(td["agents", "advantage"].squeeze(-1), expected)  # b = 0
+    assert torch.equal(td["state_value"], torch.full((5, 1), -7.0))
+
+
+@pytest.mark.parametrize(
+    "flags, expected",
+    [
+        # truncated at t=1: G1 = 1 + .9*20 = 19; G0 = 1 + .9*(.5*10 + .5*19) = 14.05; G2 = 1 + .9*30
+        (dict(root_done=[False, True, False], root_trunc=[False, True, False]), [14.05, 19.0, 28.0]),
+        # terminated at t=1: G1 = 1; G0 = 1 + .9*(.5*10 + .5*1) = 5.95
+        (dict(root_done=[False, True, False], root_term=[False, True, False]), [5.95, 1.0, 28.0]),
+        # no episode end: G1 = 1 + .9*(.5*20 + .5*28) = 22.6; G0 = 1 + .9*(5 + 11.3) = 15.67
+        (dict(), [15.67, 22.6, 28.0]),
+    ],
+)
+def test_targets_truncation_bootstraps_termination_does_not(flags, expected):
+    td = stub_td(mask=[[1], [1], [1]], reward=[[1.0], [1.0], [1.0]],
+                 agent_done=[[False], [False], [False]], next_v=[10.0, 20.0, 30.0], **flags)
+    G = stub_loss().compute_targets(td)["agents", "value_target"].flatten()
+    torch.testing.assert_close(G, torch.tensor(expected))
+
+
+def test_targets_with_env_batch_dim_match_per_env():
+    kw = dict(mask=[[1], [1], [1]], reward=[[1.0], [1.0], [1.0]], agent_done=[[False]] * 3,
+              next_v=[10.0, 20.0, 30.0])
+    a = stub_td(**kw, root_done=[False, True, False], root_term=[False, True, False])
+    b = stub_td(**kw)
+    both = stub_loss().compute_targets(torch.stack([a, b]))["agents", "value_target"]
+    assert both.shape == (2, 3, 1, 1)
+    torch.testing.assert_close(both.flatten(1), torch.tensor([[5.95, 1.0, 28.0], [15.67, 22.6, 28.0]]))
+
+
+def test_mean_group_reward_ignores_inactive_slots():
+    # one step, rewards 1 and 3 active, 50 in the empty slot: r = 2; G = 2 + .9*10 = 11
+    td = stub_td(mask=[[1, 0, 1]], reward=[[1.0, 50.0, 3.0]], agent_done=[[False] * 3], next_v=[10.0])
+    G = stub_loss(group_reward="mean").compute_targets(td)["agents", "value_target"].flatten()
+    torch.testing.assert_close(G, torch.tensor([11.0, 0.0, 11.0]))
+
+
+def test_advantage_is_return_minus_baseline_standardised_over_active_slots():
+    # G = 11 for both active slots; b = (10, 99, 13): raw A = (1, -2) -> standardised (1, -1)
+    kw = dict(mask=[[1, 0, 1]], reward=[[1.0, 50.0, 3.0]], agent_done=[[False] * 3], next_v=[10.0],
+              b=[10.0, 99.0, 13.0])
+    raw = stub_loss(group_reward="mean").compute_targets(stub_td(**kw))["agents", "advantage"]
+    torch.testing.assert_close(raw.flatten(), torch.tensor([1.0, 0.0, -2.0]))
+    std = stub_loss(group_reward="mean", normalize_advantage=True).compute_targets(stub_td(**kw))
+    torch.testing.assert_close(std["agents", "advantage"].flatten(), torch.tensor([1.0, 0.0, -1.0]))
+
+
+# ---------------------------------------------------------------- the loss on real networks
+N = 4
+
+
+def traj(batch=(6,), seed=0):
+    g = torch.Generator().manual_seed(seed)
+
+    def obs():
+        mask = torch.rand(*batch, N, generator=g) > 0.3
+        mask[..., 0] = True
+        return {"ego": torch.randn(*batch, N, E, generator=g),
+                "neighbours": torch.randn(*batch, N, K, F, generator=g),
+                "neighbour_mask": torch.rand(*batch, N, K, generator=g) > 0.5, "mask": mask}
+
+    nxt = obs()
+    nxt.update(reward=torch.randn(*batch, N, 1, generator=g),
+               done=torch.rand(*batch, N, 1, generator=g) > 0.8)
+    nxt["terminated"] = nxt["done"].clone()
+    z = torch.zeros(*batch, 1, dtype=torch.bool)
+    return TensorDict(
+        {"agents": TensorDict(obs(), (*batch, N)),
+         "next": TensorDict({"agents": TensorDict(nxt, (*batch, N)), "done": z, "terminated": z,
+                             "truncated": z.clone()}, batch)},
+        batch,
+    )
+
+
+@pytest.fixture()
+def setup():
+    torch.manual_seed(0)
+    actor, critic = make_actor(E, F, hidden=H, heads=4), make_critic(E, F, hidden=H, heads=4)
+    loss = POCALoss(actor, critic, clip_value=None)
+    td = traj()
+    with torch.no_grad():
+        actor(td)
+    loss.compute_targets(td)
+    return loss, td
+
+
+def masked_mean(x, mask):
+    return x.squeeze(-1)[mask].mean()
+
+
+def grads(loss):
+    return {n: p.grad.clone() for n, p in loss.named_parameters() if p.grad is not None}
+
+
+def test_loss_keys_and_finite_gradients(setup):
+    loss, td = setup
+    out = loss(td)
+    assert set(out.keys()) == {"loss_objective", "loss_critic", "loss_entropy", "entropy",
+                               "clip_fraction", "approx_kl", "explained_variance", "loss_value",
+                               "loss_baseline"}
+    assert all(v.shape == () and torch.isfinite(v) for v in out.values())
+    assert not any(out[k].requires_grad for k in ("entropy", "loss_value", "loss_baseline"))
+    sum(out[k] for k in POCALoss.LOSS_TERMS).backward()
+    g = grads(loss)
+    assert g and all(torch.isfinite(v).all() for v in g.values())
+    assert any(n.startswith("actor_network") for n in g) and any(n.startswith("critic_network") for n in g)
+
+
+def test_unit_ratio_gives_minus_mean_advantage_and_hand_critic_terms(setup):
+    loss, td = setup
+    m = td["agents", "mask"]
+    out = loss(td)
+    torch.testing.assert_close(out["loss_objective"], -masked_mean(td["agents", "advantage"], m))
+    assert out["clip_fraction"] == 0 and out["approx_kl"].abs() < 1e-6
+    crit = loss.critic_network(td.clone())
+    G = td["agents", "value_target"]
+    lv = masked_mean((G - crit["state_value"].unsqueeze(-2)) ** 2, m)
+    lb = masked_mean((G - crit["agents", "baseline"]) ** 2, m)
+    torch.testing.assert_close(out["loss_value"], lv)
+    torch.testing.assert_close(out["loss_baseline"], lb)
+    torch.testing.assert_close(out["loss_critic"], 0.5 * (lv + 0.5 * lb))
+    torch.testing.assert_close(out["loss_entropy"], -5e-3 * out["entropy"])
+    ent = torch.distributions.Categorical(logits=crit["agents", "logits"]).entropy()[m].mean()
+    torch.testing.assert_close(out["entropy"], ent)
+
+
+def test_ratio_clipping_by_hand(setup):
+    loss, td = setup
+    m, A = td["agents", "mask"], td["agents", "advantage"]
+    td["agents", "action_log_prob"] -= math.log(1.5)  # every ratio = 1.5 > 1 + 0.2
+    out = loss(td)
+    expected = -masked_mean(torch.where(A > 0, 1.2, 1.5) * A, m)
+    torch.testing.assert_close(out["loss_objective"], expected)
+    assert out["clip_fraction"] == 1
+    torch.testing.assert_close(out["approx_kl"], torch.tensor(0.5 - math.log(1.5)))
+
+
+def test_value_clipping_by_hand(setup):
+    loss, td = setup
+    loss.clip_value = 0.2
+    m, G = td["agents", "mask"], td["agents", "value_target"]
+    crit = loss.critic_network(td.clone())
+    V, b = crit["state_value"].unsqueeze(-2), crit["agents", "baseline"]
+    td["state_value"] = crit["state_value"] - 1.0  # prediction moved +1 since collection
+    td["agents", "baseline"] = b + 1.0  # and -1 for the baseline
+    out = loss(td)
+    lv = masked_mean(torch.maximum((G - V) ** 2, (G - (V - 0.8)) ** 2), m)
+    lb = masked_mean(torch.maximum((G - b) ** 2, (G - (b + 0.8)) ** 2), m)
+    torch.testing.assert_close(out["loss_value"], lv)
+    torch.testing.assert_close(out["loss_baseline"], lb)
+
+
+def test_garbage_in_inactive_slots_changes_no_loss_or_gradient(setup):
+    loss, td = setup
+    out = loss(td)
+    sum(out[k] for k in POCALoss.LOSS_TERMS).backward()
+    g0 = grads(loss)
+    loss.zero_grad()
+    dirty = td.clone()
+    a, inactive = dirty["agents"], ~dirty["agents", "mask"]
+    for key in ("ego", "neighbours", "advantage", "value_target", "baseline", "action_log_prob"):
+        a[key][inactive] = 1e3 * torch.randn(a[key][inactive].shape)
+    a["action"][inactive] = 1 - a["action"][inactive]
+    a["neighbour_mask"][inactive] = True
+    out2 = loss(dirty)
+    sum(out2[k] for k in POCALoss.LOSS_TERMS).backward()
+    for key in out.keys():
+        torch.testing.assert_close(out2[key], out[key])
+    for name, grad in grads(loss).items():
+        torch.testing.assert_close(grad, g0[name])
+
+
+def test_forward_computes_targets_when_missing():
+    torch.manual_seed(0)
+    actor = make_actor(E, F, hidden=H, heads=4)
+    loss = POCALoss(actor, make_critic(E, F, hidden=H, heads=4))
+    td = traj(batch=(2, 5))
+    with torch.no_grad():
+        actor(td)
+    out = loss(td)
+    assert torch.isfinite(out["loss_objective"]) and ("agents", "advantage") not in td.keys(True)

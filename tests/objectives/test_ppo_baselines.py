@@ -1,0 +1,113 @@
+"""MAPPO / IPPO ablations: targets on the merge data, masking, a uniform train-loop interface."""
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule
+from torch import nn
+
+from merge_rl.models import make_actor
+from merge_rl.objectives import MergeIPPOLoss, MergeMAPPOLoss, make_ippo_loss, make_mappo_loss
+
+E, F, K, H, N = 3, 4, 5, 16, 4
+
+
+class _Pass(nn.Module):
+    def forward(self, x):
+        return x
+
+
+def hand_td():
+    # slot 0 acts at t=0 and leaves (done, terminated); slot 1 acts at t=0,1. Per-agent rewards
+    # t0: (1, 3), t1: (100 in the empty slot, 2). V_i(s_t): t0 (5, 6), t1 (0, 7); next: (0, 7), (0, 8).
+    mask = torch.tensor([[True, True], [False, True]])
+    done = torch.tensor([[True, False], [False, False]]).unsqueeze(-1)
+    return TensorDict(
+        {
+            "agents": TensorDict({"mask": mask, "v": torch.tensor([[5.0, 6.0], [0.0, 7.0]]).unsqueeze(-1)}, (2, 2)),
+            "next": TensorDict(
+                {
+                    "agents": TensorDict(
+                        {"reward": torch.tensor([[1.0, 3.0], [100.0, 2.0]]).unsqueeze(-1), "done": done,
+                         "terminated": done.clone(), "mask": torch.tensor([[False, True], [False, True]]),
+                         "v": torch.tensor([[0.0, 7.0], [0.0, 8.0]]).unsqueeze(-1)},
+                        (2, 2),
+                    ),
+                    "done": torch.zeros(2, 1, dtype=torch.bool),
+                    "terminated": torch.zeros(2, 1, dtype=torch.bool),
+                },
+                [2],
+            ),
+        },
+        [2],
+    )
+
+
+@pytest.mark.parametrize("cls", [MergeMAPPOLoss, MergeIPPOLoss])
+def test_gae_targets_by_hand_with_group_reward_and_absorbing_leaver(cls):
+    critic = TensorDictModule(_Pass(), [("agents", "v")], [("agents", "state_value")])
+    loss = cls(make_actor(E, F, hidden=H, heads=4), critic, gamma=0.9, lmbda=0.5,
+               normalize_advantage=False)
+    td = loss.compute_targets(hand_td())
+    # mean group reward r = (2, 2). Slot 0 t0 terminated: target = r = 2.
+    # Slot 1 t1: delta = 2 + .9*8 - 7 = 2.2; t0: delta = 2 + .9*7 - 6 = 2.3, A = 2.3 + .45*2.2 = 3.29
+    target = td["agents", "value_target"].squeeze(-1)
+    torch.testing.assert_close(target[0], torch.tensor([2.0, 9.29]))
+    torch.testing.assert_close(target[1, 1], torch.tensor(9.2))
+    torch.testing.assert_close(td["agents", "advantage"].squeeze(-1)[0], torch.tensor([-3.0, 3.29]))
+
+
+def test_individual_reward_option():
+    critic = TensorDictModule(_Pass(), [("agents", "v")], [("agents", "state_value")])
+    loss = MergeIPPOLoss(make_actor(E, F, hidden=H, heads=4), critic, gamma=0.9, lmbda=0.5,
+                         group_reward="none", normalize_advantage=False)
+    td = loss.compute_targets(hand_td())
+    torch.testing.assert_close(td["agents", "value_target"][0, 0, 0], torch.tensor(1.0))
+
+
+def traj(batch=(2, 5), seed=0):
+    g = torch.Generator().manual_seed(seed)
+
+    def obs():
+        mask = torch.rand(*batch, N, generator=g) > 0.3
+        mask[..., 0] = True
+        return {"ego": torch.randn(*batch, N, E, generator=g),
+                "neighbours": torch.randn(*batch, N, K, F, generator=g),
+                "neighbour_mask": torch.rand(*batch, N, K, generator=g) > 0.5, "mask": mask}
+
+    nxt = obs()
+    nxt.update(reward=torch.randn(*batch, N, 1, generator=g), done=torch.rand(*batch, N, 1, generator=g) > 0.8)
+    nxt["terminated"] = nxt["done"].clone()
+    z = torch.zeros(*batch, 1, dtype=torch.bool)
+    return TensorDict({"agents": TensorDict(obs(), (*batch, N)),
+                       "next": TensorDict({"agents": TensorDict(nxt, (*batch, N)), "done": z,
+                                           "terminated": z, "truncated": z}, batch)}, batch)
+
+
+@pytest.mark.parametrize("factory", [make_mappo_loss, make_ippo_loss])
+def test_compute_targets_then_minibatch_loss(factory):
+    torch.manual_seed(0)
+    actor = make_actor(E, F, hidden=H, heads=4)
+    loss = factory(actor, E, F, hidden=H, heads=4)
+    td = traj()
+    with torch.no_grad():
+        actor(td)
+    loss.compute_targets(td)
+    adv, m = td["agents", "advantage"].squeeze(-1), td["agents", "mask"]
+    torch.testing.assert_close(adv[m].mean(), torch.tensor(0.0), atol=1e-5, rtol=0)
+    assert torch.all(adv[~m] == 0)
+    mb = td.reshape(-1)[:7]
+    out = loss(mb)
+    assert {"loss_objective", "loss_critic", "loss_entropy", "approx_kl", "explained_variance"} <= set(out.keys())
+    assert all(v.shape == () for v in out.values())
+    sum(v for k, v in out.items() if k.startswith("loss_")).backward()
+    g = [p.grad for p in loss.parameters() if p.grad is not None]
+    assert g and all(torch.isfinite(x).all() for x in g)
+
+    # garbage in inactive slots changes no loss term
+    dirty = mb.clone()
+    a, inactive = dirty["agents"], ~dirty["agents", "mask"]
+    for key in ("ego", "neighbours", "advantage", "value_target", "state_value", "action_log_prob"):
+        a[key][inactive] = 1e3 * torch.randn(a[key][inactive].shape)
+    out2 = loss(dirty)
+    for key in ("loss_objective", "loss_critic", "loss_entropy", "explained_variance"):
+        torch.testing.assert_close(out2[key], out[key])
