@@ -9,7 +9,8 @@ One trunk serves both heads (Cohen et al. 2021, Sec. 4, Eq. 5-6 and Fig. 2):
 ``g`` is an :class:`ObservationEncoder` over ``(ego, neighbours)``, ``h`` a second one whose ego
 features carry the one-hot action; RSA is the shared :class:`EntityAttention` over agents; ``f``
 the shared head fed the pooled encoding and the active-agent fraction ``n/N``. With a single
-active agent both entity sets are ``{g(o_i)}``, hence ``b_i == V``.
+active agent both entity sets are ``{g(o_i)}``, hence ``b_i == V``. ``N`` is the number of slots
+(``max_agents``), so it must stay fixed between training and evaluation.
 """
 from __future__ import annotations
 

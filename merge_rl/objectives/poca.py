@@ -240,8 +240,8 @@ class POCALoss(LossModule):
             clip_fraction = mean(((ratio - 1).abs() > eps).to(ratio.dtype))
             approx_kl = mean((ratio - 1) - log_ratio)  # Schulman's k3 estimator
             resid = target[m.expand_as(target)] - value[m.expand_as(target)]
-            explained_variance = 1 - resid.var(correction=0) / (
-                target[m.expand_as(target)].var(correction=0) + 1e-8
+            explained_variance = torch.nan_to_num(  # 0 when no slot is active
+                1 - resid.var(correction=0) / (target[m.expand_as(target)].var(correction=0) + 1e-8)
             )
         return TensorDict(
             {

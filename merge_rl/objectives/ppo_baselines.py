@@ -140,7 +140,8 @@ class _MergeTargets:
         m = tensordict.get(("agents", "mask"))
         target = tensordict.get(self.tensor_keys.value_target)[m]
         resid = target - pred.get(self.tensor_keys.value)[m]
-        out.set("explained_variance", 1 - resid.var(correction=0) / (target.var(correction=0) + 1e-8))
+        ev = 1 - resid.var(correction=0) / (target.var(correction=0) + 1e-8)
+        out.set("explained_variance", torch.nan_to_num(ev))  # 0 when no slot is active
         return out
 
 
