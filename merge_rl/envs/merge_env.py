@@ -40,7 +40,7 @@ from merge_rl.envs.sumo_session import (
     SumoOptions,
     SumoSession,
 )
-from merge_rl.scenario import APPROACH_EDGE, DemandSpec, RoadGeometry, build_network, is_av, write_routes
+from merge_rl.scenario import APPROACH_EDGE, AV_PREFIX, DemandSpec, RoadGeometry, build_network, is_av, write_routes
 
 RL_LANE_CHANGE_MODE = 512  # no own lane-change decisions; TraCI requests respect safety gaps
 DEFAULT_LANE_CHANGE_MODE = 1621  # SUMO's default (LC2013 decides)
@@ -159,7 +159,12 @@ class MergeEnv(EnvBase):
                 gui=getattr(self, "gui", False),
                 extra_args=tuple(cfg.sumo_extra_args),
             )
-            self.session = SumoSession(opts, backend=getattr(cfg.backend, "value", cfg.backend))
+            rl = cfg.control is Control.rl or cfg.control == "rl"
+            self.session = SumoSession(
+                opts,
+                backend=getattr(cfg.backend, "value", cfg.backend),
+                depart_lane_change_modes={AV_PREFIX: RL_LANE_CHANGE_MODE} if rl else None,
+            )
             self._workdir = Path(tempfile.mkdtemp(prefix="merge_rl_"))
         return self.session
 
@@ -210,10 +215,7 @@ class MergeEnv(EnvBase):
         rl = cfg.control is Control.rl or cfg.control == "rl"
         veh = session.vehicles()
         now = session.time
-        for vid in ev.departed:
-            self._depart_time[vid] = ev.depart_times[vid]
-            if rl and is_av(vid):
-                session.set_lane_change_mode(vid, RL_LANE_CHANGE_MODE)
+        self._depart_time.update(ev.depart_times)
 
         # arrays over every vehicle on the road (teleporting vehicles report no road: skipped)
         ids = [vid for vid, r in veh.items() if r[VAR_ROAD_ID]]

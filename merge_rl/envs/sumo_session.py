@@ -82,8 +82,12 @@ def sumo_command(opts: SumoOptions) -> list[str]:
 class SumoSession:
     """A lazily started SUMO, reloaded (not restarted) between episodes."""
 
-    def __init__(self, options: SumoOptions, backend: str = "libsumo") -> None:
+    def __init__(self, options: SumoOptions, backend: str = "libsumo",
+                 depart_lane_change_modes: dict[str, int] | None = None) -> None:
         self.options = options
+        # id prefix -> lane-change mode applied in the very step a vehicle departs, before
+        # SUMO's own model can act on it (e.g. {"av.": 512})
+        self.depart_lane_change_modes = dict(depart_lane_change_modes or {})
         self.backend = backend
         self.command = sumo_command(options)
         self.api = None
@@ -150,6 +154,7 @@ class SumoSession:
     def advance(self, n_steps: int) -> StepEvents:
         """Step SUMO ``n_steps`` times; subscribe newly departed vehicles; return the events."""
         api = self.api
+        modes = self.depart_lane_change_modes.items()
         ev = StepEvents()
         try:
             for _ in range(n_steps):
@@ -161,6 +166,9 @@ class SumoSession:
                     for vid in departed:
                         api.vehicle.subscribe(vid, VEHICLE_VARS)
                         ev.depart_times[vid] = now
+                        for prefix, mode in modes:
+                            if vid.startswith(prefix):
+                                api.vehicle.setLaneChangeMode(vid, mode)
                     ev.departed.extend(departed)
                 arrived = res[_ARRIVED_IDS]
                 if arrived:

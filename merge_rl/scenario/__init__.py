@@ -1,5 +1,5 @@
 """The merge road and its demand: SUMO input files built from parameters."""
-from merge_rl.scenario.demand import DemandSpec, is_av, sample_departures, write_routes
+from merge_rl.scenario.demand import AV_PREFIX, DemandSpec, is_av, sample_departures, write_routes
 from merge_rl.scenario.network import (
     APPROACH_EDGE,
     DOWNSTREAM_EDGE,
@@ -9,5 +9,5 @@ from merge_rl.scenario.network import (
     sumo_binary,
 )
 
-__all__ = ["APPROACH_EDGE", "DOWNSTREAM_EDGE", "DemandSpec", "RoadGeometry", "SumoNotFoundError",
+__all__ = ["APPROACH_EDGE", "AV_PREFIX", "DOWNSTREAM_EDGE", "DemandSpec", "RoadGeometry", "SumoNotFoundError",
            "build_network", "is_av", "sample_departures", "sumo_binary", "write_routes"]

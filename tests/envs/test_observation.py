@@ -1,0 +1,51 @@
+import numpy as np
+import pytest
+
+from merge_rl.envs.observation import ObservationParams, local_view, merge_term, target_lane_gaps
+
+P = ObservationParams(neighbour_range_m=10.0, max_neighbours=2, speed_limit_mps=20.0, approach_length_m=300.0,
+                      merge_threshold_m=100.0, w_speed=1.0, w_merge=2.0)
+
+
+def test_merge_term_matches_paper_formula():
+    # R_c = -((x - d)/d)^2 for x <= d, else 0; 0 once merged
+    d = 100.0
+    x = np.array([150.0, 100.0, 50.0, 0.0, 50.0])
+    merged = np.array([False, False, False, False, True])
+    np.testing.assert_allclose(merge_term(x, merged, d), [0.0, 0.0, -0.25, -1.0, 0.0])
+
+
+def test_local_view_hand_computed():
+    # vehicles: 0 = ego AV on the right lane at x=250, 10 m/s; 1 = HDV left lane x=256, 14 m/s;
+    # 2 = AV right lane x=242, 8 m/s; 3 = far vehicle x=280 (out of the 10 m range); 4 = x=259 left lane
+    x = [250.0, 256.0, 242.0, 280.0, 259.0]
+    v = [10.0, 14.0, 8.0, 20.0, 12.0]
+    lane = [0, 1, 0, 1, 1]
+    av = [True, False, True, False, False]
+    view = local_view(x, v, lane, av, [0], P)
+    np.testing.assert_allclose(view.ego[0], [10 / 20, 50 / 300, 0.0])
+    # K = 2 nearest in range: vehicle 1 (|dx| = 6) then 2 (|dx| = 8); vehicle 4 (|dx| = 9) is cut by K
+    np.testing.assert_allclose(view.neighbours[0, 0], [6 / 10, 4 / 20, 1, 0])
+    np.testing.assert_allclose(view.neighbours[0, 1], [-8 / 10, -2 / 20, 0, 1])
+    assert view.neighbour_mask.tolist() == [[True, True]]
+    # R_s over ego + everyone within range (1, 2, 4): (10 + 14 + 8 + 12) / 4 / 20
+    assert view.speed_term[0] == pytest.approx(44 / 4 / 20)
+    # x = 50 <= d = 100: R_c = -((50 - 100)/100)^2 = -0.25
+    assert view.merge_term[0] == pytest.approx(-0.25)
+    assert view.reward(P)[0] == pytest.approx(0.55 + 2.0 * -0.25)
+
+
+def test_local_view_alone_and_merged():
+    view = local_view([310.0], [20.0], [1], [True], [0], P)
+    np.testing.assert_allclose(view.ego[0], [1.0, 0.0, 1.0])
+    assert not view.neighbour_mask.any() and (view.neighbours == 0).all()
+    assert view.speed_term[0] == pytest.approx(1.0) and view.merge_term[0] == 0.0
+
+
+def test_target_lane_gaps_hand_computed():
+    # ego right lane x=100 at 10 m/s; lead in the target lane x=125 (gap 20 m -> 2 s at ego speed);
+    # lag x=90 at 20 m/s (gap 10 - 5 = 5 m -> 0.25 s)
+    gaps = target_lane_gaps([100.0, 125.0, 90.0], [10.0, 15.0, 20.0], [0, 1, 1], [0])
+    np.testing.assert_allclose(gaps[0], [2.0, 0.25])
+    # no vehicle in the target lane: both capped
+    np.testing.assert_allclose(target_lane_gaps([0.0], [5.0], [0], [0], cap_s=7.0)[0], [7.0, 7.0])
