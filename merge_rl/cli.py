@@ -1,0 +1,32 @@
+"""Hydra entry points: one decorator that turns ``fn(cfg: Config)`` into a command-line app.
+
+Composition errors (wrong type, unknown key) are Hydra's own readable messages; range errors
+from :mod:`merge_rl.config` are printed as one line, ``merge_rl: error: <field> ...``, with exit
+status 2 and no traceback, before any SUMO or worker process starts.
+"""
+from __future__ import annotations
+
+import functools
+import sys
+from typing import Callable
+
+import hydra
+from omegaconf import DictConfig
+
+from merge_rl.config import CONF_DIR, Config, ConfigError, to_config
+from merge_rl.envs.sumo_session import SumoError
+from merge_rl.scenario.network import SumoNotFoundError
+
+
+def app(fn: Callable[[Config], object]) -> Callable[[], None]:
+    @hydra.main(config_path=str(CONF_DIR), config_name="config", version_base=None)
+    @functools.wraps(fn)
+    def main(raw: DictConfig) -> object:
+        try:
+            cfg = to_config(raw)
+            return fn(cfg)
+        except (ConfigError, SumoNotFoundError, SumoError) as exc:
+            print(f"merge_rl: error: {exc}", file=sys.stderr)
+            sys.exit(2)
+
+    return main
