@@ -1,0 +1,207 @@
+"""Env throughput: simulated vehicle-seconds per wall second, MergeEnv vs a raw libsumo loop.
+
+    python benchmarks/env_throughput.py [--seconds 20] [--warmup 3] [--json PATH] [--overrides env.demand=high ...]
+
+Three measurements, each in its own fresh process (libsumo allows one simulation per process):
+
+- raw:      a bare libsumo loop on the same net, route files (same episode seeds), step length and
+            command line as the env; each SUMO step reads the simulation subscription, subscribes
+            departed vehicles to VEHICLE_VARS and reads getAllSubscriptionResults(), i.e. the same
+            data the env reads. A new episode is loaded at the horizon (env.episode_s). This is the
+            ceiling: SUMO plus the unavoidable data transfer, no observation, no TorchRL.
+- env:      one MergeEnv (merge_rl.make_env) stepped like TorchRL's rollout loop
+            (step_and_maybe_reset, auto-reset at the horizon), random actions torch.randint(0, 2, (N,)).
+- parallel: ParallelEnv(2, make_env), same loop, one random action per worker.
+
+Each runs a short warm-up (SUMO start, net build, worker spawn), then a fixed wall-clock budget.
+The figure of merit is simulated vehicle-seconds per wall second = sum over SUMO steps of
+(vehicles in the network x step length) / wall time: it is what a training run consumes and it
+weighs steps by traffic, so a fast but empty simulation does not look good. For the env it is
+approximated from ("next", "metrics")["vehicles"] (count at the end of each decision step) x
+action_interval_s; the raw loop reports both the exact sum and this same approximation.
+Decision steps/s and SUMO steps/s are reported too. Targets: env/raw >= 0.5, parallel/env >= 1.7
+(on a machine with >= 2 free cores). Other load on the machine skews all three; the load average
+is printed.
+"""
+from __future__ import annotations
+
+import argparse
+import functools
+import json
+import multiprocessing as mp
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # runnable without installing the package
+
+
+def run_raw(overrides, warmup, seconds):
+    import libsumo
+
+    from merge_rl import compose
+    from merge_rl.envs import MergeEnv
+    from merge_rl.envs.sumo_session import (_ARRIVED_IDS, _COLLIDING_IDS, _DEPARTED_IDS, _TELEPORT_START_IDS,
+                                            VEHICLE_VARS, SumoOptions, sumo_command)
+    from merge_rl.scenario import RoadGeometry, build_network, write_routes
+
+    cfg = compose(overrides)
+    ec = cfg.env
+    env = MergeEnv(ec, seed=cfg.seed)  # SUMO not started: only for env.demand and its episode seeds
+    net = build_network(RoadGeometry(ec.approach_length_m, ec.downstream_length_m, ec.speed_limit_mps))
+    cmd = sumo_command(SumoOptions(
+        net_file=str(net), step_length_s=ec.step_length_s, time_to_teleport_s=ec.time_to_teleport_s,
+        collision_action=getattr(ec.collision_action, "value", ec.collision_action),
+        emergency_decel_mps2=ec.emergency_decel_mps2, extra_args=tuple(ec.sumo_extra_args)))
+    workdir = Path(tempfile.mkdtemp(prefix="merge_rl_bench_"))
+    dt, k, horizon = ec.step_length_s, ec.steps_per_action, ec.episode_s - 1e-6
+
+    def new_episode(first):
+        seed = env._next_episode_seed()
+        route = write_routes(env.demand, seed, workdir / f"routes_{seed}.rou.xml")
+        args = [*cmd[1:], "--route-files", str(route), "--seed", str(seed)]
+        libsumo.start([cmd[0], *args]) if first else libsumo.load(args)
+        libsumo.simulation.subscribe([_DEPARTED_IDS, _ARRIVED_IDS, _TELEPORT_START_IDS, _COLLIDING_IDS])
+        route.unlink()
+
+    new_episode(True)
+    c = dict(sumo_steps=0, veh_s=0.0, veh_s_approx=0.0)
+    t_measure, measuring = time.perf_counter() + warmup, False
+    while True:
+        libsumo.simulationStep()
+        res = libsumo.simulation.getSubscriptionResults()
+        for vid in res[_DEPARTED_IDS]:
+            libsumo.vehicle.subscribe(vid, VEHICLE_VARS)
+        veh = libsumo.vehicle.getAllSubscriptionResults()
+        now = libsumo.simulation.getTime()
+        c["sumo_steps"] += 1
+        c["veh_s"] += len(veh) * dt
+        if c["sumo_steps"] % k == 0:
+            c["veh_s_approx"] += len(veh) * ec.action_interval_s
+        if now >= horizon:
+            new_episode(False)
+        t = time.perf_counter()
+        if not measuring and t >= t_measure:
+            measuring, t0 = True, t
+            c = dict.fromkeys(c, 0)
+        elif measuring and t - t0 >= seconds:
+            break
+    libsumo.close()
+    wall = t - t0
+    return dict(wall_s=wall, sumo_steps_per_s=c["sumo_steps"] / wall, decisions_per_s=c["sumo_steps"] / k / wall,
+                veh_s_per_s=c["veh_s"] / wall, veh_s_per_s_approx=c["veh_s_approx"] / wall)
+
+
+def run_env(overrides, warmup, seconds, workers=0):
+    import torch
+
+    from merge_rl import compose, make_env
+    from merge_rl.envs import metrics_dict
+
+    torch.set_num_threads(1)
+    cfg = compose(overrides)
+    if workers:
+        from torchrl.envs import ParallelEnv
+
+        env = ParallelEnv(workers, functools.partial(make_env, list(overrides)), mp_start_method="spawn")
+        env.set_seed(cfg.seed)  # distinct episode seeds per worker
+        shape = (workers, cfg.env.max_agents)
+    else:
+        env = make_env(overrides)
+        shape = (cfg.env.max_agents,)
+    td = env.reset()
+    c = dict(decisions=0, vehicles=0.0)
+    t_measure, measuring = time.perf_counter() + warmup, False
+    while True:
+        td["agents", "action"] = torch.randint(0, 2, shape)
+        out, td = env.step_and_maybe_reset(td)
+        m = metrics_dict(out["next", "metrics"])
+        c["decisions"] += max(1, workers)
+        c["vehicles"] += float(m["vehicles"].sum())
+        t = time.perf_counter()
+        if not measuring and t >= t_measure:
+            measuring, t0 = True, t
+            c = dict.fromkeys(c, 0)
+        elif measuring and t - t0 >= seconds:
+            break
+    env.close()
+    wall = t - t0
+    d = c["decisions"] / wall
+    return dict(wall_s=wall, sumo_steps_per_s=d * cfg.env.steps_per_action, decisions_per_s=d,
+                veh_s_per_s=c["vehicles"] * cfg.env.action_interval_s / wall)
+
+
+def _worker(queue, kind, overrides, warmup, seconds):
+    try:
+        fn = {"raw": run_raw, "env": run_env, "parallel": functools.partial(run_env, workers=2)}[kind]
+        queue.put(fn(overrides, warmup, seconds))
+    except BaseException as exc:  # report, do not hang the parent
+        queue.put({"error": f"{type(exc).__name__}: {exc}"})
+
+
+def measure(kind, overrides, warmup, seconds):
+    ctx = mp.get_context("spawn")
+    queue = ctx.Queue()
+    proc = ctx.Process(target=_worker, args=(queue, kind, overrides, warmup, seconds))
+    proc.start()
+    result = queue.get()  # before join: a full queue would block the child's exit
+    proc.join()
+    return result
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--seconds", type=float, default=20.0, help="measured wall time per variant [s]")
+    p.add_argument("--warmup", type=float, default=3.0, help="unmeasured wall time first [s]")
+    p.add_argument("--overrides", nargs="*", default=[], help="config overrides, e.g. env.demand=high")
+    p.add_argument("--only", nargs="*", default=["raw", "env", "parallel"], choices=["raw", "env", "parallel"])
+    p.add_argument("--json", type=Path, help="write the results to this file")
+    a = p.parse_args(argv)
+
+    from merge_rl import compose
+
+    ec = compose(a.overrides).env
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(f"config: step_length_s={ec.step_length_s} action_interval_s={ec.action_interval_s} "
+          f"(steps_per_action={ec.steps_per_action}) episode_s={ec.episode_s} demand={ec.demand} "
+          f"({ec.flow_vph:g} veh/h) max_agents={ec.max_agents} backend={getattr(ec.backend, 'value', ec.backend)}")
+    print(f"budget: {a.warmup:g} s warm-up + {a.seconds:g} s measured per variant, each in a fresh process; "
+          f"cpus={os.cpu_count()} load1={load:.2f} overrides={a.overrides}")
+    results = {}
+    for kind in a.only:
+        results[kind] = r = measure(kind, a.overrides, a.warmup, a.seconds)
+        if "error" in r:
+            print(f"{kind}: FAILED {r['error']}")
+
+    ok = {k: r for k, r in results.items() if "error" not in r}
+    print(f"\n{'variant':<10}{'veh-s/s':>12}{'decisions/s':>14}{'SUMO steps/s':>15}")
+    for kind, r in ok.items():
+        print(f"{kind:<10}{r['veh_s_per_s']:>12.0f}{r['decisions_per_s']:>14.1f}{r['sumo_steps_per_s']:>15.1f}")
+    print("env/parallel veh-s ~ metrics['vehicles'] at each decision end x action_interval_s"
+          + (f"; raw counted that way: {ok['raw']['veh_s_per_s_approx']:.0f} (used for env/raw)" if "raw" in ok else ""))
+    ratios = {}
+    if "raw" in ok and "env" in ok:
+        ratios["env/raw"] = ok["env"]["veh_s_per_s"] / ok["raw"]["veh_s_per_s_approx"]  # same counting method
+        ratios["env/raw sumo steps"] = ok["env"]["sumo_steps_per_s"] / ok["raw"]["sumo_steps_per_s"]
+    if "env" in ok and "parallel" in ok:
+        ratios["parallel/env"] = ok["parallel"]["veh_s_per_s"] / ok["env"]["veh_s_per_s"]
+        ratios["parallel/env decisions"] = ok["parallel"]["decisions_per_s"] / ok["env"]["decisions_per_s"]
+    targets = {"env/raw": 0.5, "parallel/env": 1.7}
+    for name, v in ratios.items():
+        t = targets.get(name)
+        print(f"{name:<24}{v:6.2f}" + (f"   (target >= {t}: {'ok' if v >= t else 'BELOW'})" if t else ""))
+    cells = [f"{k} {ok[k]['veh_s_per_s']:.0f}" for k in ("raw", "env", "parallel") if k in ok]
+    print(f"\nREADME: env throughput ({ec.demand} demand, step {ec.step_length_s} s, decision {ec.action_interval_s} s, "
+          f"{os.cpu_count()} cpus): {' / '.join(cells)} vehicle-s per wall s (raw / env / ParallelEnv(2)); "
+          + ", ".join(f"{k} {v:.2f}" for k, v in ratios.items() if k in targets))
+    if a.json:
+        config = dict(step_length_s=ec.step_length_s, action_interval_s=ec.action_interval_s, episode_s=ec.episode_s,
+                      demand=ec.demand, flow_vph=ec.flow_vph, overrides=a.overrides)
+        a.json.write_text(json.dumps(dict(config=config, cpus=os.cpu_count(), load1=load, seconds=a.seconds,
+                                          results=results, ratios=ratios), indent=2))
+
+
+if __name__ == "__main__":
+    main()
