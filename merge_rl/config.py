@@ -85,8 +85,8 @@ class EnvConfig:
     max_agents: int = 16  # padded agent slots
     max_neighbours: int = 6  # padded neighbour set per agent
     neighbour_range_m: float = 8.0  # longitudinal range of the local observation [m] (paper: 8 m)
-    step_length_s: float = 0.5  # SUMO step [s]
-    action_interval_s: float = 1.0  # decision period [s]; a multiple of step_length_s
+    step_length_s: float = 0.25  # SUMO step [s]
+    action_interval_s: float = 1.5  # decision period [s]; a multiple of step_length_s (6 SUMO steps: see README, Speed)
     episode_s: float = 300.0  # episode horizon in simulated seconds (truncation)
     approach_length_m: float = 300.0  # length of the two-lane section; the right lane ends here [m]
     downstream_length_m: float = 500.0  # single-lane section after the merge point [m]

@@ -29,7 +29,7 @@ from torchrl.data import Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from merge_rl.config import Control, EnvConfig
-from merge_rl.envs.observation import EGO_DIM, NEIGHBOUR_DIM, ObservationParams, local_view, target_lane_gaps
+from merge_rl.envs.observation import EGO_DIM, NEIGHBOUR_DIM, ObservationParams, local_view
 from merge_rl.envs.slots import SlotTable
 from merge_rl.envs.sumo_session import (
     VAR_LANE_INDEX,
@@ -40,7 +40,7 @@ from merge_rl.envs.sumo_session import (
     SumoOptions,
     SumoSession,
 )
-from merge_rl.scenario import APPROACH_EDGE, AV_PREFIX, DemandSpec, RoadGeometry, build_network, is_av, write_routes
+from merge_rl.scenario import APPROACH_EDGE, AV_PREFIX, DemandSpec, RoadGeometry, build_network, write_routes
 
 RL_LANE_CHANGE_MODE = 512  # no own lane-change decisions; TraCI requests respect safety gaps
 DEFAULT_LANE_CHANGE_MODE = 1621  # SUMO's default (LC2013 decides)
@@ -106,6 +106,9 @@ class MergeEnv(EnvBase):
         self._episode = 0
         self.episode_seed: int | None = None
         self._workdir: Path | None = None
+        self._rl = self.config.control in (Control.rl, "rl")
+        self._true, self._false = torch.ones(1, dtype=torch.bool), torch.zeros(1, dtype=torch.bool)
+        self.episode = _Episode(N)
 
     # -- specs ---------------------------------------------------------------------------
     def _make_specs(self, N: int, K: int) -> None:
@@ -159,11 +162,10 @@ class MergeEnv(EnvBase):
                 gui=getattr(self, "gui", False),
                 extra_args=tuple(cfg.sumo_extra_args),
             )
-            rl = cfg.control is Control.rl or cfg.control == "rl"
             self.session = SumoSession(
                 opts,
                 backend=getattr(cfg.backend, "value", cfg.backend),
-                depart_lane_change_modes={AV_PREFIX: RL_LANE_CHANGE_MODE} if rl else None,
+                depart_lane_change_modes={AV_PREFIX: RL_LANE_CHANGE_MODE} if self._rl else None,
             )
             self._workdir = Path(tempfile.mkdtemp(prefix="merge_rl_"))
         return self.session
@@ -180,11 +182,7 @@ class MergeEnv(EnvBase):
         session.reset(route, seed)
         route.unlink(missing_ok=True)  # SUMO has read it
         self.slots.reset()
-        self._lane = np.zeros(self.n_slots, np.int64)  # lane of each slot's AV at the last step
-        self._overflow: set[str] = set()
-        self._right_unmerged: set[str] = set()
-        self._depart_time: dict[str, float] = {}
-        self._stats = (0.0, 0.0)
+        self.episode = _Episode(self.n_slots)
         return self._zero_reset.clone()
 
     def close(self, *, raise_if_closed: bool = True) -> None:
@@ -202,90 +200,94 @@ class MergeEnv(EnvBase):
     # -- step ----------------------------------------------------------------------------
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         cfg, session = self.config, self.session
-        if cfg.control is Control.rl or cfg.control == "rl":
+        if self._rl:
             action = tensordict.get(("agents", "action")).numpy()
+            lane = self.episode.lane
             for slot, vid in self.slots.occupied():
-                if action[slot] == 1 and self._lane[slot] == 0:
+                if action[slot] == 1 and lane[slot] == 0:
                     session.request_lane_change(vid, 1, cfg.action_interval_s)
         events = session.advance(cfg.steps_per_action)
         return self._observe(events)
 
+    @classmethod
+    def _complete_done(cls, done_spec: Composite, data: TensorDictBase) -> TensorDictBase:
+        """No-op: ``_observe`` always writes every done key with its full shape.
+
+        TorchRL's generic completion walks the done spec on every step (~0.1 ms here, a sizeable
+        share of a decision step); it is only needed by envs that omit done keys.
+        """
+        return data
+
     def _observe(self, ev: StepEvents) -> TensorDictBase:
-        cfg, session, slots = self.config, self.session, self.slots
-        rl = cfg.control is Control.rl or cfg.control == "rl"
+        """Read SUMO once, update slots and counters, and build the step output."""
+        cfg, session, slots, ep = self.config, self.session, self.slots, self.episode
         veh = session.vehicles()
-        now = session.time
-        self._depart_time.update(ev.depart_times)
+        ep.depart_time.update(ev.depart_times)
 
         # arrays over every vehicle on the road (teleporting vehicles report no road: skipped)
-        ids = [vid for vid, r in veh.items() if r[VAR_ROAD_ID]]
+        rows_v = [(vid, r) for vid, r in veh.items() if r[VAR_ROAD_ID]]
+        ids = [vid for vid, _ in rows_v]
         V = len(ids)
-        x = np.empty(V)
-        speed = np.empty(V)
-        lane = np.empty(V, np.int64)
-        on_approach = np.empty(V, bool)
-        for i, vid in enumerate(ids):
-            r = veh[vid]
-            x[i] = r[VAR_POSITION][0]
-            speed[i] = r[VAR_SPEED]
-            on_approach[i] = a = r[VAR_ROAD_ID] == APPROACH_EDGE
-            lane[i] = r[VAR_LANE_INDEX] if a else 1
-        index = {vid: i for i, vid in enumerate(ids)}
-        av = np.fromiter((is_av(v) for v in ids), bool, V)
+        x = np.array([r[VAR_POSITION][0] for _, r in rows_v], dtype=np.float64)
+        speed = np.array([r[VAR_SPEED] for _, r in rows_v], dtype=np.float64)
+        on_approach = np.array([r[VAR_ROAD_ID] == APPROACH_EDGE for _, r in rows_v], dtype=bool)
+        # lane 0 = ending right lane, 1 = continuing lane (the downstream edge counts as 1)
+        lane = np.array([r[VAR_LANE_INDEX] if r[VAR_ROAD_ID] == APPROACH_EDGE else 1 for _, r in rows_v], np.int64)
+        av = np.array([vid.startswith(AV_PREFIX) for vid in ids], dtype=bool)
+        index = dict(zip(ids, range(V)))
 
-        for vid in ev.departed:  # vehicles inserted on the ending lane must merge
+        # merges: vehicles inserted on the ending lane must reach the continuing lane
+        for vid in ev.departed:
             i = index.get(vid)
             if i is not None and lane[i] == 0:
-                self._right_unmerged.add(vid)
+                ep.right_unmerged.add(vid)
         merges = failures = 0
-        for vid in list(self._right_unmerged):
+        for vid in list(ep.right_unmerged):
             i = index.get(vid)
-            if i is None:
-                failures += 1
-                self._right_unmerged.discard(vid)
-            elif lane[i] == 1:
-                merges += 1
-                self._right_unmerged.discard(vid)
+            if i is None or lane[i] == 1:
+                ep.right_unmerged.discard(vid)
+                if i is None:
+                    failures += 1
+                else:
+                    merges += 1
 
-        # slots: acting at t (before this step) -> continuing or leaving; then new arrivals
+        # slots: acting at t -> continuing or leaving (left the zone or vanished); then arrivals
         acting = slots.occupied()
         leaving = [(s, v) for s, v in acting if v not in index or not on_approach[index[v]]]
         for s, _ in leaving:
             slots.release(s)
         overflow = 0
-        for i in np.flatnonzero(av & on_approach):
+        for i in np.flatnonzero(av & on_approach).tolist():
             vid = ids[i]
-            if vid not in slots.slot_of and vid not in self._overflow:
-                if slots.assign(vid) is None:
-                    overflow += 1
-                    self._overflow.add(vid)
-                    if rl:
-                        session.set_lane_change_mode(vid, DEFAULT_LANE_CHANGE_MODE)
+            if vid not in slots.slot_of and vid not in ep.overflow and slots.assign(vid) is None:
+                overflow += 1
+                ep.overflow.add(vid)
+                if self._rl:
+                    session.set_lane_change_mode(vid, DEFAULT_LANE_CHANGE_MODE)
         slots.end_step()
         nxt = slots.occupied()
 
-        # one vectorised pass over every AV that needs an observation or a reward
+        # one vectorised pass over the AVs that need an observation (next) or a reward (acting)
         present_leaving = [(s, v) for s, v in leaving if v in index]
         rows = nxt + present_leaving
-        nxt_idx = [index[v] for _, v in nxt]
-        view = local_view(x, speed, lane, av, nxt_idx + [index[v] for _, v in present_leaving], self.obs_params)
+        view = local_view(x, speed, lane, av, [index[v] for _, v in rows], self.obs_params, with_gaps=True)
         reward_rows = view.reward(self.obs_params)
 
-        N = self.n_slots
+        N, K = self.n_slots, cfg.max_neighbours
         ego = np.zeros((N, EGO_DIM), np.float32)
-        neighbours = np.zeros((N, self.config.max_neighbours, NEIGHBOUR_DIM), np.float32)
-        neighbour_mask = np.zeros((N, self.config.max_neighbours), bool)
+        neighbours = np.zeros((N, K, NEIGHBOUR_DIM), np.float32)
+        neighbour_mask = np.zeros((N, K), bool)
         mask = np.zeros(N, bool)
         gaps = np.zeros((N, 2), np.float32)
-        n_next = len(nxt)
-        if n_next:
+        n = len(nxt)
+        if n:
             sl = [s for s, _ in nxt]
-            ego[sl] = view.ego[:n_next]
-            neighbours[sl] = view.neighbours[:n_next]
-            neighbour_mask[sl] = view.neighbour_mask[:n_next]
+            ego[sl] = view.ego[:n]
+            neighbours[sl] = view.neighbours[:n]
+            neighbour_mask[sl] = view.neighbour_mask[:n]
             mask[sl] = True
-            gaps[sl] = target_lane_gaps(x, speed, lane, nxt_idx)
-            self._lane[sl] = lane[nxt_idx]
+            gaps[sl] = view.target_gaps[:n]
+            ep.lane[sl] = view.ego[:n, 2]  # merged flag == lane index
         reward = np.zeros((N, 1), np.float32)
         row_of = {s: j for j, (s, _) in enumerate(rows)}
         penalty = cfg.reward.collision_penalty
@@ -294,35 +296,50 @@ class MergeEnv(EnvBase):
             reward[s] = (reward_rows[j] if j is not None else 0.0) - (penalty if v in ev.colliding else 0.0)
         agent_done = np.zeros((N, 1), bool)
         agent_done[[s for s, _ in leaving]] = True
-        done = torch.tensor([now >= cfg.episode_s - 1e-6])
 
+        now = session.time
         collisions, brakes = session.statistic("safety.collisions"), session.statistic("safety.emergencyBraking")
-        travel = sum(ev.arrive_times[v] - self._depart_time.pop(v, ev.arrive_times[v]) for v in ev.arrived)
-        stuck_zone = (lane == 0) & on_approach & (x >= cfg.approach_length_m - cfg.stuck_distance_m)
+        travel = sum(ev.arrive_times[v] - ep.depart_time.pop(v, ev.arrive_times[v]) for v in ev.arrived)
+        stuck = (lane == 0) & (x >= cfg.approach_length_m - cfg.stuck_distance_m) & (speed < cfg.stuck_speed_mps)
         metrics = np.array((
-            now, V, n_next, len(ev.departed), len(ev.arrived), travel,
-            collisions - self._stats[0], brakes - self._stats[1], len(ev.teleported),
-            merges, failures, int((stuck_zone & (speed < cfg.stuck_speed_mps)).sum()), overflow,
-            float(speed.mean()) if V else 0.0, sum(1 for v in ev.colliding if is_av(v)),
+            now, V, n, len(ev.departed), len(ev.arrived), travel,
+            collisions - ep.collisions, brakes - ep.emergency_brakes, len(ev.teleported),
+            merges, failures, int(stuck.sum()), overflow,
+            float(speed.sum()) / max(V, 1), sum(1 for v in ev.colliding if v.startswith(AV_PREFIX)),
         ), np.float32)
-        self._stats = (collisions, brakes)
-        agent_done = torch.from_numpy(agent_done)
-        return TensorDict(
+        ep.collisions, ep.emergency_brakes = collisions, brakes
+        done = self._true if now >= cfg.episode_s - 1e-6 else self._false
+        # TensorDict._new_unsafe skips the per-leaf validation that TensorDict() performs: every
+        # leaf here is built with its spec's shape and dtype, and validation costs ~15% of a step.
+        agents = TensorDict._new_unsafe(
             {
-                "agents": TensorDict({
-                    "ego": torch.from_numpy(ego),
-                    "neighbours": torch.from_numpy(neighbours),
-                    "neighbour_mask": torch.from_numpy(neighbour_mask),
-                    "mask": torch.from_numpy(mask),
-                    "target_gaps": torch.from_numpy(gaps),
-                    "reward": torch.from_numpy(reward),
-                    "done": agent_done,
-                    "terminated": agent_done.clone(),
-                }, batch_size=(N,)),
-                "done": done,
-                "terminated": torch.zeros(1, dtype=torch.bool),
-                "truncated": done.clone(),
-                "metrics": torch.from_numpy(metrics),
+                "ego": torch.from_numpy(ego),
+                "neighbours": torch.from_numpy(neighbours),
+                "neighbour_mask": torch.from_numpy(neighbour_mask),
+                "mask": torch.from_numpy(mask),
+                "target_gaps": torch.from_numpy(gaps),
+                "reward": torch.from_numpy(reward),
+                "done": torch.from_numpy(agent_done),
+                "terminated": torch.from_numpy(agent_done.copy()),
             },
-            batch_size=(),
+            batch_size=(N,),
+            device=self.device,
         )
+        return TensorDict._new_unsafe(
+            {"agents": agents, "done": done.clone(), "terminated": self._false.clone(), "truncated": done.clone(),
+             "metrics": torch.from_numpy(metrics)},
+            batch_size=(),
+            device=self.device,
+        )
+
+
+class _Episode:
+    """Per-episode bookkeeping, kept out of ``EnvBase.__setattr__`` (costly on the hot path)."""
+
+    def __init__(self, n_slots: int) -> None:
+        self.lane = np.zeros(n_slots, np.int64)  # lane of each slot's AV at the last step
+        self.overflow: set[str] = set()  # AVs that found no slot (left to SUMO)
+        self.right_unmerged: set[str] = set()  # vehicles on the ending lane, not merged yet
+        self.depart_time: dict[str, float] = {}
+        self.collisions = 0.0  # SUMO's cumulative counters at the last step
+        self.emergency_brakes = 0.0

@@ -42,6 +42,7 @@ class LocalView:
     neighbour_mask: np.ndarray  # [A, K] bool
     speed_term: np.ndarray  # R_s [A]
     merge_term: np.ndarray  # R_c [A]
+    target_gaps: np.ndarray | None = None  # [A, 2] lead/lag headways [s], see target_lane_gaps
 
     def reward(self, p: ObservationParams) -> np.ndarray:
         return p.w_speed * self.speed_term + p.w_merge * self.merge_term
@@ -49,11 +50,12 @@ class LocalView:
 
 def merge_term(distance_m: np.ndarray, merged: np.ndarray, d: float) -> np.ndarray:
     """R_c = -((x - d)/d)^2 if x <= d (and not merged), else 0 (paper, Sec. II)."""
-    rc = -(((distance_m - d) / d) ** 2)
+    u = (distance_m - d) / d
+    rc = -(u * u)
     return np.where((distance_m <= d) & ~merged, rc, 0.0)
 
 
-def local_view(x, speed, lane, is_av, agents, p: ObservationParams) -> LocalView:
+def local_view(x, speed, lane, is_av, agents, p: ObservationParams, with_gaps: bool = False) -> LocalView:
     x = np.asarray(x, dtype=np.float64)
     speed = np.asarray(speed, dtype=np.float64)
     lane = np.asarray(lane, dtype=np.int64)
@@ -64,35 +66,38 @@ def local_view(x, speed, lane, is_av, agents, p: ObservationParams) -> LocalView
     nmask = np.zeros((A, K), bool)
     if A == 0:
         empty = np.zeros(0)
-        return LocalView(ego, nb, nmask, empty, empty)
+        return LocalView(ego, nb, nmask, empty, empty, np.zeros((0, 2), np.float32))
 
     xa, va, la = x[agents], speed[agents], lane[agents]
-    dist = np.clip(p.approach_length_m - xa, 0.0, None)
+    dist = np.maximum(p.approach_length_m - xa, 0.0)
     merged = la == 1
     ego[:, 0] = va / p.speed_limit_mps
-    ego[:, 1] = np.clip(dist / p.approach_length_m, 0.0, 1.0)
+    ego[:, 1] = np.minimum(dist / p.approach_length_m, 1.0)
     ego[:, 2] = merged
 
     dx = x[None, :] - xa[:, None]  # [A, V]
-    in_range = np.abs(dx) <= p.neighbour_range_m
+    adx = np.abs(dx)
+    in_range = adx <= p.neighbour_range_m
     in_range[np.arange(A), agents] = False
     # R_s over the ego and everyone in range
-    n_in = in_range.sum(1)
-    speed_term = (va + (in_range * speed[None, :]).sum(1)) / (1 + n_in) / p.speed_limit_mps
+    speed_term = (va + (in_range * speed).sum(1)) / (1 + in_range.sum(1)) / p.speed_limit_mps
 
     # K nearest in range
-    key = np.where(in_range, np.abs(dx), np.inf)
+    key = np.where(in_range, adx, np.inf)
     k = min(K, key.shape[1])
     order = np.argsort(key, axis=1, kind="stable")[:, :k]  # [A, k]
     rows = np.arange(A)[:, None]
     valid = np.isfinite(key[rows, order])
     nmask[:, :k] = valid
-    nb[:, :k, 0] = np.where(valid, dx[rows, order] / p.neighbour_range_m, 0.0)
-    nb[:, :k, 1] = np.where(valid, (speed[order] - va[:, None]) / p.speed_limit_mps, 0.0)
-    nb[:, :k, 2] = np.where(valid, lane[order] - la[:, None], 0)
-    nb[:, :k, 3] = np.where(valid, np.asarray(is_av, bool)[order], False)
+    feats = nb[:, :k]
+    feats[..., 0] = dx[rows, order] / p.neighbour_range_m
+    feats[..., 1] = (speed[order] - va[:, None]) / p.speed_limit_mps
+    feats[..., 2] = lane[order] - la[:, None]
+    feats[..., 3] = np.asarray(is_av, bool)[order]
+    feats[~valid] = 0.0
 
-    return LocalView(ego, nb, nmask, speed_term, merge_term(dist, merged, p.merge_threshold_m))
+    gaps = _gaps(dx, lane == 1, agents, speed, va) if with_gaps else None
+    return LocalView(ego, nb, nmask, speed_term, merge_term(dist, merged, p.merge_threshold_m), gaps)
 
 
 def target_lane_gaps(x, speed, lane, agents, vehicle_length_m: float = 5.0, cap_s: float = 10.0) -> np.ndarray:
@@ -105,21 +110,20 @@ def target_lane_gaps(x, speed, lane, agents, vehicle_length_m: float = 5.0, cap_
     x = np.asarray(x, dtype=np.float64)
     speed = np.asarray(speed, dtype=np.float64)
     agents = np.asarray(agents, dtype=np.int64)
-    out = np.full((len(agents), 2), cap_s, np.float32)
     if len(agents) == 0:
-        return out
-    target = np.asarray(lane) == 1
-    dx = x[None, :] - x[agents][:, None]  # [A, V]
-    target_row = np.broadcast_to(target, dx.shape).copy()
-    target_row[np.arange(len(agents)), agents] = False
-    ahead = np.where(target_row & (dx > 0), dx, np.inf)
-    behind = np.where(target_row & (dx <= 0), -dx, np.inf)
-    j_lead, j_lag = ahead.argmin(1), behind.argmin(1)
-    has_lead = np.isfinite(ahead.min(1))
-    has_lag = np.isfinite(behind.min(1))
+        return np.zeros((0, 2), np.float32)
+    dx = x[None, :] - x[agents][:, None]
+    return _gaps(dx, np.asarray(lane) == 1, agents, speed, speed[agents], vehicle_length_m, cap_s)
+
+
+def _gaps(dx, target, agents, speed, v_ego, vehicle_length_m: float = 5.0, cap_s: float = 10.0) -> np.ndarray:
     rows = np.arange(len(agents))
-    lead_s = np.clip(ahead[rows, j_lead] - vehicle_length_m, 0, None) / np.maximum(speed[agents], 0.1)
-    lag_s = np.clip(behind[rows, j_lag] - vehicle_length_m, 0, None) / np.maximum(speed[j_lag], 0.1)
-    out[:, 0] = np.where(has_lead, np.minimum(lead_s, cap_s), cap_s)
-    out[:, 1] = np.where(has_lag, np.minimum(lag_s, cap_s), cap_s)
-    return out
+    d = np.where(target, dx, np.nan)  # [A, V], only vehicles in the continuing lane
+    d[rows, agents] = np.nan
+    ahead = np.where(d > 0, d, np.inf)  # nan compares False
+    behind = np.where(d <= 0, -d, np.inf)
+    j_lead, j_lag = ahead.argmin(1), behind.argmin(1)
+    out = np.empty((len(agents), 2), np.float32)  # inf (none there) ends up capped
+    out[:, 0] = np.maximum(ahead[rows, j_lead] - vehicle_length_m, 0) / np.maximum(v_ego, 0.1)
+    out[:, 1] = np.maximum(behind[rows, j_lag] - vehicle_length_m, 0) / np.maximum(speed[j_lag], 0.1)
+    return np.minimum(out, cap_s, out=out)

@@ -57,7 +57,7 @@ def test_rollout_masks_agree_with_sumo_and_agents_vary(make_env):
         nxt = td["next"]
         mask = nxt["agents", "mask"]
         in_slots = {env.slots.vehicle_of[i] for i in torch.nonzero(mask).flatten().tolist()}
-        assert in_slots == _sumo_avs_in_zone(env) - env._overflow
+        assert in_slots == _sumo_avs_in_zone(env) - env.episode.overflow
         assert (nxt["agents", "ego"][~mask] == 0).all()
         # a slot done at t is masked at t+1 (freed, reusable only later)
         assert not (nxt["agents", "done"].squeeze(-1) & mask).any()

@@ -1,0 +1,155 @@
+"""A synthetic cooperative "only one may go" merge game: pure torch, no SUMO, batched.
+
+Same TensorDict key contract as :class:`~merge_rl.envs.MergeEnv` (``("agents", ego|neighbours|
+neighbour_mask|mask|action|reward|done|terminated)`` and root ``done|terminated|truncated``), so
+the same actor, critics and losses run on it; ``batch_size=[B]`` independent games step at once.
+
+The game. ``N`` slots; each free slot receives a new agent with probability ``arrival_prob`` per
+step (a slot freed at step ``t`` stays empty in the observation of ``t+1`` and is reusable from
+the next arrival on, as in MergeEnv). Each agent draws a *ticket* ``u ~ U(0, 1)`` on arrival.
+Every present agent picks 0 (wait) or 1 (go). If exactly one agent goes, it merges: the team
+reward is ``+1`` and that agent leaves (``("agents","done")``, absorbing for it). If two or more
+go they collide: reward ``-collision_penalty``, nobody leaves. Otherwise reward 0. An agent that
+has waited ``max_wait`` steps leaves as well (timeout; no reward effect). Every present agent
+receives the same team reward. Episodes are truncated after ``horizon`` steps.
+
+Observations (relative, like MergeEnv): each agent has a feature row ``f = (u, wait/max_wait,
+z...)`` with ``z ~ N(0, 1)`` distractors fixed at arrival; ``ego = f[:ego_dim]``, and its
+``K = N - 1`` neighbours are all the other slots with ``f_j - f_i`` (first ``neighbour_dim``
+columns), masked where empty.
+
+Optimum. The decentralised rule "go iff my ticket is the highest present" (every relative ticket
+``< 0``) makes exactly one agent merge at every step with an agent present, which is the most
+reward a step can give, so it is optimal: team reward **1.0 per step with >= 1 present agent**.
+Uniformly random play with ``n`` present agents gets ``n / 2^n - penalty * P(>= 2 go)``. The
+shared reward makes agent ``i``'s credit noisy (it depends on everyone's action), which the
+counterfactual baseline ``b_i(s, a_-i)`` of MA-POCA removes.
+"""
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+
+class SyntheticMergeEnv(EnvBase):
+    """Batched "only one may go" game (module docstring) with ``n_slots`` padded agent slots."""
+
+    batch_locked = True
+
+    def __init__(
+        self, num_envs: int = 16, n_slots: int = 6, *, ego_dim: int = 2, neighbour_dim: int = 2,
+        horizon: int = 32, arrival_prob: float = 0.5, max_wait: int = 16,
+        timeout_penalty: float = 0.0, collision_penalty: float = 0.0, seed: int = 0, device: str = "cpu",
+    ) -> None:
+        if ego_dim < 1 or neighbour_dim < 1 or n_slots < 2:
+            raise ValueError("need ego_dim >= 1, neighbour_dim >= 1 and n_slots >= 2")
+        super().__init__(device=device, batch_size=torch.Size([num_envs]))
+        self.n_slots, self.horizon, self.arrival_prob = n_slots, horizon, arrival_prob
+        self.max_wait, self.timeout_penalty, self.collision_penalty = max_wait, timeout_penalty, collision_penalty
+        self.ego_dim, self.neighbour_dim = ego_dim, neighbour_dim
+        self.feature_dim = max(ego_dim, neighbour_dim, 2)
+        B, N, K = num_envs, n_slots, n_slots - 1
+        # others[i] = the slots j != i, in order: agent i's neighbour rows
+        self._others = torch.tensor([[j for j in range(N) if j != i] for i in range(N)], device=self.device)
+        flag = dict(n=2, dtype=torch.bool)
+        self.observation_spec = Composite(
+            agents=Composite(
+                ego=Unbounded((B, N, ego_dim)),
+                neighbours=Unbounded((B, N, K, neighbour_dim)),
+                neighbour_mask=Categorical(shape=(B, N, K), **flag),
+                mask=Categorical(shape=(B, N), **flag),
+                shape=(B, N),
+            ),
+            shape=(B,),
+        )
+        self.action_spec = Composite(
+            agents=Composite(action=Categorical(2, shape=(B, N)), shape=(B, N)), shape=(B,)
+        )
+        self.reward_spec = Composite(agents=Composite(reward=Unbounded((B, N, 1)), shape=(B, N)), shape=(B,))
+        self.done_spec = Composite(
+            done=Categorical(shape=(B, 1), **flag),
+            terminated=Categorical(shape=(B, 1), **flag),
+            truncated=Categorical(shape=(B, 1), **flag),
+            agents=Composite(
+                done=Categorical(shape=(B, N, 1), **flag),
+                terminated=Categorical(shape=(B, N, 1), **flag),
+                shape=(B, N),
+            ),
+            shape=(B,),
+        )
+        z = lambda *s, dtype=torch.bool: torch.zeros(B, *s, dtype=dtype, device=self.device)  # noqa: E731
+        self._present, self._released = z(N), z(N)  # agent in slot; slot freed at the last step
+        self._wait, self._t = z(N, dtype=torch.long), z(dtype=torch.long)
+        self._features = z(N, self.feature_dim, dtype=torch.float32)
+        self._set_seed(seed)
+
+    def _set_seed(self, seed: int | None) -> None:
+        self._rng = torch.Generator(device=self.device).manual_seed(int(seed or 0))
+
+    def _rand(self, *shape) -> torch.Tensor:
+        return torch.rand(self.batch_size + shape, generator=self._rng, device=self.device)
+
+    def _arrive(self, where: torch.Tensor) -> None:
+        """New agents in the slots ``where`` ``[B, N]`` (bool)."""
+        f = torch.randn(self.batch_size + (self.n_slots, self.feature_dim), generator=self._rng, device=self.device)
+        f[..., 0], f[..., 1] = self._rand(self.n_slots), 0.0
+        self._features = torch.where(where.unsqueeze(-1), f, self._features)
+        self._wait = torch.where(where, 0, self._wait)
+        self._present = self._present | where
+
+    def _observe(self) -> TensorDict:
+        present, f = self._present, self._features.clone()
+        f[..., 1] = self._wait / self.max_wait
+        f = torch.where(present.unsqueeze(-1), f, 0)
+        rel = f[:, self._others] - f.unsqueeze(-2)  # [B, N, K, D]
+        nmask = present[:, self._others] & present.unsqueeze(-1)
+        rel = torch.where(nmask.unsqueeze(-1), rel, 0)
+        B, N = self.batch_size[0], self.n_slots
+        return TensorDict(
+            {"ego": f[..., : self.ego_dim], "neighbours": rel[..., : self.neighbour_dim],
+             "neighbour_mask": nmask, "mask": present.clone()},
+            batch_size=(B, N), device=self.device,
+        )
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        reset = None if tensordict is None else tensordict.get("_reset", None)
+        reset = torch.ones(self.batch_size, dtype=torch.bool, device=self.device) if reset is None else reset.view(-1)
+        r = reset.unsqueeze(-1)
+        self._present = self._present & ~r
+        self._released = self._released & ~r
+        self._t = torch.where(reset, 0, self._t)
+        self._arrive(r & (self._rand(self.n_slots) < self.arrival_prob))
+        false = torch.zeros(self.batch_size + (1,), dtype=torch.bool, device=self.device)
+        agents = self._observe()
+        agents.update({"done": agents["mask"].unsqueeze(-1) & False, "terminated": agents["mask"].unsqueeze(-1) & False})
+        return TensorDict(
+            {"agents": agents, "done": false, "terminated": false.clone(), "truncated": false.clone()},
+            batch_size=self.batch_size, device=self.device,
+        )
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        present = self._present
+        go = tensordict.get(("agents", "action")).bool() & present
+        n_go = go.sum(-1, keepdim=True)
+        self._wait = self._wait + present.long()
+        merged = go & (n_go == 1)
+        timed_out = present & ~merged & (self._wait >= self.max_wait)
+        team = ((n_go == 1).float() - self.collision_penalty * (n_go >= 2).float()
+                - self.timeout_penalty * timed_out.sum(-1, keepdim=True))  # [B, 1]
+        reward = torch.where(present, team, 0.0).unsqueeze(-1)
+        leaving = merged | timed_out
+        # arrivals: free slots not released by this step (those wait one more step)
+        free = ~present & ~self._released
+        self._present = present & ~leaving
+        self._released = leaving
+        self._arrive(free & (self._rand(self.n_slots) < self.arrival_prob))
+        self._t = self._t + 1
+        done = (self._t >= self.horizon).unsqueeze(-1)
+        agents = self._observe()
+        agents.update({"reward": reward, "done": leaving.unsqueeze(-1), "terminated": leaving.unsqueeze(-1).clone()})
+        return TensorDict(
+            {"agents": agents, "done": done, "terminated": torch.zeros_like(done), "truncated": done.clone()},
+            batch_size=self.batch_size, device=self.device,
+        )
