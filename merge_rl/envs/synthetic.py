@@ -80,7 +80,7 @@ class SyntheticMergeEnv(EnvBase):
             shape=(B,),
         )
         z = lambda *s, dtype=torch.bool: torch.zeros(B, *s, dtype=dtype, device=self.device)  # noqa: E731
-        self._present, self._released = z(N), z(N)  # agent in slot; slot freed at the last step
+        self._present = z(N)  # an agent holds the slot
         self._wait, self._t = z(N, dtype=torch.long), z(dtype=torch.long)
         self._features = z(N, self.feature_dim, dtype=torch.float32)
         self._set_seed(seed)
@@ -118,7 +118,6 @@ class SyntheticMergeEnv(EnvBase):
         reset = torch.ones(self.batch_size, dtype=torch.bool, device=self.device) if reset is None else reset.view(-1)
         r = reset.unsqueeze(-1)
         self._present = self._present & ~r
-        self._released = self._released & ~r
         self._t = torch.where(reset, 0, self._t)
         self._arrive(r & (self._rand(self.n_slots) < self.arrival_prob))
         false = torch.zeros(self.batch_size + (1,), dtype=torch.bool, device=self.device)
@@ -140,10 +139,8 @@ class SyntheticMergeEnv(EnvBase):
                 - self.timeout_penalty * timed_out.sum(-1, keepdim=True))  # [B, 1]
         reward = torch.where(present, team, 0.0).unsqueeze(-1)
         leaving = merged | timed_out
-        # arrivals: free slots not released by this step (those wait one more step)
-        free = ~present & ~self._released
+        free = ~present  # slots empty during this step (a leaver's slot waits one step)
         self._present = present & ~leaving
-        self._released = leaving
         self._arrive(free & (self._rand(self.n_slots) < self.arrival_prob))
         self._t = self._t + 1
         done = (self._t >= self.horizon).unsqueeze(-1)
