@@ -161,7 +161,8 @@ def test_lc2013_matches_plain_sumo_run(make_env, tmp_path):
     seed = env.episode_seed
     route = env.route_file(seed)
     tripinfo = tmp_path / "trips.xml"
-    cmd = [*env.session.command, "--route-files", str(route), "--seed", str(seed), "--end", "200",
+    end = m["sim_time"][-1].item()  # the last decision step may pass episode_s
+    cmd = [*env.session.command, "--route-files", str(route), "--seed", str(seed), "--end", str(end),
            "--tripinfo-output", str(tripinfo)]
     subprocess.run(cmd, check=True, capture_output=True)
     trips = ET.parse(tripinfo).getroot().findall("tripinfo")
