@@ -1,0 +1,220 @@
+"""Train MA-POCA (or the MAPPO / IPPO ablations) on the SUMO merge scenario.
+
+    python -m merge_rl.train                       # default config (conf/config.yaml)
+    python -m merge_rl.train experiment=smoke      # a few real iterations, CI-sized
+    python -m merge_rl.train algo=mappo seed=3 collector.workers=2
+    python -m merge_rl.train resume=runs/2026-12-12_12-00-00
+
+One loop with fixed phases (CleanRL's shape, TorchRL's pieces): collect a batch with
+``Collector`` / ``MultiSyncCollector`` (one SUMO per worker process) -> ``loss.compute_targets``
+on the ``[W, T]`` batch -> flatten into the on-policy ``ReplayBuffer`` -> epochs of minibatches
+(:func:`merge_rl.learn.optimise`) -> push weights to the workers -> log, checkpoint.
+
+The run folder holds ``config.yaml`` (resolved), ``scalars/*.csv`` (TorchRL's CSV logger, one file
+per metric, x = environment steps), ``checkpoints/`` (``torchrl.checkpoint``: atomic writes,
+rotation, best-so-far by episode reward) and ``learning_curve.png``.
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import time
+from pathlib import Path
+
+import torch
+from omegaconf import OmegaConf
+from tensordict import TensorDictBase
+from torchrl.checkpoint import Checkpoint, CheckpointRotation, GlobalRNGState
+from torchrl.collectors import Collector, MultiSyncCollector
+from torchrl.record.loggers import get_logger
+
+from merge_rl.cli import app
+from merge_rl.config import Config, ConfigError
+from merge_rl.envs import MergeEnv, metrics_dict
+from merge_rl.learn import batch_stats, env_dims, make_buffer, make_loss, optimise
+from merge_rl.models import make_actor
+
+CHECKPOINTS = "checkpoints"
+
+
+def build_learner(cfg: Config, env: MergeEnv):
+    """``(actor, loss)`` for ``cfg.algo`` sized from the env's specs."""
+    d = env_dims(env)
+    actor = make_actor(d["ego_dim"], d["neighbour_dim"], cfg.model.hidden, cfg.model.heads, d["n_actions"])
+    a = cfg.algo
+    kwargs = dict(clip_epsilon=a.clip_epsilon, entropy_coeff=a.entropy_coeff, critic_coeff=a.critic_coeff,
+                  gamma=a.gamma, lmbda=a.lmbda, clip_value=a.clip_value, group_reward=a.group_reward)
+    if a.name.value == "poca":
+        kwargs["baseline_coeff"] = a.baseline_coeff
+    loss = make_loss(a.name.value, actor, ego_dim=d["ego_dim"], neighbour_dim=d["neighbour_dim"],
+                     n_actions=d["n_actions"], hidden=cfg.model.hidden, heads=cfg.model.heads, **kwargs)
+    return actor, loss
+
+
+def make_collector(cfg: Config, actor, total_frames: int, iteration: int = 0):
+    """One SUMO per worker process (``collector.workers``); a resumed run draws new episodes."""
+    env_fn = functools.partial(MergeEnv, cfg.env, seed=cfg.seed)
+    c = cfg.collector
+    if c.workers == 1:
+        collector = Collector(env_fn(), actor, frames_per_batch=c.frames_per_batch, total_frames=total_frames)
+    else:
+        collector = MultiSyncCollector([env_fn] * c.workers, actor, frames_per_batch=c.frames_per_batch,
+                                       total_frames=total_frames, cat_results="stack")
+    collector.set_seed(cfg.seed + 100_003 * iteration)
+    return collector
+
+
+class EpisodeTracker:
+    """Sums the team reward of each worker's running episode across batches; returns finished ones."""
+
+    def __init__(self) -> None:
+        self.running: torch.Tensor | None = None
+
+    def update(self, batch: TensorDictBase) -> list[float]:
+        mask = batch.get(("agents", "mask"))
+        reward = torch.where(mask, batch.get(("next", "agents", "reward")).squeeze(-1), 0.0)
+        team = reward.sum(-1) / mask.sum(-1).clamp_min(1)  # [*W, T] mean over active agents
+        done = batch.get(("next", "done")).squeeze(-1)
+        team, done = team.reshape(-1, team.shape[-1]), done.reshape(-1, done.shape[-1])
+        if self.running is None:
+            self.running = torch.zeros(team.shape[0])
+        finished = []
+        for t in range(team.shape[-1]):
+            self.running += team[:, t]
+            for w in torch.nonzero(done[:, t]).flatten().tolist():
+                finished.append(float(self.running[w]))
+                self.running[w] = 0.0
+        return finished
+
+
+def traffic_stats(batch: TensorDictBase) -> dict[str, float]:
+    m = metrics_dict(batch.get(("next", "metrics")))
+    merges, failures = float(m["merges"].sum()), float(m["merge_failures"].sum())
+    return dict(merge_rate=merges / max(merges + failures, 1.0), collisions=float(m["collisions"].sum()),
+                emergency_brakes=float(m["emergency_brakes"].sum()), overflow=float(m["overflow"].sum()),
+                mean_speed=float(m["mean_speed"].mean()))
+
+
+def _run_dir(cfg: Config) -> Path:
+    if cfg.resume:
+        path = Path(cfg.resume)
+        if not path.exists():
+            raise ConfigError(f"resume must be a run folder or checkpoint, got {cfg.resume!r} (not found)")
+        return path.parent.parent if Checkpoint.is_checkpoint(path) else path
+    if cfg.run_dir:
+        return Path(cfg.run_dir)
+    try:
+        from hydra.core.hydra_config import HydraConfig
+
+        return Path(HydraConfig.get().runtime.output_dir)
+    except ValueError:  # not inside a Hydra app (notebooks, tests)
+        return Path("runs") / time.strftime("%Y-%m-%d_%H-%M-%S")
+
+
+def _latest_checkpoint(cfg: Config, run_dir: Path) -> Path | None:
+    path = Path(cfg.resume)
+    if Checkpoint.is_checkpoint(path):
+        return path
+    return CheckpointRotation(run_dir / CHECKPOINTS, keep_last=1).latest()
+
+
+def _truncate_scalars(run_dir: Path, frames: int) -> None:
+    """Drop log rows written after the checkpoint we resume from, so no iteration is logged twice."""
+    for f in (run_dir / "scalars").glob("*.csv"):
+        rows = [r for r in f.read_text().splitlines() if r and int(float(r.split(",")[0])) <= frames]
+        f.write_text("".join(r + "\n" for r in rows))
+
+
+def train(cfg: Config) -> dict:
+    """Run the training of ``cfg``; returns ``{"run_dir", "final"}`` (last iteration's metrics)."""
+    run_dir = _run_dir(cfg)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(OmegaConf.structured(cfg)))
+    torch.manual_seed(cfg.seed)
+    c, a = cfg.collector, cfg.algo
+    n_iters = max(1, c.total_frames // c.frames_per_batch)
+
+    actor, loss = build_learner(cfg, MergeEnv(cfg.env))  # specs only: no SUMO starts here
+    optimiser = torch.optim.Adam(loss.parameters(), lr=a.lr)
+    schedule = (lambda i: max(0.0, 1.0 - i / n_iters)) if a.lr_schedule == "linear" else (lambda i: 1.0)
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimiser, schedule)
+    counters = {"iteration": 0, "frames": 0}
+    checkpoint = Checkpoint(loss=loss, optimiser=optimiser, scheduler=scheduler, rng=GlobalRNGState(),
+                            config=json.loads(json.dumps(dataclasses.asdict(cfg), default=str)))
+    rotation = CheckpointRotation(run_dir / CHECKPOINTS, keep_last=cfg.logger.keep_checkpoints,
+                                  keep_best=("episode_reward", "max"))
+    if cfg.resume:
+        path = _latest_checkpoint(cfg, run_dir)
+        if path is None:
+            raise ConfigError(f"resume: no checkpoint found under {run_dir / CHECKPOINTS}")
+        checkpoint.load(path, components=["loss", "optimiser", "scheduler", "rng"])
+        counters.update(Checkpoint.manifest(path)["metadata"]["counters"])
+        _truncate_scalars(run_dir, counters["frames"])
+
+    logger = get_logger(cfg.logger.backend, logger_name=str(run_dir.parent), experiment_name=run_dir.name,
+                        **({"wandb_kwargs": {"offline": True}} if cfg.logger.backend == "wandb" else {}))
+    remaining = c.total_frames - counters["frames"]
+    if remaining < c.frames_per_batch:
+        print(f"nothing to do: {counters['frames']} of {c.total_frames} frames already trained")
+        return {"run_dir": str(run_dir), "final": {}}
+    collector = make_collector(cfg, actor, remaining, iteration=counters["iteration"])
+    buffer = make_buffer(c.frames_per_batch, a.minibatch_size)
+    episodes, best, record = EpisodeTracker(), float("-inf"), {}
+
+    from tqdm.auto import tqdm
+
+    bar = tqdm(total=c.total_frames, initial=counters["frames"], unit="step", dynamic_ncols=True)
+    t_collect = time.perf_counter()
+    try:
+        for batch in collector:
+            collect_s = time.perf_counter() - t_collect
+            t0 = time.perf_counter()
+            loss.compute_targets(batch)
+            buffer.empty()
+            buffer.extend(batch.reshape(-1))
+            record = optimise(loss, optimiser, buffer, epochs=a.epochs, minibatch_size=a.minibatch_size,
+                              max_grad_norm=a.max_grad_norm)
+            scheduler.step()
+            collector.update_policy_weights_()
+            counters["iteration"] += 1
+            counters["frames"] += batch.numel()
+            finished = episodes.update(batch)
+            record.update(batch_stats(batch), **traffic_stats(batch), collect_s=collect_s,
+                          optimise_s=time.perf_counter() - t0, lr=scheduler.get_last_lr()[0])
+            if finished:
+                record["episode_reward"] = sum(finished) / len(finished)
+            for key, value in record.items():
+                logger.log_scalar(key, value, step=counters["frames"])
+            bar.update(batch.numel())
+            bar.set_postfix(it=counters["iteration"], reward=f"{record.get('episode_reward', float('nan')):.2f}",
+                            merge=f"{record['merge_rate']:.2f}")
+            last = counters["frames"] + c.frames_per_batch > c.total_frames
+            if counters["iteration"] % cfg.logger.checkpoint_every == 0 or last:
+                score = record.get("episode_reward", best)
+                best = max(best, score)
+                rotation.save(checkpoint, step=counters["frames"],
+                              metadata={"counters": dict(counters), "episode_reward": score})
+            t_collect = time.perf_counter()
+    finally:
+        bar.close()
+        collector.shutdown()
+    _save_learning_curve(run_dir)
+    return {"run_dir": str(run_dir), "final": record}
+
+
+def _save_learning_curve(run_dir: Path) -> None:
+    from merge_rl.plotting import learning_curve
+
+    f = run_dir / "scalars" / "episode_reward.csv"
+    if not f.is_file():
+        return
+    rows = [tuple(map(float, r.split(","))) for r in f.read_text().splitlines() if r]
+    fig = learning_curve({"train": ([r[0] for r in rows], [r[1] for r in rows])}, title=run_dir.name)
+    fig.savefig(run_dir / "learning_curve.png", dpi=120)
+
+
+main = app(train)
+
+if __name__ == "__main__":
+    main()
