@@ -1,9 +1,13 @@
-"""merge-rl: MA-POCA on TorchRL for autonomous vehicles merging on a highway, simulated in SUMO."""
+"""merge-rl: MA-POCA on TorchRL for autonomous vehicles merging on a highway, simulated in SUMO.
+
+The Python API shares the Hydra config of the command line (``conf/``): every function takes
+command-line style ``overrides`` such as ``["env.demand=high", "seed=3"]``.
+"""
 from __future__ import annotations
 
 from merge_rl.config import Config, ConfigError, compose
 
-__all__ = ["Config", "ConfigError", "compose", "make_env"]
+__all__ = ["Config", "ConfigError", "compose", "load_policy", "make_env", "train"]
 
 
 def make_env(overrides: list[str] | None = None, **kwargs):
@@ -17,3 +21,20 @@ def make_env(overrides: list[str] | None = None, **kwargs):
 
     cfg = compose(overrides)
     return MergeEnv(cfg.env, seed=cfg.seed, **kwargs)
+
+
+def train(overrides: list[str] | None = None) -> dict:
+    """Train as ``python -m merge_rl.train <overrides>``; returns ``{"run_dir", "final"}``.
+
+    Without ``run_dir=...`` the run goes to ``runs/<timestamp>`` under the current directory.
+    """
+    from merge_rl.train import train as _train
+
+    return _train(compose(overrides))
+
+
+def load_policy(path, *, greedy: bool = True, which: str = "best"):
+    """The trained actor of a checkpoint or run folder (see :func:`merge_rl.policy_io.load_policy`)."""
+    from merge_rl.policy_io import load_policy as _load
+
+    return _load(path, greedy=greedy, which=which)
