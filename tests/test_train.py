@@ -1,0 +1,90 @@
+"""The smoke preset trains end to end on SUMO; checkpoints round-trip; resume continues."""
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+import torch
+from torchrl.checkpoint import Checkpoint
+
+import merge_rl
+from merge_rl.config import compose
+from merge_rl.envs import MergeEnv
+from merge_rl.policy_io import resolve_checkpoint
+from merge_rl.train import build_learner
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory):
+    run_dir = tmp_path_factory.mktemp("smoke")
+    proc = subprocess.run([sys.executable, "-m", "merge_rl.train", "experiment=smoke", f"run_dir={run_dir}"],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return run_dir
+
+
+def test_smoke_training_writes_config_metrics_checkpoints_and_curve(smoke_run):
+    assert (smoke_run / "config.yaml").is_file()
+    rows = (smoke_run / "scalars" / "loss_objective.csv").read_text().splitlines()
+    assert [int(r.split(",")[0]) for r in rows] == [240, 480, 720]  # one row per iteration, x = env steps
+    for name in ("episode_reward", "merge_rate", "collect_s", "optimise_s", "explained_variance"):
+        assert (smoke_run / "scalars" / f"{name}.csv").is_file(), name
+    assert (smoke_run / "learning_curve.png").stat().st_size > 1000
+    ckpts = sorted((smoke_run / "checkpoints").iterdir())
+    assert len(ckpts) == 3 and all(Checkpoint.is_checkpoint(c) for c in ckpts)
+
+
+def test_training_changed_the_policy(smoke_run):
+    cfg = compose(["experiment=smoke"])
+    _, trained = build_learner(cfg, MergeEnv(cfg.env))
+    Checkpoint(loss=trained).load(resolve_checkpoint(smoke_run, "latest"), components=["loss"])
+    torch.manual_seed(cfg.seed)  # the run's initial weights: same seed, same construction order
+    _, initial = build_learner(cfg, MergeEnv(cfg.env))
+    changed = [not torch.equal(a, b) for a, b in zip(initial.parameters(), trained.parameters())]
+    assert any(changed)
+
+
+def test_checkpoint_round_trip_restores_parameters_optimiser_and_counters(smoke_run, tmp_path):
+    cfg = compose(["experiment=smoke"])
+    path = resolve_checkpoint(smoke_run, "latest")
+    _, loss = build_learner(cfg, MergeEnv(cfg.env))
+    opt = torch.optim.Adam(loss.parameters())
+    Checkpoint(loss=loss, optimiser=opt).load(path, components=["loss", "optimiser"])
+    # save again and reload into fresh objects: everything equal
+    Checkpoint(loss=loss, optimiser=opt).save(tmp_path / "again", metadata={"counters": {"frames": 720}})
+    _, loss2 = build_learner(cfg, MergeEnv(cfg.env))
+    opt2 = torch.optim.Adam(loss2.parameters())
+    Checkpoint(loss=loss2, optimiser=opt2).load(tmp_path / "again")
+    for a, b in zip(loss.state_dict().values(), loss2.state_dict().values()):
+        assert torch.equal(a, b)
+    s1, s2 = opt.state_dict(), opt2.state_dict()
+    assert s1["param_groups"] == s2["param_groups"]
+    for k in s1["state"]:
+        for name in ("exp_avg", "exp_avg_sq", "step"):
+            assert torch.equal(s1["state"][k][name], s2["state"][k][name])
+    assert Checkpoint.manifest(path)["metadata"]["counters"] == {"iteration": 3, "frames": 720}
+
+
+def test_resume_continues_counters_and_logs_without_duplicates(smoke_run):
+    proc = subprocess.run([sys.executable, "-m", "merge_rl.train", "experiment=smoke", f"resume={smoke_run}",
+                           "collector.total_frames=960"], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    steps = [int(r.split(",")[0]) for r in (smoke_run / "scalars" / "loss_objective.csv").read_text().splitlines()]
+    assert steps == [240, 480, 720, 960]
+    latest = resolve_checkpoint(smoke_run, "latest")
+    assert Checkpoint.manifest(latest)["metadata"]["counters"] == {"iteration": 4, "frames": 960}
+
+
+def test_load_policy_is_greedy_and_acts_on_env_tensordicts(smoke_run, make_env):
+    policy = merge_rl.load_policy(smoke_run)
+    env = make_env(["experiment=smoke"])
+    env.set_seed(0)
+    r = env.rollout(40, policy)
+    assert r.get(("agents", "action")).shape == (40, env.n_slots)
+    assert torch.equal(r["agents", "action"], r["agents", "logits"].argmax(-1))
+
+
+def test_load_policy_refuses_a_folder_without_checkpoints(tmp_path):
+    with pytest.raises(merge_rl.ConfigError, match="no checkpoint"):
+        merge_rl.load_policy(tmp_path)
