@@ -258,3 +258,55 @@ def compose(overrides: list[str] | None = None) -> Config:
         with initialize_config_dir(str(CONF_DIR), version_base=None):
             cfg = hydra_compose("config", overrides=overrides)
     return to_config(cfg)
+
+
+POLICIES = ("trained", "lc2013", "always_merge", "gap_acceptance", "keep_lane", "random")
+
+
+@dataclass
+class EvalConfig:
+    """``python -m merge_rl.evaluate`` / ``merge_rl.replay`` (``conf/evaluate.yaml``).
+
+    Every policy is scored on the same ``seeds`` x ``demand`` levels through the same env and
+    metrics code; ``env`` is the scenario (``trained`` keeps its checkpoint's observation, control
+    and reward fields: see :mod:`merge_rl.evaluate`).
+    """
+
+    env: EnvConfig = field(default_factory=EnvConfig)
+    policies: list[str] = field(default_factory=lambda: list(POLICIES))  # names from POLICIES, in table order
+    checkpoint: Optional[str] = None  # for `trained`: checkpoint file or run folder; None = <repo>/pretrained/poca
+    seeds: list[int] = field(default_factory=lambda: list(range(1000, 1010)))  # held out (training uses small seeds)
+    demand: list[str] = field(default_factory=lambda: ["low", "medium", "high"])  # keys of env.demand_levels_vph
+    episodes: int = 1  # episodes per (policy, demand, seed); env.set_seed(seed) once, then consecutive episodes
+    workers: int = 1  # processes for (policy, demand, seed) jobs (one libsumo each); 1 = in this process
+    out_dir: Optional[str] = None  # None = Hydra's run dir (outputs/evaluate/<time>) or, from Python, a new one there
+    timespace_policy: Optional[str] = None  # policy of the time-space diagram; None = the first of `policies`
+    timespace_demand: Optional[str] = None  # its demand; None = the last of `demand` (the busiest by default)
+    timespace_seed: Optional[int] = None  # its seed; None = the first of `seeds`
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> None:
+        _check(len(self.policies) > 0, "policies", "must name at least one policy", self.policies)
+        for p in self.policies:
+            _check(p in POLICIES, "policies", f"must be a subset of {list(POLICIES)}", p)
+        _check(len(set(self.policies)) == len(self.policies), "policies", "must not repeat a name", self.policies)
+        _check(len(self.seeds) > 0 and all(isinstance(s, int) for s in self.seeds), "seeds", "must be a non-empty list of integers", self.seeds)
+        _check(len(set(self.seeds)) == len(self.seeds), "seeds", "must not repeat a seed", self.seeds)
+        _check(len(self.demand) > 0, "demand", "must name at least one level", self.demand)
+        for d in self.demand:
+            _check(d in self.env.demand_levels_vph, "demand", f"must be a subset of {sorted(self.env.demand_levels_vph)}", d)
+        _check(len(set(self.demand)) == len(self.demand), "demand", "must not repeat a level", self.demand)
+        for name in ("episodes", "workers"):
+            v = getattr(self, name)
+            _check(isinstance(v, int) and v > 0, name, "must be an integer > 0", v)
+        _check(self.timespace_policy is None or self.timespace_policy in self.policies, "timespace_policy",
+               f"must be one of policies={list(self.policies)}", self.timespace_policy)
+        _check(self.timespace_demand is None or self.timespace_demand in self.demand, "timespace_demand",
+               f"must be one of demand={list(self.demand)}", self.timespace_demand)
+        _check(self.timespace_seed is None or self.timespace_seed in self.seeds, "timespace_seed",
+               f"must be one of seeds={list(self.seeds)}", self.timespace_seed)
+
+
+ConfigStore.instance().store(name="evaluate_schema", node=EvalConfig)

@@ -1,0 +1,15 @@
+# `python -m merge_rl.evaluate` and `python -m merge_rl.replay`. The schema (EvalConfig in
+# merge_rl/config.py) type-checks every override, env.* included.
+defaults:
+  - evaluate_schema
+  - scenario: default
+  - _self_
+
+hydra:
+  run:
+    dir: outputs/evaluate/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: multirun/evaluate/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}
+  job:
+    chdir: false
