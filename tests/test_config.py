@@ -73,7 +73,7 @@ def test_missing_sumo_binary_gives_clear_message(monkeypatch, tmp_path):
                                             ("env.max_agentz=4", "max_agentz"),
                                             ("seed=abc", "seed")])
 def test_cli_refuses_bad_input_without_traceback(override, field):
-    proc = subprocess.run([sys.executable, "-m", "merge_rl.run_policy", override],
+    proc = subprocess.run([sys.executable, "-m", "merge_rl.evaluate", override],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode != 0
     assert field in proc.stderr
