@@ -5,25 +5,28 @@ neighbour_mask|mask|action|reward|done|terminated)`` and root ``done|terminated|
 the same actor, critics and losses run on it; ``batch_size=[B]`` independent games step at once.
 
 The game. ``N`` slots; each free slot receives a new agent with probability ``arrival_prob`` per
-step (a slot freed at step ``t`` stays empty in the observation of ``t+1`` and is reusable from
-the next arrival on, as in MergeEnv). Each agent draws a *ticket* ``u ~ U(0, 1)`` on arrival.
-Every present agent picks 0 (wait) or 1 (go). If exactly one agent goes, it merges: the team
-reward is ``+1`` and that agent leaves (``("agents","done")``, absorbing for it). If two or more
-go they collide: reward ``-collision_penalty``, nobody leaves. Otherwise reward 0. An agent that
-has waited ``max_wait`` steps leaves as well (timeout; no reward effect). Every present agent
-receives the same team reward. Episodes are truncated after ``horizon`` steps.
+step (a slot freed at step ``t`` is empty in the observation of ``t+1`` and reusable from then
+on, as in MergeEnv). Each agent draws a *ticket* ``u ~ U(0, 1)`` on arrival. Every present agent
+picks 0 (wait) or 1 (go). If exactly one agent goes, it merges: team reward ``+1`` and that agent
+leaves (``("agents","done")``). If two or more go they collide: ``-collision_penalty``, nobody
+leaves. An agent that has been present ``max_wait`` steps without merging times out: it leaves
+too and costs ``timeout_penalty`` each. Every present agent receives the same team reward (so the
+group mean is the team reward). Episodes are truncated after ``horizon`` steps.
 
 Observations (relative, like MergeEnv): each agent has a feature row ``f = (u, wait/max_wait,
 z...)`` with ``z ~ N(0, 1)`` distractors fixed at arrival; ``ego = f[:ego_dim]``, and its
 ``K = N - 1`` neighbours are all the other slots with ``f_j - f_i`` (first ``neighbour_dim``
 columns), masked where empty.
 
-Optimum. The decentralised rule "go iff my ticket is the highest present" (every relative ticket
-``< 0``) makes exactly one agent merge at every step with an agent present, which is the most
-reward a step can give, so it is optimal: team reward **1.0 per step with >= 1 present agent**.
-Uniformly random play with ``n`` present agents gets ``n / 2^n - penalty * P(>= 2 go)``. The
-shared reward makes agent ``i``'s credit noisy (it depends on everyone's action), which the
-counterfactual baseline ``b_i(s, a_-i)`` of MA-POCA removes.
+Optimum (for ``max_wait >= n_slots`` and ``ego_dim, neighbour_dim >= 2``). The decentralised
+first-come-first-served rule "go iff no present neighbour has waited longer (ties: higher
+ticket)" makes exactly one agent merge at every step with an agent present and never lets one
+time out (an agent has at most ``N - 1`` agents ahead of it), the most reward a step can give:
+team reward **1.0 per step with >= 1 present agent**. With ``timeout_penalty = 0`` the rule "go
+iff my ticket is the highest" is optimal too. Uniformly random play with ``n`` present agents
+earns ``n / 2^n`` per step before penalties. The shared reward makes agent ``i``'s credit noisy
+(it depends on everyone's action), which the counterfactual baseline ``b_i(s, a_-i)`` of MA-POCA
+removes; treating a leaver as absorbed (IPPO/MAPPO) also biases agents towards staying.
 """
 from __future__ import annotations
 
@@ -40,8 +43,8 @@ class SyntheticMergeEnv(EnvBase):
 
     def __init__(
         self, num_envs: int = 16, n_slots: int = 6, *, ego_dim: int = 2, neighbour_dim: int = 2,
-        horizon: int = 32, arrival_prob: float = 0.5, max_wait: int = 16,
-        timeout_penalty: float = 0.0, collision_penalty: float = 0.0, seed: int = 0, device: str = "cpu",
+        horizon: int = 32, arrival_prob: float = 0.5, max_wait: int = 8,
+        timeout_penalty: float = 1.0, collision_penalty: float = 0.0, seed: int = 0, device: str = "cpu",
     ) -> None:
         if ego_dim < 1 or neighbour_dim < 1 or n_slots < 2:
             raise ValueError("need ego_dim >= 1, neighbour_dim >= 1 and n_slots >= 2")

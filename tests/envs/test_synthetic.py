@@ -1,4 +1,5 @@
 """SyntheticMergeEnv: specs, varying agent count, per-agent done and slot reuse, the reward rule."""
+import pytest
 import torch
 from tensordict import TensorDict
 from torchrl.envs.utils import check_env_specs
@@ -56,17 +57,21 @@ def test_reward_is_one_iff_exactly_one_present_agent_goes():
     assert not td["agents", "mask"][0, 2]  # the agent that merged left its slot
 
 
-def test_ticket_rule_is_optimal_and_random_play_is_not():
-    env = SyntheticMergeEnv(64, 6)
+@pytest.mark.parametrize("penalty, rule", [(1.0, "fifo"), (0.0, "ticket")])
+def test_known_optimum_and_random_play(penalty, rule):
+    env = SyntheticMergeEnv(64, 6, timeout_penalty=penalty)
     td = env.reset()
     totals = {}
-    for name in ("ticket", "random"):
+    for name in (rule, "random"):
         rewards, busy = [], []
         for _ in range(64):
             a = td["agents"]
+            rel_u, rel_wait = a["neighbours"][..., 0], a["neighbours"][..., 1]
             if name == "ticket":  # go iff every present neighbour has a lower ticket
-                rel = torch.where(a["neighbour_mask"], a["neighbours"][..., 0], -1.0)
-                action = (rel < 0).all(-1) & a["mask"]
+                action = ((rel_u < 0) | ~a["neighbour_mask"]).all(-1) & a["mask"]
+            elif name == "fifo":  # go iff no present neighbour waited longer (ties: ticket)
+                ahead = (rel_wait > 1e-6) | ((rel_wait.abs() <= 1e-6) & (rel_u > 0))
+                action = ~(ahead & a["neighbour_mask"]).any(-1) & a["mask"]
             else:
                 action = torch.randint(0, 2, a["mask"].shape).bool()
             td["agents", "action"] = action.long()
@@ -79,5 +84,5 @@ def test_ticket_rule_is_optimal_and_random_play_is_not():
                 td = env.reset()
         r, b = torch.stack(rewards), torch.stack(busy)
         totals[name] = float(r[b].mean())
-    assert totals["ticket"] == 1.0
+    assert totals[rule] == 1.0
     assert totals["random"] < 0.5
