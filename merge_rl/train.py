@@ -57,7 +57,8 @@ def make_collector(cfg: Config, actor, total_frames: int, iteration: int = 0):
     env_fn = functools.partial(MergeEnv, cfg.env, seed=cfg.seed)
     c = cfg.collector
     if c.workers == 1:
-        collector = Collector(env_fn(), actor, frames_per_batch=c.frames_per_batch, total_frames=total_frames)
+        collector = Collector(env_fn(), actor, frames_per_batch=c.frames_per_batch, total_frames=total_frames,
+                              auto_register_policy_transforms=False)
     else:
         collector = MultiSyncCollector([env_fn] * c.workers, actor, frames_per_batch=c.frames_per_batch,
                                        total_frames=total_frames, cat_results="stack")
@@ -131,6 +132,9 @@ def train(cfg: Config) -> dict:
     run_dir = _run_dir(cfg)
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(OmegaConf.structured(cfg)))
+    # One thread: the tensors are small, and on 2 cores shared with the SUMO workers intra-op
+    # threads cost more than they give (measured: an optimisation epoch 6.5x slower with 2).
+    torch.set_num_threads(1)
     torch.manual_seed(cfg.seed)
     c, a = cfg.collector, cfg.algo
     n_iters = max(1, c.total_frames // c.frames_per_batch)

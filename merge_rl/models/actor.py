@@ -12,7 +12,7 @@ from torch.distributions import Categorical
 from torchrl.envs.utils import ExplorationType
 from torchrl.modules import ProbabilisticActor
 
-from merge_rl.models.attention import ObservationEncoder, zero_inactive
+from merge_rl.models.attention import ObservationEncoder, per_active
 
 #: Input keys of the actor, in the order ``PolicyNet.forward`` takes them.
 ACTOR_IN_KEYS = [
@@ -39,8 +39,7 @@ class PolicyNet(nn.Module):
         self.head = nn.Sequential(nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, n_actions))
 
     def forward(self, ego, neighbours, neighbour_mask, mask) -> torch.Tensor:
-        h = self.encoder(zero_inactive(ego, mask), zero_inactive(neighbours, mask), neighbour_mask)
-        return zero_inactive(self.head(h), mask)
+        return per_active(lambda e, n, m: self.head(self.encoder(e, n, m)), mask, ego, neighbours, neighbour_mask)
 
 
 def make_actor(

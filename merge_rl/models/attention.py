@@ -55,9 +55,21 @@ class EntityAttention(nn.Module):
         self.norm = nn.LayerNorm(hidden)
 
     def forward(self, x: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.attend(*self.project(x, mask), mask)
+
+    def project(self, x: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """Per-entity embedding ``h [..., S, H]`` and ``q, k, v [..., S, heads, H/heads]``.
+
+        Row-wise, so a caller that assembles many sets from the same entities (the POCA
+        baselines) projects each entity once and gathers, instead of once per set.
+        """
+        h = self.embed(torch.where(mask.unsqueeze(-1), x, torch.zeros_like(x)))
+        q, k, v = self.qkv(h).unflatten(-1, (3, self.heads, -1)).unbind(-3)
+        return h, q, k, v
+
+    def attend(self, h, q, k, v, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Masked residual self-attention over the set, LayerNorm, masked mean pool."""
         keep = mask.unsqueeze(-1)
-        h = self.embed(torch.where(keep, x, torch.zeros_like(x)))  # [..., S, H]
-        q, k, v = self.qkv(h).unflatten(-1, (3, self.heads, -1)).unbind(-3)  # [..., S, nh, d]
         logits = torch.einsum("...qhd,...khd->...hqk", q, k) * q.shape[-1] ** -0.5
         key_mask = mask.unsqueeze(-2).unsqueeze(-2)  # [..., 1, 1, S]
         logits = logits.masked_fill(~key_mask, torch.finfo(logits.dtype).min)
@@ -93,3 +105,31 @@ class ObservationEncoder(nn.Module):
     ) -> torch.Tensor:
         _, pooled = self.neighbours(neighbours, neighbour_mask)
         return self.out(torch.cat([self.ego(ego), pooled], dim=-1))
+
+
+def per_active(fn, mask: torch.Tensor, *xs: torch.Tensor) -> torch.Tensor:
+    """``fn`` applied to the active rows only, scattered back with zeros elsewhere.
+
+    ``xs[k]`` is ``[*B, N, ...]``, ``mask`` ``[*B, N]``; ``fn`` maps ``[M, ...]`` row batches to
+    ``[M, H]``. Most slots are empty at any step (padding), so per-agent networks (encoders,
+    actor) run on ``M = mask.sum()`` rows instead of ``B * N``: same outputs, fewer FLOPs.
+    """
+    out = fn(*(x[mask] for x in xs))
+    full = out.new_zeros(*mask.shape, *out.shape[1:])
+    full[mask] = out
+    return full
+
+
+def compact_slots(mask: torch.Tensor, *xs: torch.Tensor):
+    """Move active slots first and drop the slots that are empty in every row.
+
+    Returns ``(mask [*B, n], xs' [*B, n, ...], index [*B, n])`` with ``n`` the largest number
+    of active slots in the batch; ``index`` maps compacted slots back (scatter with it). Set
+    functions that are permutation invariant and ignore masked entities (the critic) give the
+    same outputs on the compacted set, at ``(n / N)^2`` of the attention cost.
+    """
+    n = max(int(mask.sum(-1).max()) if mask.numel() else 0, 1)
+    index = torch.argsort((~mask).to(torch.int8), dim=-1, stable=True)[..., :n]
+    gather = [x.gather(mask.ndim - 1, index.reshape(*index.shape, *(1,) * (x.ndim - mask.ndim))
+                       .expand(*index.shape, *x.shape[mask.ndim:])) for x in xs]
+    return mask.gather(-1, index), gather, index

@@ -19,7 +19,7 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 
 from merge_rl.models.actor import ACTOR_IN_KEYS
-from merge_rl.models.attention import EntityAttention, ObservationEncoder, zero_inactive
+from merge_rl.models.attention import EntityAttention, ObservationEncoder, compact_slots, per_active, zero_inactive
 
 #: Input keys of :class:`POCACritic`: the actor's keys plus the actions.
 CRITIC_IN_KEYS = [*ACTOR_IN_KEYS, ("agents", "action")]
@@ -45,39 +45,48 @@ class POCACritic(nn.Module):
         self.agents = EntityAttention(hidden, hidden, heads)
         self.head = nn.Sequential(nn.Linear(hidden + 1, hidden), nn.ReLU(), nn.Linear(hidden, 1))
 
-    def _head(self, entities: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        """``entities [..., N, H]``, ``mask [..., N]`` -> ``[..., 1]`` (zero when all masked)."""
+    def _head(self, entities: torch.Tensor, mask: torch.Tensor, n_slots: int) -> torch.Tensor:
+        """``entities [..., n, H]``, ``mask [..., n]`` -> ``[..., 1]`` (zero when all masked)."""
         _, pooled = self.agents(entities, mask)
-        frac = mask.sum(-1, keepdim=True).to(pooled.dtype) / mask.shape[-1]
-        return self.head(torch.cat([pooled, frac], -1)) * (frac > 0)
+        return self._pooled_head(pooled, mask, n_slots)
 
-    def _encode_obs(self, ego, neighbours, neighbour_mask, mask) -> torch.Tensor:
-        return self.obs_encoder(
-            zero_inactive(ego, mask), zero_inactive(neighbours, mask), neighbour_mask
-        )
+    def _pooled_head(self, pooled: torch.Tensor, mask: torch.Tensor, n_slots: int) -> torch.Tensor:
+        frac = mask.sum(-1, keepdim=True).to(pooled.dtype) / n_slots  # active fraction n / N
+        return self.head(torch.cat([pooled, frac], -1)) * (frac > 0)
 
     def value(self, ego, neighbours, neighbour_mask, mask) -> torch.Tensor:
         """``V(s)`` ``[*B, 1]``."""
-        return self._head(self._encode_obs(ego, neighbours, neighbour_mask, mask), mask)
+        n_slots = mask.shape[-1]
+        mask, (ego, neighbours, neighbour_mask), _ = compact_slots(mask, ego, neighbours, neighbour_mask)
+        obs = per_active(self.obs_encoder, mask, ego, neighbours, neighbour_mask)
+        return self._head(obs, mask, n_slots)
 
     def forward(self, ego, neighbours, neighbour_mask, mask, action) -> tuple[torch.Tensor, torch.Tensor]:
         """``(V [*B, 1], b [*B, N, 1])``."""
-        obs = self._encode_obs(ego, neighbours, neighbour_mask, mask)  # [*B, N, H]
-        onehot = nn.functional.one_hot(
-            torch.where(mask, action, torch.zeros_like(action)), self.n_actions
-        ).to(ego.dtype)
-        obs_act = self.obs_action_encoder(
-            zero_inactive(torch.cat([ego, onehot], -1), mask),
-            zero_inactive(neighbours, mask),
-            neighbour_mask,
-        )  # [*B, N, H]
-        n = mask.shape[-1]
-        # entities[..., i, j] = g(o_i) if j == i else h(o_j, a_j): row i is agent i's set.
-        eye = torch.eye(n, dtype=torch.bool, device=mask.device).unsqueeze(-1)
-        entities = torch.where(eye, obs.unsqueeze(-3), obs_act.unsqueeze(-3))  # [*B, N, N, H]
-        rows_mask = mask.unsqueeze(-2).expand(*mask.shape, n)  # [*B, N, N]
-        baseline = zero_inactive(self._head(entities, rows_mask), mask)
-        return self._head(obs, mask), baseline
+        n_slots = mask.shape[-1]
+        # the critic is permutation invariant and ignores empty slots: work on the active ones
+        mask, (ego, neighbours, neighbour_mask, action), index = compact_slots(
+            mask, ego, neighbours, neighbour_mask, action)
+        obs = per_active(self.obs_encoder, mask, ego, neighbours, neighbour_mask)  # [*B, n, H]
+        onehot = nn.functional.one_hot(torch.where(mask, action, torch.zeros_like(action)), self.n_actions)
+        obs_act = per_active(self.obs_action_encoder, mask, torch.cat([ego, onehot.to(ego.dtype)], -1),
+                             neighbours, neighbour_mask)  # [*B, n, H]
+        # Agent i's set: entity j is g(o_i) if j == i else h(o_j, a_j). Entities are projected
+        # once per agent, then one set is assembled per *active* agent (rows ``[M, n, ...]``):
+        # the same maths as attending over every slot's set, at M / (B * N) of the cost.
+        own, other = self.agents.project(obs, mask), self.agents.project(obs_act, mask)
+        active = mask.nonzero(as_tuple=True)  # M active (sample, slot) pairs
+        sample, slot = active[:-1], active[-1]
+        rows = []
+        for a, b in zip(own, other):
+            r = b[sample]  # [M, n, ...]: the others' (obs, action) entities of that sample
+            r[torch.arange(len(slot)), slot] = a[active]  # ... with agent i's own obs entity
+            rows.append(r)
+        rows_mask = mask[sample]  # [M, n]
+        _, pooled = self.agents.attend(*rows, rows_mask)  # [M, H]
+        baseline = obs.new_zeros(*mask.shape[:-1], n_slots, 1)
+        baseline[(*sample, index[active])] = self._pooled_head(pooled, rows_mask, n_slots)
+        return self._head(obs, mask, n_slots), baseline
 
 
 class _ValueOnly(nn.Module):
