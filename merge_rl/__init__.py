@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from merge_rl.config import Config, ConfigError, compose
 
-__all__ = ["Config", "ConfigError", "compose", "load_policy", "make_env", "train"]
+__all__ = ["Config", "ConfigError", "compose", "evaluate", "load_policy", "make_env", "train"]
 
 
 def make_env(overrides: list[str] | None = None, **kwargs):
@@ -38,3 +38,10 @@ def load_policy(path, *, greedy: bool = True, which: str = "best"):
     from merge_rl.policy_io import load_policy as _load
 
     return _load(path, greedy=greedy, which=which)
+
+
+def evaluate(overrides=None) -> list[dict]:
+    """Score policies as ``python -m merge_rl.evaluate <overrides>``; returns the rows of results.csv."""
+    from merge_rl.evaluate import evaluate as _evaluate
+
+    return _evaluate(overrides)

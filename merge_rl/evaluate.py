@@ -32,6 +32,7 @@ import functools
 import json
 import math
 import sys
+import types
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from multiprocessing import get_context
@@ -350,7 +351,19 @@ def _main(cfg: EvalConfig) -> list[dict]:
     return evaluate(cfg)
 
 
+class _CallableModule(types.ModuleType):
+    """``merge_rl.evaluate(overrides)`` works whether or not this submodule has been imported
+    (importing it rebinds the package attribute ``merge_rl.evaluate`` to the module)."""
+
+    def __call__(self, *args, **kwargs):
+        return evaluate(*args, **kwargs)
+
+
+sys.modules[__name__].__class__ = _CallableModule
+
+
 main = eval_app(_main)
 
 if __name__ == "__main__":
     main()
+
