@@ -206,12 +206,15 @@ class LoggerConfig:
     backend: str = "csv"  # csv | tensorboard | wandb (offline)
     checkpoint_every: int = 5  # iterations between checkpoints
     keep_checkpoints: int = 3
+    eval_every: int = 10  # iterations between greedy evaluations on eval_seeds (0 = never)
+    eval_seeds: list[int] = field(default_factory=lambda: [900, 901])  # held out from training
 
     def __post_init__(self) -> None:
         _check(self.backend in ("csv", "tensorboard", "wandb"), "logger.backend", "must be one of ['csv', 'tensorboard', 'wandb']", self.backend)
         for name in ("checkpoint_every", "keep_checkpoints"):
             v = getattr(self, name)
             _check(isinstance(v, int) and v > 0, f"logger.{name}", "must be an integer > 0", v)
+        _check(isinstance(self.eval_every, int) and self.eval_every >= 0, "logger.eval_every", "must be an integer >= 0", self.eval_every)
 
 
 @dataclass

@@ -27,11 +27,13 @@ from omegaconf import OmegaConf
 from tensordict import TensorDictBase
 from torchrl.checkpoint import Checkpoint, CheckpointRotation, GlobalRNGState
 from torchrl.collectors import Collector, MultiSyncCollector
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.record.loggers import get_logger
 
 from merge_rl.cli import app
-from merge_rl.config import Config, ConfigError
+from merge_rl.config import Backend, Config, ConfigError
 from merge_rl.envs import MergeEnv, metrics_dict
+from merge_rl.envs.summary import episode_summary
 from merge_rl.learn import batch_stats, env_dims, make_buffer, make_loss, optimise
 from merge_rl.models import make_actor
 
@@ -97,6 +99,26 @@ def traffic_stats(batch: TensorDictBase) -> dict[str, float]:
                 mean_speed=float(m["mean_speed"].mean()))
 
 
+@torch.no_grad()
+def evaluate_greedy(actor, cfg: Config) -> dict[str, float]:
+    """Mean episode metrics of the greedy ``actor`` on ``cfg.logger.eval_seeds`` (held out).
+
+    TraCI when the collector runs in this process (it holds the one libsumo), libsumo otherwise.
+    """
+    backend = Backend.libsumo if cfg.collector.workers > 1 else Backend.traci
+    env = MergeEnv(dataclasses.replace(cfg.env, backend=backend))
+    rows = []
+    try:
+        with set_exploration_type(ExplorationType.DETERMINISTIC):
+            for seed in cfg.logger.eval_seeds:
+                env.set_seed(seed)
+                r = env.rollout(10**7, actor, break_when_any_done=True)
+                rows.append(episode_summary(r.get(("next", "metrics")), cfg.env.episode_s))
+    finally:
+        env.close()
+    return {f"eval_{k}": sum(row[k] for row in rows) / len(rows) for k in rows[0]} if rows else {}
+
+
 def _run_dir(cfg: Config) -> Path:
     if cfg.resume:
         path = Path(cfg.resume)
@@ -122,7 +144,7 @@ def _latest_checkpoint(cfg: Config, run_dir: Path) -> Path | None:
 
 def _truncate_scalars(run_dir: Path, frames: int) -> None:
     """Drop log rows written after the checkpoint we resume from, so no iteration is logged twice."""
-    for f in (run_dir / "scalars").glob("*.csv"):
+    for f in (run_dir / "scalars").rglob("*.csv"):
         rows = [r for r in f.read_text().splitlines() if r and int(float(r.split(",")[0])) <= frames]
         f.write_text("".join(r + "\n" for r in rows))
 
@@ -188,6 +210,8 @@ def train(cfg: Config) -> dict:
                           optimise_s=time.perf_counter() - t0, lr=scheduler.get_last_lr()[0])
             if finished:
                 record["episode_reward"] = sum(finished) / len(finished)
+            if cfg.logger.eval_every and counters["iteration"] % cfg.logger.eval_every == 0:
+                record.update(evaluate_greedy(actor, cfg))
             for key, value in record.items():
                 logger.log_scalar(key, value, step=counters["frames"])
             bar.update(batch.numel())

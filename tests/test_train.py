@@ -31,6 +31,9 @@ def test_smoke_training_writes_config_metrics_checkpoints_and_curve(smoke_run):
     for name in ("episode_reward", "merge_rate", "collect_s", "optimise_s", "explained_variance"):
         assert (smoke_run / "scalars" / f"{name}.csv").is_file(), name
     assert (smoke_run / "learning_curve.png").stat().st_size > 1000
+    # greedy evaluation on the held-out seed every 3 iterations (experiment=smoke)
+    evals = (smoke_run / "scalars" / "eval_mean_travel_time_s.csv").read_text().splitlines()
+    assert [int(r.split(",")[0]) for r in evals] == [720] and float(evals[0].split(",")[1]) > 0
     ckpts = sorted((smoke_run / "checkpoints").iterdir())
     assert len(ckpts) == 3 and all(Checkpoint.is_checkpoint(c) for c in ckpts)
 

@@ -14,3 +14,5 @@ model:
   heads: 2
 logger:
   checkpoint_every: 1
+  eval_every: 3
+  eval_seeds: [900]
