@@ -28,5 +28,8 @@ def app(fn: Callable[[Config], object]) -> Callable[[], None]:
         except (ConfigError, SumoNotFoundError, SumoError) as exc:
             print(f"merge_rl: error: {exc}", file=sys.stderr)
             sys.exit(2)
+        except KeyboardInterrupt:  # SIGINT / SIGTERM (the app has saved what it must)
+            print("merge_rl: interrupted", file=sys.stderr)
+            sys.exit(130)
 
     return main

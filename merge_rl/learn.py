@@ -90,7 +90,8 @@ def optimise(
 ) -> dict[str, float]:
     """``epochs`` passes of minibatch updates over the ``len(buffer)`` steps in ``buffer`` (whose
     targets are already computed). Returns the mean of every scalar loss output, plus ``loss``
-    (the summed terms) and ``grad_norm`` (before clipping)."""
+    (the summed terms), ``grad_norm`` (before clipping) and ``skipped_steps``: minibatches whose
+    loss or gradient was not finite, skipped without touching the parameters."""
     params = [p for group in optimiser.param_groups for p in group["params"]]
     sums: dict[str, float] = defaultdict(float)
     n = 0
@@ -99,8 +100,15 @@ def optimise(
             out = loss(buffer.sample())
             total = sum(out.get(k) for k in loss_keys(loss, out))
             optimiser.zero_grad(set_to_none=True)
+            if not torch.isfinite(total):  # a numerical fault: skip the step, count it
+                sums["skipped_steps"] += 1
+                continue
             total.backward()
             grad_norm = torch.nn.utils.clip_grad_norm_(params, max_grad_norm)
+            if not torch.isfinite(grad_norm):
+                optimiser.zero_grad(set_to_none=True)
+                sums["skipped_steps"] += 1
+                continue
             optimiser.step()
             for key, value in out.items():
                 if isinstance(value, torch.Tensor) and value.numel() == 1:
@@ -108,7 +116,8 @@ def optimise(
             sums["loss"] += float(total.detach())
             sums["grad_norm"] += float(grad_norm)
             n += 1
-    return {k: v / n for k, v in sums.items()}
+    skipped = sums.pop("skipped_steps", 0.0)
+    return {**{k: v / max(n, 1) for k, v in sums.items()}, "skipped_steps": skipped}
 
 
 @torch.no_grad()

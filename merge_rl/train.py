@@ -19,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import json
+import signal
 import time
 from pathlib import Path
 
@@ -186,12 +187,14 @@ def train(cfg: Config) -> dict:
         return {"run_dir": str(run_dir), "final": {}}
     collector = make_collector(cfg, actor, remaining, iteration=counters["iteration"])
     buffer = make_buffer(c.frames_per_batch, a.minibatch_size)
-    episodes, best, record = EpisodeTracker(), float("-inf"), {}
+    episodes, score, record = EpisodeTracker(), None, {}
+    steps_per_episode = cfg.env.episode_s / cfg.env.action_interval_s
 
     from tqdm.auto import tqdm
 
     bar = tqdm(total=c.total_frames, initial=counters["frames"], unit="step", dynamic_ncols=True)
     t_collect = time.perf_counter()
+    previous_sigterm = signal.signal(signal.SIGTERM, _raise_interrupt)
     try:
         for batch in collector:
             collect_s = time.perf_counter() - t_collect
@@ -210,6 +213,9 @@ def train(cfg: Config) -> dict:
                           optimise_s=time.perf_counter() - t0, lr=scheduler.get_last_lr()[0])
             if finished:
                 record["episode_reward"] = sum(finished) / len(finished)
+            # best-checkpoint score: the latest finished episodes (an estimate before the first one)
+            score = record.get("episode_reward", score if score is not None
+                               else record["team_reward"] * steps_per_episode)
             if cfg.logger.eval_every and counters["iteration"] % cfg.logger.eval_every == 0:
                 record.update(evaluate_greedy(actor, cfg))
             for key, value in record.items():
@@ -219,16 +225,24 @@ def train(cfg: Config) -> dict:
                             merge=f"{record['merge_rate']:.2f}")
             last = counters["frames"] + c.frames_per_batch > c.total_frames
             if counters["iteration"] % cfg.logger.checkpoint_every == 0 or last:
-                score = record.get("episode_reward", best)
-                best = max(best, score)
                 rotation.save(checkpoint, step=counters["frames"],
                               metadata={"counters": dict(counters), "episode_reward": score})
             t_collect = time.perf_counter()
+    except KeyboardInterrupt:  # SIGINT / SIGTERM: keep what was trained, then stop
+        rotation.save(checkpoint, step=counters["frames"],
+                      metadata={"counters": dict(counters), "episode_reward": score or 0.0})
+        print(f"interrupted: checkpoint written at {counters['frames']} frames; continue with resume={run_dir}")
+        raise
     finally:
+        signal.signal(signal.SIGTERM, previous_sigterm)
         bar.close()
         collector.shutdown()
     _save_learning_curve(run_dir)
     return {"run_dir": str(run_dir), "final": record}
+
+
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt(f"signal {signum}")
 
 
 def _save_learning_curve(run_dir: Path) -> None:

@@ -91,3 +91,29 @@ def test_load_policy_is_greedy_and_acts_on_env_tensordicts(smoke_run, make_env):
 def test_load_policy_refuses_a_folder_without_checkpoints(tmp_path):
     with pytest.raises(merge_rl.ConfigError, match="no checkpoint"):
         merge_rl.load_policy(tmp_path)
+
+
+def test_sigterm_writes_a_final_checkpoint_and_resume_continues(tmp_path):
+    import signal
+    import time
+
+    run_dir = tmp_path / "run"
+    args = [sys.executable, "-m", "merge_rl.train", "experiment=smoke", f"run_dir={run_dir}",
+            "collector.total_frames=24000", "logger.checkpoint_every=1000", "logger.eval_every=0"]
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    scalars = run_dir / "scalars" / "loss_objective.csv"
+    deadline = time.time() + 300
+    while time.time() < deadline and not (scalars.is_file() and len(scalars.read_text().splitlines()) >= 2):
+        time.sleep(0.5)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err[-2000:]
+    assert "Traceback" not in err
+    latest = resolve_checkpoint(run_dir, "latest")  # written on SIGTERM (checkpoint_every is 1000)
+    frames = Checkpoint.manifest(latest)["metadata"]["counters"]["frames"]
+    assert frames >= 480 and frames % 240 == 0
+    proc = subprocess.run([*args[:-3], f"resume={run_dir}", f"collector.total_frames={frames + 240}",
+                           "logger.eval_every=0"], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    steps = [int(r.split(",")[0]) for r in scalars.read_text().splitlines()]
+    assert steps == list(range(240, frames + 241, 240))
