@@ -12,6 +12,8 @@ Three measurements, each in its own fresh process (libsumo allows one simulation
 - env:      one MergeEnv (merge_rl.make_env) stepped like TorchRL's rollout loop
             (step_and_maybe_reset, auto-reset at the horizon), random actions torch.randint(0, 2, (N,)).
 - parallel: ParallelEnv(2, make_env), same loop, one random action per worker.
+- collector1 / collector2: the training path, TorchRL's Collector over one env in-process vs
+            MultiSyncCollector over two worker processes (one SUMO each), random rule policy.
 
 Each runs a short warm-up (SUMO start, net build, worker spawn), then a fixed wall-clock budget.
 The figure of merit is simulated vehicle-seconds per wall second = sum over SUMO steps of
@@ -133,9 +135,52 @@ def run_env(overrides, warmup, seconds, workers=0):
                 veh_s_per_s=c["vehicles"] * cfg.env.action_interval_s / wall)
 
 
+def run_collector(overrides, warmup, seconds, workers=1):
+    """The training path: TorchRL's Collector (1 env, in-process) or MultiSyncCollector (one env
+    per worker process), with the env's own random rule policy (no network)."""
+    import torch
+    from torchrl.collectors import Collector, MultiSyncCollector
+
+    from merge_rl import compose, make_env
+    from merge_rl.envs import metrics_dict
+    from merge_rl.policies import make_rule_policy
+
+    torch.set_num_threads(1)
+    cfg = compose(overrides)
+    policy = make_rule_policy("random")
+    env_fn = functools.partial(make_env, list(overrides))
+    frames = 300 * workers
+    kw = dict(frames_per_batch=frames, total_frames=-1)
+    if workers == 1:
+        col = Collector(env_fn(), policy, auto_register_policy_transforms=False, **kw)
+    else:
+        col = MultiSyncCollector([env_fn] * workers, policy, cat_results="stack", **kw)
+    col.set_seed(cfg.seed)
+    c, measuring, t_measure = dict(decisions=0, vehicles=0.0), False, time.perf_counter() + warmup
+    for batch in col:
+        t = time.perf_counter()
+        if not measuring and t >= t_measure:
+            measuring, t0 = True, t
+            continue
+        if measuring:
+            c["decisions"] += batch.numel()
+            c["vehicles"] += float(metrics_dict(batch["next", "metrics"])["vehicles"].sum())
+            if t - t0 >= seconds:
+                break
+    col.shutdown()
+    wall = t - t0
+    d = c["decisions"] / wall
+    return dict(wall_s=wall, sumo_steps_per_s=d * cfg.env.steps_per_action, decisions_per_s=d,
+                veh_s_per_s=c["vehicles"] * cfg.env.action_interval_s / wall)
+
+
+VARIANTS = ("raw", "env", "parallel", "collector1", "collector2")
+
+
 def _worker(queue, kind, overrides, warmup, seconds):
     try:
-        fn = {"raw": run_raw, "env": run_env, "parallel": functools.partial(run_env, workers=2)}[kind]
+        fn = {"raw": run_raw, "env": run_env, "parallel": functools.partial(run_env, workers=2),
+              "collector1": run_collector, "collector2": functools.partial(run_collector, workers=2)}[kind]
         queue.put(fn(overrides, warmup, seconds))
     except BaseException as exc:  # report, do not hang the parent
         queue.put({"error": f"{type(exc).__name__}: {exc}"})
@@ -156,7 +201,7 @@ def main(argv=None):
     p.add_argument("--seconds", type=float, default=20.0, help="measured wall time per variant [s]")
     p.add_argument("--warmup", type=float, default=3.0, help="unmeasured wall time first [s]")
     p.add_argument("--overrides", nargs="*", default=[], help="config overrides, e.g. env.demand=high")
-    p.add_argument("--only", nargs="*", default=["raw", "env", "parallel"], choices=["raw", "env", "parallel"])
+    p.add_argument("--only", nargs="*", default=list(VARIANTS), choices=VARIANTS)
     p.add_argument("--json", type=Path, help="write the results to this file")
     a = p.parse_args(argv)
 
@@ -176,9 +221,9 @@ def main(argv=None):
             print(f"{kind}: FAILED {r['error']}")
 
     ok = {k: r for k, r in results.items() if "error" not in r}
-    print(f"\n{'variant':<10}{'veh-s/s':>12}{'decisions/s':>14}{'SUMO steps/s':>15}")
+    print(f"\n{'variant':<12}{'veh-s/s':>12}{'decisions/s':>14}{'SUMO steps/s':>15}")
     for kind, r in ok.items():
-        print(f"{kind:<10}{r['veh_s_per_s']:>12.0f}{r['decisions_per_s']:>14.1f}{r['sumo_steps_per_s']:>15.1f}")
+        print(f"{kind:<12}{r['veh_s_per_s']:>12.0f}{r['decisions_per_s']:>14.1f}{r['sumo_steps_per_s']:>15.1f}")
     print("env/parallel veh-s ~ metrics['vehicles'] at each decision end x action_interval_s"
           + (f"; raw counted that way: {ok['raw']['veh_s_per_s_approx']:.0f} (used for env/raw)" if "raw" in ok else ""))
     ratios = {}
@@ -188,13 +233,15 @@ def main(argv=None):
     if "env" in ok and "parallel" in ok:
         ratios["parallel/env"] = ok["parallel"]["veh_s_per_s"] / ok["env"]["veh_s_per_s"]
         ratios["parallel/env decisions"] = ok["parallel"]["decisions_per_s"] / ok["env"]["decisions_per_s"]
-    targets = {"env/raw": 0.5, "parallel/env": 1.7}
+    if "collector1" in ok and "collector2" in ok:
+        ratios["collector 2 workers / 1"] = ok["collector2"]["veh_s_per_s"] / ok["collector1"]["veh_s_per_s"]
+    targets = {"env/raw": 0.5, "parallel/env": 1.7, "collector 2 workers / 1": 1.7}
     for name, v in ratios.items():
         t = targets.get(name)
         print(f"{name:<24}{v:6.2f}" + (f"   (target >= {t}: {'ok' if v >= t else 'BELOW'})" if t else ""))
-    cells = [f"{k} {ok[k]['veh_s_per_s']:.0f}" for k in ("raw", "env", "parallel") if k in ok]
+    cells = [f"{k} {ok[k]['veh_s_per_s']:.0f}" for k in VARIANTS if k in ok]
     print(f"\nREADME: env throughput ({ec.demand} demand, step {ec.step_length_s} s, decision {ec.action_interval_s} s, "
-          f"{os.cpu_count()} cpus): {' / '.join(cells)} vehicle-s per wall s (raw / env / ParallelEnv(2)); "
+          f"{os.cpu_count()} cpus): {' / '.join(cells)} vehicle-s per wall s; "
           + ", ".join(f"{k} {v:.2f}" for k, v in ratios.items() if k in targets))
     if a.json:
         config = dict(step_length_s=ec.step_length_s, action_interval_s=ec.action_interval_s, episode_s=ec.episode_s,

@@ -26,6 +26,7 @@ BUDGET = dict(frames_per_batch=1024, total_frames=48 * 1024, epochs=4, minibatch
 
 
 def run(algo: str, seed: int) -> list[float]:
+    torch.set_num_threads(1)  # tiny tensors: intra-op threads only contend with other processes
     torch.manual_seed(seed)
     env = SyntheticMergeEnv(32, 6, seed=seed)
     actor, loss = make_actor_and_loss(env, algo, hidden=32, heads=2, gamma=0.9, lmbda=0.9, entropy_coeff=0.01)
