@@ -12,10 +12,11 @@ from merge_rl.envs import MergeEnv
 CHECKPOINTS = "checkpoints"
 
 
-def resolve_checkpoint(path: str | Path, which: str = "best") -> Path:
+def resolve_checkpoint(path: str | Path, which: str = "best", field: str = "checkpoint") -> Path:
     """A checkpoint path from a checkpoint, a run folder or its ``checkpoints/`` folder.
 
-    ``which``: ``"best"`` (highest episode reward, the default) or ``"latest"``.
+    ``which``: ``"best"`` (highest episode reward, the default) or ``"latest"``; ``field`` names
+    the option in the error message when nothing is found.
     """
     path = Path(path)
     if Checkpoint.is_checkpoint(path):
@@ -25,7 +26,7 @@ def resolve_checkpoint(path: str | Path, which: str = "best") -> Path:
     found = rotation.best() if which == "best" else rotation.latest()
     found = found or rotation.latest()
     if found is None:
-        raise ConfigError(f"checkpoint: no checkpoint found at {str(path)!r}")
+        raise ConfigError(f"{field}: no checkpoint found at {str(path)!r}")
     return found
 
 

@@ -35,10 +35,11 @@ from merge_rl.cli import app
 from merge_rl.config import Backend, Config, ConfigError
 from merge_rl.envs import MergeEnv, metrics_dict
 from merge_rl.envs.summary import episode_summary
+from merge_rl.envs.sumo_session import SumoError
 from merge_rl.learn import batch_stats, env_dims, make_buffer, make_loss, optimise
 from merge_rl.models import make_actor
+from merge_rl.policy_io import CHECKPOINTS, resolve_checkpoint
 
-CHECKPOINTS = "checkpoints"
 
 
 def build_learner(cfg: Config, env: MergeEnv):
@@ -136,11 +137,24 @@ def _run_dir(cfg: Config) -> Path:
         return Path("runs") / time.strftime("%Y-%m-%d_%H-%M-%S")
 
 
-def _latest_checkpoint(cfg: Config, run_dir: Path) -> Path | None:
-    path = Path(cfg.resume)
-    if Checkpoint.is_checkpoint(path):
-        return path
-    return CheckpointRotation(run_dir / CHECKPOINTS, keep_last=1).latest()
+def _check_resumable(cfg: Config) -> None:
+    """Refuse to resume a checkpoint whose weights were shaped by another model or algo (else a torch shape error)."""
+    from merge_rl.policy_io import resolve_checkpoint
+
+    try:
+        path = resolve_checkpoint(cfg.resume, "latest")
+    except ConfigError:
+        return  # no checkpoint: reported by the resume code below
+    stored = Checkpoint(config=None).load(path, components=["config"], strict="ignore").values.get("config")
+    if not isinstance(stored, dict):
+        raise ConfigError(f"resume: checkpoint {str(path)!r} holds no merge-rl config (older format?)")
+    ours = json.loads(json.dumps(dataclasses.asdict(cfg), default=str))
+    diff = [f"{group}.{key}={stored.get(group, {}).get(key)!r} (this run: {ours[group][key]!r})"
+            for group, keys in (("model", list(ours["model"])), ("algo", ["name"]))
+            for key in keys if stored.get(group, {}).get(key) != ours[group][key]]
+    if diff:
+        raise ConfigError(f"resume: checkpoint {str(path)!r} was trained with {', '.join(diff)}; "
+                          "resume with the same model and algo")
 
 
 def _truncate_scalars(run_dir: Path, frames: int) -> None:
@@ -153,6 +167,8 @@ def _truncate_scalars(run_dir: Path, frames: int) -> None:
 def train(cfg: Config) -> dict:
     """Run the training of ``cfg``; returns ``{"run_dir", "final"}`` (last iteration's metrics)."""
     run_dir = _run_dir(cfg)
+    if cfg.resume:
+        _check_resumable(cfg)  # before anything is written into the run folder
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(OmegaConf.structured(cfg)))
     # One thread: the tensors are small, and on 2 cores shared with the SUMO workers intra-op
@@ -172,9 +188,7 @@ def train(cfg: Config) -> dict:
     rotation = CheckpointRotation(run_dir / CHECKPOINTS, keep_last=cfg.logger.keep_checkpoints,
                                   keep_best=("episode_reward", "max"))
     if cfg.resume:
-        path = _latest_checkpoint(cfg, run_dir)
-        if path is None:
-            raise ConfigError(f"resume: no checkpoint found under {run_dir / CHECKPOINTS}")
+        path = resolve_checkpoint(cfg.resume, "latest", field="resume")
         checkpoint.load(path, components=["loss", "optimiser", "scheduler", "rng"])
         counters.update(Checkpoint.manifest(path)["metadata"]["counters"])
         _truncate_scalars(run_dir, counters["frames"])
@@ -233,6 +247,11 @@ def train(cfg: Config) -> dict:
                       metadata={"counters": dict(counters), "episode_reward": score or 0.0})
         print(f"interrupted: checkpoint written at {counters['frames']} frames; continue with resume={run_dir}")
         raise
+    except RuntimeError as exc:  # a collector worker died (killed, out of memory, SUMO crashed in it)
+        if "process failed" not in str(exc):
+            raise
+        raise SumoError(f"a collector worker died ({exc} Its SUMO error, if any, is printed above.) "
+                        f"Last checkpoint: {rotation.latest()}; continue with resume={run_dir}") from exc
     finally:
         signal.signal(signal.SIGTERM, previous_sigterm)
         bar.close()
