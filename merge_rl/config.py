@@ -231,6 +231,10 @@ class Config:
     run_dir: Optional[str] = None  # defaults to Hydra's run directory
     resume: Optional[str] = None  # run dir or checkpoint to continue from
 
+    def __post_init__(self) -> None:
+        rules = [p for p in POLICIES if p != "trained"]
+        _check(self.policy in rules, "policy", f"must be one of {rules}", self.policy)
+
 
 def register_configs() -> None:
     """Register the schemas so that yaml files can start from them (``defaults: [schema, ...]``)."""

@@ -22,6 +22,8 @@ def resolve_checkpoint(path: str | Path, which: str = "best", field: str = "chec
     if Checkpoint.is_checkpoint(path):
         return path
     folder = path / CHECKPOINTS if (path / CHECKPOINTS).is_dir() else path
+    if not folder.is_dir():  # a file that is not a checkpoint (torchrl would raise NotADirectoryError)
+        raise ConfigError(f"{field}: {str(path)!r} is neither a checkpoint nor a folder holding checkpoints")
     rotation = CheckpointRotation(folder, keep_last=1, keep_best=("episode_reward", "max"))
     found = rotation.best() if which == "best" else rotation.latest()
     found = found or rotation.latest()

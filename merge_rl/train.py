@@ -139,12 +139,7 @@ def _run_dir(cfg: Config) -> Path:
 
 def _check_resumable(cfg: Config) -> None:
     """Refuse to resume a checkpoint whose weights were shaped by another model or algo (else a torch shape error)."""
-    from merge_rl.policy_io import resolve_checkpoint
-
-    try:
-        path = resolve_checkpoint(cfg.resume, "latest")
-    except ConfigError:
-        return  # no checkpoint: reported by the resume code below
+    path = resolve_checkpoint(cfg.resume, "latest", field="resume")  # ConfigError if there is none
     stored = Checkpoint(config=None).load(path, components=["config"], strict="ignore").values.get("config")
     if not isinstance(stored, dict):
         raise ConfigError(f"resume: checkpoint {str(path)!r} holds no merge-rl config (older format?)")

@@ -92,6 +92,7 @@ class SumoSession:
         self.command = sumo_command(options)
         self.api = None
         self.seed: int | None = None
+        self._last_time = 0.0  # sim time at the last ``time`` read: names the time of a fault SUMO can't report
         self._label = f"merge_rl_{os.getpid()}_{id(self)}"
 
     # -- lifecycle -----------------------------------------------------------------------
@@ -99,6 +100,7 @@ class SumoSession:
         """Start SUMO (first call) or load a new episode with ``route_file`` and ``seed``."""
         args = [*self.command[1:], "--route-files", str(route_file), "--seed", str(int(seed)), *extra]
         self.seed = int(seed)
+        self._last_time = 0.0
         try:
             if self.api is None:
                 self._start([self.command[0], *args])
@@ -149,15 +151,17 @@ class SumoSession:
     # -- stepping ------------------------------------------------------------------------
     @property
     def time(self) -> float:
-        return self.api.simulation.getTime()
+        self._last_time = t = self.api.simulation.getTime()
+        return t
 
     def advance(self, n_steps: int) -> StepEvents:
         """Step SUMO ``n_steps`` times; subscribe newly departed vehicles; return the events."""
         api = self.api
         modes = self.depart_lane_change_modes.items()
         ev = StepEvents()
+        k = 0
         try:
-            for _ in range(n_steps):
+            for k in range(n_steps):
                 api.simulationStep()
                 res = api.simulation.getSubscriptionResults()
                 departed = res[_DEPARTED_IDS]
@@ -181,14 +185,16 @@ class SumoSession:
                 if res[_COLLIDING_IDS]:
                     ev.colliding.update(res[_COLLIDING_IDS])
         except Exception as exc:
-            raise SumoError(f"SUMO failed at sim time {self._safe_time()} s (seed {self.seed}): {exc}") from exc
+            raise self._error(exc, k) from exc
         return ev
 
-    def _safe_time(self) -> str:
+    def _error(self, exc: Exception, steps_done: int = 0) -> SumoError:
+        """``SumoError`` naming the seed and the sim time (SUMO's own, or the last known one if SUMO is gone)."""
         try:
-            return f"{self.api.simulation.getTime():.1f}"
+            now = self.api.simulation.getTime()
         except Exception:
-            return "?"
+            now = self._last_time + steps_done * self.options.step_length_s
+        return SumoError(f"SUMO failed at sim time {now:.1f} s (seed {self.seed}): {exc}")
 
     def vehicles(self) -> dict:
         """``{vehicle_id: {VAR_*: value}}`` for every vehicle in the network."""
@@ -200,8 +206,14 @@ class SumoSession:
 
     # -- control -------------------------------------------------------------------------
     def set_lane_change_mode(self, vehicle_id: str, mode: int) -> None:
-        self.api.vehicle.setLaneChangeMode(vehicle_id, mode)
+        try:
+            self.api.vehicle.setLaneChangeMode(vehicle_id, mode)
+        except Exception as exc:
+            raise self._error(exc) from exc
 
     def request_lane_change(self, vehicle_id: str, direction: int, duration_s: float) -> None:
         """Ask SUMO's lane-change model to move ``direction`` lanes (+1 = left); it keeps safety gaps."""
-        self.api.vehicle.changeLaneRelative(vehicle_id, direction, duration_s)
+        try:
+            self.api.vehicle.changeLaneRelative(vehicle_id, direction, duration_s)
+        except Exception as exc:
+            raise self._error(exc) from exc

@@ -1,0 +1,501 @@
+"""Reliability: bad input refused in one line, simulator faults surface with seed and sim time,
+interrupted training (kill -9, a killed worker) loses at most one checkpoint interval, numerical
+faults are skipped and counted, and same seed + config give the same training.
+
+Training runs go to subprocesses (libsumo: one simulation per process). The bad-input table here
+adds to tests/test_config.py (11 range + 5 compose + 4 CLI cases) and tests/test_evaluate.py.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+from hydra.errors import HydraException
+from omegaconf.errors import OmegaConfBaseException
+from torchrl.checkpoint import Checkpoint, GlobalRNGState
+
+import merge_rl
+from merge_rl.config import ConfigError, compose
+from merge_rl.envs import MergeEnv
+from merge_rl.envs.sumo_session import SumoError
+from merge_rl.envs.synthetic import SyntheticMergeEnv
+from merge_rl.learn import make_actor_and_loss, make_buffer, make_collector, optimise
+from merge_rl.policy_io import resolve_checkpoint
+from merge_rl.train import build_learner
+
+TRAIN = [sys.executable, "-m", "merge_rl.train", "experiment=smoke", "logger.eval_every=0"]
+FPB = 240  # experiment=smoke frames per batch
+
+
+def _train(run_dir, *overrides, timeout=300):
+    return subprocess.run([*TRAIN, f"run_dir={run_dir}", *overrides], capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def _steps(run_dir, name="loss_objective"):
+    text = (Path(run_dir) / "scalars" / f"{name}.csv").read_text()
+    return [int(float(r.split(",")[0])) for r in text.splitlines() if r]
+
+
+def _counters(path):
+    return Checkpoint.manifest(path)["metadata"]["counters"]
+
+
+def _wait_rows(proc, run_dir, n, timeout=240):
+    f = Path(run_dir) / "scalars" / "loss_objective.csv"
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        assert proc.poll() is None, proc.stderr.read()[-3000:]
+        if f.is_file() and len(f.read_text().splitlines()) >= n:
+            return
+        time.sleep(0.2)
+    proc.kill()
+    pytest.fail(f"training logged fewer than {n} iterations in {timeout} s")
+
+
+def _children(pid):
+    kids = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            kids += [int(k) for k in (task / "children").read_text().split()]
+        except OSError:
+            pass
+    return kids
+
+
+# --------------------------------------------------------------------------------------------
+# 1. bad inputs
+# --------------------------------------------------------------------------------------------
+# (override, text the one-line ConfigError must contain: the field and the allowed range/values)
+BAD_RANGE = [
+    ("algo.lr=0", "algo.lr must be > 0"),
+    ("algo.gamma=1.5", "algo.gamma must be in [0, 1]"),
+    ("algo.epochs=0", "algo.epochs must be an integer > 0"),
+    ("algo.clip_epsilon=-0.1", "algo.clip_epsilon must be > 0"),
+    ("algo.minibatch_size=0", "algo.minibatch_size must be an integer > 0"),
+    ("algo.group_reward=max", "algo.group_reward must be one of ['mean', 'sum']"),
+    ("algo.lr_schedule=cosine", "algo.lr_schedule must be one of ['constant', 'linear']"),
+    ("collector.workers=0", "collector.workers must be an integer > 0"),
+    ("collector.frames_per_batch=-1", "collector.frames_per_batch must be an integer > 0"),
+    ("collector.total_frames=0", "collector.total_frames must be an integer > 0"),
+    ("model.heads=3", "model.heads must be an integer > 0 dividing model.hidden=64"),
+    ("model.hidden=0", "model.hidden must be an integer > 0"),
+    ("logger.backend=mlflow", "logger.backend must be one of ['csv', 'tensorboard', 'wandb']"),
+    ("logger.checkpoint_every=0", "logger.checkpoint_every must be an integer > 0"),
+    ("logger.eval_every=-1", "logger.eval_every must be an integer >= 0"),
+    ("env.right_lane_share=-0.1", "env.right_lane_share must be in [0, 1]"),
+    ("env.episode_s=0", "env.episode_s must be > 0"),
+    ("env.reward.collision_penalty=-1", "env.reward.collision_penalty must be >= 0"),
+    ("policy=foo", "policy must be one of"),
+]
+# refused by Hydra while composing (type / enum / config group): field and allowed values named
+BAD_COMPOSE = [
+    ("algo=sac", ["algo/sac", "poca", "mappo", "ippo"]),
+    ("env.control=human", ["env.control", "rl", "lc2013"]),
+    ("env.collision_action=explode", ["env.collision_action", "remove", "warn"]),
+    ("algo.name=sac", ["algo.name", "poca"]),
+]
+
+
+@pytest.mark.parametrize("override,expected", BAD_RANGE)
+def test_out_of_range_values_are_one_line_errors_naming_the_field(override, expected):
+    with pytest.raises(ConfigError) as info:
+        compose([override])
+    msg = str(info.value)
+    assert expected in msg and "\n" not in msg and ", got " in msg, msg
+
+
+@pytest.mark.parametrize("override,expected", BAD_COMPOSE)
+def test_unknown_names_fail_while_composing_with_the_allowed_values(override, expected):
+    with pytest.raises((HydraException, OmegaConfBaseException)) as info:
+        compose([override])
+    chain, exc = [], info.value
+    while exc is not None:
+        chain.append(str(exc))
+        exc = exc.__cause__
+    text = "\n".join(chain)
+    for word in expected:
+        assert word in text, text
+
+
+def test_a_file_or_folder_that_is_not_a_checkpoint_is_refused(tmp_path):
+    junk = tmp_path / "notes.txt"
+    junk.write_text("not a checkpoint")
+    with pytest.raises(ConfigError, match="neither a checkpoint nor a folder") as info:
+        merge_rl.load_policy(junk)
+    assert "\n" not in str(info.value)
+    (tmp_path / "checkpoints" / "checkpoint-000000000240").mkdir(parents=True)  # no manifest
+    with pytest.raises(ConfigError, match="^checkpoint: no checkpoint found"):
+        merge_rl.load_policy(tmp_path)
+
+
+# --------------------------------------------------------------------------------------------
+# a small single-worker run: the checkpoint for the config-mismatch cases and determinism run A
+# --------------------------------------------------------------------------------------------
+DETERMINISM = ["collector.workers=1", "collector.total_frames=480"]
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory):
+    run_dir = tmp_path_factory.mktemp("small") / "a"
+    proc = _train(run_dir, *DETERMINISM)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return run_dir
+
+
+def test_checkpoint_of_another_config_loads_by_its_own_config(small_run, make_env):
+    # trained with experiment=smoke's model.hidden=32; load_policy rebuilds from the stored config
+    policy = merge_rl.load_policy(small_run, which="latest")
+    shapes = {tuple(p.shape) for p in policy.parameters()}
+    assert (32, 32) in shapes and (64, 64) not in shapes  # the checkpoint's width, not the default 64
+    env = make_env(["env.episode_s=15"])  # another scenario config: same observation contract
+    env.set_seed(0)
+    r = env.rollout(5, policy)
+    assert r["agents", "action"].shape == (5, env.n_slots)
+
+
+def _cli(*overrides):
+    return subprocess.run([sys.executable, "-m", "merge_rl.train", *overrides], capture_output=True,
+                          text=True, timeout=180)
+
+
+@pytest.fixture
+def cli_cases(small_run, tmp_path):
+    junk = tmp_path / "notes.txt"
+    junk.write_text("x")
+    (tmp_path / "empty").mkdir()
+    return {
+        "nonexistent": (["resume=/nonexistent/run"], ["resume", "not found"], 2),
+        "file": ([f"resume={junk}"], ["resume:", "neither a checkpoint nor a folder"], 2),
+        "empty_dir": ([f"resume={tmp_path / 'empty'}"], ["resume: no checkpoint found"], 2),
+        "other_model": (["experiment=smoke", "model.hidden=16", f"resume={small_run}"],
+                        ["resume:", "model.hidden=32 (this run: 16)"], 2),
+        "other_algo": (["experiment=smoke", "algo=mappo", f"resume={small_run}"],
+                       ["resume:", "algo.name='poca' (this run: 'mappo')"], 2),
+        "unknown_group_option": (["algo=sac"], ["algo/sac", "poca"], 1),
+        "bad_enum": (["env.control=human"], ["env.control", "lc2013"], 1),
+        "bad_range": (["model.heads=3"], ["model.heads must be an integer > 0 dividing model.hidden=64"], 2),
+    }
+
+
+@pytest.mark.parametrize("case", ["nonexistent", "file", "empty_dir", "other_model", "other_algo",
+                                  "unknown_group_option", "bad_enum", "bad_range"])
+def test_cli_refuses_bad_input_in_a_line_without_traceback(cli_cases, small_run, case):
+    overrides, expected, code = cli_cases[case]
+    config_before = (small_run / "config.yaml").read_text()
+    proc = _cli(*overrides)
+    assert proc.returncode == code, proc.stderr[-2000:]
+    assert "Traceback" not in proc.stderr and "size mismatch" not in proc.stderr, proc.stderr[-2000:]
+    for word in expected:
+        assert word in proc.stderr, proc.stderr[-2000:]
+    if code == 2:  # our own errors: exactly one line
+        assert proc.stderr.strip().count("\n") == 0 and proc.stderr.startswith("merge_rl: error: ")
+    # a refused resume writes nothing into the run folder
+    assert (small_run / "config.yaml").read_text() == config_before
+
+
+# --------------------------------------------------------------------------------------------
+# 6. determinism
+# --------------------------------------------------------------------------------------------
+@pytest.mark.slow
+def test_same_seed_and_config_give_identical_single_worker_training(small_run, tmp_path):
+    other = tmp_path / "b"
+    proc = _train(other, *DETERMINISM)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    names = sorted(p.stem for p in (small_run / "scalars").glob("*.csv") if not p.stem.endswith("_s"))
+    assert {"loss_objective", "loss_critic", "loss_entropy", "loss", "grad_norm", "team_reward"} <= set(names)
+    for name in names:  # every logged number except wall-clock timings (collect_s, optimise_s)
+        a = (small_run / "scalars" / f"{name}.csv").read_text()
+        assert a == (other / "scalars" / f"{name}.csv").read_text(), name
+    assert _steps(small_run) == [240, 480]
+    sa = Checkpoint.manifest(resolve_checkpoint(small_run, "latest"))
+    cfg = compose(["experiment=smoke"])
+    losses = []
+    for run in (small_run, other):
+        _, loss = build_learner(cfg, MergeEnv(cfg.env))
+        Checkpoint(loss=loss).load(resolve_checkpoint(run, "latest"), components=["loss"])
+        losses.append(loss.state_dict())
+    assert losses[0].keys() == losses[1].keys()
+    for key in losses[0]:
+        assert torch.equal(losses[0][key], losses[1][key]), key
+    assert sa["metadata"]["counters"] == {"iteration": 2, "frames": 480}
+
+
+# --------------------------------------------------------------------------------------------
+# 3. kill -9 between checkpoint writes, half-written checkpoints, resume
+# --------------------------------------------------------------------------------------------
+@pytest.mark.slow
+def test_kill9_loses_at_most_one_interval_and_resume_restores_the_last_checkpoint(tmp_path, monkeypatch, capsys):
+    run_dir = tmp_path / "run"
+    proc = subprocess.Popen([*TRAIN, f"run_dir={run_dir}", "collector.total_frames=24000",
+                             "logger.checkpoint_every=2"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            text=True)
+    try:
+        _wait_rows(proc, run_dir, 3)  # iterations 1-3 logged; checkpoint at iteration 2 only
+    finally:
+        children = _children(proc.pid)
+        proc.kill()  # SIGKILL: no handler runs
+        proc.communicate(timeout=60)
+        for pid in children:  # its collector workers, orphaned by the kill
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+    assert proc.returncode == -signal.SIGKILL
+    logged = _steps(run_dir)
+    latest = resolve_checkpoint(run_dir, "latest")
+    frames = _counters(latest)["frames"]
+    assert frames % (2 * FPB) == 0 and frames >= 2 * FPB
+    assert max(logged) - frames <= 2 * FPB  # at most one checkpoint interval of iterations lost
+    assert Checkpoint.is_checkpoint(latest)
+
+    # what a kill -9 during a write leaves behind (torchrl stages under a hidden name, then renames),
+    # plus a truncated and an empty checkpoint folder: none of them is ever picked
+    ckpts = run_dir / "checkpoints"
+    stage = ckpts / f".checkpoint-{999999:012d}.stage-0123456789abcdef"
+    (stage / "components" / "000_loss").mkdir(parents=True)
+    (stage / "components" / "000_loss" / "state.json").write_text('{"kind": "dic')
+    truncated = ckpts / f"checkpoint-{999999:012d}"
+    truncated.mkdir()
+    (truncated / "manifest.json").write_text((latest / "manifest.json").read_text()[:100])
+    (ckpts / f"checkpoint-{999998:012d}").mkdir()
+    (ckpts / f"checkpoint-{999997:012d}.torchrl").write_bytes(b"PK\x03\x04 truncated zip")
+    assert resolve_checkpoint(run_dir, "latest") == latest
+    assert resolve_checkpoint(run_dir, "best") in set(ckpts.iterdir()) - {truncated}
+    assert not Checkpoint.is_checkpoint(truncated)
+
+    # resume: one more iteration; logs continue without gap or duplicate
+    proc = subprocess.run([*TRAIN, f"resume={run_dir}", f"collector.total_frames={frames + FPB}"],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    for name in ("loss_objective", "team_reward", "merge_rate", "lr"):
+        assert _steps(run_dir, name) == list(range(FPB, frames + FPB + 1, FPB)), name
+    resumed = resolve_checkpoint(run_dir, "latest")
+    assert _counters(resumed) == {"iteration": frames // FPB + 1, "frames": frames + FPB}
+
+    # the resumed learner state is the checkpoint's: parameters, optimiser, scheduler, counters, RNG
+    created = []
+
+    class RecordingAdam(torch.optim.Adam):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            created.append(self)
+
+    monkeypatch.setattr(torch.optim, "Adam", RecordingAdam)
+    cfg = compose(["experiment=smoke", "logger.eval_every=0", f"resume={run_dir}",
+                   f"collector.total_frames={frames + FPB}"])
+    from merge_rl.train import train
+
+    out = train(cfg)  # nothing left to train: returns right after loading
+    assert out["final"] == {}
+    assert f"{frames + FPB} of {frames + FPB} frames already trained" in capsys.readouterr().out
+    rng_after_resume = torch.get_rng_state()
+    opt = created[0]
+    _, ref_loss = build_learner(cfg, MergeEnv(cfg.env))
+    ref_opt = torch.optim.Adam(ref_loss.parameters())
+    Checkpoint(loss=ref_loss, optimiser=ref_opt, rng=GlobalRNGState()).load(
+        resumed, components=["loss", "optimiser", "rng"])
+    assert torch.equal(rng_after_resume, torch.get_rng_state())
+    params = opt.param_groups[0]["params"]
+    ref_params = list(ref_loss.parameters())
+    assert len(params) == len(ref_params)
+    for p, q in zip(params, ref_params):
+        assert torch.equal(p, q)
+    s, r = opt.state_dict(), ref_opt.state_dict()
+    assert s["param_groups"][0]["lr"] == r["param_groups"][0]["lr"]
+    assert s["state"].keys() == r["state"].keys() and len(s["state"]) == len(params)
+    for k in s["state"]:
+        for name in ("exp_avg", "exp_avg_sq", "step"):
+            assert torch.equal(s["state"][k][name], r["state"][k][name])
+
+
+# --------------------------------------------------------------------------------------------
+# 2. simulator faults
+# --------------------------------------------------------------------------------------------
+def _step(env, td, action=0):
+    td = td.set(("agents", "action"), torch.full((env.n_slots,), action, dtype=torch.long))
+    return env.step(td)["next"].exclude("metrics")
+
+
+def _run_until_agents(env, td, steps=60):
+    for _ in range(steps):
+        td = _step(env, td)
+        if td["agents", "mask"].any():
+            return td
+    pytest.fail("no AV entered the zone")
+
+
+def test_sumo_dying_mid_episode_is_a_sumo_error_naming_seed_and_time(make_env):
+    env = make_env(["env.episode_s=60"])
+    env.set_seed(5)
+    td = env.reset()
+    for _ in range(3):
+        td = _step(env, td)
+    now = env.session.time
+    assert now == pytest.approx(3 * env.config.action_interval_s)
+    env.session.api.close()  # the simulation goes away behind the env's back
+    with pytest.raises(SumoError) as info:
+        _step(env, td)
+    msg = str(info.value)
+    assert f"seed {env.episode_seed}" in msg and f"sim time {now:.1f} s" in msg, msg
+
+
+def test_traci_sumo_process_killed_is_a_sumo_error_naming_seed_and_time(make_env):
+    env = make_env(["env.episode_s=60", "env.backend=traci"])
+    env.set_seed(6)
+    td = env.reset()
+    for _ in range(2):
+        td = _step(env, td)
+    now = env.session.time
+    process = env.session.api._process  # the sumo binary behind the socket
+    process.kill()
+    process.wait(timeout=30)
+    with pytest.raises(SumoError) as info:
+        _step(env, td)
+    msg = str(info.value)
+    assert f"seed {env.episode_seed}" in msg and f"sim time {now:.1f} s" in msg, msg
+
+
+def test_a_failing_lane_change_request_is_a_sumo_error(make_env):
+    env = make_env(["env.episode_s=60"])
+    env.set_seed(7)
+    env.reset()
+    with pytest.raises(SumoError, match=rf"sim time 0.0 s \(seed {env.episode_seed}\).*no-such-vehicle"):
+        env.session.request_lane_change("no-such-vehicle", 1, 1.5)
+
+
+def test_vehicles_teleported_by_sumo_free_their_slots(make_env):
+    """AVs that keep to the ending lane jam at its end and SUMO teleports them (time_to_teleport 5 s):
+    their slots are released (agent done) and the masks keep matching SUMO's own vehicle list."""
+    from merge_rl.envs import metrics_dict
+    from merge_rl.policies import make_rule_policy
+    from merge_rl.scenario import APPROACH_EDGE, is_av
+
+    env = make_env(["env.episode_s=120", "env.av_share=1.0", "env.right_lane_share=0.8",
+                    "env.time_to_teleport_s=5", "env.demand=high"])
+    env.set_seed(8)
+    td, policy, api = env.reset(), make_rule_policy("keep_lane"), None
+    teleported_in_slot = 0
+    for _ in range(80):
+        held = dict(env.slots.occupied())
+        on_ending_lane = {slot for slot in held if env.episode.lane[slot] == 0}
+        td = env.step(policy(td))
+        nxt, api = td["next"], env.session.api
+        events = metrics_dict(nxt["metrics"])
+        road = {v: api.vehicle.getRoadID(v) for v in api.vehicle.getIDList()}
+        for slot, vid in held.items():
+            if road.get(vid, "") != APPROACH_EDGE:  # left the zone, arrived or is being teleported
+                assert nxt["agents", "done"][slot].item() and vid not in env.slots.slot_of
+                # keep_lane never merges: an AV leaving the ending lane was teleported by SUMO
+                teleported_in_slot += int(slot in on_ending_lane)
+                assert slot not in on_ending_lane or events["teleports"] > 0
+        mask = nxt["agents", "mask"]
+        in_zone = {v for v, r in road.items() if is_av(v) and r == APPROACH_EDGE}
+        assert {env.slots.vehicle_of[i] for i in torch.nonzero(mask).flatten().tolist()} == \
+            in_zone - env.episode.overflow
+        td = nxt.exclude("metrics")
+    assert teleported_in_slot > 0
+
+
+@pytest.mark.slow
+def test_a_killed_collector_worker_stops_training_cleanly_with_the_last_checkpoint(tmp_path):
+    run_dir = tmp_path / "run"
+    proc = subprocess.Popen([*TRAIN, f"run_dir={run_dir}", "collector.total_frames=24000"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        _wait_rows(proc, run_dir, 1)
+        workers = [k for k in _children(proc.pid)
+                   if b"spawn_main" in Path(f"/proc/{k}/cmdline").read_bytes()]
+        assert len(workers) == 2, workers  # collector.workers=2 (the other child: the resource tracker)
+        os.kill(workers[-1], signal.SIGKILL)
+        killed = time.time()
+        _, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert time.time() - killed < 60
+    assert proc.returncode == 2, err[-3000:]
+    assert "Traceback" not in err, err[-3000:]
+    assert "a collector worker died" in err and "exit code -9" in err and f"resume={run_dir}" in err
+    latest = resolve_checkpoint(run_dir, "latest")
+    assert _counters(latest)["frames"] >= FPB
+    policy = merge_rl.load_policy(run_dir, which="latest")
+    assert policy is not None
+
+
+# --------------------------------------------------------------------------------------------
+# 4. numerical faults
+# --------------------------------------------------------------------------------------------
+@pytest.fixture
+def synthetic_batch():
+    torch.manual_seed(0)
+    env = SyntheticMergeEnv(8, 4, seed=0)
+    actor, loss = make_actor_and_loss(env, "poca", hidden=16, heads=2)
+    collector = make_collector(env, actor, 64, 64)
+    batch = next(iter(collector))
+    collector.shutdown()
+    loss.compute_targets(batch)
+    buffer = make_buffer(64, 32)
+    buffer.extend(batch.reshape(-1))
+    return loss, buffer
+
+
+def _nan_on_calls(loss, calls):
+    forward, count = loss.forward, [0]
+
+    def patched(td):
+        out = forward(td)
+        if count[0] in calls:
+            out.set("loss_objective", out.get("loss_objective") * float("nan"))
+        count[0] += 1
+        return out
+
+    loss.forward = patched
+    return count
+
+
+def _snapshot(loss):
+    return [p.detach().clone() for p in loss.parameters()]
+
+
+def test_a_nan_loss_step_is_skipped_without_touching_parameters(synthetic_batch):
+    loss, buffer = synthetic_batch
+    opt = torch.optim.Adam(loss.parameters(), lr=1e-2)
+    before = _snapshot(loss)
+    count = _nan_on_calls(loss, {0})
+    out = optimise(loss, opt, buffer, epochs=1, minibatch_size=64, max_grad_norm=0.5)  # one minibatch
+    assert count[0] == 1 and out["skipped_steps"] == 1
+    assert all(torch.equal(a, b) for a, b in zip(before, loss.parameters()))
+    assert opt.state_dict()["state"] == {}  # Adam never stepped
+    assert all(p.grad is None for p in loss.parameters())
+
+
+def test_only_the_faulty_minibatch_is_skipped(synthetic_batch):
+    loss, buffer = synthetic_batch
+    opt = torch.optim.Adam(loss.parameters(), lr=1e-2)
+    before = _snapshot(loss)
+    count = _nan_on_calls(loss, {1})
+    out = optimise(loss, opt, buffer, epochs=2, minibatch_size=32, max_grad_norm=0.5)  # 4 minibatches
+    assert count[0] == 4 and out["skipped_steps"] == 1
+    assert all(int(s["step"]) == 3 for s in opt.state_dict()["state"].values())
+    assert any(not torch.equal(a, b) for a, b in zip(before, loss.parameters()))
+    assert all(torch.isfinite(torch.as_tensor(v)) for k, v in out.items())  # means over the good steps
+
+
+def test_a_non_finite_gradient_step_is_skipped(synthetic_batch):
+    loss, buffer = synthetic_batch
+    opt = torch.optim.Adam(loss.parameters(), lr=1e-2)
+    before = _snapshot(loss)
+    first = next(loss.parameters())
+    first.register_hook(lambda grad: grad * float("inf"))
+    out = optimise(loss, opt, buffer, epochs=1, minibatch_size=64, max_grad_norm=0.5)
+    assert out["skipped_steps"] == 1
+    assert all(torch.equal(a, b) for a, b in zip(before, loss.parameters()))
+    assert opt.state_dict()["state"] == {}
