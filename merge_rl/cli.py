@@ -13,19 +13,21 @@ from typing import Callable
 import hydra
 from omegaconf import DictConfig
 
-from merge_rl.config import CONF_DIR, Config, ConfigError, to_config
+from merge_rl.config import CONF_DIR, Config, ConfigError, TrainingError, to_config
 from merge_rl.envs.sumo_session import SumoError
 from merge_rl.scenario.network import SumoNotFoundError
 
 
-def app(fn: Callable[[Config], object]) -> Callable[[], None]:
-    @hydra.main(config_path=str(CONF_DIR), config_name="config", version_base=None)
+def app(fn: Callable[[Config], object], config_name: str = "config") -> Callable[[], None]:
+    """``fn(cfg)`` as a Hydra app over ``conf/<config_name>.yaml`` (its schema's dataclasses)."""
+
+    @hydra.main(config_path=str(CONF_DIR), config_name=config_name, version_base=None)
     @functools.wraps(fn)
     def main(raw: DictConfig) -> object:
         try:
             cfg = to_config(raw)
             return fn(cfg)
-        except (ConfigError, SumoNotFoundError, SumoError) as exc:
+        except (ConfigError, TrainingError, SumoNotFoundError, SumoError) as exc:
             print(f"merge_rl: error: {exc}", file=sys.stderr)
             sys.exit(2)
         except KeyboardInterrupt:  # SIGINT / SIGTERM (the app has saved what it must)

@@ -25,6 +25,10 @@ class ConfigError(ValueError):
     """A configuration value is out of range; the message names the field."""
 
 
+class TrainingError(RuntimeError):
+    """Training cannot go on (e.g. repeated numerical faults); the message says what to do."""
+
+
 class Backend(str, Enum):
     libsumo = "libsumo"  # in-process, fast; one simulation per process
     traci = "traci"  # socket; needed for sumo-gui
@@ -162,13 +166,14 @@ class AlgoConfig:
     max_grad_norm: float = 0.5
     group_reward: str = "mean"  # "mean" or "sum" of the active agents' rewards
     lr_schedule: str = "linear"  # "linear" decay to 0 over the run, or "constant"
+    max_faulty_iterations: int = 3  # consecutive iterations with skipped (non-finite) steps before stopping
 
     def validate(self, prefix: str = "algo") -> None:
         for name in ("lr", "clip_epsilon", "max_grad_norm"):
             _positive(f"{prefix}.{name}", getattr(self, name))
         for name in ("gamma", "lmbda"):
             _fraction(f"{prefix}.{name}", getattr(self, name))
-        for name in ("epochs", "minibatch_size"):
+        for name in ("epochs", "minibatch_size", "max_faulty_iterations"):
             _check(isinstance(getattr(self, name), int) and getattr(self, name) > 0, f"{prefix}.{name}", "must be an integer > 0", getattr(self, name))
         for name in ("entropy_coeff", "critic_coeff", "baseline_coeff"):
             _finite(f"{prefix}.{name}", getattr(self, name))

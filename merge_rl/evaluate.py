@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import functools
 import json
 import math
 import sys
@@ -37,15 +36,13 @@ import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from multiprocessing import get_context
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Sequence
 
-import hydra
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import OmegaConf
 
+from merge_rl.cli import app
 from merge_rl.config import CONF_DIR, Config, ConfigError, Control, EnvConfig, EvalConfig, to_config
-from merge_rl.envs.sumo_session import SumoError
 from merge_rl.envs.summary import HEADLINE_KEYS, SUMMARY_KEYS, aggregate
-from merge_rl.scenario.network import SumoNotFoundError
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_CHECKPOINT = REPO / "pretrained" / "poca"
@@ -70,21 +67,6 @@ def compose_eval(overrides: Sequence[str] | None = None) -> EvalConfig:
         with initialize_config_dir(str(CONF_DIR), version_base=None):
             cfg = hydra_compose("evaluate", overrides=overrides)
     return to_config(cfg)
-
-
-def eval_app(fn: Callable[[EvalConfig], object]) -> Callable[[], None]:
-    """:func:`merge_rl.cli.app` over ``conf/evaluate.yaml``: one-line errors, exit status 2."""
-
-    @hydra.main(config_path=str(CONF_DIR), config_name="evaluate", version_base=None)
-    @functools.wraps(fn)
-    def main(raw: DictConfig) -> object:
-        try:
-            return fn(to_config(raw))
-        except (ConfigError, SumoNotFoundError, SumoError) as exc:
-            print(f"merge_rl: error: {exc}", file=sys.stderr)
-            sys.exit(2)
-
-    return main
 
 
 def checkpoint_path(cfg: EvalConfig) -> Path:
@@ -362,7 +344,7 @@ class _CallableModule(types.ModuleType):
 sys.modules[__name__].__class__ = _CallableModule
 
 
-main = eval_app(_main)
+main = app(_main, config_name="evaluate")
 
 if __name__ == "__main__":
     main()

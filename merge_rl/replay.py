@@ -19,7 +19,8 @@ import sys
 
 from merge_rl.config import Backend, EvalConfig
 from merge_rl.envs.sumo_session import SumoError
-from merge_rl.evaluate import checkpoint_env, checkpoint_path, eval_app, make_policy, policy_env
+from merge_rl.cli import app
+from merge_rl.evaluate import checkpoint_env, checkpoint_path, make_policy, policy_env
 
 
 def has_display() -> bool:
@@ -67,7 +68,7 @@ def replay(cfg: EvalConfig) -> None:
                 env.close()
 
 
-main = eval_app(replay)
+main = app(replay, config_name="evaluate")
 
 if __name__ == "__main__":
     main()

@@ -32,7 +32,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.record.loggers import get_logger
 
 from merge_rl.cli import app
-from merge_rl.config import Backend, Config, ConfigError
+from merge_rl.config import Backend, Config, ConfigError, TrainingError
 from merge_rl.envs import MergeEnv, metrics_dict
 from merge_rl.envs.summary import episode_summary
 from merge_rl.envs.sumo_session import SumoError
@@ -196,7 +196,7 @@ def train(cfg: Config) -> dict:
         return {"run_dir": str(run_dir), "final": {}}
     collector = make_collector(cfg, actor, remaining, iteration=counters["iteration"])
     buffer = make_buffer(c.frames_per_batch, a.minibatch_size)
-    episodes, score, record = EpisodeTracker(), None, {}
+    episodes, score, record, faulty = EpisodeTracker(), None, {}, 0
     steps_per_episode = cfg.env.episode_s / cfg.env.action_interval_s
 
     from tqdm.auto import tqdm
@@ -213,6 +213,12 @@ def train(cfg: Config) -> dict:
             buffer.extend(batch.reshape(-1))
             record = optimise(loss, optimiser, buffer, epochs=a.epochs, minibatch_size=a.minibatch_size,
                               max_grad_norm=a.max_grad_norm)
+            faulty = faulty + 1 if record["skipped_steps"] > 0 else 0
+            if faulty >= a.max_faulty_iterations:  # repeated numerical faults: stop, keep the last good state
+                raise TrainingError(
+                    f"non-finite loss or gradient in {faulty} consecutive iterations (iteration "
+                    f"{counters['iteration'] + 1}); stopped. Last good checkpoint: {rotation.latest()}; "
+                    "lower algo.lr or check the rewards")
             scheduler.step()
             collector.update_policy_weights_()
             counters["iteration"] += 1

@@ -499,3 +499,20 @@ def test_a_non_finite_gradient_step_is_skipped(synthetic_batch):
     assert out["skipped_steps"] == 1
     assert all(torch.equal(a, b) for a, b in zip(before, loss.parameters()))
     assert opt.state_dict()["state"] == {}
+
+
+def test_repeated_numerical_faults_stop_training_with_a_message(tmp_path):
+    """entropy_coeff=1e39 passes validation (finite as a Python float) but overflows to inf in
+    the loss's float32 buffer, so every minibatch's loss is non-finite and is skipped."""
+    import subprocess
+    import sys
+
+    run_dir = tmp_path / "run"
+    proc = subprocess.run([sys.executable, "-m", "merge_rl.train", "experiment=smoke", f"run_dir={run_dir}",
+                           "algo.entropy_coeff=1e39", "algo.max_faulty_iterations=2", "logger.eval_every=0"],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    assert "non-finite loss or gradient in 2 consecutive iterations" in proc.stderr
+    assert "Traceback" not in proc.stderr
+    # the first iteration's checkpoint (checkpoint_every=1 in the smoke preset) was written before
+    assert (run_dir / "checkpoints").is_dir()
