@@ -109,6 +109,7 @@ class MergeEnv(EnvBase):
         self._rl = self.config.control in (Control.rl, "rl")
         self._true, self._false = torch.ones(1, dtype=torch.bool), torch.zeros(1, dtype=torch.bool)
         self.episode = _Episode(N)
+        self.gui = False  # True before the first reset: sumo-gui instead of sumo (env.backend=traci)
 
     # -- specs ---------------------------------------------------------------------------
     def _make_specs(self, N: int, K: int) -> None:
@@ -159,7 +160,7 @@ class MergeEnv(EnvBase):
                 time_to_teleport_s=cfg.time_to_teleport_s,
                 collision_action=getattr(cfg.collision_action, "value", cfg.collision_action),
                 emergency_decel_mps2=cfg.emergency_decel_mps2,
-                gui=getattr(self, "gui", False),
+                gui=self.gui,
                 extra_args=tuple(cfg.sumo_extra_args),
             )
             self.session = SumoSession(
@@ -192,10 +193,7 @@ class MergeEnv(EnvBase):
         if self._workdir is not None:
             shutil.rmtree(self._workdir, ignore_errors=True)
             self._workdir = None
-        try:
-            super().close(raise_if_closed=raise_if_closed)
-        except TypeError:  # older signature
-            super().close()
+        super().close(raise_if_closed=raise_if_closed)
 
     # -- step ----------------------------------------------------------------------------
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
