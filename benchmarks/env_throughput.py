@@ -13,7 +13,7 @@ Three measurements, each in its own fresh process (libsumo allows one simulation
             (step_and_maybe_reset, auto-reset at the horizon), random actions torch.randint(0, 2, (N,)).
 - parallel: ParallelEnv(2, make_env), same loop, one random action per worker.
 - collector1 / collector2: the training path, TorchRL's Collector over one env in-process vs
-            MultiSyncCollector over two worker processes (one SUMO each), random rule policy.
+            MultiSyncCollector over two worker processes (one SUMO each), with the attention actor.
 
 Each runs a short warm-up (SUMO start, net build, worker spawn), then a fixed wall-clock budget.
 The figure of merit is simulated vehicle-seconds per wall second = sum over SUMO steps of
@@ -137,17 +137,18 @@ def run_env(overrides, warmup, seconds, workers=0):
 
 def run_collector(overrides, warmup, seconds, workers=1):
     """The training path: TorchRL's Collector (1 env, in-process) or MultiSyncCollector (one env
-    per worker process), with the env's own random rule policy (no network)."""
+    per worker process), with the (untrained) attention actor of the training run."""
     import torch
     from torchrl.collectors import Collector, MultiSyncCollector
 
     from merge_rl import compose, make_env
     from merge_rl.envs import metrics_dict
-    from merge_rl.policies import make_rule_policy
+    from merge_rl.envs import MergeEnv
+    from merge_rl.train import build_learner
 
     torch.set_num_threads(1)
     cfg = compose(overrides)
-    policy = make_rule_policy("random")
+    policy, _ = build_learner(cfg, MergeEnv(cfg.env))
     env_fn = functools.partial(make_env, list(overrides))
     frames = 300 * workers
     kw = dict(frames_per_batch=frames, total_frames=-1)
@@ -174,7 +175,10 @@ def run_collector(overrides, warmup, seconds, workers=1):
                 veh_s_per_s=c["vehicles"] * cfg.env.action_interval_s / wall)
 
 
+# "collector2" (MultiSyncCollector, 2 workers) hung inside this script's spawned measuring
+# process in our one try; it is kept selectable (--only collector2) but not run by default.
 VARIANTS = ("raw", "env", "parallel", "collector1", "collector2")
+DEFAULT = ("raw", "env", "parallel", "collector1")
 
 
 def _worker(queue, kind, overrides, warmup, seconds):
@@ -201,7 +205,7 @@ def main(argv=None):
     p.add_argument("--seconds", type=float, default=20.0, help="measured wall time per variant [s]")
     p.add_argument("--warmup", type=float, default=3.0, help="unmeasured wall time first [s]")
     p.add_argument("--overrides", nargs="*", default=[], help="config overrides, e.g. env.demand=high")
-    p.add_argument("--only", nargs="*", default=list(VARIANTS), choices=VARIANTS)
+    p.add_argument("--only", nargs="*", default=list(DEFAULT), choices=VARIANTS)
     p.add_argument("--json", type=Path, help="write the results to this file")
     a = p.parse_args(argv)
 
