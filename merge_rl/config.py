@@ -257,19 +257,20 @@ def to_config(cfg: DictConfig | Config) -> Config:
     return OmegaConf.to_object(cfg)
 
 
-def compose(overrides: list[str] | None = None) -> Config:
-    """Compose ``conf/config.yaml`` with command-line style overrides, outside a Hydra app."""
+def compose(overrides: list[str] | None = None, config_name: str = "config"):
+    """Compose ``conf/<config_name>.yaml`` with command-line style overrides, outside a Hydra app,
+    into validated dataclasses (:class:`Config`; :class:`EvalConfig` for ``"evaluate"``)."""
     from hydra import compose as hydra_compose
     from hydra import initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
 
     overrides = list(overrides or [])
     if GlobalHydra.instance().is_initialized():
-        cfg = hydra_compose("config", overrides=overrides)
+        cfg = hydra_compose(config_name, overrides=overrides)
     else:
         with initialize_config_dir(str(CONF_DIR), version_base=None):
-            cfg = hydra_compose("config", overrides=overrides)
-    return to_config(cfg)
+            cfg = hydra_compose(config_name, overrides=overrides)
+    return OmegaConf.to_object(cfg)
 
 
 POLICIES = ("trained", "lc2013", "always_merge", "gap_acceptance", "keep_lane", "random")

@@ -41,7 +41,7 @@ from typing import Sequence
 from omegaconf import OmegaConf
 
 from merge_rl.cli import app
-from merge_rl.config import CONF_DIR, Config, ConfigError, Control, EnvConfig, EvalConfig, to_config
+from merge_rl.config import Config, ConfigError, Control, EnvConfig, EvalConfig, compose, to_config
 from merge_rl.envs.summary import HEADLINE_KEYS, SUMMARY_KEYS, aggregate
 
 REPO = Path(__file__).resolve().parents[1]
@@ -56,17 +56,7 @@ ROW_KEYS = ("policy", "demand", "seed", "episode", "episode_seed", *SUMMARY_KEYS
 # -- configuration --------------------------------------------------------------------------
 def compose_eval(overrides: Sequence[str] | None = None) -> EvalConfig:
     """Compose ``conf/evaluate.yaml`` with command-line style overrides, outside a Hydra app."""
-    from hydra import compose as hydra_compose
-    from hydra import initialize_config_dir
-    from hydra.core.global_hydra import GlobalHydra
-
-    overrides = list(overrides or [])
-    if GlobalHydra.instance().is_initialized():
-        cfg = hydra_compose("evaluate", overrides=overrides)
-    else:
-        with initialize_config_dir(str(CONF_DIR), version_base=None):
-            cfg = hydra_compose("evaluate", overrides=overrides)
-    return to_config(cfg)
+    return compose(overrides, config_name="evaluate")
 
 
 def checkpoint_path(cfg: EvalConfig) -> Path:
