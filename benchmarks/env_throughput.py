@@ -40,6 +40,30 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # runnable without installing the package
 
 
+class Window:
+    """A warm-up, then a measured wall-clock window; the counters restart when measuring starts."""
+
+    def __init__(self, warmup, seconds, **zero):
+        self.zero, self.c, self.seconds = zero, dict(zero), seconds
+        self.t_measure, self.t0, self.wall = time.perf_counter() + warmup, None, 0.0
+
+    def done(self) -> bool:
+        """Call after counting each step: True once the measured window is over."""
+        t = time.perf_counter()
+        if self.t0 is None:
+            if t >= self.t_measure:
+                self.t0, self.c = t, dict(self.zero)
+            return False
+        self.wall = t - self.t0
+        return self.wall >= self.seconds
+
+
+def _decision_rates(w: Window, ec) -> dict:
+    d = w.c["decisions"] / w.wall
+    return dict(wall_s=w.wall, sumo_steps_per_s=d * ec.steps_per_action, decisions_per_s=d,
+                veh_s_per_s=w.c["vehicles"] * ec.action_interval_s / w.wall)
+
+
 def run_raw(overrides, warmup, seconds):
     import libsumo
 
@@ -69,9 +93,9 @@ def run_raw(overrides, warmup, seconds):
         route.unlink()
 
     new_episode(True)
-    c = dict(sumo_steps=0, veh_s=0.0, veh_s_approx=0.0)
-    t_measure, measuring = time.perf_counter() + warmup, False
+    w = Window(warmup, seconds, sumo_steps=0, veh_s=0.0, veh_s_approx=0.0)
     while True:
+        c = w.c
         libsumo.simulationStep()
         res = libsumo.simulation.getSubscriptionResults()
         for vid in res[_DEPARTED_IDS]:
@@ -84,14 +108,10 @@ def run_raw(overrides, warmup, seconds):
             c["veh_s_approx"] += len(veh) * ec.action_interval_s
         if now >= horizon:
             new_episode(False)
-        t = time.perf_counter()
-        if not measuring and t >= t_measure:
-            measuring, t0 = True, t
-            c = dict.fromkeys(c, 0)
-        elif measuring and t - t0 >= seconds:
+        if w.done():
             break
     libsumo.close()
-    wall = t - t0
+    c, wall = w.c, w.wall
     return dict(wall_s=wall, sumo_steps_per_s=c["sumo_steps"] / wall, decisions_per_s=c["sumo_steps"] / k / wall,
                 veh_s_per_s=c["veh_s"] / wall, veh_s_per_s_approx=c["veh_s_approx"] / wall)
 
@@ -114,25 +134,16 @@ def run_env(overrides, warmup, seconds, workers=0):
         env = make_env(overrides)
         shape = (cfg.env.max_agents,)
     td = env.reset()
-    c = dict(decisions=0, vehicles=0.0)
-    t_measure, measuring = time.perf_counter() + warmup, False
+    w = Window(warmup, seconds, decisions=0, vehicles=0.0)
     while True:
         td["agents", "action"] = torch.randint(0, 2, shape)
         out, td = env.step_and_maybe_reset(td)
-        m = metrics_dict(out["next", "metrics"])
-        c["decisions"] += max(1, workers)
-        c["vehicles"] += float(m["vehicles"].sum())
-        t = time.perf_counter()
-        if not measuring and t >= t_measure:
-            measuring, t0 = True, t
-            c = dict.fromkeys(c, 0)
-        elif measuring and t - t0 >= seconds:
+        w.c["decisions"] += max(1, workers)
+        w.c["vehicles"] += float(metrics_dict(out["next", "metrics"])["vehicles"].sum())
+        if w.done():
             break
     env.close()
-    wall = t - t0
-    d = c["decisions"] / wall
-    return dict(wall_s=wall, sumo_steps_per_s=d * cfg.env.steps_per_action, decisions_per_s=d,
-                veh_s_per_s=c["vehicles"] * cfg.env.action_interval_s / wall)
+    return _decision_rates(w, cfg.env)
 
 
 def run_collector(overrides, warmup, seconds, workers=1):
@@ -142,8 +153,7 @@ def run_collector(overrides, warmup, seconds, workers=1):
     from torchrl.collectors import Collector, MultiSyncCollector
 
     from merge_rl import compose, make_env
-    from merge_rl.envs import metrics_dict
-    from merge_rl.envs import MergeEnv
+    from merge_rl.envs import MergeEnv, metrics_dict
     from merge_rl.train import build_learner
 
     torch.set_num_threads(1)
@@ -157,22 +167,14 @@ def run_collector(overrides, warmup, seconds, workers=1):
     else:
         col = MultiSyncCollector([env_fn] * workers, policy, cat_results="stack", **kw)
     col.set_seed(cfg.seed)
-    c, measuring, t_measure = dict(decisions=0, vehicles=0.0), False, time.perf_counter() + warmup
+    w = Window(warmup, seconds, decisions=0, vehicles=0.0)
     for batch in col:
-        t = time.perf_counter()
-        if not measuring and t >= t_measure:
-            measuring, t0 = True, t
-            continue
-        if measuring:
-            c["decisions"] += batch.numel()
-            c["vehicles"] += float(metrics_dict(batch["next", "metrics"])["vehicles"].sum())
-            if t - t0 >= seconds:
-                break
+        w.c["decisions"] += batch.numel()
+        w.c["vehicles"] += float(metrics_dict(batch["next", "metrics"])["vehicles"].sum())
+        if w.done():
+            break
     col.shutdown()
-    wall = t - t0
-    d = c["decisions"] / wall
-    return dict(wall_s=wall, sumo_steps_per_s=d * cfg.env.steps_per_action, decisions_per_s=d,
-                veh_s_per_s=c["vehicles"] * cfg.env.action_interval_s / wall)
+    return _decision_rates(w, cfg.env)
 
 
 # "collector2" (MultiSyncCollector, 2 workers) hung inside this script's spawned measuring
