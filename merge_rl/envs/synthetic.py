@@ -16,7 +16,7 @@ group mean is the team reward). Episodes are truncated after ``horizon`` steps.
 Observations (relative, like MergeEnv): each agent has a feature row ``f = (u, wait/max_wait,
 z...)`` with ``z ~ N(0, 1)`` distractors fixed at arrival; ``ego = f[:ego_dim]``, and its
 ``K = N - 1`` neighbours are all the other slots with ``f_j - f_i`` (first ``neighbour_dim``
-columns), masked where empty.
+columns), masked where empty (``n_neighbours=K`` keeps only the ``K`` slots after ``i``, cyclically).
 
 Optimum (for ``max_wait >= n_slots`` and ``ego_dim, neighbour_dim >= 2``). The decentralised
 first-come-first-served rule "go iff no present neighbour has waited longer (ties: higher
@@ -44,18 +44,24 @@ class SyntheticMergeEnv(EnvBase):
     def __init__(
         self, num_envs: int = 16, n_slots: int = 6, *, ego_dim: int = 2, neighbour_dim: int = 2,
         horizon: int = 32, arrival_prob: float = 0.5, max_wait: int = 8,
-        timeout_penalty: float = 1.0, collision_penalty: float = 0.0, seed: int = 0, device: str = "cpu",
+        timeout_penalty: float = 1.0, collision_penalty: float = 0.0, n_neighbours: int | None = None,
+        seed: int = 0, device: str = "cpu",
     ) -> None:
         if ego_dim < 1 or neighbour_dim < 1 or n_slots < 2:
             raise ValueError("need ego_dim >= 1, neighbour_dim >= 1 and n_slots >= 2")
+        K = n_slots - 1 if n_neighbours is None else n_neighbours
+        if not 1 <= K <= n_slots - 1:
+            raise ValueError(f"need 1 <= n_neighbours <= n_slots - 1, got {n_neighbours}")
         super().__init__(device=device, batch_size=torch.Size([num_envs]))
         self.n_slots, self.horizon, self.arrival_prob = n_slots, horizon, arrival_prob
         self.max_wait, self.timeout_penalty, self.collision_penalty = max_wait, timeout_penalty, collision_penalty
         self.ego_dim, self.neighbour_dim = ego_dim, neighbour_dim
         self.feature_dim = max(ego_dim, neighbour_dim, 2)
-        B, N, K = num_envs, n_slots, n_slots - 1
-        # others[i] = the slots j != i, in order: agent i's neighbour rows
-        self._others = torch.tensor([[j for j in range(N) if j != i] for i in range(N)], device=self.device)
+        B, N = num_envs, n_slots
+        # others[i] = agent i's neighbour rows: the K slots after i (cyclically), in slot order
+        # (K = N - 1: all the slots j != i)
+        self._others = torch.tensor([sorted((i + d) % N for d in range(1, K + 1)) for i in range(N)],
+                                    device=self.device)
         flag = dict(n=2, dtype=torch.bool)
         self.observation_spec = Composite(
             agents=Composite(
@@ -144,6 +150,75 @@ class SyntheticMergeEnv(EnvBase):
         leaving = merged | timed_out
         free = ~present  # slots empty during this step (a leaver's slot waits one step)
         self._present = present & ~leaving
+        self._arrive(free & (self._rand(self.n_slots) < self.arrival_prob))
+        self._t = self._t + 1
+        done = (self._t >= self.horizon).unsqueeze(-1)
+        agents = self._observe()
+        agents.update({"reward": reward, "done": leaving.unsqueeze(-1), "terminated": leaving.unsqueeze(-1).clone()})
+        return TensorDict(
+            {"agents": agents, "done": done, "terminated": torch.zeros_like(done), "truncated": done.clone()},
+            batch_size=self.batch_size, device=self.device,
+        )
+
+
+class SyntheticCreditEnv(SyntheticMergeEnv):
+    """Batched "read your own gap" game, where credit assignment from a shared reward is the
+    bottleneck. Same key contract and slot mechanics as :class:`SyntheticMergeEnv`.
+
+    The game. ``N = n_slots`` padded slots; each free slot receives a new agent with probability
+    ``arrival_prob`` per step (a slot freed at ``t`` is empty at ``t+1``, as in MergeEnv). At every
+    step each present agent sees a fresh *gap* ``u ~ U(0, 1)`` (feature 0; feature 1 is its age
+    ``steps present / horizon``, the rest ``N(0, 1)`` distractors fixed at arrival) and picks 0
+    (wait) or 1 (go). Its *contribution* is ``c_i = 1`` if its action matches its gap
+    (go iff ``u > 0.5``), else 0. After acting, each agent leaves with probability ``leave_prob``
+    (``("agents","done")``), independently of everything else. Every present agent receives the
+    same team reward ``r = mean_{j present} c_j`` and never its own ``c_i``. Episodes are
+    truncated after ``horizon`` steps.
+
+    Optimum and baselines (derived, any ``ego_dim >= 1``). Actions affect neither the future
+    gaps nor the arrivals/departures, so a policy is optimal iff it maximises every step's
+    reward: "go iff ``u > 0.5``" makes every ``c_j = 1``, i.e. team reward **exactly 1.0 per
+    step with >= 1 present agent** (the maximum). A policy that ignores ``u`` (uniformly random,
+    always go, always wait, any function of age/distractors/neighbours) has ``E[c_j] = 1/2`` for
+    every agent, so its expected team reward is **0.5** per busy step (its mean of ``n``
+    independent contributions; for uniform play it is ``Binomial(n, 1/2) / n``).
+
+    Why the counterfactual baseline matters. With a shared mean reward, agent ``i``'s one-step
+    return is ``r = c_i / n + sum_{j != i} c_j / n``. Its own action moves only the first term
+    (by at most ``1/n``); the other ``n - 1`` terms are noise from the others' stochastic
+    actions, of variance ``(n - 1) p(1 - p) / n^2`` for others playing correctly with prob
+    ``p``. A per-agent value ``V_i(o_i)`` (IPPO) or a centralised ``V(o_1..o_n)`` (MAPPO) sees
+    no actions and keeps all of it: the correlation between the advantage and agent ``i``'s own
+    credit is about ``1 / sqrt(n)`` (early, ``p = 1/2``). MA-POCA's ``b_i(o_i, {(o_j, a_j)}_{j != i})``
+    sees the others' actions, so an exact baseline is ``(E_{a_i}[c_i] + sum_{j != i} c_j) / n``
+    and the advantage is agent ``i``'s own ``(c_i - E[c_i]) / n`` (plus the noise of future
+    steps, small for a small ``gamma``): the difference-reward credit. Many slots
+    (``n_slots=16``) make ``n`` large while agents keep arriving and leaving.
+    """
+
+    def __init__(
+        self, num_envs: int = 16, n_slots: int = 16, *, ego_dim: int = 2, neighbour_dim: int = 2,
+        horizon: int = 32, arrival_prob: float = 0.5, leave_prob: float = 0.1, n_neighbours: int | None = 3,
+        seed: int = 0, device: str = "cpu",
+    ) -> None:
+        # age is stored in the parent's ``_wait`` and observed as ``wait / max_wait``
+        super().__init__(num_envs, n_slots, ego_dim=ego_dim, neighbour_dim=neighbour_dim, horizon=horizon,
+                         arrival_prob=arrival_prob, max_wait=horizon, timeout_penalty=0.0,
+                         collision_penalty=0.0, n_neighbours=n_neighbours, seed=seed, device=device)
+        self.leave_prob = leave_prob
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        present = self._present
+        go = tensordict.get(("agents", "action")).bool()
+        correct = present & (go == (self._features[..., 0] > 0.5))
+        n = present.sum(-1, keepdim=True)
+        team = correct.sum(-1, keepdim=True) / n.clamp_min(1)  # [B, 1]
+        reward = torch.where(present, team, 0.0).unsqueeze(-1)
+        self._wait = self._wait + present.long()
+        leaving = present & (self._rand(self.n_slots) < self.leave_prob)
+        free = ~present  # slots empty during this step (a leaver's slot waits one step)
+        self._present = present & ~leaving
+        self._features[..., 0] = self._rand(self.n_slots)  # fresh gaps for the agents that stay
         self._arrive(free & (self._rand(self.n_slots) < self.arrival_prob))
         self._t = self._t + 1
         done = (self._t >= self.horizon).unsqueeze(-1)
