@@ -178,22 +178,31 @@ class SyntheticCreditEnv(SyntheticMergeEnv):
     Optimum and baselines (derived, any ``ego_dim >= 1``). Actions affect neither the future
     gaps nor the arrivals/departures, so a policy is optimal iff it maximises every step's
     reward: "go iff ``u > 0.5``" makes every ``c_j = 1``, i.e. team reward **exactly 1.0 per
-    step with >= 1 present agent** (the maximum). A policy that ignores ``u`` (uniformly random,
-    always go, always wait, any function of age/distractors/neighbours) has ``E[c_j] = 1/2`` for
-    every agent, so its expected team reward is **0.5** per busy step (its mean of ``n``
-    independent contributions; for uniform play it is ``Binomial(n, 1/2) / n``).
+    step with >= 1 present agent** (the maximum). A gap-blind policy, whose action is independent
+    of the agent's own ``u`` (uniformly random, always go, always wait, any function of age and
+    distractors; not of the neighbour rows, which hold ``u_j - u_i``), has ``E[c_j] = 1/2`` for
+    every agent, so its expected team reward is **0.5** per busy step (for uniform play the
+    step's reward is ``Binomial(n, 1/2) / n``).
+
+    Observations as in :class:`SyntheticMergeEnv`, but by default each agent sees only
+    ``n_neighbours=3`` neighbours (the slots after its own): they are irrelevant to the optimum
+    and a small ``K`` keeps the attention encoders cheap with many slots.
 
     Why the counterfactual baseline matters. With a shared mean reward, agent ``i``'s one-step
     return is ``r = c_i / n + sum_{j != i} c_j / n``. Its own action moves only the first term
     (by at most ``1/n``); the other ``n - 1`` terms are noise from the others' stochastic
-    actions, of variance ``(n - 1) p(1 - p) / n^2`` for others playing correctly with prob
-    ``p``. A per-agent value ``V_i(o_i)`` (IPPO) or a centralised ``V(o_1..o_n)`` (MAPPO) sees
-    no actions and keeps all of it: the correlation between the advantage and agent ``i``'s own
-    credit is about ``1 / sqrt(n)`` (early, ``p = 1/2``). MA-POCA's ``b_i(o_i, {(o_j, a_j)}_{j != i})``
-    sees the others' actions, so an exact baseline is ``(E_{a_i}[c_i] + sum_{j != i} c_j) / n``
-    and the advantage is agent ``i``'s own ``(c_i - E[c_i]) / n`` (plus the noise of future
-    steps, small for a small ``gamma``): the difference-reward credit. Many slots
-    (``n_slots=16``) make ``n`` large while agents keep arriving and leaving.
+    actions. For others playing right with probability ``p`` the two terms have variances
+    ``p(1-p) / n^2`` and ``(n-1) p(1-p) / n^2``: a per-agent value ``V_i(o_i)`` (IPPO) or a
+    centralised ``V(o_1..o_n)`` (MAPPO) sees no actions and keeps all of it, so their advantage
+    correlates with agent ``i``'s own credit only by about ``1 / sqrt(n)``. MA-POCA's
+    ``b_i(o_i, {(o_j, a_j)}_{j != i})`` sees the others' actions: an exact baseline is
+    ``(E_{a_i}[c_i] + sum_{j != i} c_j) / n``, leaving agent ``i``'s own ``(c_i - E[c_i]) / n``
+    (the difference-reward credit; plus the noise of future steps, small for a small
+    ``gamma``). With a policy shared by all agents the others' noise still averages out over a
+    batch, so IPPO/MAPPO learn too, only more slowly, and the more agents act per step (and the
+    fewer steps per batch), the slower: use many slots (e.g. ``n_slots=32``, about 26 present
+    at ``arrival_prob=0.5, leave_prob=0.1``) and small batches to make the credit the
+    bottleneck.
     """
 
     def __init__(
