@@ -31,7 +31,9 @@ benchmarks/synthetic_credit.py; its table is benchmarks/results/synthetic_credit
 
 and after 40 iterations POCA 0.983 / 0.983 / 0.984, IPPO 0.931 / 0.945 / 0.929, MAPPO 0.924 /
 0.944 / 0.910. With 16 slots (8 envs, seed 0, 40 iterations) the gap was smaller (POCA 0.986,
-IPPO 0.964), as the argument predicts: it grows with the number of agents per step. The test
+IPPO 0.964), as the argument predicts: it grows with the number of agents per step. The budget
+is equal env steps, not equal compute: given POCA's wall time (105 iterations, 45 s) IPPO reached
+0.975 too (first >= 0.95 at iteration 44, POCA at 15-23 on seeds 0-4). The test
 asserts POCA's optimum (margin 0.05) and a gap of at least 0.04 over IPPO on seed 0 (seeds 3, 4:
 POCA 0.975 / 0.981, IPPO 0.906 / 0.922, MAPPO 0.902 / 0.927). This test took 61 s and the whole
 file 133 s on the loaded CPU.
