@@ -3,6 +3,7 @@ defaults:
   - schema
   - scenario: default
   - algo: poca
+  - collector: local
   - _self_
   - experiment: null
 

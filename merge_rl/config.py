@@ -9,6 +9,7 @@ This module is a leaf: it imports nothing of the project.
 """
 from __future__ import annotations
 
+import importlib.util
 import math
 from dataclasses import dataclass, field
 from enum import Enum
@@ -196,14 +197,46 @@ class ModelConfig:
 
 @dataclass
 class CollectorConfig:
-    workers: int = 2  # SUMO processes (one simulation each); 1 collects in the main process
+    """Where the SUMO simulations run (``conf/collector/{local,ray}.yaml``; one simulation per process).
+
+    ``local``: ``workers`` processes on this machine (TorchRL's ``MultiSyncCollector``; 1 collects in
+    the main process). ``ray``: ``workers`` remote collectors of TorchRL's ``RayCollector``, each
+    holding one SUMO, on a Ray cluster started here (``ray_num_cpus``) or joined (``address``).
+    A worker that dies stops training with the last checkpoint (``on_worker_failure=stop``) or is
+    replaced by a fresh collector up to ``max_restarts`` times (``restart``).
+    """
+
+    backend: str = "local"  # local | ray
+    workers: int = 2  # SUMO processes: local worker processes, or Ray remote collectors
     frames_per_batch: int = 2048  # env steps per iteration, over all workers
     total_frames: int = 200_000  # env steps of the whole run
+    on_worker_failure: str = "stop"  # stop | restart
+    max_restarts: int = 3  # restarts allowed over the whole run with on_worker_failure=restart
+    cpus_per_worker: float = 1.0  # ray: CPUs reserved per remote collector
+    ray_num_cpus: Optional[int] = None  # ray: CPUs of the local cluster started here (None: all)
+    address: Optional[str] = None  # ray: join an existing cluster ("auto", "ray://head:10001"); None: start one
 
     def __post_init__(self) -> None:
+        _check(self.backend in ("local", "ray"), "collector.backend", "must be one of ['local', 'ray']", self.backend)
+        _check(self.on_worker_failure in ("stop", "restart"), "collector.on_worker_failure",
+               "must be one of ['restart', 'stop']", self.on_worker_failure)
         for name in ("workers", "frames_per_batch", "total_frames"):
             v = getattr(self, name)
             _check(isinstance(v, int) and v > 0, f"collector.{name}", "must be an integer > 0", v)
+        _check(isinstance(self.max_restarts, int) and self.max_restarts >= 0, "collector.max_restarts",
+               "must be an integer >= 0", self.max_restarts)
+        _positive("collector.cpus_per_worker", self.cpus_per_worker)
+        _check(self.ray_num_cpus is None or (isinstance(self.ray_num_cpus, int) and self.ray_num_cpus > 0),
+               "collector.ray_num_cpus", "must be null or an integer > 0", self.ray_num_cpus)
+        if self.backend == "ray":
+            _check(self.frames_per_batch % self.workers == 0, "collector.frames_per_batch",
+                   f"must be a multiple of collector.workers={self.workers} with collector=ray", self.frames_per_batch)
+            _check(self.address is not None or self.ray_num_cpus is None
+                   or self.ray_num_cpus >= self.workers * self.cpus_per_worker, "collector.ray_num_cpus",
+                   f"must be >= collector.workers x collector.cpus_per_worker = {self.workers * self.cpus_per_worker:g}",
+                   self.ray_num_cpus)
+            if importlib.util.find_spec("ray") is None:
+                raise ConfigError('collector=ray needs Ray, which is not installed: pip install -e ".[distributed]"')
 
 
 @dataclass

@@ -3,10 +3,12 @@
     python -m merge_rl.train                       # default config (conf/config.yaml)
     python -m merge_rl.train experiment=smoke      # a few real iterations, CI-sized
     python -m merge_rl.train algo=mappo seed=3 collector.workers=2
+    python -m merge_rl.train collector=ray collector.workers=8   # Ray remote collectors
     python -m merge_rl.train resume=runs/2026-12-12_12-00-00
 
 One loop with fixed phases (CleanRL's shape, TorchRL's pieces): collect a batch with
-``Collector`` / ``MultiSyncCollector`` (one SUMO per worker process) -> ``loss.compute_targets``
+``Collector`` / ``MultiSyncCollector`` / ``RayCollector`` (:mod:`merge_rl.collection`; one SUMO
+per worker process) -> ``loss.compute_targets``
 on the ``[W, T]`` batch -> flatten into the on-policy ``ReplayBuffer`` -> epochs of minibatches
 (:func:`merge_rl.learn.optimise`) -> push weights to the workers -> log, checkpoint.
 
@@ -17,22 +19,23 @@ rotation, best-so-far by episode reward) and ``learning_curve.png``.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import json
 import signal
+import sys
 import time
+import types
 from pathlib import Path
 
 import torch
 from omegaconf import OmegaConf
 from tensordict import TensorDictBase
 from torchrl.checkpoint import Checkpoint, CheckpointRotation, GlobalRNGState
-from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.record.loggers import get_logger
 
 from merge_rl.cli import app
-from merge_rl.config import Backend, Config, ConfigError, TrainingError
+from merge_rl.collection import batches
+from merge_rl.config import Backend, Config, ConfigError, TrainingError, compose
 from merge_rl.envs import MergeEnv, metrics_dict
 from merge_rl.envs.summary import episode_summary
 from merge_rl.envs.sumo_session import SumoError
@@ -54,20 +57,6 @@ def build_learner(cfg: Config, env: MergeEnv):
     loss = make_loss(a.name.value, actor, ego_dim=d["ego_dim"], neighbour_dim=d["neighbour_dim"],
                      n_actions=d["n_actions"], hidden=cfg.model.hidden, heads=cfg.model.heads, **kwargs)
     return actor, loss
-
-
-def make_collector(cfg: Config, actor, total_frames: int, iteration: int = 0):
-    """One SUMO per worker process (``collector.workers``); a resumed run draws new episodes."""
-    env_fn = functools.partial(MergeEnv, cfg.env, seed=cfg.seed)
-    c = cfg.collector
-    if c.workers == 1:
-        collector = Collector(env_fn(), actor, frames_per_batch=c.frames_per_batch, total_frames=total_frames,
-                              auto_register_policy_transforms=False)
-    else:
-        collector = MultiSyncCollector([env_fn] * c.workers, actor, frames_per_batch=c.frames_per_batch,
-                                       total_frames=total_frames, cat_results="stack")
-    collector.set_seed(cfg.seed + 100_003 * iteration)
-    return collector
 
 
 class EpisodeTracker:
@@ -107,7 +96,8 @@ def evaluate_greedy(actor, cfg: Config) -> dict[str, float]:
 
     TraCI when the collector runs in this process (it holds the one libsumo), libsumo otherwise.
     """
-    backend = Backend.libsumo if cfg.collector.workers > 1 else Backend.traci
+    in_process = cfg.collector.backend == "local" and cfg.collector.workers == 1
+    backend = Backend.traci if in_process else Backend.libsumo
     env = MergeEnv(dataclasses.replace(cfg.env, backend=backend))
     rows = []
     try:
@@ -194,7 +184,6 @@ def train(cfg: Config) -> dict:
     if remaining < c.frames_per_batch:
         print(f"nothing to do: {counters['frames']} of {c.total_frames} frames already trained")
         return {"run_dir": str(run_dir), "final": {}}
-    collector = make_collector(cfg, actor, remaining, iteration=counters["iteration"])
     buffer = make_buffer(c.frames_per_batch, a.minibatch_size)
     episodes, score, record, faulty = EpisodeTracker(), None, {}, 0
     steps_per_episode = cfg.env.episode_s / cfg.env.action_interval_s
@@ -203,9 +192,10 @@ def train(cfg: Config) -> dict:
 
     bar = tqdm(total=c.total_frames, initial=counters["frames"], unit="step", dynamic_ncols=True)
     t_collect = time.perf_counter()
+    stream = batches(cfg, actor, counters, on_restart=lambda msg: tqdm.write(f"warning: {msg}", file=sys.stderr))
     previous_sigterm = signal.signal(signal.SIGTERM, _raise_interrupt)
     try:
-        for batch in collector:
+        for batch in stream:
             collect_s = time.perf_counter() - t_collect
             t0 = time.perf_counter()
             loss.compute_targets(batch)
@@ -220,7 +210,6 @@ def train(cfg: Config) -> dict:
                     f"{counters['iteration'] + 1}); stopped. Last good checkpoint: {rotation.latest()}; "
                     "lower algo.lr or check the rewards")
             scheduler.step()
-            collector.update_policy_weights_()
             counters["iteration"] += 1
             counters["frames"] += batch.numel()
             finished = episodes.update(batch)
@@ -248,15 +237,12 @@ def train(cfg: Config) -> dict:
                       metadata={"counters": dict(counters), "episode_reward": score or 0.0})
         print(f"interrupted: checkpoint written at {counters['frames']} frames; continue with resume={run_dir}")
         raise
-    except RuntimeError as exc:  # a collector worker died (killed, out of memory, SUMO crashed in it)
-        if "process failed" not in str(exc):
-            raise
-        raise SumoError(f"a collector worker died ({exc} Its SUMO error, if any, is printed above.) "
-                        f"Last checkpoint: {rotation.latest()}; continue with resume={run_dir}") from exc
+    except SumoError as exc:  # SUMO failed, in this process or in a collector worker
+        raise SumoError(f"{exc} Last checkpoint: {rotation.latest()}; continue with resume={run_dir}") from exc
     finally:
         signal.signal(signal.SIGTERM, previous_sigterm)
         bar.close()
-        collector.shutdown()
+        stream.close()  # shuts the collector down
     _save_learning_curve(run_dir)
     return {"run_dir": str(run_dir), "final": record}
 
@@ -274,6 +260,17 @@ def _save_learning_curve(run_dir: Path) -> None:
     rows = [tuple(map(float, r.split(","))) for r in f.read_text().splitlines() if r]
     fig = learning_curve({"train": ([r[0] for r in rows], [r[1] for r in rows])}, title=run_dir.name)
     fig.savefig(run_dir / "learning_curve.png", dpi=120)
+
+
+class _CallableModule(types.ModuleType):
+    """``merge_rl.train(overrides)`` works whether or not this submodule has been imported
+    (importing it rebinds the package attribute ``merge_rl.train`` to the module)."""
+
+    def __call__(self, overrides: list[str] | Config | None = None) -> dict:
+        return train(overrides if isinstance(overrides, Config) else compose(overrides))
+
+
+sys.modules[__name__].__class__ = _CallableModule
 
 
 main = app(train)

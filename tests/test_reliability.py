@@ -430,6 +430,49 @@ def test_a_killed_collector_worker_stops_training_cleanly_with_the_last_checkpoi
     assert policy is not None
 
 
+def test_pushing_weights_to_a_dead_worker_raises_instead_of_hanging():
+    from merge_rl.collection import make_collector as make_training_collector
+
+    cfg = compose(["experiment=smoke"])
+    actor, _ = build_learner(cfg, MergeEnv(cfg.env))
+    collector = make_training_collector(cfg, actor, 10 * FPB)
+    try:
+        next(iter(collector))
+        os.kill(collector.procs[1].pid, signal.SIGKILL)  # may still look alive: the ack wait must notice
+        start = time.time()
+        with pytest.raises(RuntimeError, match=r"process failed: worker 1 \(exit code -9\)"):
+            collector.update_policy_weights_()  # torchrl 0.14 alone would wait forever for worker 1's ack
+        assert time.time() - start < 10
+    finally:
+        collector.shutdown()
+
+
+@pytest.mark.slow
+def test_a_killed_collector_worker_is_replaced_with_on_worker_failure_restart(tmp_path):
+    run_dir = tmp_path / "run"
+    total = 8 * FPB
+    proc = subprocess.Popen([*TRAIN, f"run_dir={run_dir}", f"collector.total_frames={total}",
+                             "collector.on_worker_failure=restart", "collector.max_restarts=1"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        _wait_rows(proc, run_dir, 1)
+        workers = [k for k in _children(proc.pid)
+                   if b"spawn_main" in Path(f"/proc/{k}/cmdline").read_bytes()]
+        assert len(workers) == 2, workers
+        os.kill(workers[0], signal.SIGKILL)
+        _, err = proc.communicate(timeout=300)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 0, err[-3000:]
+    assert "a collector worker died" in err and "restart 1 of 1" in err, err[-3000:]
+    steps = _steps(run_dir)
+    assert steps == sorted(set(steps)) and steps[-1] == total  # every frame trained, no step logged twice
+    assert steps == [FPB * (i + 1) for i in range(len(steps))]  # no gap: the lost batch is simply re-collected
+    assert _counters(resolve_checkpoint(run_dir, "latest"))["frames"] == total
+
+
 # --------------------------------------------------------------------------------------------
 # 4. numerical faults
 # --------------------------------------------------------------------------------------------

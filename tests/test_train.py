@@ -117,3 +117,9 @@ def test_sigterm_writes_a_final_checkpoint_and_resume_continues(tmp_path):
     assert proc.returncode == 0, proc.stderr[-2000:]
     steps = [int(r.split(",")[0]) for r in scalars.read_text().splitlines()]
     assert steps == list(range(240, frames + 241, 240))
+
+
+def test_python_api_train_stays_callable_after_importing_the_submodule():
+    import merge_rl.train as module  # rebinds the package attribute merge_rl.train to the module
+
+    assert merge_rl.train is module and callable(merge_rl.train)

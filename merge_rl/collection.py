@@ -1,0 +1,145 @@
+"""Where training's SUMO simulations run: local worker processes or Ray remote collectors.
+
+Either way the loop gets ``[W, T]`` batches (one row per SUMO, ``[T]`` for a single local worker)
+from a TorchRL collector: ``Collector`` in this process, ``MultiSyncCollector`` over local worker
+processes, or ``torchrl.collectors.distributed.RayCollector`` in sync mode over remote collectors
+(each a ``Collector`` with one SUMO) on a Ray cluster that it starts or joins (``collector.address``).
+
+:func:`batches` owns the collector's lifetime: it pushes the learner's weights before each new
+batch, and when a worker dies (killed, out of memory, SUMO crashed in it) it stops training with
+a :class:`SumoError` or, with ``collector.on_worker_failure=restart``, drops the lost batch and
+builds a fresh collector (new episode seeds) up to ``collector.max_restarts`` times.
+"""
+from __future__ import annotations
+
+import functools
+import queue
+import sys
+from typing import Callable, Iterator
+
+from tensordict import TensorDictBase
+from torchrl.collectors import Collector, MultiSyncCollector
+from torchrl.weight_update import SharedMemWeightSyncScheme
+
+from merge_rl.config import Config
+from merge_rl.envs import MergeEnv
+from merge_rl.envs.sumo_session import SumoError
+
+
+class _RemoteCollector(Collector):
+    """The collector each Ray actor runs; Ray prefixes its log lines with this short repr."""
+
+    def __repr__(self) -> str:
+        return "SumoCollector"
+
+
+class _LivenessCheckedSharedMem(SharedMemWeightSyncScheme):
+    """TorchRL's shared-memory weight sync for local workers, except that it waits for a worker's
+    acknowledgement only while that worker lives: torchrl 0.14 waits without a timeout, so a worker
+    killed while weights are being pushed would hang training forever."""
+
+    def _wait_for_ack(self, worker_ids=None, timeout=None) -> None:
+        procs = getattr(getattr(self, "context", None), "procs", None) or []
+        targets = list(self._ack_queues) if worker_ids is None else (
+            [worker_ids] if isinstance(worker_ids, int) else list(worker_ids))
+        for i in targets:
+            while True:
+                try:
+                    self._ack_queues[i].get(timeout=0.5)
+                    break
+                except queue.Empty:
+                    if i < len(procs) and not procs[i].is_alive():
+                        raise RuntimeError(f"At least one process failed: worker {i} "
+                                           f"(exit code {procs[i].exitcode}).") from None
+
+
+def episode_seed(cfg: Config, iteration: int, restart: int = 0) -> int:
+    """Seed of a collector built at ``iteration``: a resumed or restarted run draws new episodes."""
+    return cfg.seed + 100_003 * iteration + 7_919 * restart
+
+
+def make_collector(cfg: Config, actor, total_frames: int, iteration: int = 0, restart: int = 0):
+    """The collector of ``cfg.collector`` running ``actor`` for ``total_frames`` env steps."""
+    env_fn = functools.partial(MergeEnv, cfg.env, seed=cfg.seed)
+    c = cfg.collector
+    if c.backend == "ray":
+        collector = _ray_collector(cfg, actor, env_fn, total_frames)
+    elif c.workers == 1:
+        collector = Collector(env_fn(), actor, frames_per_batch=c.frames_per_batch, total_frames=total_frames,
+                              auto_register_policy_transforms=False)
+    else:
+        collector = MultiSyncCollector([env_fn] * c.workers, actor, frames_per_batch=c.frames_per_batch,
+                                       total_frames=total_frames, cat_results="stack",
+                                       weight_sync_schemes={"policy": _LivenessCheckedSharedMem()})
+    collector.set_seed(episode_seed(cfg, iteration, restart))
+    return collector
+
+
+def _ray_collector(cfg: Config, actor, env_fn: Callable, total_frames: int):
+    from torchrl.collectors.distributed import RayCollector
+
+    c = cfg.collector
+    # joining a cluster: its resources are its own; starting one: num_cpus as configured (None = all)
+    init = {"address": c.address} if c.address else {"num_cpus": c.ray_num_cpus, "include_dashboard": False}
+    collector = RayCollector(
+        [env_fn] * c.workers, actor, frames_per_batch=c.frames_per_batch, total_frames=total_frames,
+        collector_class=_RemoteCollector, collector_kwargs={"auto_register_policy_transforms": False},
+        sync=True, ray_init_config=init, remote_configs={"num_cpus": c.cpus_per_worker, "memory": 1024**3})
+    collector.update_policy_weights_()  # the remote actors start from the learner's weights
+    return collector
+
+
+def worker_failure(exc: BaseException) -> str | None:
+    """What died, if ``exc`` is a collector worker's death; None for any other error."""
+    if isinstance(exc, RuntimeError) and "process failed" in str(exc):  # MultiSyncCollector
+        return str(exc).strip()
+    if "ray" in sys.modules:
+        from ray.exceptions import RayError
+
+        if isinstance(exc, RayError):  # a remote collector died or raised (its SUMO error included)
+            return str(exc).strip().splitlines()[0]
+    return None
+
+
+def batches(cfg: Config, actor, counters: dict, on_restart: Callable[[str], None] = print,
+            ) -> Iterator[TensorDictBase]:
+    """Training batches until ``collector.total_frames``; see the module docstring for failures.
+
+    ``counters`` (``iteration``, ``frames``) are the loop's, read when a collector is (re)built.
+    """
+    c, restarts = cfg.collector, 0
+    while c.total_frames - counters["frames"] >= c.frames_per_batch:
+        collector = make_collector(cfg, actor, c.total_frames - counters["frames"], counters["iteration"], restarts)
+        try:
+            for batch in collector:
+                yield batch
+                _push_weights(collector)  # the learner optimised while we were suspended
+            return
+        except Exception as exc:
+            what = worker_failure(exc)
+            if what is None:
+                raise
+            if c.on_worker_failure == "restart" and restarts < c.max_restarts:
+                restarts += 1
+                on_restart(f"a collector worker died ({what}); restart {restarts} of {c.max_restarts} "
+                           f"at {counters['frames']} frames, the batch in progress is dropped")
+                continue
+            raise SumoError(f"a collector worker died ({what} Its SUMO error, if any, is printed above.)") from exc
+        finally:
+            _shutdown(collector)
+
+
+def _push_weights(collector) -> None:
+    """``update_policy_weights_()``, after checking that the local workers are alive."""
+    for i, proc in enumerate(getattr(collector, "procs", None) or []):
+        if not proc.is_alive():
+            raise RuntimeError(f"At least one process failed: worker {i} (exit code {proc.exitcode}).")
+    collector.update_policy_weights_()
+
+
+def _shutdown(collector) -> None:
+    """Stop ``collector``'s workers; a collector whose worker already died may fail to stop cleanly."""
+    try:
+        collector.shutdown()
+    except Exception as exc:  # the original failure is what matters to the user
+        print(f"warning: collector shutdown failed: {exc}", file=sys.stderr)
