@@ -14,7 +14,7 @@ on the ``[W, T]`` batch -> flatten into the on-policy ``ReplayBuffer`` -> epochs
 
 The run folder holds ``config.yaml`` (resolved), ``scalars/*.csv`` (TorchRL's CSV logger, one file
 per metric, x = environment steps), ``checkpoints/`` (``torchrl.checkpoint``: atomic writes,
-rotation, best-so-far by episode reward) and ``learning_curve.png``.
+rotation, best-so-far by episode reward; fsynced by :mod:`merge_rl.checkpointing`) and ``learning_curve.png``.
 """
 from __future__ import annotations
 
@@ -33,6 +33,7 @@ from torchrl.checkpoint import Checkpoint, CheckpointRotation, GlobalRNGState
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.record.loggers import get_logger
 
+from merge_rl.checkpointing import DurableCheckpoint
 from merge_rl.cli import app
 from merge_rl.collection import batches
 from merge_rl.config import Backend, Config, ConfigError, TrainingError, compose
@@ -168,7 +169,7 @@ def train(cfg: Config) -> dict:
     schedule = (lambda i: max(0.0, 1.0 - i / n_iters)) if a.lr_schedule == "linear" else (lambda i: 1.0)
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimiser, schedule)
     counters = {"iteration": 0, "frames": 0}
-    checkpoint = Checkpoint(loss=loss, optimiser=optimiser, scheduler=scheduler, rng=GlobalRNGState(),
+    checkpoint = DurableCheckpoint(loss=loss, optimiser=optimiser, scheduler=scheduler, rng=GlobalRNGState(),
                             config=json.loads(json.dumps(dataclasses.asdict(cfg), default=str)))
     rotation = CheckpointRotation(run_dir / CHECKPOINTS, keep_last=cfg.logger.keep_checkpoints,
                                   keep_best=("episode_reward", "max"))

@@ -430,6 +430,40 @@ def test_a_killed_collector_worker_stops_training_cleanly_with_the_last_checkpoi
     assert policy is not None
 
 
+def test_checkpoint_files_are_fsynced_before_the_rename_and_the_rename_after(tmp_path, monkeypatch):
+    from torchrl.checkpoint import CheckpointRotation
+
+    from merge_rl.checkpointing import DurableCheckpoint
+
+    events, real_fsync, real_replace = [], os.fsync, os.replace
+
+    def fsync(fd):
+        events.append(("fsync", os.readlink(f"/proc/self/fd/{fd}")))
+        return real_fsync(fd)
+
+    def replace(src, dst):
+        events.append(("replace", str(src), str(dst)))
+        return real_replace(src, dst)
+
+    monkeypatch.setattr(os, "fsync", fsync)
+    monkeypatch.setattr(os, "replace", replace)
+    model = torch.nn.Linear(3, 2)
+    optimiser = torch.optim.Adam(model.parameters())
+    rotation = CheckpointRotation(tmp_path / "checkpoints", keep_last=2)
+    saved = rotation.save(DurableCheckpoint(model=model, optimiser=optimiser), step=7)
+    (i, (_, stage, dst)), = [(i, e) for i, e in enumerate(events) if e[0] == "replace" and e[2] == str(saved)]
+    synced_before = {e[1] for e in events[:i] if e[0] == "fsync"}
+    files = [f for f in saved.rglob("*")]
+    assert any(f.is_file() for f in files)
+    for f in files:  # every file and folder of the checkpoint, under its staging name
+        assert str(Path(stage) / f.relative_to(saved)) in synced_before, f
+    assert stage in synced_before
+    assert ("fsync", str(saved.parent)) in events[i + 1:]  # the rename itself
+    fresh = torch.nn.Linear(3, 2)
+    DurableCheckpoint(model=fresh).load(saved, components=["model"])
+    assert torch.equal(fresh.weight, model.weight) and torch.equal(fresh.bias, model.bias)
+
+
 def test_pushing_weights_to_a_dead_worker_raises_instead_of_hanging():
     from merge_rl.collection import make_collector as make_training_collector
 
