@@ -7,7 +7,9 @@ and Ray launchers. All need the ``[distributed]`` extra, which ``make test`` ins
 from __future__ import annotations
 
 import importlib.util
+import os
 import re
+import signal
 import subprocess
 import sys
 import time
@@ -112,6 +114,39 @@ def test_ray_collectors_follow_the_learner_weights_and_ray_shuts_down():
         assert not torch.equal(first.get(("agents", "ego")), second.get(("agents", "ego")))
     finally:
         stream.close()
+    assert not ray.is_initialized()
+    assert _wait_no_raylet() == []
+
+
+def _remote_collector_pids() -> list[int]:
+    pids = []
+    for proc in Path("/proc").iterdir():
+        try:
+            if proc.name.isdigit() and (proc / "cmdline").read_bytes().startswith(b"ray::_RemoteCollector"):
+                pids.append(int(proc.name))
+        except OSError:
+            pass
+    return pids
+
+
+def test_a_killed_ray_collector_is_replaced_with_on_worker_failure_restart():
+    cfg = compose([*RAY_SMOKE, "collector.on_worker_failure=restart", "collector.max_restarts=1",
+                   "collector.total_frames=1200"])
+    actor, _ = build_learner(cfg, MergeEnv(cfg.env))
+    counters, messages = {"iteration": 0, "frames": 0}, []
+    stream = batches(cfg, actor, counters, on_restart=messages.append)
+    try:
+        for batch in stream:
+            if counters["iteration"] == 0:
+                pids = _remote_collector_pids()
+                assert len(pids) == 2, pids
+                os.kill(pids[0], signal.SIGKILL)
+            counters["iteration"] += 1
+            counters["frames"] += batch.numel()
+    finally:
+        stream.close()
+    assert counters["frames"] == 1200  # every batch trained; the one in progress was collected again
+    assert len(messages) == 1 and "restart 1 of 1" in messages[0] and "died" in messages[0]
     assert not ray.is_initialized()
     assert _wait_no_raylet() == []
 
