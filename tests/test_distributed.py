@@ -165,6 +165,25 @@ def test_smoke_training_with_collector_ray_learns_and_shuts_ray_down(tmp_path):
     assert any(not torch.equal(p0[k], p1[k]) for k in p0)  # the parameters moved between checkpoints
 
 
+@pytest.mark.slow
+def test_collector_address_joins_a_running_cluster_and_leaves_it_running(tmp_path):
+    ray_cli = str(Path(sys.executable).parent / "ray")
+    start = subprocess.run([ray_cli, "start", "--head", "--num-cpus=2", "--include-dashboard=false",
+                            "--disable-usage-stats"], capture_output=True, text=True, timeout=120)
+    assert start.returncode == 0, start.stderr[-2000:]
+    try:
+        cluster = _raylets()
+        assert cluster
+        merge_rl.train(["experiment=smoke", "collector=ray", "collector.address=auto", "logger.eval_every=0",
+                        f"run_dir={tmp_path}"])
+        assert Checkpoint.manifest(resolve_checkpoint(tmp_path, "latest"))["metadata"]["counters"]["frames"] == 720
+        assert not ray.is_initialized()  # this process disconnected ...
+        assert set(cluster) <= set(_raylets())  # ... and the cluster it joined still runs
+    finally:
+        subprocess.run([ray_cli, "stop", "--force"], capture_output=True, timeout=120)
+    assert _wait_no_raylet() == []
+
+
 # --------------------------------------------------------------------------------------------
 # Hydra launchers and the sweep report
 # --------------------------------------------------------------------------------------------
