@@ -10,9 +10,9 @@ reward of the last 3 iterations): with timeout_penalty=1, max_wait=8 POCA reache
 0.857 (seeds 0, 1, before a one-step slot-reuse fix). Without the timeout penalty both plateau
 near 0.4 for a seed-dependent time; after 40-48 iterations POCA 0.92 / 0.90 / 0.88 / 0.82 vs
 IPPO 0.82 / 0.83 / 0.82 / 0.91 (seeds 0-3). POCA's advantage is not visible on this game, so
-only POCA is trained here: it reached 0.861 on seed 1 when this file was last run (68 s; the
-game's dynamics were checked bit-identical to the version that gave 0.916 above, so the drift
-comes from elsewhere, and the 0.85 margin is thin).
+only POCA is trained here: on seed 1 it reached 0.861 in one later run and 0.969 in the next
+(about 65 s; the game's dynamics were checked bit-identical to the version that gave 0.916 above,
+so the spread comes from elsewhere); the test asserts 0.8, twice the ticket-blind plateau.
 
 2. The credit-assignment game (SyntheticCreditEnv: 32 slots, about 26 agents present, arriving
 and leaving; each agent should go iff its own gap is open; shared team reward = the fraction of
@@ -78,7 +78,9 @@ def test_poca_learns_the_coordination_game():
     poca = run("poca", seed=1)
     print(f"team reward (optimum 1.0): POCA {final(poca):.3f}")
     assert poca[0] < 0.5  # it starts far from the optimum
-    assert final(poca) >= 0.85
+    # twice the ticket-blind plateau (0.4); measured 0.861, 0.916 and 0.969 on this seed: float results vary
+    # with the CPU and library build, so the margin is not set at the measured value
+    assert final(poca) >= 0.8
 
 
 @pytest.mark.slow
