@@ -5,7 +5,8 @@ the range checks in ``__post_init__`` run when :func:`to_config` turns the compo
 dataclasses, i.e. once, before any SUMO or worker process starts. Every failure is a
 :class:`ConfigError` whose one-line message names the field (``env.max_agents must be > 0, got -1``).
 
-This module is a leaf: it imports nothing of the project.
+This module is a leaf: it imports nothing of the project at import time (the checks of user-supplied
+SUMO files come from :mod:`merge_rl.scenario.files` when such a file is configured).
 """
 from __future__ import annotations
 
@@ -111,6 +112,8 @@ class EnvConfig:
     emergency_decel_mps2: float = 4.5  # braking harder than this counts as an emergency brake [m/s^2]
     collision_action: CollisionAction = CollisionAction.remove
     sumo_extra_args: list[str] = field(default_factory=list)  # appended to the SUMO command line
+    net_file: Optional[str] = None  # a .net.xml instead of the generated road (same edge ids; checked)
+    route_file: Optional[str] = None  # a route file for every episode instead of the generated demand (AV ids 'av.*')
     reward: RewardConfig = field(default_factory=RewardConfig)
 
     def __post_init__(self) -> None:
@@ -141,6 +144,30 @@ class EnvConfig:
             _fraction(f"{prefix}.{name}", getattr(self, name))
         _finite(f"{prefix}.time_to_teleport_s", self.time_to_teleport_s)
         self.reward.validate(f"{prefix}.reward")
+        if self.net_file is not None or self.route_file is not None:
+            self._check_sumo_files(prefix)
+
+    def _check_sumo_files(self, prefix: str) -> None:
+        """Custom SUMO files: absolute paths (worker processes may start elsewhere), checked now."""
+        from merge_rl.scenario.files import ScenarioFileError, check_network, check_routes, network_edges
+        from merge_rl.scenario.network import ROUTE_EDGES
+
+        edges = set(ROUTE_EDGES)
+        for name in ("net_file", "route_file"):
+            path = getattr(self, name)
+            if path is None:
+                continue
+            _check(isinstance(path, str) and path.strip() != "", f"{prefix}.{name}", "must be a path or null", path)
+            path = str(Path(path).expanduser().absolute())
+            try:
+                if name == "net_file":
+                    check_network(path, self.approach_length_m, self.downstream_length_m)
+                    edges = network_edges(path)
+                else:
+                    check_routes(path, edges)
+            except ScenarioFileError as e:
+                raise ConfigError(f"{prefix}.{name}={path!r} {e}") from None
+            setattr(self, name, path)
 
 
 class Algo(str, Enum):

@@ -3,7 +3,8 @@ interrupted training (kill -9, a killed worker) loses at most one checkpoint int
 faults are skipped and counted, and same seed + config give the same training.
 
 Training runs go to subprocesses (libsumo: one simulation per process). The bad-input table here
-adds to tests/test_config.py (11 range + 5 compose + 4 CLI cases) and tests/test_evaluate.py.
+adds to tests/test_config.py (11 range + 5 compose + 4 CLI cases), tests/test_evaluate.py and the
+broken SUMO files of tests/scenario/test_custom_files.py (18 cases).
 """
 from __future__ import annotations
 
@@ -181,11 +182,13 @@ def cli_cases(small_run, tmp_path):
         "unknown_group_option": (["algo=sac"], ["algo/sac", "poca"], 1),
         "bad_enum": (["env.control=human"], ["env.control", "lc2013"], 1),
         "bad_range": (["model.heads=3"], ["model.heads must be an integer > 0 dividing model.hidden=64"], 2),
+        "missing_net_file": (["env.net_file=/nonexistent/road.net.xml"],
+                             ["env.net_file='/nonexistent/road.net.xml' does not exist"], 2),
     }
 
 
 @pytest.mark.parametrize("case", ["nonexistent", "file", "empty_dir", "other_model", "other_algo",
-                                  "unknown_group_option", "bad_enum", "bad_range"])
+                                  "unknown_group_option", "bad_enum", "bad_range", "missing_net_file"])
 def test_cli_refuses_bad_input_in_a_line_without_traceback(cli_cases, small_run, case):
     overrides, expected, code = cli_cases[case]
     config_before = (small_run / "config.yaml").read_text()

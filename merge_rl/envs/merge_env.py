@@ -153,7 +153,7 @@ class MergeEnv(EnvBase):
     def _ensure_session(self) -> SumoSession:
         if self.session is None:
             cfg = self.config
-            net = build_network(RoadGeometry(cfg.approach_length_m, cfg.downstream_length_m, cfg.speed_limit_mps))
+            net = cfg.net_file or build_network(RoadGeometry(cfg.approach_length_m, cfg.downstream_length_m, cfg.speed_limit_mps))
             opts = SumoOptions(
                 net_file=str(net),
                 step_length_s=cfg.step_length_s,
@@ -172,8 +172,10 @@ class MergeEnv(EnvBase):
         return self.session
 
     def route_file(self, seed: int) -> Path:
-        """Write (and return) the route file of episode seed ``seed``."""
+        """The route file of episode seed ``seed``: written from the demand, or ``env.route_file`` as given."""
         self._ensure_session()
+        if self.config.route_file:
+            return Path(self.config.route_file)
         return write_routes(self.demand, seed, self._workdir / f"routes_{seed}.rou.xml")
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
@@ -181,7 +183,8 @@ class MergeEnv(EnvBase):
         self.episode_seed = seed = self._next_episode_seed()
         route = self.route_file(seed)
         session.reset(route, seed)
-        route.unlink(missing_ok=True)  # SUMO has read it
+        if not self.config.route_file:
+            route.unlink(missing_ok=True)  # SUMO has read it; a user's own file stays
         self.slots.reset()
         self.episode = _Episode(self.n_slots)
         return self._zero_reset.clone()
