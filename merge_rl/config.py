@@ -149,7 +149,7 @@ class EnvConfig:
 
     def _check_sumo_files(self, prefix: str) -> None:
         """Custom SUMO files: absolute paths (worker processes may start elsewhere), checked now."""
-        from merge_rl.scenario.files import ScenarioFileError, check_network, check_routes, network_edges
+        from merge_rl.scenario.files import ScenarioFileError, check_network, check_routes
         from merge_rl.scenario.network import ROUTE_EDGES
 
         edges = set(ROUTE_EDGES)
@@ -161,8 +161,7 @@ class EnvConfig:
             path = str(Path(path).expanduser().absolute())
             try:
                 if name == "net_file":
-                    check_network(path, self.approach_length_m, self.downstream_length_m)
-                    edges = network_edges(path)
+                    edges = check_network(path, self.approach_length_m, self.downstream_length_m)
                 else:
                     check_routes(path, edges)
             except ScenarioFileError as e:

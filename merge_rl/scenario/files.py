@@ -48,13 +48,8 @@ def _lane_lengths(net: ET.Element) -> dict[str, list[float]]:
     }
 
 
-def network_edges(path: str | Path) -> set[str]:
-    """Ids of the normal (non-internal) edges of a ``.net.xml``."""
-    return set(_lane_lengths(_root(path, "net", "network (.net.xml)")))
-
-
-def check_network(path: str | Path, approach_length_m: float, downstream_length_m: float) -> None:
-    """Refuse a network that is not the merge road the rest of the config describes."""
+def check_network(path: str | Path, approach_length_m: float, downstream_length_m: float) -> set[str]:
+    """Refuse a network that is not the merge road the rest of the config describes; return its edge ids."""
     root = _root(path, "net", "network (.net.xml)")
     edges = _lane_lengths(root)
     for edge in (APPROACH_EDGE, DOWNSTREAM_EDGE):
@@ -83,6 +78,7 @@ def check_network(path: str | Path, approach_length_m: float, downstream_length_
     if not through:
         raise ScenarioFileError(f"has no connection from lane 1 of {APPROACH_EDGE!r} to {DOWNSTREAM_EDGE!r}; "
                                 "nothing could pass the merge point")
+    return set(edges)
 
 
 def check_routes(path: str | Path, edges: set[str]) -> None:
