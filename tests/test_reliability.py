@@ -4,7 +4,7 @@ faults are skipped and counted, and same seed + config give the same training.
 
 Training runs go to subprocesses (libsumo: one simulation per process). The bad-input table here
 adds to tests/test_config.py (11 range + 5 compose + 4 CLI cases), tests/test_evaluate.py and the
-broken SUMO files of tests/scenario/test_custom_files.py (18 cases).
+broken SUMO files of tests/scenario/test_custom_files.py (19 cases).
 """
 from __future__ import annotations
 

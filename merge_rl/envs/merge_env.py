@@ -153,7 +153,8 @@ class MergeEnv(EnvBase):
     def _ensure_session(self) -> SumoSession:
         if self.session is None:
             cfg = self.config
-            net = cfg.net_file or build_network(RoadGeometry(cfg.approach_length_m, cfg.downstream_length_m, cfg.speed_limit_mps))
+            net = cfg.net_file or build_network(
+                RoadGeometry(cfg.approach_length_m, cfg.downstream_length_m, cfg.speed_limit_mps))
             opts = SumoOptions(
                 net_file=str(net),
                 step_length_s=cfg.step_length_s,

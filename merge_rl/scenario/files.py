@@ -6,7 +6,8 @@ generated road (:mod:`merge_rl.scenario.network`), so a custom network must keep
 ``downstream``. A broken file would otherwise fail deep in SUMO or, worse, run on a different
 road than the config says; each check raises :class:`ScenarioFileError` with one line saying what
 is wrong and how to fix it, worded to follow the field name and path
-(``env.net_file='road.net.xml' has no edge 'approach' ...``). Only the standard library's XML parser is used (SUMO files are XML).
+(``env.net_file='road.net.xml' has no edge 'approach' ...``). Only the standard library's XML
+parser is used (SUMO files are XML).
 """
 from __future__ import annotations
 
@@ -41,11 +42,15 @@ def _root(path: str | Path, tag: str, what: str) -> ET.Element:
 
 
 def _lane_lengths(net: ET.Element) -> dict[str, list[float]]:
-    return {
-        e.get("id"): [float(lane.get("length", "nan")) for lane in e.findall("lane")]
-        for e in net.findall("edge")
-        if e.get("function") is None and e.get("id")
-    }
+    out: dict[str, list[float]] = {}
+    for e in net.findall("edge"):
+        if e.get("function") is not None or not e.get("id"):
+            continue  # internal (junction) edges
+        try:
+            out[e.get("id")] = [float(lane.get("length")) for lane in e.findall("lane")]
+        except (TypeError, ValueError):
+            raise ScenarioFileError(f"has a lane of edge {e.get('id')!r} without a numeric length") from None
+    return out
 
 
 def check_network(path: str | Path, approach_length_m: float, downstream_length_m: float) -> set[str]:

@@ -57,6 +57,9 @@ def files(tmp_path):
     def connect_lane0(root):
         ET.SubElement(root, "connection", {"from": "approach", "to": "downstream", "fromLane": "0", "toLane": "0"})
 
+    def bad_length(root):
+        next(e for e in root.findall("edge") if e.get("id") == "downstream").find("lane").set("length", "long")
+
     def cut_lane1(root):
         for c in [c for c in root.findall("connection") if c.get("from") == "approach"]:
             root.remove(c)
@@ -78,6 +81,7 @@ def files(tmp_path):
         "one_lane": variant("one_lane", drop_lane1),
         "lane0_continues": variant("lane0", connect_lane0),
         "no_through_lane": variant("cut", cut_lane1),
+        "bad_length": variant("bad_length", bad_length),
         "bad_edge_routes": text("edge.rou.xml", _routes(MIXED, edges="approach exit")),
         "empty_routes": text("empty.rou.xml", _routes("")),
         "hdv_only_routes": text("hdv.rou.xml", _routes('  <vehicle id="hdv.0" type="car" route="main" depart="0"/>\n')),
@@ -97,6 +101,7 @@ BAD_FILES = [
     (["env.net_file={net}", "env.downstream_length_m=400"], ["env.net_file=", "set env.downstream_length_m=500"]),
     (["env.net_file={lane0_continues}"], ["env.net_file=", "continues lane 0 of 'approach'", "must end"]),
     (["env.net_file={no_through_lane}"], ["env.net_file=", "no connection from lane 1"]),
+    (["env.net_file={bad_length}"], ["env.net_file=", "lane of edge 'downstream' without a numeric length"]),
     (["env.route_file={missing}"], ["env.route_file=", "does not exist"]),
     (["env.route_file={garbage}"], ["env.route_file=", "is not valid XML"]),
     (["env.route_file={net}"], ["env.route_file=", "is not a SUMO route file", "<net>"]),
