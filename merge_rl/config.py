@@ -185,14 +185,17 @@ class AlgoConfig:
     gamma: float = 0.99
     lmbda: float = 0.95
     epochs: int = 3
-    minibatch_size: int = 1024  # env steps (each holding all agent slots) per minibatch
+    # 256 env steps (~1,300 agent-steps at medium demand) per minibatch: 8 minibatches x 3 epochs
+    # per 2,048-step batch, as ML-Agents' POCA configs (buffer ~10k, batch ~1k agent-steps)
+    minibatch_size: int = 256  # env steps (each holding all agent slots) per minibatch
     entropy_coeff: float = 5e-3
     critic_coeff: float = 0.5
     baseline_coeff: float = 0.5
-    clip_value: Optional[float] = 0.2
-    max_grad_norm: float = 0.5
-    group_reward: str = "mean"  # "mean" or "sum" of the active agents' rewards
-    lr_schedule: str = "linear"  # "linear" decay to 0 over the run, or "constant"
+    clip_value: Optional[float] = None  # value-clip radius (None: off; targets are O(1) after reward_scale)
+    max_grad_norm: float = 0.5  # gradient-norm clip, applied to actor and critic separately
+    group_reward: str = "mean"  # "mean" | "sum" of the active agents' rewards | "own_plus_mean" (ML-Agents)
+    reward_scale: Optional[float] = None  # factor on rewards before the targets; None = 1 - gamma
+    lr_schedule: str = "constant"  # "constant" (ML-Agents' POCA) or "linear" decay to 0 over the run
     max_faulty_iterations: int = 3  # consecutive iterations with skipped (non-finite) steps before stopping
 
     def validate(self, prefix: str = "algo") -> None:
@@ -204,11 +207,19 @@ class AlgoConfig:
             _check(isinstance(getattr(self, name), int) and getattr(self, name) > 0, f"{prefix}.{name}", "must be an integer > 0", getattr(self, name))
         for name in ("entropy_coeff", "critic_coeff", "baseline_coeff"):
             _finite(f"{prefix}.{name}", getattr(self, name))
-        _check(self.group_reward in ("mean", "sum"), f"{prefix}.group_reward", "must be one of ['mean', 'sum']", self.group_reward)
+        _check(self.group_reward in ("mean", "sum", "own_plus_mean"), f"{prefix}.group_reward",
+               "must be one of ['mean', 'own_plus_mean', 'sum']", self.group_reward)
+        if self.reward_scale is not None:
+            _positive(f"{prefix}.reward_scale", self.reward_scale)
         _check(self.lr_schedule in ("linear", "constant"), f"{prefix}.lr_schedule", "must be one of ['constant', 'linear']", self.lr_schedule)
 
     def __post_init__(self) -> None:
         self.validate()
+
+    @property
+    def effective_reward_scale(self) -> float:
+        """``reward_scale``, or ``1 - gamma`` (returns of O(1) for rewards of O(1)) when unset."""
+        return self.reward_scale if self.reward_scale is not None else max(1.0 - self.gamma, 1e-3)
 
 
 @dataclass

@@ -29,6 +29,7 @@ from torchrl.objectives import LossModule
 
 from merge_rl.models import make_actor, make_critic
 from merge_rl.objectives import POCALoss, make_ippo_loss, make_mappo_loss
+from merge_rl.objectives.poca import decision_mask
 
 ALGOS = ("poca", "mappo", "ippo")
 
@@ -84,15 +85,27 @@ def make_buffer(frames_per_batch: int, minibatch_size: int) -> ReplayBuffer:
                         batch_size=minibatch_size)
 
 
+def module_parameters(loss: LossModule) -> dict[str, list[torch.nn.Parameter]]:
+    """``{"actor": [...], "critic": [...]}``: the loss's parameters by network (critic = every
+    parameter not of the actor), clipped separately: the critic's gradient norm is orders of
+    magnitude above the actor's, so one clip over both would shrink the actor's step."""
+    groups: dict[str, list[torch.nn.Parameter]] = {"actor": [], "critic": []}
+    for name, p in loss.named_parameters():
+        groups["actor" if name.startswith("actor_network") else "critic"].append(p)
+    return groups
+
+
 def optimise(
     loss: LossModule, optimiser: torch.optim.Optimizer, buffer: ReplayBuffer, *, epochs: int,
     minibatch_size: int, max_grad_norm: float,
 ) -> dict[str, float]:
     """``epochs`` passes of minibatch updates over the ``len(buffer)`` steps in ``buffer`` (whose
-    targets are already computed). Returns the mean of every scalar loss output, plus ``loss``
-    (the summed terms), ``grad_norm`` (before clipping) and ``skipped_steps``: minibatches whose
-    loss or gradient was not finite, skipped without touching the parameters."""
-    params = [p for group in optimiser.param_groups for p in group["params"]]
+    targets are already computed). Gradients are norm-clipped to ``max_grad_norm`` per network
+    (:func:`module_parameters`). Returns the mean of every scalar loss output, plus ``loss``
+    (the summed terms), ``grad_norm_actor`` / ``grad_norm_critic`` (before clipping) and
+    ``skipped_steps``: minibatches whose loss or gradient was not finite, skipped without
+    touching the parameters."""
+    groups = module_parameters(loss)
     sums: dict[str, float] = defaultdict(float)
     n = 0
     for _ in range(epochs):
@@ -104,8 +117,9 @@ def optimise(
                 sums["skipped_steps"] += 1
                 continue
             total.backward()
-            grad_norm = torch.nn.utils.clip_grad_norm_(params, max_grad_norm)
-            if not torch.isfinite(grad_norm):
+            norms = {name: torch.nn.utils.clip_grad_norm_(ps, max_grad_norm)
+                     for name, ps in groups.items() if ps}
+            if not all(torch.isfinite(v) for v in norms.values()):
                 optimiser.zero_grad(set_to_none=True)
                 sums["skipped_steps"] += 1
                 continue
@@ -114,10 +128,40 @@ def optimise(
                 if isinstance(value, torch.Tensor) and value.numel() == 1:
                     sums[key] += float(value.detach())
             sums["loss"] += float(total.detach())
-            sums["grad_norm"] += float(grad_norm)
+            for name, norm in norms.items():
+                sums[f"grad_norm_{name}"] += float(norm)
             n += 1
     skipped = sums.pop("skipped_steps", 0.0)
     return {**{k: v / max(n, 1) for k, v in sums.items()}, "skipped_steps": skipped}
+
+
+@torch.no_grad()
+def target_stats(batch: TensorDictBase) -> dict[str, float]:
+    """Diagnostics of a batch whose targets are computed: ``decision_share`` (decisions / active
+    agent-steps), ``advantage_std`` (spread of the raw ``G - b`` over decisions, before
+    standardisation; ``b`` = POCA's baseline, else the agent's value)."""
+    mask, decisions = batch.get(("agents", "mask")), decision_mask(batch)
+    out = {"decision_share": float(decisions.sum() / mask.sum().clamp_min(1))}
+    baseline = batch.get(("agents", "baseline"), None)
+    if baseline is None:
+        baseline = batch.get(("agents", "state_value"), None)
+    target = batch.get(("agents", "value_target"), None)
+    if baseline is not None and target is not None and decisions.any():
+        out["advantage_std"] = float((target - baseline)[decisions].std(correction=0))
+    return out
+
+
+@torch.no_grad()
+def policy_kl(actor, batch: TensorDictBase) -> float:
+    """Approximate KL (Schulman's k3) of the current policy from the one that collected
+    ``batch``, over its decisions: how far one iteration's update moved the policy."""
+    decisions = decision_mask(batch)
+    if not decisions.any():
+        return 0.0
+    dist = actor.get_dist(batch.select(*actor.in_keys, strict=False))
+    action = torch.where(batch.get(("agents", "mask")), batch.get(("agents", "action")), 0)
+    log_ratio = (dist.log_prob(action) - batch.get(("agents", "action_log_prob")))[decisions]
+    return float(((log_ratio.exp() - 1) - log_ratio).mean())
 
 
 @torch.no_grad()
@@ -164,6 +208,7 @@ def train_on_env(
             buffer.empty()
             buffer.extend(batch.reshape(-1))
             record = {"frames": frames, **batch_stats(batch)}
+            record.update(target_stats(batch))
             record.update(optimise(loss, optimiser, buffer, epochs=epochs, minibatch_size=minibatch_size,
                                    max_grad_norm=max_grad_norm))
             collector.update_policy_weights_()

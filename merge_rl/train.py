@@ -40,7 +40,7 @@ from merge_rl.config import Backend, Config, ConfigError, TrainingError, compose
 from merge_rl.envs import MergeEnv, metrics_dict
 from merge_rl.envs.summary import episode_summary
 from merge_rl.envs.sumo_session import SumoError
-from merge_rl.learn import batch_stats, env_dims, make_buffer, make_loss, optimise
+from merge_rl.learn import batch_stats, env_dims, make_buffer, make_loss, optimise, policy_kl, target_stats
 from merge_rl.models import make_actor
 from merge_rl.policy_io import CHECKPOINTS, resolve_checkpoint
 
@@ -52,7 +52,8 @@ def build_learner(cfg: Config, env: MergeEnv):
     actor = make_actor(d["ego_dim"], d["neighbour_dim"], cfg.model.hidden, cfg.model.heads, d["n_actions"])
     a = cfg.algo
     kwargs = dict(clip_epsilon=a.clip_epsilon, entropy_coeff=a.entropy_coeff, critic_coeff=a.critic_coeff,
-                  gamma=a.gamma, lmbda=a.lmbda, clip_value=a.clip_value, group_reward=a.group_reward)
+                  gamma=a.gamma, lmbda=a.lmbda, clip_value=a.clip_value, group_reward=a.group_reward,
+                  reward_scale=a.effective_reward_scale)
     if a.name.value == "poca":
         kwargs["baseline_coeff"] = a.baseline_coeff
     loss = make_loss(a.name.value, actor, ego_dim=d["ego_dim"], neighbour_dim=d["neighbour_dim"],
@@ -202,8 +203,10 @@ def train(cfg: Config) -> dict:
             loss.compute_targets(batch)
             buffer.empty()
             buffer.extend(batch.reshape(-1))
+            targets = target_stats(batch)
             record = optimise(loss, optimiser, buffer, epochs=a.epochs, minibatch_size=a.minibatch_size,
                               max_grad_norm=a.max_grad_norm)
+            record.update(targets, policy_kl=policy_kl(actor, batch))
             faulty = faulty + 1 if record["skipped_steps"] > 0 else 0
             if faulty >= a.max_faulty_iterations:  # repeated numerical faults: stop, keep the last good state
                 raise TrainingError(
@@ -227,7 +230,8 @@ def train(cfg: Config) -> dict:
                 logger.log_scalar(key, value, step=counters["frames"])
             bar.update(batch.numel())
             bar.set_postfix(it=counters["iteration"], reward=f"{record.get('episode_reward', float('nan')):.2f}",
-                            merge=f"{record['merge_rate']:.2f}")
+                            merge=f"{record['merge_rate']:.2f}", H=f"{record.get('entropy', float('nan')):.3f}",
+                            ev=f"{record.get('explained_variance', float('nan')):.2f}")
             last = counters["frames"] + c.frames_per_batch > c.total_frames
             if counters["iteration"] % cfg.logger.checkpoint_every == 0 or last:
                 rotation.save(checkpoint, step=counters["frames"],

@@ -85,7 +85,8 @@ def test_load_policy_is_greedy_and_acts_on_env_tensordicts(smoke_run, make_env):
     env.set_seed(0)
     r = env.rollout(40, policy)
     assert r.get(("agents", "action")).shape == (40, env.n_slots)
-    assert torch.equal(r["agents", "action"], r["agents", "logits"].argmax(-1))
+    legal = r["agents", "logits"].masked_fill(~r["agents", "action_mask"], float("-inf"))
+    assert torch.equal(r["agents", "action"], legal.argmax(-1))  # argmax over the legal actions
 
 
 def test_load_policy_refuses_a_folder_without_checkpoints(tmp_path):

@@ -6,7 +6,9 @@ left, executed by SUMO's lane-change model with safety gaps (lane-change mode 51
 
 - ``("agents","ego")`` [N,3], ``("agents","neighbours")`` [N,K,4], ``("agents","neighbour_mask")``
   [N,K], ``("agents","mask")`` [N] (slot holds an acting AV), ``("agents","target_gaps")`` [N,2]
-  (lead/lag time headways in the continuing lane, for the gap-acceptance rule only), ``("agents","action")`` [N] in {0,1},
+  (lead/lag time headways in the continuing lane, for the gap-acceptance rule only),
+  ``("agents","action_mask")`` [N,2] (legal actions, TorchRL's ``MaskedCategorical`` convention:
+  keep is always legal, a merge request only in the ending lane), ``("agents","action")`` [N] in {0,1},
   ``("agents","reward")`` [N,1], ``("agents","done"|"terminated")`` [N,1]: the vehicle left the
   zone during this step (its slot is masked next step and reusable the step after).
 - root ``done``/``terminated``/``truncated`` [1]: the horizon ``env.episode_s`` (a truncation).
@@ -121,6 +123,7 @@ class MergeEnv(EnvBase):
                 neighbour_mask=Categorical(shape=(N, K), **flag),
                 mask=Categorical(shape=(N,), **flag),
                 target_gaps=Unbounded((N, 2)),
+                action_mask=Categorical(shape=(N, 2), **flag),
                 shape=(N,),
             ),
             metrics=Unbounded((len(METRICS),)),
@@ -139,6 +142,7 @@ class MergeEnv(EnvBase):
         )
         self._zero_reset = self.observation_spec.zero()
         self._zero_reset.update(self.full_done_spec.zero())
+        self._zero_reset["agents", "action_mask"][:, 0] = True  # keep lane is always legal
 
     # -- lifecycle -----------------------------------------------------------------------
     def _set_seed(self, seed: int | None) -> None:
@@ -281,6 +285,8 @@ class MergeEnv(EnvBase):
         neighbour_mask = np.zeros((N, K), bool)
         mask = np.zeros(N, bool)
         gaps = np.zeros((N, 2), np.float32)
+        action_mask = np.zeros((N, 2), bool)
+        action_mask[:, 0] = True  # keep lane: always legal (the only action of an empty slot)
         n = len(nxt)
         if n:
             sl = [s for s, _ in nxt]
@@ -290,6 +296,7 @@ class MergeEnv(EnvBase):
             mask[sl] = True
             gaps[sl] = view.target_gaps[:n]
             ep.lane[sl] = view.ego[:n, 2]  # merged flag == lane index
+            action_mask[sl, 1] = view.ego[:n, 2] < 0.5  # a merge request only from the ending lane
         reward = np.zeros((N, 1), np.float32)
         row_of = {s: j for j, (s, _) in enumerate(rows)}
         penalty = cfg.reward.collision_penalty
@@ -320,6 +327,7 @@ class MergeEnv(EnvBase):
                 "neighbour_mask": torch.from_numpy(neighbour_mask),
                 "mask": torch.from_numpy(mask),
                 "target_gaps": torch.from_numpy(gaps),
+                "action_mask": torch.from_numpy(action_mask),
                 "reward": torch.from_numpy(reward),
                 "done": torch.from_numpy(agent_done),
                 "terminated": torch.from_numpy(agent_done.copy()),

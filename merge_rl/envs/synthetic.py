@@ -69,6 +69,7 @@ class SyntheticMergeEnv(EnvBase):
                 neighbours=Unbounded((B, N, K, neighbour_dim)),
                 neighbour_mask=Categorical(shape=(B, N, K), **flag),
                 mask=Categorical(shape=(B, N), **flag),
+                action_mask=Categorical(shape=(B, N, 2), **flag),
                 shape=(B, N),
             ),
             shape=(B,),
@@ -118,7 +119,9 @@ class SyntheticMergeEnv(EnvBase):
         B, N = self.batch_size[0], self.n_slots
         return TensorDict(
             {"ego": f[..., : self.ego_dim], "neighbours": rel[..., : self.neighbour_dim],
-             "neighbour_mask": nmask, "mask": present.clone()},
+             "neighbour_mask": nmask, "mask": present.clone(),
+             # both actions legal for a present agent, only "wait" in an empty slot
+             "action_mask": torch.stack([torch.ones_like(present), present], -1)},
             batch_size=(B, N), device=self.device,
         )
 

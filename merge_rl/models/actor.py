@@ -1,4 +1,4 @@
-"""Decentralised actor: each agent's own observation -> 2 logits (keep lane / merge).
+"""Decentralised actor: each agent's own observation -> 2 logits (keep lane / merge), masked to the legal actions.
 
 Weights are shared by all agents (slots). The policy is the MA-POCA actor pi(a_i | o_i)
 (Cohen et al. 2021, Sec. 4): ego features and attention over the agent's neighbours.
@@ -8,9 +8,8 @@ from __future__ import annotations
 import torch
 from tensordict.nn import TensorDictModule
 from torch import nn
-from torch.distributions import Categorical
 from torchrl.envs.utils import ExplorationType
-from torchrl.modules import ProbabilisticActor
+from torchrl.modules import MaskedCategorical, ProbabilisticActor
 
 from merge_rl.models.attention import ObservationEncoder, per_active
 
@@ -21,6 +20,8 @@ ACTOR_IN_KEYS = [
     ("agents", "neighbour_mask"),
     ("agents", "mask"),
 ]
+#: Legal actions ``[*B, N, n_actions]`` (bool), read by the action distribution.
+ACTION_MASK_KEY = ("agents", "action_mask")
 
 
 class PolicyNet(nn.Module):
@@ -48,9 +49,10 @@ def make_actor(
 ) -> ProbabilisticActor:
     """Build the stochastic policy as a TorchRL ``ProbabilisticActor``.
 
-    Reads :data:`ACTOR_IN_KEYS`, writes ``("agents","logits")`` ``[*B, N, n_actions]``,
-    ``("agents","action")`` int64 ``[*B, N]`` (an index, ``torch.distributions.Categorical``)
-    and ``("agents","action_log_prob")`` ``[*B, N]``. Samples by default (``RANDOM``);
+    Reads :data:`ACTOR_IN_KEYS` and :data:`ACTION_MASK_KEY`, writes ``("agents","logits")``
+    ``[*B, N, n_actions]``, ``("agents","action")`` int64 ``[*B, N]`` (an index, TorchRL's
+    ``MaskedCategorical``: an illegal action has probability 0, so a decision with one legal
+    action has log-probability 0 and entropy 0) and ``("agents","action_log_prob")`` ``[*B, N]``. Samples by default (``RANDOM``);
     under ``set_exploration_type(ExplorationType.DETERMINISTIC)`` it takes the argmax
     (the categorical's mode). ``spec``: optional action spec, passed to the actor.
     """
@@ -61,10 +63,10 @@ def make_actor(
     )
     return ProbabilisticActor(
         module,
-        in_keys={"logits": ("agents", "logits")},
+        in_keys={"logits": ("agents", "logits"), "mask": ACTION_MASK_KEY},
         out_keys=[("agents", "action")],
         spec=spec,
-        distribution_class=Categorical,
+        distribution_class=MaskedCategorical,
         return_log_prob=True,
         log_prob_key=("agents", "action_log_prob"),
         default_interaction_type=ExplorationType.RANDOM,

@@ -19,7 +19,7 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 
 from merge_rl.models.actor import ACTOR_IN_KEYS
-from merge_rl.models.attention import EntityAttention, ObservationEncoder, compact_slots, per_active, zero_inactive
+from merge_rl.models.attention import EntityAttention, ObservationEncoder, compact_slots, per_active
 
 #: Input keys of :class:`POCACritic`: the actor's keys plus the actions.
 CRITIC_IN_KEYS = [*ACTOR_IN_KEYS, ("agents", "action")]
@@ -30,7 +30,8 @@ class POCACritic(nn.Module):
 
     Inputs: ``ego [*B, N, E]``, ``neighbours [*B, N, K, F]``, ``neighbour_mask [*B, N, K]``,
     ``mask [*B, N]`` (active slots), ``action`` int64 ``[*B, N]``.
-    Outputs of :meth:`forward`: ``V [*B, 1]`` (zero when no agent is active) and
+    Outputs of :meth:`forward`: ``V [*B, 1]`` (with no agent active: the learned value of an
+    empty zone, one number) and
     ``b [*B, N, 1]`` (zero in inactive slots). Inactive slots never affect active outputs.
     """
 
@@ -46,13 +47,15 @@ class POCACritic(nn.Module):
         self.head = nn.Sequential(nn.Linear(hidden + 1, hidden), nn.ReLU(), nn.Linear(hidden, 1))
 
     def _head(self, entities: torch.Tensor, mask: torch.Tensor, n_slots: int) -> torch.Tensor:
-        """``entities [..., n, H]``, ``mask [..., n]`` -> ``[..., 1]`` (zero when all masked)."""
+        """``entities [..., n, H]``, ``mask [..., n]`` -> ``[..., 1]``."""
         _, pooled = self.agents(entities, mask)
         return self._pooled_head(pooled, mask, n_slots)
 
     def _pooled_head(self, pooled: torch.Tensor, mask: torch.Tensor, n_slots: int) -> torch.Tensor:
         frac = mask.sum(-1, keepdim=True).to(pooled.dtype) / n_slots  # active fraction n / N
-        return self.head(torch.cat([pooled, frac], -1)) * (frac > 0)
+        # no mask on the output: an empty zone has a learned value (AVs keep arriving), not an
+        # absorbing zero (Cohen et al. 2021); its input is the all-masked pooling (zeros) and n/N = 0
+        return self.head(torch.cat([pooled, frac], -1))
 
     def value(self, ego, neighbours, neighbour_mask, mask) -> torch.Tensor:
         """``V(s)`` ``[*B, 1]``."""

@@ -1,13 +1,19 @@
 """MA-POCA loss (Cohen et al. 2021, "On the Use and Misuse of Absorbing States in Multi-agent
 Reinforcement Learning", arXiv:2111.05992), as in ML-Agents' ``poca`` trainer.
 
-* Group reward ``r_t``: sum (or mean) of the active agents' rewards at ``t``, shared by all.
+* Reward of agent i at ``t``: the group reward (sum or mean of the active agents' rewards,
+  shared by all) or, with ``group_reward="own_plus_mean"``, its own reward plus the mean (as
+  ML-Agents, which adds every agent's own reward to the group reward); times ``reward_scale``
+  so that returns stay O(1) (``1 - gamma`` turns a reward of ~1 per step into returns of ~1).
 * Targets: per-slot TD(lambda) returns from the group value ``V`` (Cohen et al. 2021, Eq. 4-5).
   An agent that leaves early bootstraps from ``V(s_{t+1})`` of the group it left ("posthumous
   credit", Sec. 4), never across a slot reused by a new vehicle; zero bootstrap only at true
-  (root) termination.
+  (root) termination. The zone may empty and refill: ``V`` of an empty zone is a learned value
+  (trained on the group's TD(lambda) return), never an absorbing zero.
 * Advantage ``A_i = G_i - b_i(s, a_-i)`` with the counterfactual baseline (Eq. 6), standardised
-  over the active slots of the whole batch.
+  over the *decisions* of the batch: active slots with more than one legal action
+  (``("agents","action_mask")``). A decision with one legal action (a merged AV) adds nothing
+  to the policy loss or the entropy; its agent stays in the group for the critic and reward.
 * Loss: PPO clipped surrogate + ``critic_coeff * (L_V + baseline_coeff * L_b)``
   ``- entropy_coeff * H``; ``V`` and ``b`` regress on the same ``G`` with optional value clipping.
 """
@@ -22,7 +28,42 @@ from tensordict.utils import NestedKey
 from torchrl.objectives import LossModule
 from torchrl.objectives.utils import distance_loss
 
+from merge_rl.models.actor import ACTION_MASK_KEY
 from merge_rl.models.critic import POCACritic, make_value_module
+
+GROUP_REWARDS = ("mean", "sum", "own_plus_mean")
+
+
+def masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Mean of ``x`` over the entries where ``mask`` (broadcast to ``x``) is True; 0 if none."""
+    m = mask.reshape(mask.shape + (1,) * (x.ndim - mask.ndim)).expand_as(x)
+    return torch.where(m, x, 0).sum() / m.sum().clamp_min(1)
+
+
+def decision_mask(td: TensorDictBase, mask_key: NestedKey = ("agents", "mask")) -> torch.Tensor:
+    """Active slots whose agent has a choice (>= 2 legal actions in ``("agents","action_mask")``).
+
+    Without an action mask in ``td`` every active slot is a decision.
+    """
+    mask = td.get(mask_key)
+    legal = td.get(ACTION_MASK_KEY, None)
+    return mask if legal is None else mask & (legal.sum(-1) > 1)
+
+
+def group_returns(reward, next_value, cut, discount, lmbda):
+    """TD(lambda) returns ``[*B, T]`` of a per-step reward ``[*B, T]`` (time = last dim).
+
+    ``G_t = r_t + discount_t * ((1 - lmbda) V'_t + lmbda G_{t+1})``, with ``G_{t+1}`` replaced by
+    ``V'_t`` where ``cut`` (end of episode or batch). Used for the value of an empty zone.
+    """
+    out = torch.zeros_like(reward)
+    g_next = torch.zeros_like(reward[..., 0])
+    for t in reversed(range(reward.shape[-1])):
+        v1 = next_value[..., t]
+        boot = torch.where(cut[..., t], v1, (1 - lmbda) * v1 + lmbda * g_next)
+        g_next = reward[..., t] + discount[..., t] * boot
+        out[..., t] = g_next
+    return out
 
 
 def masked_standardize(x: torch.Tensor, mask: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
@@ -50,12 +91,16 @@ class POCALoss(LossModule):
     Keyword Args:
         clip_epsilon: PPO ratio clip. gamma, lmbda: discount and TD(lambda) in [0, 1].
         entropy_coeff, critic_coeff, baseline_coeff: weights (see module docstring).
-        clip_value: value-clip radius around the old ``V``/``b`` (``None``: no clipping).
-        group_reward: ``"mean"`` or ``"sum"`` of the active agents' rewards.
+        clip_value: value-clip radius around the old ``V``/``b`` (``None``: no clipping; the
+            default, since targets are scaled to O(1) by ``reward_scale``).
+        group_reward: ``"mean"`` or ``"sum"`` of the active agents' rewards, or
+            ``"own_plus_mean"`` (each agent's own reward plus the mean).
+        reward_scale: factor on every reward before the targets (e.g. ``1 - gamma``).
         normalize_advantage: standardise ``A`` over active slots in :meth:`compute_targets`.
         loss_critic_type: ``"l2"`` (MSE, as ML-Agents), ``"l1"`` or ``"smooth_l1"``.
 
-    Masking: per-slot terms are reduced over ``loss_mask_key`` (default ``("agents","mask")``).
+    Masking: critic terms are reduced over the active slots (``("agents","mask")``) and the
+    empty steps; policy and entropy terms over the decisions (:func:`decision_mask`).
     ``loss_value``/``loss_baseline`` in the output are detached diagnostics already inside
     ``loss_critic``: summing every ``loss_*`` entry gives the right gradient, but log the total
     as the sum of :attr:`LOSS_TERMS`.
@@ -77,6 +122,7 @@ class POCALoss(LossModule):
         baseline: NestedKey = ("agents", "baseline")
         value_target: NestedKey = ("agents", "value_target")
         advantage: NestedKey = ("agents", "advantage")
+        empty_value_target: NestedKey = "empty_value_target"
 
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
@@ -96,13 +142,15 @@ class POCALoss(LossModule):
         baseline_coeff: float = 0.5,
         gamma: float = 0.99,
         lmbda: float = 0.95,
-        clip_value: float | None = 0.2,
+        clip_value: float | None = None,
         group_reward: str = "mean",
+        reward_scale: float = 1.0,
         normalize_advantage: bool = True,
         loss_critic_type: str = "l2",
     ) -> None:
-        if group_reward not in ("mean", "sum"):
-            raise ValueError(f"group_reward must be 'mean' or 'sum', got {group_reward!r}")
+        group_reward = getattr(group_reward, "value", group_reward)
+        if group_reward not in GROUP_REWARDS:
+            raise ValueError(f"group_reward must be one of {GROUP_REWARDS}, got {group_reward!r}")
         super().__init__()
         if value_network is None:
             if not isinstance(getattr(critic, "module", None), POCACritic):
@@ -115,6 +163,7 @@ class POCALoss(LossModule):
         ).items():
             self.register_coeff_buffer(name, value)
         self.group_reward, self.normalize_advantage = group_reward, normalize_advantage
+        self.reward_scale = float(reward_scale)
         self.loss_critic_type, self.reduction = loss_critic_type, "mean"
 
     @property
@@ -132,7 +181,7 @@ class POCALoss(LossModule):
     @property
     def out_keys(self):
         return [*self.LOSS_TERMS, "entropy", "clip_fraction", "approx_kl", "explained_variance",
-                "loss_value", "loss_baseline"]
+                "explained_variance_baseline", "loss_value", "loss_baseline"]
 
     # ------------------------------------------------------------------ targets
     def _critic(self, td: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
@@ -145,8 +194,9 @@ class POCALoss(LossModule):
 
         Reads ``mask`` ``[*B, T, N]``, ``("next", reward)`` ``[*B, T, N, 1]``,
         ``("next", done)`` ``[*B, T, N, 1]`` and the root ``("next", done|terminated|truncated)``
-        ``[*B, T, 1]``. Per slot ``i`` active at ``t`` (Cohen et al. 2021, Eq. 4; ``V'`` is
-        ``V(s_{t+1})`` from ``td["next"]``)::
+        ``[*B, T, 1]``. With ``r_t`` agent i's (scaled) reward, per slot ``i`` active at ``t``
+        (Cohen et al. 2021, Eq. 4; ``V'`` is ``V(s_{t+1})`` from ``td["next"]``, the group i
+        leaves behind, possibly empty)::
 
             G = r_t                                            if the episode terminated at t
             G = r_t + gamma * V'                               if i left, the episode was
@@ -154,8 +204,10 @@ class POCALoss(LossModule):
             G = r_t + gamma * ((1 - lmbda) V' + lmbda G_{t+1,i})  otherwise
 
         Writes ``value_target`` ``[*B, T, N, 1]`` (0 in inactive slots), ``advantage``
-        ``= G - b`` (standardised over active slots if ``normalize_advantage``), ``value``
-        ``[*B, T, 1]`` and ``baseline`` ``[*B, T, N, 1]``. Returns ``tensordict``.
+        ``= G - b`` (0 outside the decisions; standardised over them if
+        ``normalize_advantage``), ``value`` ``[*B, T, 1]``, ``baseline`` ``[*B, T, N, 1]`` and
+        root ``empty_value_target`` ``[*B, T, 1]``: the group's TD(lambda) return (reward 0 while
+        the zone is empty), the target of ``V`` at the steps where no agent is active.
         """
         k, td = self.tensor_keys, tensordict
         if td.batch_dims < 1:
@@ -166,16 +218,18 @@ class POCALoss(LossModule):
         next_value = next_value.get(self.value_network.out_keys[0]).squeeze(-1)  # [*B, T]
 
         mask = td.get(k.mask)  # [*B, T, N]
-        reward = torch.where(mask, nxt.get(k.reward).squeeze(-1), 0)
-        group = reward.sum(-1)
-        if self.group_reward == "mean":
+        own = torch.where(mask, nxt.get(k.reward).squeeze(-1), 0) * self.reward_scale
+        group = own.sum(-1)
+        if self.group_reward != "sum":
             group = group / mask.sum(-1).clamp_min(1)
+        reward = group.unsqueeze(-1).expand_as(own) + (own if self.group_reward == "own_plus_mean" else 0)  # [*B, T, N]
         false = torch.zeros_like(group, dtype=torch.bool)
         root_done = nxt.get(k.root_done, default=false.unsqueeze(-1)).squeeze(-1)
         root_trunc = nxt.get(k.root_truncated, default=false.unsqueeze(-1)).squeeze(-1)
         root_term = nxt.get(k.root_terminated, default=false.unsqueeze(-1)).squeeze(-1)
-        cut = nxt.get(k.done).squeeze(-1) | (root_done | root_trunc).unsqueeze(-1)  # [*B, T, N]
-        cut[..., -1, :] = True
+        root_cut = root_done | root_trunc
+        root_cut[..., -1] = True
+        cut = nxt.get(k.done).squeeze(-1) | root_cut.unsqueeze(-1)  # [*B, T, N]
         discount = self.gamma * (~root_term).to(group.dtype)  # [*B, T]
 
         returns = torch.zeros_like(reward)
@@ -183,13 +237,16 @@ class POCALoss(LossModule):
         for t in reversed(range(td.shape[-1])):
             v1 = next_value[..., t, None]
             boot = torch.where(cut[..., t, :], v1, (1 - self.lmbda) * v1 + self.lmbda * g_next)
-            g_next = torch.where(mask[..., t, :], group[..., t, None] + discount[..., t, None] * boot, 0)
+            g_next = torch.where(mask[..., t, :], reward[..., t, :] + discount[..., t, None] * boot, 0)
             returns[..., t, :] = g_next
         returns = returns.unsqueeze(-1)
-        advantage = torch.where(mask.unsqueeze(-1), returns - baseline, 0)
+        empty_target = group_returns(group, next_value, root_cut, discount, self.lmbda).unsqueeze(-1)
+        decisions = decision_mask(td, k.mask)
+        advantage = torch.where(decisions.unsqueeze(-1), returns - baseline, 0)
         if self.normalize_advantage:
-            advantage = masked_standardize(advantage, mask)
+            advantage = masked_standardize(advantage, decisions)
         td.set(k.value_target, returns)
+        td.set(k.empty_value_target, empty_target)
         td.set(k.advantage, advantage)
         td.set(k.value, value)
         td.set(k.baseline, baseline)
@@ -209,51 +266,67 @@ class POCALoss(LossModule):
 
         Computes the targets first (treating the last batch dim as time) if ``advantage`` is
         missing. Returns ``loss_objective``, ``loss_critic``, ``loss_entropy`` (scalars with
-        grad) and detached ``entropy``, ``clip_fraction``, ``approx_kl``,
-        ``explained_variance`` (of ``V`` w.r.t. ``G`` over active slots), ``loss_value``,
-        ``loss_baseline``.
+        grad) and detached ``entropy`` (over decisions), ``clip_fraction``, ``approx_kl``,
+        ``explained_variance`` (of ``V``) and ``explained_variance_baseline`` (of ``b``) w.r.t.
+        ``G`` over active slots, ``loss_value``, ``loss_baseline``. ``V`` regresses on every
+        active ``G_i`` and, at steps with no active agent, on ``empty_value_target``.
         """
         k, td = self.tensor_keys, tensordict
         if td.get(k.advantage, None) is None:
             td = self.compute_targets(td.clone(False))
         mask = td.get(k.mask)
+        decisions = decision_mask(td, k.mask)
         m = mask.unsqueeze(-1)  # [*M, N, 1]
-        mean = lambda x: self._reduce_loss(x, td)  # noqa: E731  masked mean over active slots
-        advantage = torch.where(m, td.get(k.advantage), 0)
+        advantage = torch.where(decisions.unsqueeze(-1), td.get(k.advantage), 0)
         target = torch.where(m, td.get(k.value_target), 0)
 
         dist = self.actor_network.get_dist(td)
         log_prob = dist.log_prob(torch.where(mask, td.get(k.action), 0))
-        log_ratio = torch.where(mask, log_prob - td.get(k.sample_log_prob), 0).unsqueeze(-1)
+        log_ratio = torch.where(decisions, log_prob - td.get(k.sample_log_prob), 0).unsqueeze(-1)
         ratio = log_ratio.exp()
         eps = self.clip_epsilon
         surrogate = torch.minimum(ratio * advantage, ratio.clamp(1 - eps, 1 + eps) * advantage)
-        entropy = mean(dist.entropy().unsqueeze(-1))
+        entropy = masked_mean(dist.entropy(), decisions)
 
         value, baseline = self._critic(td)
-        value = value.unsqueeze(-2).expand_as(target)  # V(s_t) regresses on every active G_i
-        old_value = td.get(k.value).unsqueeze(-2).expand_as(target)
-        loss_value = mean(self._critic_term(value, old_value, target, m))
-        loss_baseline = mean(self._critic_term(baseline, td.get(k.baseline), target, m))
+        old_v = td.get(k.value)
+        value_slots = value.unsqueeze(-2).expand_as(target)  # V(s_t) regresses on every active G_i
+        per_slot = self._critic_term(value_slots, old_v.unsqueeze(-2).expand_as(target), target, m)
+        empty = ~mask.any(-1, keepdim=True)  # [*M, 1]
+        empty_target = td.get(k.empty_value_target, None)
+        if empty_target is None:  # targets from an older compute_targets: no empty-step term
+            empty, empty_target = torch.zeros_like(empty), torch.zeros_like(value)
+        per_empty = self._critic_term(value, old_v, empty_target, empty)
+        n_value = m.sum() + empty.sum()
+        loss_value = (per_slot.sum() + per_empty.sum()) / n_value.clamp_min(1)
+        loss_baseline = masked_mean(self._critic_term(baseline, td.get(k.baseline), target, m), m)
 
         with torch.no_grad():
-            clip_fraction = mean(((ratio - 1).abs() > eps).to(ratio.dtype))
-            approx_kl = mean((ratio - 1) - log_ratio)  # Schulman's k3 estimator
-            resid = target[m.expand_as(target)] - value[m.expand_as(target)]
-            explained_variance = torch.nan_to_num(  # 0 when no slot is active
-                1 - resid.var(correction=0) / (target[m.expand_as(target)].var(correction=0) + 1e-8)
-            )
+            clip_fraction = masked_mean(((ratio - 1).abs() > eps).to(ratio.dtype), decisions)
+            approx_kl = masked_mean((ratio - 1) - log_ratio, decisions)  # Schulman's k3 estimator
+            explained_variance = explained_var(value_slots, target, m)
+            explained_variance_baseline = explained_var(baseline, target, m)
         return TensorDict(
             {
-                "loss_objective": -mean(surrogate),
+                "loss_objective": -masked_mean(surrogate, decisions),
                 "loss_critic": self.critic_coeff * (loss_value + self.baseline_coeff * loss_baseline),
                 "loss_entropy": -self.entropy_coeff * entropy,
                 "entropy": entropy.detach(),
                 "clip_fraction": clip_fraction,
                 "approx_kl": approx_kl,
                 "explained_variance": explained_variance,
+                "explained_variance_baseline": explained_variance_baseline,
                 "loss_value": loss_value.detach(),
                 "loss_baseline": loss_baseline.detach(),
             },
             batch_size=[],
         )
+
+
+def explained_var(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """``1 - Var(target - pred) / Var(target)`` over ``mask``; 0 when nothing is masked in."""
+    m = mask.expand_as(target)
+    t, resid = target[m], target[m] - pred[m]
+    if t.numel() == 0:
+        return torch.zeros((), dtype=target.dtype)
+    return torch.nan_to_num(1 - resid.var(correction=0) / (t.var(correction=0) + 1e-8))

@@ -13,8 +13,10 @@ what the merge data needs, so the train loop treats all algorithms alike
   (root ``done``); its bootstrap is zero at ``("agents","terminated")`` or root ``terminated``,
   the absorbing-state treatment that MA-POCA's posthumous credit replaces (Cohen et al. 2021).
 * Masking: reductions over ``loss_mask_key = ("agents","mask")``; advantages standardised over
-  active slots of the whole batch in :meth:`compute_targets` (TorchRL's own standardisation
-  would include empty slots). TorchRL's diagnostics (``clip_fraction``, ``kl_approx``, ...) are
+  the decisions of the whole batch (active slots with >= 2 legal actions) in
+  :meth:`compute_targets` and 0 elsewhere (TorchRL's own standardisation would include empty
+  slots). With the actor's ``MaskedCategorical`` a single-action decision has ratio 1 and
+  entropy 0, so it adds no gradient to the policy or entropy terms (it does dilute their mean). TorchRL's diagnostics (``clip_fraction``, ``kl_approx``, ...) are
   unmasked means.
 """
 from __future__ import annotations
@@ -30,7 +32,7 @@ from torchrl.objectives.utils import ValueEstimators
 
 from merge_rl.models.actor import ACTOR_IN_KEYS
 from merge_rl.models.attention import EntityAttention, ObservationEncoder, zero_inactive
-from merge_rl.objectives.poca import masked_standardize
+from merge_rl.objectives.poca import decision_mask, masked_standardize
 
 
 class AgentValueNet(nn.Module):
@@ -77,18 +79,19 @@ class _MergeTargets:
 
     def __init__(
         self, actor, critic, *, gamma: float = 0.99, lmbda: float = 0.95,
-        group_reward: str = "mean", normalize_advantage: bool = True,
+        group_reward: str = "mean", reward_scale: float = 1.0, normalize_advantage: bool = True,
         clip_epsilon: float = 0.2, entropy_coeff: float = 5e-3, critic_coeff: float = 0.5,
-        clip_value: float | None = 0.2, loss_critic_type: str = "l2", **kwargs,
+        clip_value: float | None = None, loss_critic_type: str = "l2", **kwargs,
     ) -> None:
-        if group_reward not in ("mean", "sum", "none"):
-            raise ValueError(f"group_reward must be 'mean', 'sum' or 'none', got {group_reward!r}")
+        if group_reward not in ("mean", "sum", "none", "own_plus_mean"):
+            raise ValueError(f"group_reward must be 'mean', 'sum', 'own_plus_mean' or 'none', got {group_reward!r}")
         super().__init__(
             actor, critic, clip_epsilon=clip_epsilon, entropy_coeff=entropy_coeff,
             critic_coeff=critic_coeff, clip_value=clip_value, loss_critic_type=loss_critic_type,
             normalize_advantage=False, log_explained_variance=False, **kwargs,
         )
         self.group_reward, self.standardize_advantage = group_reward, normalize_advantage
+        self.reward_scale = float(reward_scale)
         self.loss_mask_key = ("agents", "mask")
         self.set_keys(
             value=("agents", "state_value"), advantage=("agents", "advantage"),
@@ -106,12 +109,12 @@ class _MergeTargets:
         """
         td, nxt = tensordict, tensordict.get("next")
         mask = td.get(("agents", "mask"))
-        reward = torch.where(mask.unsqueeze(-1), nxt.get(("agents", "reward")), 0)
+        reward = torch.where(mask.unsqueeze(-1), nxt.get(("agents", "reward")), 0) * self.reward_scale
         if self.group_reward != "none":
             group = reward.sum(-2, keepdim=True)
-            if self.group_reward == "mean":
+            if self.group_reward != "sum":
                 group = group / mask.sum(-1)[..., None, None].clamp_min(1)
-            reward = group.expand_as(reward)
+            reward = group.expand_as(reward) + (reward if self.group_reward == "own_plus_mean" else 0)
         false = torch.zeros_like(reward[..., 0, :], dtype=torch.bool)
         root = {key: nxt.get(key, default=false).unsqueeze(-2) for key in ("done", "terminated")}
         nxt.set(("agents", "gae_reward"), reward)
@@ -121,9 +124,9 @@ class _MergeTargets:
             td, params=self._cached_critic_network_params_detached,
             target_params=self.target_critic_network_params,
         )
-        if self.standardize_advantage:
-            key = self.tensor_keys.advantage
-            td.set(key, masked_standardize(td.get(key), mask))
+        key, decisions = self.tensor_keys.advantage, decision_mask(td)
+        advantage = torch.where(decisions.unsqueeze(-1), td.get(key), 0)
+        td.set(key, masked_standardize(advantage, decisions) if self.standardize_advantage else advantage)
         return td
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:

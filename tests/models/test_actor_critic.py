@@ -21,6 +21,7 @@ def make_td(batch=(4,), n=N, n_active=3, seed=0):
                     "neighbours": torch.randn(*batch, n, K, F, generator=g),
                     "neighbour_mask": torch.rand(*batch, n, K, generator=g) > 0.5,
                     "mask": mask,
+                    "action_mask": torch.stack([torch.ones_like(mask), mask], -1),
                     "action": torch.randint(0, 2, (*batch, n), generator=g),
                 },
                 batch_size=(*batch, n),
@@ -56,19 +57,37 @@ def test_actor_writes_keys_and_greedy_is_argmax(nets):
     td = actor(make_td())
     assert td["agents", "logits"].shape == (4, N, 2)
     assert td["agents", "action"].dtype == torch.int64 and td["agents", "action"].shape == (4, N)
-    lp = torch.distributions.Categorical(logits=td["agents", "logits"]).log_prob(td["agents", "action"])
+    legal = td["agents", "action_mask"]
+    masked_logits = td["agents", "logits"].masked_fill(~legal, float("-inf"))
+    lp = torch.distributions.Categorical(logits=masked_logits).log_prob(td["agents", "action"])
     torch.testing.assert_close(td["agents", "action_log_prob"], lp)
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         td = actor(make_td())
-    assert torch.equal(td["agents", "action"], td["agents", "logits"].argmax(-1))
+    assert torch.equal(td["agents", "action"], masked_logits.argmax(-1))
 
 
 def test_actor_samples_by_default(nets):
     actor, _ = nets
     td = make_td(batch=(200,))
-    td["agents", "mask"][:] = False  # zero logits: a fair coin
+    td["agents", "mask"][:] = False  # zero logits: a fair coin where both actions are legal
+    td["agents", "action_mask"][:] = True
     actions = actor(td)["agents", "action"].float()
     assert 0.4 < actions.mean() < 0.6
+
+
+def test_illegal_actions_are_never_taken_and_single_choices_have_zero_entropy(nets):
+    """A merged AV (only "keep" legal) always keeps, with log-probability 0 and entropy 0."""
+    actor, _ = nets
+    td = make_td(batch=(50,), n_active=N)
+    td["agents", "action_mask"][..., :2, 1] = False  # slots 0, 1: only keep is legal
+    out = actor(td)
+    assert (out["agents", "action"][..., :2] == 0).all()
+    assert (out["agents", "action_log_prob"][..., :2] == 0).all()
+    ent = actor.get_dist(out).entropy()
+    assert (ent[..., :2] == 0).all() and (ent[..., 2:] > 0).all()
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        td["agents", "ego"][..., :2, :] = 50.0  # whatever the logits say
+        assert (actor(td)["agents", "action"][..., :2] == 0).all()
 
 
 def test_inactive_slots_and_hidden_neighbours_change_nothing_active(nets):
@@ -137,11 +156,14 @@ def test_value_module_shares_parameters_and_matches(nets):
     torch.testing.assert_close(value(td.clone())["state_value"], critic(td)["state_value"])
 
 
-def test_no_active_agent_gives_zeros_and_finite_grads(nets):
+def test_empty_zone_has_one_learned_value_zero_baselines_and_finite_grads(nets):
+    """No absorbing zero: V of an empty zone is the head's output on an empty set, one learned
+    number for every empty state (AVs keep arriving and earning reward after it)."""
     actor, critic = nets
     td = make_td(n_active=0)
     out = critic(actor(td))
-    assert torch.equal(out["state_value"], torch.zeros(4, 1))
+    v = out["state_value"]
+    assert torch.allclose(v, v[:1].expand_as(v)) and v.abs().sum() > 0
     assert torch.equal(out["agents", "baseline"], torch.zeros(4, N, 1))
     critic.zero_grad()
     (out["state_value"].sum() + out["agents", "baseline"].sum() + out["agents", "logits"].sum()).backward()

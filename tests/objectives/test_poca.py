@@ -81,6 +81,95 @@ def test_targets_leaver_bootstraps_from_group_and_reused_slot_does_not():
     assert torch.equal(td["state_value"], torch.full((5, 1), -7.0))
 
 
+def test_zone_empties_and_refills_no_absorbing_zero():
+    # slot 0: vehicle A at t=0 leaves at t=0, the zone is empty at t=1, vehicle C arrives at t=2
+    # and stays. V(s_{t+1}) = [6, 8, 10]: V(s_1) = 6 is the learned value of the empty zone.
+    # gamma=.9, lambda=.5, summed group reward r = [1, 0, 2].
+    td = stub_td(mask=[[1], [0], [1]], reward=[[1.0], [50.0], [2.0]],
+                 agent_done=[[True], [False], [False]], next_v=[6.0, 8.0, 10.0])
+    loss = stub_loss()
+    loss.compute_targets(td)
+    G = td["agents", "value_target"].flatten()
+    # A leaves into an empty zone and bootstraps from its value: G0 = 1 + .9*6 = 6.4, not 1
+    # C: G2 = 2 + .9*10 = 11. The empty step has no agent target (0)...
+    torch.testing.assert_close(G, torch.tensor([6.4, 0.0, 11.0]))
+    # ... but V(empty) gets the group's TD(lambda) target (reward 0 while empty):
+    # E2 = 2 + .9*10 = 11; E1 = 0 + .9*(.5*8 + .5*11) = 8.55; E0 = 1 + .9*(.5*6 + .5*8.55) = 7.5475
+    torch.testing.assert_close(td["empty_value_target"].flatten(), torch.tensor([7.5475, 8.55, 11.0]))
+
+
+def test_value_loss_trains_the_empty_zone_value():
+    """V regresses on the active agents' G and, at empty steps, on the empty-zone target."""
+    torch.manual_seed(0)
+    actor, critic = make_actor(E, F, hidden=H, heads=4), make_critic(E, F, hidden=H, heads=4)
+    loss = POCALoss(actor, critic)
+    td = traj(batch=(6,))
+    td["agents", "mask"][2] = False  # an empty step
+    td["agents", "action_mask"][2, :, 1] = False
+    with torch.no_grad():
+        actor(td)
+    loss.compute_targets(td)
+    out = loss(td)
+    V = loss.critic_network(td.clone())["state_value"]
+    m = td["agents", "mask"].unsqueeze(-1)
+    G = td["agents", "value_target"]
+    per_slot = torch.where(m, (G - V.unsqueeze(-2)) ** 2, 0).sum()
+    per_empty = (td["empty_value_target"][2] - V[2]) ** 2
+    torch.testing.assert_close(out["loss_value"], ((per_slot + per_empty) / (m.sum() + 1)).squeeze())
+
+
+def test_reward_scale_scales_the_targets_and_own_plus_mean_adds_own_reward():
+    kw = dict(mask=[[1, 1], [1, 1]], reward=[[1.0, 3.0], [2.0, 0.0]],
+              agent_done=[[False, False], [False, False]], next_v=[0.0, 0.0])
+    plain = stub_loss(group_reward="mean").compute_targets(stub_td(**kw))["agents", "value_target"]
+    scaled = stub_loss(group_reward="mean", reward_scale=0.01).compute_targets(stub_td(**kw))
+    # V' = 0: G1 = r1 = 1, G0 = 2 + .9*.5*1 = 2.45 for both slots; scaled by 0.01
+    torch.testing.assert_close(plain.flatten(), torch.tensor([2.45, 2.45, 1.0, 1.0]))
+    torch.testing.assert_close(scaled["agents", "value_target"], 0.01 * plain)
+    own = stub_loss(group_reward="own_plus_mean").compute_targets(stub_td(**kw))["agents", "value_target"]
+    # per slot r = mean + own: t0 (3, 5), t1 (3, 1); G1 = (3, 1), G0 = (3 + .45*3, 5 + .45*1)
+    torch.testing.assert_close(own.flatten(), torch.tensor([4.35, 5.45, 3.0, 1.0]))
+
+
+def test_single_action_decisions_add_nothing_to_policy_loss_or_entropy():
+    """Merged AVs (only keep legal) stay in the critic's group but out of the policy terms."""
+    torch.manual_seed(0)
+    actor, critic = make_actor(E, F, hidden=H, heads=4), make_critic(E, F, hidden=H, heads=4)
+    loss = POCALoss(actor, critic)
+    td = traj(batch=(8,))
+    single = td["agents", "mask"].clone()
+    single[..., 1:] = False  # slot 0 (always active) has a single legal action
+    td["agents", "action_mask"][..., 0, 1] = False
+    with torch.no_grad():
+        actor(td)
+    loss.compute_targets(td)
+    assert (td["agents", "advantage"][single] == 0).all()
+    decisions = td["agents", "mask"] & ~single
+    assert td["agents", "advantage"][decisions].mean().abs() < 1e-5  # standardised over decisions only
+
+    def policy_terms(t):
+        loss.zero_grad()
+        out = loss(t)
+        (out["loss_objective"] + out["loss_entropy"]).backward()
+        g = {n: p.grad.clone() for n, p in loss.actor_network.named_parameters() if p.grad is not None}
+        return out, g
+
+    out0, g0 = policy_terms(td)
+    dirty = td.clone()
+    dirty["agents", "advantage"][single] = 1e3
+    dirty["agents", "action_log_prob"][single] = -5.0
+    out1, g1 = policy_terms(dirty)
+    for key in ("loss_objective", "loss_entropy", "entropy", "approx_kl", "clip_fraction"):
+        torch.testing.assert_close(out1[key], out0[key])
+    for name, grad in g1.items():
+        torch.testing.assert_close(grad, g0[name])
+    ent = actor.get_dist(td).entropy()[decisions].mean()
+    torch.testing.assert_close(out0["entropy"], ent)
+    # the single-choice agents do count for the critic: their targets enter the value loss
+    dirty["agents", "value_target"][single] += 10.0
+    assert loss(dirty)["loss_value"] > out0["loss_value"] + 1.0
+
+
 @pytest.mark.parametrize(
     "flags, expected",
     [
@@ -138,7 +227,8 @@ def traj(batch=(6,), seed=0):
         mask[..., 0] = True
         return {"ego": torch.randn(*batch, N, E, generator=g),
                 "neighbours": torch.randn(*batch, N, K, F, generator=g),
-                "neighbour_mask": torch.rand(*batch, N, K, generator=g) > 0.5, "mask": mask}
+                "neighbour_mask": torch.rand(*batch, N, K, generator=g) > 0.5, "mask": mask,
+                "action_mask": torch.stack([torch.ones_like(mask), mask], -1)}
 
     nxt = obs()
     nxt.update(reward=torch.randn(*batch, N, 1, generator=g),
@@ -177,8 +267,8 @@ def test_loss_keys_and_finite_gradients(setup):
     loss, td = setup
     out = loss(td)
     assert set(out.keys()) == {"loss_objective", "loss_critic", "loss_entropy", "entropy",
-                               "clip_fraction", "approx_kl", "explained_variance", "loss_value",
-                               "loss_baseline"}
+                               "clip_fraction", "approx_kl", "explained_variance",
+                               "explained_variance_baseline", "loss_value", "loss_baseline"}
     assert all(v.shape == () and torch.isfinite(v) for v in out.values())
     assert not any(out[k].requires_grad for k in ("entropy", "loss_value", "loss_baseline"))
     sum(out[k] for k in POCALoss.LOSS_TERMS).backward()

@@ -72,7 +72,8 @@ def traj(batch=(2, 5), seed=0):
         mask[..., 0] = True
         return {"ego": torch.randn(*batch, N, E, generator=g),
                 "neighbours": torch.randn(*batch, N, K, F, generator=g),
-                "neighbour_mask": torch.rand(*batch, N, K, generator=g) > 0.5, "mask": mask}
+                "neighbour_mask": torch.rand(*batch, N, K, generator=g) > 0.5, "mask": mask,
+                "action_mask": torch.stack([torch.ones_like(mask), mask], -1)}
 
     nxt = obs()
     nxt.update(reward=torch.randn(*batch, N, 1, generator=g), done=torch.rand(*batch, N, 1, generator=g) > 0.8)
