@@ -1,15 +1,21 @@
-"""What a trained actor does where its action matters: P(merge) of right-lane AVs by distance to the merge point.
+"""What a trained actor does where its action matters: P(merge) and entropy of right-lane AVs by distance to the merge point.
 
     python benchmarks/merge_probability.py RUN_OR_CKPT [RUN_OR_CKPT ...] [--seeds 1000 1001] [--overrides ...]
+        [--states own keep_lane] [--which latest|best] [--out table.md]
 
-The training log's entropy averages over every active agent, but the action does nothing once an
-AV is in the continuing lane, and most agent-steps are such. This script rolls each policy out
-(sampling, as in training) on held-out seeds and reports, per checkpoint, the share of agent-steps
-that are right-lane decisions, the mean P(merge) there (0.5 for the untrained uniform policy, 1.0
-for always_merge) in bands of distance to the merge point, and whether the reward's merge term
-R_c is active there (distance <= env.reward.merge_threshold_m, marked "(R_c)"). Everything is
-read off the env's own TensorDicts: ``("agents","ego")`` = [speed, distance / approach length,
-merged flag] and the actor's ``("agents","logits")``.
+The action does nothing once an AV is in the continuing lane (its only legal action is keep), so
+this script looks at right-lane decisions only, on held-out seeds, read off the env's own
+TensorDicts (``("agents","ego")`` = [speed, distance / approach length, merged flag], the actor's
+``("agents","logits")``). Two sources of states:
+
+* ``own``: the policy's own sampled rollouts (what training sees);
+* ``keep_lane``: states of a drive in which the AVs never merge (the ``keep_lane`` rule drives,
+  the policy is only asked), so queues form at the lane end: states the policy's own rollouts
+  rarely reach, which is where a learned "merge before the lane ends" must generalise to.
+
+Per distance band: mean P(merge) (0.5 for the untrained uniform policy, 1.0 for always_merge),
+mean entropy in nats (ln 2 = 0.693 for uniform) and the number of decisions; "(R_c)" marks the
+bands where the reward's merge term is active (distance <= env.reward.merge_threshold_m).
 """
 from __future__ import annotations
 
@@ -22,9 +28,33 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # runnable without
 BANDS_M = (0.0, 25.0, 50.0, 100.0, 200.0, float("inf"))
 
 
-def main() -> None:
+def probe(actor, env, seeds, states: str):
+    """``(p_merge, entropy, distance_m)`` of every right-lane decision over ``seeds``."""
     import torch
     from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from merge_rl.policies import make_rule_policy
+
+    driver = actor if states == "own" else make_rule_policy("keep_lane")
+    length = env.config.approach_length_m
+    p_all, h_all, d_all = [], [], []
+    for seed in seeds:
+        env.set_seed(seed)
+        torch.manual_seed(seed)
+        with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
+            r = env.rollout(10_000, driver, break_when_any_done=True)
+            if states != "own":
+                r = actor(r.exclude(("agents", "action")))  # ask the policy on the rule's states
+        right = r["agents", "mask"] & r["agents", "action_mask"][..., 1]
+        dist = actor.get_dist(r)
+        p_all.append(dist.probs[..., 1][right])
+        h_all.append(dist.entropy()[right])
+        d_all.append(r["agents", "ego"][..., 1][right] * length)
+    return torch.cat(p_all), torch.cat(h_all), torch.cat(d_all)
+
+
+def main() -> None:
+    import torch
 
     from merge_rl.config import compose
     from merge_rl.envs import MergeEnv
@@ -34,38 +64,35 @@ def main() -> None:
     parser.add_argument("checkpoints", nargs="+", help="run folders or checkpoint files")
     parser.add_argument("--seeds", type=int, nargs="+", default=[1000, 1001, 1002])
     parser.add_argument("--overrides", nargs="*", default=[], help="scenario overrides (default: the default config)")
+    parser.add_argument("--states", nargs="+", default=["own", "keep_lane"], choices=["own", "keep_lane"])
+    parser.add_argument("--out", default=None, help="also write the table to this markdown file")
+    parser.add_argument("--which", default="latest", choices=["latest", "best"],
+                        help="checkpoint of a run folder: the last one (default) or the best-scoring")
     args = parser.parse_args()
     torch.set_num_threads(1)
 
     cfg = compose(args.overrides)
     env = MergeEnv(cfg.env)
-    length, d = cfg.env.approach_length_m, cfg.env.reward.merge_threshold_m
+    d = cfg.env.reward.merge_threshold_m
     bands = list(zip(BANDS_M[:-1], BANDS_M[1:]))
-    print("| checkpoint | right-lane share of agent-steps | P(merge) right lane | "
-          + " | ".join(f"{lo:g}-{hi:g} m{' (R_c)' if lo < d else ''}" for lo, hi in bands) + " | P(merge) merged |")
-    print("|---|---|---|" + "---|" * (len(bands) + 1))
+    lines = ["| checkpoint | states | right-lane decisions | P(merge) all | "
+             + " | ".join(f"{lo:g}-{hi:g} m{' (R_c)' if lo < d else ''}: P / H / n" for lo, hi in bands) + " |",
+             "|---|---|---|---|" + "---|" * len(bands)]
     for ckpt in args.checkpoints:
-        actor = load_policy(ckpt, greedy=False)
-        p_all, dist_all, merged_all = [], [], []
-        for seed in args.seeds:
-            env.set_seed(seed)
-            torch.manual_seed(seed)
-            with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
-                r = env.rollout(10_000, actor, break_when_any_done=True)
-            mask = r["agents", "mask"]
-            ego = r["agents", "ego"][mask]
-            p_all.append(torch.softmax(r["agents", "logits"][mask], -1)[:, 1])
-            dist_all.append(ego[:, 1] * length)
-            merged_all.append(ego[:, 2] > 0.5)
-        p, dist, merged = torch.cat(p_all), torch.cat(dist_all), torch.cat(merged_all)
-        right = ~merged
-        cells = []
-        for lo, hi in bands:
-            sel = right & (dist >= lo) & (dist < hi)
-            cells.append(f"{p[sel].mean():.3f} (n={int(sel.sum())})" if sel.any() else "-")
-        print(f"| {ckpt} | {right.float().mean():.3f} | {p[right].mean():.3f} | " + " | ".join(cells)
-              + f" | {p[merged].mean():.3f} |")
+        actor = load_policy(ckpt, greedy=False, which=args.which)
+        for states in args.states:
+            p, h, dist = probe(actor, env, args.seeds, states)
+            cells = []
+            for lo, hi in bands:
+                sel = (dist >= lo) & (dist < hi)
+                cells.append(f"{p[sel].mean():.3f} / {h[sel].mean():.3f} / {int(sel.sum())}" if sel.any() else "-")
+            lines.append(f"| {ckpt} | {states} | {len(p)} | {p.mean():.3f} | " + " | ".join(cells) + " |")
+            print(lines[-1], flush=True)
     env.close()
+    table = "\n".join(lines)
+    print("\n" + table)
+    if args.out:
+        Path(args.out).write_text(table + "\n")
 
 
 if __name__ == "__main__":

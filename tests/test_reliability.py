@@ -80,7 +80,7 @@ BAD_RANGE = [
     ("algo.epochs=0", "algo.epochs must be an integer > 0"),
     ("algo.clip_epsilon=-0.1", "algo.clip_epsilon must be > 0"),
     ("algo.minibatch_size=0", "algo.minibatch_size must be an integer > 0"),
-    ("algo.group_reward=max", "algo.group_reward must be one of ['mean', 'sum']"),
+    ("algo.group_reward=max", "algo.group_reward must be one of ['mean', 'own_plus_mean', 'sum']"),
     ("algo.lr_schedule=cosine", "algo.lr_schedule must be one of ['constant', 'linear']"),
     ("collector.workers=0", "collector.workers must be an integer > 0"),
     ("collector.frames_per_batch=-1", "collector.frames_per_batch must be an integer > 0"),
@@ -212,7 +212,8 @@ def test_same_seed_and_config_give_identical_single_worker_training(small_run, t
     proc = _train(other, *DETERMINISM)
     assert proc.returncode == 0, proc.stderr[-3000:]
     names = sorted(p.stem for p in (small_run / "scalars").glob("*.csv") if not p.stem.endswith("_s"))
-    assert {"loss_objective", "loss_critic", "loss_entropy", "loss", "grad_norm", "team_reward"} <= set(names)
+    assert {"loss_objective", "loss_critic", "loss_entropy", "loss", "grad_norm_actor", "grad_norm_critic", "team_reward",
+            "decision_share", "policy_kl"} <= set(names)
     for name in names:  # every logged number except wall-clock timings (collect_s, optimise_s)
         a = (small_run / "scalars" / f"{name}.csv").read_text()
         assert a == (other / "scalars" / f"{name}.csv").read_text(), name
