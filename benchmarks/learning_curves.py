@@ -4,8 +4,11 @@
 
 Each (algo, seed) is one ``python -m merge_rl.train`` run (``collector.workers=1`` so that
 ``--jobs`` runs share the cores), extra ``--overrides`` applied to all. Then the runs' CSV scalars
-are read back: a PNG of mean episode reward against environment steps (mean and min-max band over
-seeds, as the paper's Fig. 2), and a table of the last evaluation on the held-out seeds plus the
+are read back: PNGs of mean episode reward and of the policy's entropy over its decisions against
+environment steps (mean and min-max band over seeds, as the paper's Fig. 2), and a table of the
+last evaluation on the held-out seeds, the last entropy and explained variance of V, P(merge) of
+the final policy where the action matters (right-lane AVs within d of the merge point, on the
+states of a keep-lane drive, held-out seeds 1000-1001: see merge_probability.py) and the
 wall-clock per iteration split into collection and optimisation. Prints; asserts nothing.
 """
 from __future__ import annotations
@@ -54,6 +57,7 @@ def main(argv=None):
         with ThreadPoolExecutor(a.jobs) as pool:
             list(pool.map(train, runs))
 
+    from benchmarks.merge_probability import p_merge_within_d
     from merge_rl.plotting import learning_curve
 
     curves, rows = {}, []
@@ -69,15 +73,32 @@ def main(argv=None):
             _, opt = read(run, "optimise_s")
             _, ett = read(run, "eval_mean_travel_time_s")
             _, esp = read(run, "eval_mean_speed_mps")
+            _, ent = read(run, "entropy")
+            _, ev = read(run, "explained_variance")
             rows.append(dict(algo=algo, seed=s, first_reward=rew[:3].mean() if len(rew) else np.nan,
                              last_reward=rew[-3:].mean() if len(rew) else np.nan,
                              eval_travel_time_s=ett[-1] if len(ett) else np.nan,
                              eval_speed_mps=esp[-1] if len(esp) else np.nan,
+                             entropy=ent[-3:].mean() if len(ent) else np.nan,
+                             explained_variance=ev[-3:].mean() if len(ev) else np.nan,
+                             p_merge_within_d=p_merge_within_d(run, a.overrides),
                              collect_s=col.mean() if len(col) else np.nan, optimise_s=opt.mean() if len(opt) else np.nan))
     if curves:
         fig = learning_curve(curves, title=f"default scenario, {a.frames} steps, seeds {a.seeds}")
         fig.savefig(a.out / "learning_curves.png", dpi=120)
         print(f"wrote {a.out / 'learning_curves.png'}")
+    entropy = {}
+    for algo in a.algos:
+        per_seed = [read(runs[(algo, s)], "entropy") for s in a.seeds]
+        n = min(len(x) for x, _ in per_seed)
+        if n:
+            entropy[algo] = (per_seed[0][0][:n], np.stack([y[:n] for _, y in per_seed]))
+    if entropy:
+        fig = learning_curve(entropy, ylabel="entropy over decisions [nats]",
+                             title=f"policy entropy (ln 2 = 0.693 is uniform), seeds {a.seeds}")
+        fig.savefig(a.out / "entropy_curves.png", dpi=120)
+        print(f"wrote {a.out / 'entropy_curves.png'}")
+
     keys = list(rows[0])
     print("| " + " | ".join(keys) + " |\n|" + "---|" * len(keys))
     for r in rows:

@@ -53,6 +53,25 @@ def probe(actor, env, seeds, states: str):
     return torch.cat(p_all), torch.cat(h_all), torch.cat(d_all)
 
 
+def p_merge_within_d(checkpoint, overrides=(), seeds=(1000, 1001), which: str = "latest") -> float:
+    """Mean P(merge) of ``checkpoint``'s policy on the right-lane decisions within d of the merge
+    point, on the states of a keep-lane drive (where the action clearly matters)."""
+    import torch
+
+    from merge_rl.config import compose
+    from merge_rl.envs import MergeEnv
+    from merge_rl.policy_io import load_policy
+
+    cfg = compose(list(overrides))
+    env = MergeEnv(cfg.env)
+    try:
+        p, _, dist = probe(load_policy(checkpoint, greedy=False, which=which), env, seeds, "keep_lane")
+    finally:
+        env.close()
+    within = dist < cfg.env.reward.merge_threshold_m
+    return float(p[within].mean()) if within.any() else float("nan")
+
+
 def main() -> None:
     import torch
 

@@ -243,6 +243,8 @@ def train(cfg: Config) -> dict:
         print(f"interrupted: checkpoint written at {counters['frames']} frames; continue with resume={run_dir}")
         raise
     except SumoError as exc:  # SUMO failed, in this process or in a collector worker
+        if rotation.latest() is None:  # nothing trained yet: nothing to resume
+            raise
         raise SumoError(f"{exc} Last checkpoint: {rotation.latest()}; continue with resume={run_dir}") from exc
     finally:
         signal.signal(signal.SIGTERM, previous_sigterm)
