@@ -286,6 +286,11 @@ class LoggerConfig:
 
     def __post_init__(self) -> None:
         _check(self.backend in ("csv", "tensorboard", "wandb"), "logger.backend", "must be one of ['csv', 'tensorboard', 'wandb']", self.backend)
+        # TensorBoard is a default dependency and W&B the [wandb] extra: say so before any SUMO starts
+        package, install = {"tensorboard": ("tensorboard", "pip install tensorboard"),
+                            "wandb": ("wandb", 'pip install -e ".[wandb]"')}.get(self.backend, (None, None))
+        if package is not None and importlib.util.find_spec(package) is None:
+            raise ConfigError(f"logger.backend={self.backend} needs {package}, which is not installed: {install}")
         for name in ("checkpoint_every", "keep_checkpoints"):
             v = getattr(self, name)
             _check(isinstance(v, int) and v > 0, f"logger.{name}", "must be an integer > 0", v)

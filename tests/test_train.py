@@ -124,3 +124,35 @@ def test_python_api_train_stays_callable_after_importing_the_submodule():
     import merge_rl.train as module  # rebinds the package attribute merge_rl.train to the module
 
     assert merge_rl.train is module and callable(merge_rl.train)
+
+
+def test_tensorboard_logger_writes_an_events_file_that_tensorboard_reads_back(tmp_path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    run_dir = tmp_path / "tb"
+    proc = subprocess.run([sys.executable, "-m", "merge_rl.train", "experiment=smoke", "logger.backend=tensorboard",
+                           "logger.eval_every=0", "collector.total_frames=480", f"run_dir={run_dir}"],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert list(run_dir.glob("events.out.tfevents.*")), sorted(p.name for p in run_dir.iterdir())
+    events = EventAccumulator(str(run_dir))
+    events.Reload()
+    assert {"loss_objective", "merge_rate", "episode_reward", "lr"} <= set(events.Tags()["scalars"])
+    merge_rate = events.Scalars("merge_rate")
+    assert [e.step for e in merge_rate] == [240, 480]  # x = env steps, as in the CSV logger
+    assert all(0.0 <= e.value <= 1.0 for e in merge_rate)
+    lr = compose(["experiment=smoke"]).algo.lr
+    assert [e.value for e in events.Scalars("lr")] == pytest.approx([lr, lr])  # lr_schedule=constant
+
+
+@pytest.mark.parametrize("backend,install", [("tensorboard", "pip install tensorboard"),
+                                             ("wandb", 'pip install -e ".[wandb]"')])
+def test_a_logger_whose_package_is_missing_is_refused_with_the_pip_line(monkeypatch, backend, install):
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == backend else real(name, *a))
+    with pytest.raises(merge_rl.ConfigError) as info:
+        compose([f"logger.backend={backend}"])
+    msg = str(info.value)
+    assert msg == f"logger.backend={backend} needs {backend}, which is not installed: {install}"
