@@ -3,7 +3,9 @@
 Either way the loop gets ``[W, T]`` batches (one row per SUMO, ``[T]`` for a single local worker)
 from a TorchRL collector: ``Collector`` in this process, ``MultiSyncCollector`` over local worker
 processes, or ``torchrl.collectors.distributed.RayCollector`` in sync mode over remote collectors
-(each a ``Collector`` with one SUMO) on a Ray cluster that it starts or joins (``collector.address``).
+(each a ``Collector`` with one SUMO) on a Ray cluster that it starts or joins (``collector.address``);
+``workers x cpus_per_worker`` is checked against the cluster's CPUs before any remote collector
+starts (:func:`check_ray_fit`), since Ray would otherwise wait for them for ever.
 
 :func:`batches` owns the collector's lifetime: it pushes the learner's weights before each new
 batch, and when a worker dies (killed, out of memory, SUMO crashed in it) it stops training with
@@ -13,6 +15,7 @@ builds a fresh collector (new episode seeds) up to ``collector.max_restarts`` ti
 from __future__ import annotations
 
 import functools
+import math
 import queue
 import sys
 from typing import Callable, Iterator
@@ -21,7 +24,7 @@ from tensordict import TensorDictBase
 from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.weight_update import SharedMemWeightSyncScheme
 
-from merge_rl.config import Config
+from merge_rl.config import Config, ConfigError
 from merge_rl.envs import MergeEnv
 from merge_rl.envs.sumo_session import SumoError
 
@@ -75,18 +78,57 @@ def make_collector(cfg: Config, actor, total_frames: int, iteration: int = 0, re
     return collector
 
 
+REMOTE_MEMORY = 1024**3  # bytes of memory Ray reserves for each remote collector (one SUMO + the actor)
+
+
 def _ray_collector(cfg: Config, actor, env_fn: Callable, total_frames: int):
+    from torchrl._comm.ray_runtime import _RayRuntimeLease
     from torchrl.collectors.distributed import RayCollector
 
     c = cfg.collector
     # joining a cluster: its resources are its own; starting one: num_cpus as configured (None = all)
     init = {"address": c.address} if c.address else {"num_cpus": c.ray_num_cpus, "include_dashboard": False}
-    collector = RayCollector(
-        [env_fn] * c.workers, actor, frames_per_batch=c.frames_per_batch, total_frames=total_frames,
-        collector_class=_RemoteCollector, collector_kwargs={"auto_register_policy_transforms": False},
-        sync=True, ray_init_config=init, remote_configs={"num_cpus": c.cpus_per_worker, "memory": 1024**3})
+    # RayCollector's own lease on the Ray runtime (torchrl's, so that Ray is shut down exactly when
+    # the collector started it), taken first: the fit is checked before any remote collector exists
+    lease = _RayRuntimeLease.acquire(init)
+    try:
+        check_ray_fit(c.workers, c.cpus_per_worker)
+        collector = RayCollector(
+            [env_fn] * c.workers, actor, frames_per_batch=c.frames_per_batch, total_frames=total_frames,
+            collector_class=_RemoteCollector, collector_kwargs={"auto_register_policy_transforms": False},
+            sync=True, ray_init_config=init,
+            remote_configs={"num_cpus": c.cpus_per_worker, "memory": REMOTE_MEMORY})
+    finally:
+        lease.release()  # the collector holds its own; on a refusal this shuts a Ray started here down
     collector.update_policy_weights_()  # the remote actors start from the learner's weights
     return collector
+
+
+def check_ray_fit(workers: int, cpus_per_worker: float) -> None:
+    """Refuse (:class:`ConfigError`, one line) remote collectors that the Ray cluster cannot hold.
+
+    Ray queues an actor whose resources no node has for ever, without a word; a cluster that has
+    the resources but lends them to other jobs now gets a one-line warning instead of silence.
+    """
+    import ray
+
+    total, free = ray.cluster_resources(), ray.available_resources()
+    cpus, asked = total.get("CPU", 0.0), workers * cpus_per_worker
+    if asked > cpus + 1e-9:
+        fraction = math.floor(cpus / workers * 100) / 100
+        hint = (f"lower collector.workers to {int(cpus // cpus_per_worker)}" if cpus >= cpus_per_worker
+                else "lower collector.workers")
+        if fraction > 0:
+            hint += f", or share CPUs with a fractional collector.cpus_per_worker={fraction:g}"
+        raise ConfigError(f"collector.workers x collector.cpus_per_worker = {workers} x {cpus_per_worker:g} = "
+                          f"{asked:g} CPUs do not fit the Ray cluster's {cpus:g} CPUs: {hint}")
+    memory, needed = total.get("memory", 0.0), workers * REMOTE_MEMORY
+    if needed > memory:
+        raise ConfigError(f"collector.workers={workers} remote collectors need {needed / 1024**3:.0f} GiB of Ray "
+                          f"memory (1 GiB each), the Ray cluster has {memory / 1024**3:.1f} GiB: lower collector.workers")
+    if asked > free.get("CPU", 0.0) + 1e-9:
+        print(f"warning: the Ray cluster lends {cpus - free.get('CPU', 0.0):g} of its {cpus:g} CPUs to other "
+              f"jobs; the {workers} remote collectors wait until {asked:g} are free", file=sys.stderr, flush=True)
 
 
 def worker_failure(exc: BaseException) -> str | None:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import importlib.util
 import math
+import os
 from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
@@ -63,6 +64,14 @@ def _positive(name: str, value: float) -> None:
 def _fraction(name: str, value: float) -> None:
     _finite(name, value)
     _check(0.0 <= value <= 1.0, name, "must be in [0, 1]", value)
+
+
+def machine_cpus() -> int:
+    """CPUs this process may run on (its affinity mask, e.g. a SLURM or container allocation)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # macOS, Windows
+        return os.cpu_count() or 1
 
 
 @dataclass
@@ -272,6 +281,14 @@ class CollectorConfig:
                    or self.ray_num_cpus >= self.workers * self.cpus_per_worker, "collector.ray_num_cpus",
                    f"must be >= collector.workers x collector.cpus_per_worker = {self.workers * self.cpus_per_worker:g}",
                    self.ray_num_cpus)
+            if self.address is None and self.ray_num_cpus is None:  # a local cluster of all this machine's CPUs
+                cpus, asked = machine_cpus(), self.workers * self.cpus_per_worker
+                if asked > cpus + 1e-9:
+                    raise ConfigError(
+                        f"collector.workers x collector.cpus_per_worker = {self.workers} x {self.cpus_per_worker:g} = "
+                        f"{asked:g} CPUs do not fit this machine's {cpus} CPUs (the Ray cluster started here): "
+                        f"lower collector.workers, or share CPUs with a fractional collector.cpus_per_worker="
+                        f"{math.floor(cpus / self.workers * 100) / 100:g}")
             if importlib.util.find_spec("ray") is None:
                 raise ConfigError('collector=ray needs Ray, which is not installed: pip install -e ".[distributed]"')
 

@@ -74,6 +74,57 @@ def test_bad_ray_collector_values_are_refused(override, expected):
         compose(["collector=ray", *override])
 
 
+def test_more_ray_collectors_than_this_machines_cpus_are_refused_in_one_line_before_ray_starts():
+    from merge_rl.config import machine_cpus
+
+    workers, before = machine_cpus() + 1, set(_raylets())
+    proc = subprocess.run([*TRAIN, "experiment=smoke", "collector=ray", f"collector.workers={workers}",
+                           f"collector.frames_per_batch={120 * workers}"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    line = proc.stderr.strip()
+    assert "\n" not in line and line.startswith("merge_rl: error: collector.workers x collector.cpus_per_worker = "
+                                                f"{workers} x 1 = {workers} CPUs do not fit this machine's "), line
+    assert "fractional collector.cpus_per_worker=" in line, line
+    assert set(_raylets()) <= before  # refused by the config check: no Ray was started
+
+
+def test_remote_collectors_that_the_running_ray_cannot_hold_are_refused_instead_of_waiting():
+    """Ray already running in this process (a notebook's ray.init) with 1 CPU: RayCollector would
+    queue the second remote collector for ever; the fit check refuses before any of them starts."""
+    cfg = compose(["experiment=smoke", "collector=ray", "collector.workers=2"])  # 2 x 1 CPU
+    ray.init(num_cpus=1, include_dashboard=False)
+    try:
+        actor, _ = build_learner(cfg, MergeEnv(cfg.env))
+        stream = batches(cfg, actor, {"iteration": 0, "frames": 0})
+        with pytest.raises(ConfigError) as info:
+            next(stream)
+        msg = str(info.value)
+        assert msg == ("collector.workers x collector.cpus_per_worker = 2 x 1 = 2 CPUs do not fit the Ray "
+                       "cluster's 1 CPUs: lower collector.workers to 1, or share CPUs with a fractional "
+                       "collector.cpus_per_worker=0.5"), msg
+        assert _remote_collector_pids() == []
+        assert ray.is_initialized()  # not ours to shut down
+    finally:
+        ray.shutdown()
+    assert _wait_no_raylet() == []
+
+
+def test_fractional_cpus_per_worker_run_two_remote_collectors_on_one_cpu():
+    cfg = compose(["experiment=smoke", "collector=ray", "collector.ray_num_cpus=1", "collector.workers=2",
+                   "collector.cpus_per_worker=0.5"])
+    actor, _ = build_learner(cfg, MergeEnv(cfg.env))
+    stream = batches(cfg, actor, {"iteration": 0, "frames": 0})
+    try:
+        batch = next(stream)
+        assert ray.cluster_resources()["CPU"] == 1.0
+        assert len(_remote_collector_pids()) == 2
+    finally:
+        stream.close()
+    assert batch.shape == (2, 120) and batch.get(("agents", "mask")).any()  # one row per remote collector
+    assert not ray.is_initialized()
+    assert _wait_no_raylet() == []
+
+
 def test_a_dead_ray_actor_counts_as_a_worker_failure():
     from ray.exceptions import RayActorError
 
