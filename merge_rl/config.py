@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import importlib.util
 import math
-import os
 from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
@@ -64,14 +63,6 @@ def _positive(name: str, value: float) -> None:
 def _fraction(name: str, value: float) -> None:
     _finite(name, value)
     _check(0.0 <= value <= 1.0, name, "must be in [0, 1]", value)
-
-
-def machine_cpus() -> int:
-    """CPUs this process may run on (its affinity mask, e.g. a SLURM or container allocation)."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # macOS, Windows
-        return os.cpu_count() or 1
 
 
 @dataclass
@@ -153,6 +144,9 @@ class EnvConfig:
             _fraction(f"{prefix}.{name}", getattr(self, name))
         _finite(f"{prefix}.time_to_teleport_s", self.time_to_teleport_s)
         self.reward.validate(f"{prefix}.reward")
+        from merge_rl.limits import check_env
+
+        check_env(self, prefix)  # upper bounds from the road and the machine
         if self.net_file is not None or self.route_file is not None:
             self._check_sumo_files(prefix)
 
@@ -281,16 +275,11 @@ class CollectorConfig:
                    or self.ray_num_cpus >= self.workers * self.cpus_per_worker, "collector.ray_num_cpus",
                    f"must be >= collector.workers x collector.cpus_per_worker = {self.workers * self.cpus_per_worker:g}",
                    self.ray_num_cpus)
-            if self.address is None and self.ray_num_cpus is None:  # a local cluster of all this machine's CPUs
-                cpus, asked = machine_cpus(), self.workers * self.cpus_per_worker
-                if asked > cpus + 1e-9:
-                    raise ConfigError(
-                        f"collector.workers x collector.cpus_per_worker = {self.workers} x {self.cpus_per_worker:g} = "
-                        f"{asked:g} CPUs do not fit this machine's {cpus} CPUs (the Ray cluster started here): "
-                        f"lower collector.workers, or share CPUs with a fractional collector.cpus_per_worker="
-                        f"{math.floor(cpus / self.workers * 100) / 100:g}")
             if importlib.util.find_spec("ray") is None:
                 raise ConfigError('collector=ray needs Ray, which is not installed: pip install -e ".[distributed]"')
+        from merge_rl.limits import check_collector
+
+        check_collector(self)  # CPUs (Ray) and memory (worker processes) of this machine
 
 
 @dataclass
@@ -331,6 +320,9 @@ class Config:
     def __post_init__(self) -> None:
         rules = [p for p in POLICIES if p != "trained"]
         _check(self.policy in rules, "policy", f"must be one of {rules}", self.policy)
+        from merge_rl.limits import check_training
+
+        check_training(self)  # batch vs minibatch vs run, and their memory on this machine
 
 
 def register_configs() -> None:
@@ -406,6 +398,9 @@ class EvalConfig:
         for name in ("episodes", "workers"):
             v = getattr(self, name)
             _check(isinstance(v, int) and v > 0, name, "must be an integer > 0", v)
+        from merge_rl.limits import check_local_workers
+
+        check_local_workers("workers", self.workers)
         _check(self.timespace_policy is None or self.timespace_policy in self.policies, "timespace_policy",
                f"must be one of policies={list(self.policies)}", self.timespace_policy)
         _check(self.timespace_demand is None or self.timespace_demand in self.demand, "timespace_demand",

@@ -75,7 +75,7 @@ def test_bad_ray_collector_values_are_refused(override, expected):
 
 
 def test_more_ray_collectors_than_this_machines_cpus_are_refused_in_one_line_before_ray_starts():
-    from merge_rl.config import machine_cpus
+    from merge_rl.limits import machine_cpus
 
     workers, before = machine_cpus() + 1, set(_raylets())
     proc = subprocess.run([*TRAIN, "experiment=smoke", "collector=ray", f"collector.workers={workers}",

@@ -104,6 +104,64 @@ BAD_COMPOSE = [
 ]
 
 
+# sizes and rates beyond what the road or any machine can hold: (overrides, start of the one-line message)
+BAD_BOUNDS = [
+    (["env.max_agents=121"], "env.max_agents must be <= 120, the cars that fit bumper to bumper on the two 300 m"),
+    (["env.approach_length_m=100", "env.max_agents=41"], "env.max_agents must be <= 40,"),
+    (["env.max_neighbours=8"], "env.max_neighbours must be <= 7, the other cars that fit bumper to bumper within +-8 m"),
+    (["env.neighbour_range_m=20", "env.max_neighbours=18"], "env.max_neighbours must be <= 17,"),
+    (["env.demand_levels_vph.high=6000"], "env.demand_levels_vph.high must be <= 5538 veh/h, what the two entry lanes"),
+    (["env.speed_limit_mps=10", "env.demand=low", "env.demand_levels_vph.low=4200"],
+     "env.demand_levels_vph.low must be <= 4114 veh/h, what the two entry lanes take at 10 m/s"),
+    (["env.step_length_s=0.0005", "env.action_interval_s=0.002"], "env.step_length_s must be >= 0.001 s"),
+    (["env.step_length_s=2", "env.action_interval_s=4"], "env.step_length_s must be <= the drivers' reaction time tau"),
+    (["env.action_interval_s=15"], "env.action_interval_s must be <= 12 s, the time to cross the 300 m approach"),
+    (["env.episode_s=1"], "env.episode_s must be >= env.action_interval_s=1.5"),
+    (["env.episode_s=1e12"], "env.episode_s must be shorter: one episode of 666666666667 decisions is"),
+    (["env.flow_segment_s=1e-9"], "env.flow_segment_s must be >= env.step_length_s=0.25"),
+    (["env.neighbour_range_m=1000"], "env.neighbour_range_m must be <= 800 m, the length of the road"),
+    (["env.reward.merge_threshold_m=301"], "env.reward.merge_threshold_m must be <= env.approach_length_m=300"),
+    (["env.stuck_distance_m=400"], "env.stuck_distance_m must be <= env.approach_length_m=300"),
+    (["collector.workers=1000000"], "collector.workers must be <= "),
+    (["collector.frames_per_batch=1000000000", "collector.total_frames=1000000000"],
+     "collector.frames_per_batch is too large for this machine's "),
+    (["model.hidden=1000000", "model.heads=1"], "model.hidden is too large for this machine's "),
+    (["collector.frames_per_batch=10000000", "collector.total_frames=10000000", "algo.minibatch_size=10000000",
+      "model.hidden=256"], "algo.minibatch_size is too large for this machine's "),
+    (["algo.minibatch_size=4096"], "algo.minibatch_size must be <= collector.frames_per_batch=2048"),
+    (["collector.total_frames=1000"], "collector.total_frames must be >= collector.frames_per_batch=2048"),
+]
+
+
+@pytest.mark.parametrize("overrides,expected", BAD_BOUNDS, ids=[" ".join(o) for o, _ in BAD_BOUNDS])
+def test_sizes_beyond_the_road_or_the_machine_are_one_line_errors_naming_the_field(overrides, expected):
+    with pytest.raises(ConfigError) as info:
+        compose(overrides)
+    msg = str(info.value)
+    assert msg.startswith(expected) and "\n" not in msg and ", got " in msg, msg
+
+
+def test_evaluation_workers_beyond_the_machines_memory_are_refused():
+    with pytest.raises(ConfigError, match=r"^workers must be <= \d+: each SUMO worker process holds 0.5 GiB"):
+        compose(["workers=1000000"], config_name="evaluate")
+
+
+def test_the_largest_accepted_sizes_compose():
+    """The bounds sit exactly at the road's capacity: its edge is accepted."""
+    cfg = compose(["env.max_agents=120", "env.max_neighbours=7", "env.demand_levels_vph.high=5538",
+                   "env.action_interval_s=12", "env.step_length_s=1", "env.reward.merge_threshold_m=300"])
+    assert cfg.env.max_agents == 120 and cfg.env.steps_per_action == 12
+
+
+def test_a_batch_beyond_memory_stops_the_cli_in_one_line_before_any_process_starts():
+    start = time.time()
+    proc = _cli("collector.frames_per_batch=1000000000", "collector.total_frames=1000000000")
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    assert proc.stderr.startswith("merge_rl: error: collector.frames_per_batch is too large for this machine's ")
+    assert proc.stderr.strip().count("\n") == 0 and "Traceback" not in proc.stderr
+    assert time.time() - start < 120
+
+
 @pytest.mark.parametrize("override,expected", BAD_RANGE)
 def test_out_of_range_values_are_one_line_errors_naming_the_field(override, expected):
     with pytest.raises(ConfigError) as info:

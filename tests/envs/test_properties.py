@@ -11,6 +11,7 @@ from torchrl.envs.utils import check_env_specs
 
 import merge_rl
 from merge_rl.envs import metrics_dict
+from merge_rl.limits import road_neighbours
 from merge_rl.policies import make_rule_policy
 from merge_rl.scenario import APPROACH_EDGE, is_av
 
@@ -28,7 +29,10 @@ scenarios = st.fixed_dictionaries({
 
 
 def _overrides(params: dict) -> list[str]:
-    return [f"{k}={round(v, 4) if isinstance(v, float) else v}" for k, v in params.items()]
+    params = {k: round(v, 4) if isinstance(v, float) else v for k, v in params.items()}
+    # no more neighbour slots than cars fit within the range (the config refuses more: merge_rl/limits.py)
+    params["env.max_neighbours"] = min(params["env.max_neighbours"], road_neighbours(params["env.neighbour_range_m"]))
+    return [f"{k}={v}" for k, v in params.items()]
 
 
 EDGES = dict(  # the bounds of the ranges, besides what hypothesis draws

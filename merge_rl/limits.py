@@ -1,0 +1,205 @@
+"""Upper bounds of the config's sizes and rates, from the road and from this machine.
+
+A size the road cannot hold (more AV slots than cars fit on the approach, more neighbours than fit
+in the observation range) or the machine cannot hold (a batch, a model or worker processes beyond
+its memory) is refused by :mod:`merge_rl.config` in one line naming the field, before any process
+starts, instead of ending in a ``MemoryError`` from a worker or the kernel's OOM killer a minute in.
+
+The memory figures are *lower* estimates (what certainly has to be allocated), so a refusal means
+it cannot fit; a config that passes may still be tight. Measured on this project's env (torch 2.13,
+libsumo 1.28): a collector worker process holds 470 MB resident; a training frame of ``N`` slots
+and ``K`` neighbours, observation and next observation, actions, log-probabilities and targets, is
+``142 + N (86 + 34 K)`` bytes (4,782 B at the default N = 16, K = 6); POCA's actor + critic hold
+about ``26 h^2`` parameters at width ``h`` (MAPPO / IPPO about 20 h^2).
+
+The road: the generated demand's vehicle types are SUMO's passenger defaults (length 5 m, minGap
+2.5 m, Krauss tau 1 s; ``merge_rl/scenario/demand.py`` sets none of them).
+"""
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+
+GiB = 1024**3
+VEHICLE_LENGTH_M = 5.0  # SUMO's default passenger car
+MIN_GAP_M = 2.5  # SUMO's default standstill gap
+TAU_S = 1.0  # SUMO's default Krauss reaction time (desired time headway)
+LANES = 2  # the approach: the ending right lane and the continuing lane
+SUMO_MIN_STEP_S = 0.001  # SUMO keeps time in milliseconds ("the minimum step-length is 0.001")
+WORKER_BYTES = 0.5 * GiB  # one process with torch, libsumo and the env (measured 470 MB resident)
+BATCH_COPIES = 3  # the collector's output, the stacked batch with its targets, the replay buffer's copy
+
+
+def machine_cpus() -> int:
+    """CPUs this process may run on (its affinity mask, e.g. a SLURM or container allocation)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # macOS, Windows
+        return os.cpu_count() or 1
+
+
+def machine_memory() -> int:
+    """Bytes of memory this process may use: physical memory, or a smaller cgroup limit."""
+    try:
+        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return 2**62  # unknown (Windows): no machine bound
+    for limit in (Path("/sys/fs/cgroup/memory.max"), Path("/sys/fs/cgroup/memory/memory.limit_in_bytes")):
+        try:
+            text = limit.read_text().strip()
+        except OSError:
+            continue
+        if text.isdigit():
+            total = min(total, int(text))
+    return total
+
+
+def road_slots(approach_length_m: float) -> int:
+    """AVs that can be on the approach at once: both lanes bumper to bumper (no gap at all)."""
+    return LANES * int(approach_length_m // VEHICLE_LENGTH_M)
+
+
+def road_neighbours(neighbour_range_m: float) -> int:
+    """Other vehicles within +-range of an AV on both lanes, bumper to bumper (the ego excluded)."""
+    return LANES * (int(2 * neighbour_range_m // VEHICLE_LENGTH_M) + 1) - 1
+
+
+def entry_capacity_vph(speed_limit_mps: float) -> float:
+    """Vehicles per hour the two entry lanes can take at the speed limit: SUMO inserts each lane's
+    vehicles ``tau + (length + minGap) / v`` seconds apart (Krauss' safe headway)."""
+    v = speed_limit_mps
+    return LANES * 3600.0 * v / (v * TAU_S + VEHICLE_LENGTH_M + MIN_GAP_M)
+
+
+def frame_bytes(max_agents: int, max_neighbours: int) -> int:
+    """Bytes of one training frame (measured; see the module docstring)."""
+    return 142 + max_agents * (86 + 34 * max_neighbours)
+
+
+def model_bytes(hidden: int) -> int:
+    """Lower estimate: parameters, gradients and Adam's two moments (4 x 4 bytes per parameter,
+    >= 20 h^2 parameters)."""
+    return 16 * 20 * hidden**2
+
+
+def activation_bytes(hidden: int, minibatch_size: int, max_agents: int, max_neighbours: int) -> int:
+    """Lower estimate: one float32 layer of width ``hidden`` over a minibatch's agents and neighbours."""
+    return 4 * minibatch_size * max_agents * (max_neighbours + 1) * hidden
+
+
+def gib(n: float) -> str:
+    return f"{n / GiB:.1f} GiB" if n < 1000 * GiB else f"{n / GiB:.3g} GiB"
+
+
+def floor2(x: float) -> float:
+    """``x`` rounded down to 2 decimals (a suggested fractional value that still fits)."""
+    return math.floor(x * 100) / 100
+
+
+# ---------------------------------------------------------------------------------------------
+# the checks, called by the dataclasses' validation in merge_rl.config (one ConfigError each)
+# ---------------------------------------------------------------------------------------------
+def _refuse(name: str, msg: str, value) -> None:
+    from merge_rl.config import ConfigError
+
+    raise ConfigError(f"{name} {msg}, got {value!r}")
+
+
+def check_env(env, prefix: str = "env") -> None:
+    """Rates and sizes of :class:`~merge_rl.config.EnvConfig` against the road and the machine."""
+    L, v = env.approach_length_m, env.speed_limit_mps
+    if env.step_length_s < SUMO_MIN_STEP_S:
+        _refuse(f"{prefix}.step_length_s", f"must be >= {SUMO_MIN_STEP_S} s (SUMO keeps time in milliseconds)",
+                env.step_length_s)
+    if env.step_length_s > TAU_S:
+        _refuse(f"{prefix}.step_length_s", f"must be <= the drivers' reaction time tau = {TAU_S:g} s (longer "
+                "SUMO steps make Krauss car-following collide)", env.step_length_s)
+    crossing = L / v
+    if env.action_interval_s > crossing:
+        _refuse(f"{prefix}.action_interval_s", f"must be <= {crossing:g} s, the time to cross the {L:g} m approach "
+                f"at {v:g} m/s (else an AV may pass the merge without one decision)", env.action_interval_s)
+    if env.episode_s < env.action_interval_s:
+        _refuse(f"{prefix}.episode_s", f"must be >= env.action_interval_s={env.action_interval_s:g} (one decision)",
+                env.episode_s)
+    if env.flow_segment_s < env.step_length_s:
+        _refuse(f"{prefix}.flow_segment_s", f"must be >= env.step_length_s={env.step_length_s:g} (a demand rate "
+                "cannot change within a SUMO step)", env.flow_segment_s)
+    road = L + env.downstream_length_m
+    if env.neighbour_range_m > road:
+        _refuse(f"{prefix}.neighbour_range_m", f"must be <= {road:g} m, the length of the road", env.neighbour_range_m)
+    for name in ("stuck_distance_m", "reward.merge_threshold_m"):
+        value = env.stuck_distance_m if name == "stuck_distance_m" else env.reward.merge_threshold_m
+        if value > L:
+            _refuse(f"{prefix}.{name}", f"must be <= env.approach_length_m={L:g} (a distance to the merge point)", value)
+    if env.route_file is None:  # the generated demand: SUMO's passenger cars
+        slots, seen = road_slots(L), road_neighbours(env.neighbour_range_m)
+        if env.max_agents > slots:
+            _refuse(f"{prefix}.max_agents", f"must be <= {slots}, the cars that fit bumper to bumper on the two "
+                    f"{L:g} m approach lanes ({VEHICLE_LENGTH_M:g} m each)", env.max_agents)
+        if env.max_neighbours > seen:
+            _refuse(f"{prefix}.max_neighbours", f"must be <= {seen}, the other cars that fit bumper to bumper within "
+                    f"+-{env.neighbour_range_m:g} m on two lanes ({VEHICLE_LENGTH_M:g} m each)", env.max_neighbours)
+        cap = entry_capacity_vph(v)
+        for level, vph in env.demand_levels_vph.items():
+            if vph > cap:
+                _refuse(f"{prefix}.demand_levels_vph.{level}", f"must be <= {cap:.0f} veh/h, what the two entry "
+                        f"lanes take at {v:g} m/s (one car per {TAU_S:g} s + {VEHICLE_LENGTH_M + MIN_GAP_M:g} m / v "
+                        "per lane)", vph)
+    steps = math.ceil(env.episode_s / env.action_interval_s)
+    need, have = steps * frame_bytes(env.max_agents, env.max_neighbours), machine_memory()
+    if need > have / 2:
+        _refuse(f"{prefix}.episode_s", f"must be shorter: one episode of {steps} decisions is {gib(need)} of "
+                f"frames (evaluation keeps whole episodes), over half of this machine's {gib(have)}", env.episode_s)
+
+
+def check_local_workers(name: str, workers: int) -> None:
+    """``workers`` SUMO processes beside this one must fit in memory (0.5 GiB each)."""
+    have = machine_memory()
+    most = max(1, int(have // WORKER_BYTES) - 1)
+    if workers > most:
+        _refuse(name, f"must be <= {most}: each SUMO worker process holds {gib(WORKER_BYTES)} and this machine "
+                f"has {gib(have)}", workers)
+
+
+def check_collector(c) -> None:
+    """:class:`~merge_rl.config.CollectorConfig` against this machine (a joined Ray cluster is checked
+    against its own resources when Ray is up, in :func:`merge_rl.collection.check_ray_fit`)."""
+    if c.backend == "ray" and c.address is None and c.ray_num_cpus is None:  # a local cluster of all our CPUs
+        cpus, asked = machine_cpus(), c.workers * c.cpus_per_worker
+        if asked > cpus + 1e-9:
+            from merge_rl.config import ConfigError
+
+            raise ConfigError(
+                f"collector.workers x collector.cpus_per_worker = {c.workers} x {c.cpus_per_worker:g} = {asked:g} "
+                f"CPUs do not fit this machine's {cpus} CPUs (the Ray cluster started here): lower "
+                f"collector.workers, or share CPUs with a fractional collector.cpus_per_worker="
+                f"{floor2(cpus / c.workers):g}")
+    if c.backend == "local" or c.address is None:  # the workers run on this machine
+        check_local_workers("collector.workers", c.workers)
+
+
+def check_training(cfg) -> None:
+    """Sizes that only make sense together: batch vs minibatch vs run, and their memory."""
+    c, a, env = cfg.collector, cfg.algo, cfg.env
+    if a.minibatch_size > c.frames_per_batch:
+        _refuse("algo.minibatch_size", f"must be <= collector.frames_per_batch={c.frames_per_batch} "
+                "(a minibatch is drawn from one batch)", a.minibatch_size)
+    if c.total_frames < c.frames_per_batch:
+        _refuse("collector.total_frames", f"must be >= collector.frames_per_batch={c.frames_per_batch} "
+                "(at least one iteration)", c.total_frames)
+    frame = frame_bytes(env.max_agents, env.max_neighbours)
+    batch = BATCH_COPIES * c.frames_per_batch * frame
+    model = model_bytes(cfg.model.hidden)
+    activations = activation_bytes(cfg.model.hidden, a.minibatch_size, env.max_agents, env.max_neighbours)
+    processes = ((c.workers if c.backend == "local" or c.address is None else 0) + 1) * WORKER_BYTES
+    have = machine_memory()
+    if batch + model + activations + processes > have:
+        parts = {"collector.frames_per_batch": (batch, c.frames_per_batch), "model.hidden": (model, cfg.model.hidden),
+                 "algo.minibatch_size": (activations, a.minibatch_size)}
+        name = max(parts, key=lambda k: parts[k][0])
+        _refuse(name, f"is too large for this machine's {gib(have)}: the batch needs {gib(batch)} "
+                f"({BATCH_COPIES} copies of {c.frames_per_batch} frames of {frame} B: env.max_agents="
+                f"{env.max_agents} x env.max_neighbours={env.max_neighbours}), the model {gib(model)} "
+                f"(model.hidden={cfg.model.hidden}), a minibatch's activations {gib(activations)} "
+                f"(algo.minibatch_size={a.minibatch_size}), the processes {gib(processes)}", parts[name][1])
