@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import functools
 import math
+import multiprocessing
 import queue
 import sys
 from typing import Callable, Iterator
@@ -71,6 +72,7 @@ def make_collector(cfg: Config, actor, total_frames: int, iteration: int = 0, re
         collector = Collector(env_fn(), actor, frames_per_batch=c.frames_per_batch, total_frames=total_frames,
                               auto_register_policy_transforms=False)
     else:
+        _use_a_start_method_torchrl_knows()
         collector = MultiSyncCollector([env_fn] * c.workers, actor, frames_per_batch=c.frames_per_batch,
                                        total_frames=total_frames, cat_results="stack",
                                        weight_sync_schemes={"policy": _LivenessCheckedSharedMem()})
@@ -79,6 +81,20 @@ def make_collector(cfg: Config, actor, total_frames: int, iteration: int = 0, re
 
 
 REMOTE_MEMORY = 1024**3  # bytes of memory Ray reserves for each remote collector (one SUMO + the actor)
+
+
+def _use_a_start_method_torchrl_knows() -> None:
+    """Inside a joblib (loky) worker, start the local collector's workers with "spawn".
+
+    torchrl 0.14 takes its multiprocessing context from the global start method, which a loky
+    worker sets to "loky"; for a method it does not know, ``_make_process_no_warn_cls`` falls back
+    to the plain ``multiprocessing.Process``, which the default (loky) context then launches with
+    loky's Popen, which wants a ``LokyProcess``: ``AttributeError: '_ProcessNoWarn' object has no
+    attribute 'env'``. "spawn" is torchrl's own default; the job owns its process, so setting the
+    method there changes nothing for joblib, which starts its workers from the parent.
+    """
+    if multiprocessing.get_start_method(allow_none=True) not in (None, "spawn", "fork", "forkserver"):
+        multiprocessing.set_start_method("spawn", force=True)
 
 
 def _ray_collector(cfg: Config, actor, env_fn: Callable, total_frames: int):

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from omegaconf import OmegaConf
 from torchrl.checkpoint import Checkpoint
 
 import merge_rl
@@ -251,16 +252,19 @@ def test_launcher_configs_are_selectable_by_name(launcher, target):
 
 @pytest.mark.slow
 def test_joblib_multirun_of_two_smoke_jobs_and_report(tmp_path):
+    """The default collector (2 worker processes per job) inside joblib's loky workers."""
     sweep = tmp_path / "sweep"
     proc = subprocess.run([*TRAIN, "-m", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2", "experiment=smoke",
-                           "collector.workers=1", "seed=0,1", f"hydra.sweep.dir={sweep}"],
+                           "seed=0,1", f"hydra.sweep.dir={sweep}"],
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "Joblib.Parallel(n_jobs=2" in proc.stdout + proc.stderr
+    assert "Traceback" not in proc.stderr, proc.stderr[-3000:]
     runs = sorted(p for p in sweep.iterdir() if p.is_dir())
     assert [p.name for p in runs] == ["0", "1"]
     for run in runs:
         assert Checkpoint.manifest(resolve_checkpoint(run, "latest"))["metadata"]["counters"]["frames"] == 720
+        assert OmegaConf.load(run / "config.yaml").collector.workers == 2  # the default collector ran
     rep = subprocess.run([sys.executable, "-m", "merge_rl.report", str(sweep)], capture_output=True, text=True,
                          timeout=120)
     assert rep.returncode == 0, rep.stderr[-3000:]
@@ -271,13 +275,28 @@ def test_joblib_multirun_of_two_smoke_jobs_and_report(tmp_path):
 
 
 @pytest.mark.slow
+def test_submitit_local_multirun_with_the_default_collector(tmp_path):
+    sweep = tmp_path / "sweep"
+    proc = subprocess.run([*TRAIN, "-m", "hydra/launcher=submitit_local", "experiment=smoke", "logger.eval_every=0",
+                           "seed=0,1", f"hydra.sweep.dir={sweep}"], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    runs = sorted(p for p in sweep.iterdir() if p.is_dir() and p.name.isdigit())
+    assert [p.name for p in runs] == ["0", "1"]
+    for run in runs:
+        assert Checkpoint.manifest(resolve_checkpoint(run, "latest"))["metadata"]["counters"]["frames"] == 720
+        assert OmegaConf.load(run / "config.yaml").collector.workers == 2  # the default collector ran
+
+
+@pytest.mark.slow
 def test_ray_launcher_runs_a_sweep_on_a_local_ray(tmp_path):
     sweep = tmp_path / "sweep"
     proc = subprocess.run([*TRAIN, "-m", "hydra/launcher=ray", "+hydra.launcher.ray.init.num_cpus=2",
                            "+hydra.launcher.ray.init.include_dashboard=false", "+hydra.launcher.ray.remote.num_cpus=1",
-                           "experiment=smoke", "collector.workers=1", "logger.eval_every=0", "algo=poca,ippo",
+                           "experiment=smoke", "logger.eval_every=0", "algo=poca,ippo",
                            f"hydra.sweep.dir={sweep}"], capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     rows = report(sweep)
     assert sorted(r["config"] for r in rows) == ["algo.name=ippo", "algo.name=poca"]
+    for run in (sweep / "0", sweep / "1"):
+        assert OmegaConf.load(run / "config.yaml").collector.workers == 2  # the default collector ran
     assert all(r["n"] == 1 for r in rows)
