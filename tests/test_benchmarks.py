@@ -1,0 +1,26 @@
+"""The benchmarks' plumbing on a tiny budget (CI runs these, not the benchmarks themselves)."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ["collector.workers=1", "collector.frames_per_batch=64", "algo.minibatch_size=32", "env.episode_s=30",
+        "model.hidden=16", "model.heads=2"]
+
+
+def test_training_throughput_measures_all_three_variants(tmp_path):
+    out = tmp_path / "throughput.json"
+    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "training_throughput.py"),
+                           "--regimes", "default", "--steps", "64", "--iterations", "1",
+                           "--json", str(out), "--overrides", *TINY],
+                          capture_output=True, text=True, timeout=600, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads(out.read_text())["default"]
+    for variant in ("env", "collect", "train"):
+        assert result[variant]["steps_per_s"] > 0
+    assert result["collect"]["workers"] == 1
+    assert 0 < result["train"]["optimise_share"] < 1
+    # the ratios are the measured rates' quotients, nothing else
+    assert abs(result["train_ratio"] - result["train"]["steps_per_s"] / result["env"]["steps_per_s"]) < 1e-9
+    assert "| default |" in proc.stdout
