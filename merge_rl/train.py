@@ -38,6 +38,7 @@ from merge_rl.cli import app
 from merge_rl.collection import batches
 from merge_rl.config import Backend, Config, ConfigError, TrainingError, compose
 from merge_rl.envs import MergeEnv, metrics_dict
+from merge_rl.envs import reward as reward_terms
 from merge_rl.envs.summary import episode_summary
 from merge_rl.envs.sumo_session import SumoError
 from merge_rl.learn import batch_stats, env_dims, make_buffer, make_loss, optimise, policy_kl, target_stats
@@ -87,9 +88,11 @@ class EpisodeTracker:
 def traffic_stats(batch: TensorDictBase) -> dict[str, float]:
     m = metrics_dict(batch.get(("next", "metrics")))
     merges, failures = float(m["merges"].sum()), float(m["merge_failures"].sum())
+    agent_steps = max(float(batch.get(("agents", "mask")).sum()), 1.0)
+    terms = {f"reward_{t}": float(m[f"reward_{t}"].sum()) / agent_steps for t in reward_terms.TERMS}
     return dict(merge_rate=merges / max(merges + failures, 1.0), collisions=float(m["collisions"].sum()),
                 emergency_brakes=float(m["emergency_brakes"].sum()), overflow=float(m["overflow"].sum()),
-                mean_speed=float(m["mean_speed"].mean()))
+                mean_speed=float(m["mean_speed"].mean()), **terms)  # reward_<term>: per agent-step
 
 
 @torch.no_grad()

@@ -23,6 +23,7 @@ from __future__ import annotations
 import shutil
 import tempfile
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -31,7 +32,8 @@ from torchrl.data import Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from merge_rl.config import Control, EnvConfig
-from merge_rl.envs.observation import EGO_DIM, NEIGHBOUR_DIM, ObservationParams, local_view
+from merge_rl.envs import reward as rewards
+from merge_rl.envs.observation import EGO_DIM, NEIGHBOUR_DIM, LocalView, ObservationParams, local_view
 from merge_rl.envs.slots import SlotTable
 from merge_rl.envs.sumo_session import (
     VAR_LANE_INDEX,
@@ -63,6 +65,7 @@ METRICS = (
     "overflow",  # AVs that found no free slot (left to SUMO's LC2013)
     "mean_speed",  # mean speed over the vehicles in the network [m/s]
     "av_collisions",  # AVs among the colliding vehicles
+    *(f"reward_{term}" for term in rewards.TERMS),  # each weighted reward term, summed over the acting agents
 )
 
 
@@ -87,9 +90,6 @@ class MergeEnv(EnvBase):
             max_neighbours=K,
             speed_limit_mps=cfg.speed_limit_mps,
             approach_length_m=cfg.approach_length_m,
-            merge_threshold_m=cfg.reward.merge_threshold_m,
-            w_speed=cfg.reward.w_speed,
-            w_merge=cfg.reward.w_merge,
         )
         self.demand = DemandSpec(
             flow_vph=cfg.flow_vph,
@@ -225,122 +225,167 @@ class MergeEnv(EnvBase):
         return data
 
     def _observe(self, ev: StepEvents) -> TensorDictBase:
-        """Read SUMO once, update slots and counters, and build the step output."""
-        cfg, session, slots, ep = self.config, self.session, self.slots, self.episode
-        veh = session.vehicles()
-        ep.depart_time.update(ev.depart_times)
-
-        # arrays over every vehicle on the road (teleporting vehicles report no road: skipped)
-        rows_v = [(vid, r) for vid, r in veh.items() if r[VAR_ROAD_ID]]
-        ids = [vid for vid, _ in rows_v]
-        V = len(ids)
-        x = np.array([r[VAR_POSITION][0] for _, r in rows_v], dtype=np.float64)
-        speed = np.array([r[VAR_SPEED] for _, r in rows_v], dtype=np.float64)
-        on_approach = np.array([r[VAR_ROAD_ID] == APPROACH_EDGE for _, r in rows_v], dtype=bool)
-        # lane 0 = ending right lane, 1 = continuing lane (the downstream edge counts as 1)
-        lane = np.array([r[VAR_LANE_INDEX] if r[VAR_ROAD_ID] == APPROACH_EDGE else 1 for _, r in rows_v], np.int64)
-        av = np.array([vid.startswith(AV_PREFIX) for vid in ids], dtype=bool)
-        index = dict(zip(ids, range(V)))
-
-        # merges: vehicles inserted on the ending lane must reach the continuing lane
-        for vid in ev.departed:
-            i = index.get(vid)
-            if i is not None and lane[i] == 0:
-                ep.right_unmerged.add(vid)
-        merges = failures = 0
-        for vid in list(ep.right_unmerged):
-            i = index.get(vid)
-            if i is None or lane[i] == 1:
-                ep.right_unmerged.discard(vid)
-                if i is None:
-                    failures += 1
-                else:
-                    merges += 1
-
-        # slots: acting at t -> continuing or leaving (left the zone or vanished); then arrivals
-        acting = slots.occupied()
-        leaving = [(s, v) for s, v in acting if v not in index or not on_approach[index[v]]]
-        for s, _ in leaving:
-            slots.release(s)
-        overflow = 0
-        for i in np.flatnonzero(av & on_approach).tolist():
-            vid = ids[i]
-            if vid not in slots.slot_of and vid not in ep.overflow and slots.assign(vid) is None:
-                overflow += 1
-                ep.overflow.add(vid)
-                if self._rl:
-                    session.set_lane_change_mode(vid, DEFAULT_LANE_CHANGE_MODE)
-        slots.end_step()
-        nxt = slots.occupied()
-
+        """The step output, as the data flows: SUMO read -> slots -> observation -> reward -> metrics."""
+        road = self._read_road(ev)
+        merges, failures = self._count_merges(ev, road)
+        acting, leaving, nxt, overflow = self._update_slots(road)
         # one vectorised pass over the AVs that need an observation (next) or a reward (acting)
-        present_leaving = [(s, v) for s, v in leaving if v in index]
-        rows = nxt + present_leaving
-        view = local_view(x, speed, lane, av, [index[v] for _, v in rows], self.obs_params, with_gaps=True)
-        reward_rows = view.reward(self.obs_params)
-
-        N, K = self.n_slots, cfg.max_neighbours
-        ego = np.zeros((N, EGO_DIM), np.float32)
-        neighbours = np.zeros((N, K, NEIGHBOUR_DIM), np.float32)
-        neighbour_mask = np.zeros((N, K), bool)
-        mask = np.zeros(N, bool)
-        gaps = np.zeros((N, 2), np.float32)
-        action_mask = np.zeros((N, 2), bool)
-        action_mask[:, 0] = True  # keep lane: always legal (the only action of an empty slot)
-        n = len(nxt)
-        if n:
-            sl = [s for s, _ in nxt]
-            ego[sl] = view.ego[:n]
-            neighbours[sl] = view.neighbours[:n]
-            neighbour_mask[sl] = view.neighbour_mask[:n]
-            mask[sl] = True
-            gaps[sl] = view.target_gaps[:n]
-            ep.lane[sl] = view.ego[:n, 2]  # merged flag == lane index
-            action_mask[sl, 1] = view.ego[:n, 2] < 0.5  # a merge request only from the ending lane
-        reward = np.zeros((N, 1), np.float32)
-        row_of = {s: j for j, (s, _) in enumerate(rows)}
-        penalty = cfg.reward.collision_penalty
-        for s, v in acting:  # a vanished vehicle (teleport, removal) earns only the penalty
-            j = row_of.get(s)
-            reward[s] = (reward_rows[j] if j is not None else 0.0) - (penalty if v in ev.colliding else 0.0)
-        agent_done = np.zeros((N, 1), bool)
+        rows = nxt + [(s, v) for s, v in leaving if v in road.index]
+        view = local_view(road.x, road.speed, road.lane, road.av, [road.index[v] for _, v in rows],
+                          self.obs_params, with_gaps=True)
+        agents = self._observation(view, nxt)
+        agents["reward"], reward_sums = self._reward(view, rows, acting, ev)
+        agent_done = np.zeros((self.n_slots, 1), bool)
         agent_done[[s for s, _ in leaving]] = True
-
-        now = session.time
-        collisions, brakes = session.statistic("safety.collisions"), session.statistic("safety.emergencyBraking")
-        travel = sum(ev.arrive_times[v] - ep.depart_time.pop(v, ev.arrive_times[v]) for v in ev.arrived)
-        stuck = (lane == 0) & (x >= cfg.approach_length_m - cfg.stuck_distance_m) & (speed < cfg.stuck_speed_mps)
-        metrics = np.array((
-            now, V, n, len(ev.departed), len(ev.arrived), travel,
-            collisions - ep.collisions, brakes - ep.emergency_brakes, len(ev.teleported),
-            merges, failures, int(stuck.sum()), overflow,
-            float(speed.sum()) / max(V, 1), sum(1 for v in ev.colliding if v.startswith(AV_PREFIX)),
-        ), np.float32)
-        ep.collisions, ep.emergency_brakes = collisions, brakes
-        done = self._true if now >= cfg.episode_s - 1e-6 else self._false
+        agents["done"], agents["terminated"] = agent_done, agent_done.copy()
+        metrics = self._metrics(ev, road, len(nxt), merges, failures, overflow, reward_sums)
+        now = self.session.time
+        done = self._true if now >= self.config.episode_s - 1e-6 else self._false
         # TensorDict._new_unsafe skips the per-leaf validation that TensorDict() performs: every
         # leaf here is built with its spec's shape and dtype, and validation costs ~15% of a step.
-        agents = TensorDict._new_unsafe(
-            {
-                "ego": torch.from_numpy(ego),
-                "neighbours": torch.from_numpy(neighbours),
-                "neighbour_mask": torch.from_numpy(neighbour_mask),
-                "mask": torch.from_numpy(mask),
-                "target_gaps": torch.from_numpy(gaps),
-                "action_mask": torch.from_numpy(action_mask),
-                "reward": torch.from_numpy(reward),
-                "done": torch.from_numpy(agent_done),
-                "terminated": torch.from_numpy(agent_done.copy()),
-            },
-            batch_size=(N,),
-            device=self.device,
-        )
+        agents = TensorDict._new_unsafe({k: torch.from_numpy(v) for k, v in agents.items()},
+                                        batch_size=(self.n_slots,), device=self.device)
         return TensorDict._new_unsafe(
             {"agents": agents, "done": done.clone(), "terminated": self._false.clone(), "truncated": done.clone(),
              "metrics": torch.from_numpy(metrics)},
             batch_size=(),
             device=self.device,
         )
+
+    def _read_road(self, ev: StepEvents) -> "_Road":
+        """Every vehicle on the road, as arrays (teleporting vehicles report no road: skipped)."""
+        veh = self.session.vehicles()
+        self.episode.depart_time.update(ev.depart_times)
+        rows_v = [(vid, r) for vid, r in veh.items() if r[VAR_ROAD_ID]]
+        ids = [vid for vid, _ in rows_v]
+        return _Road(
+            ids=ids,
+            index=dict(zip(ids, range(len(ids)))),
+            x=np.array([r[VAR_POSITION][0] for _, r in rows_v], dtype=np.float64),
+            speed=np.array([r[VAR_SPEED] for _, r in rows_v], dtype=np.float64),
+            on_approach=np.array([r[VAR_ROAD_ID] == APPROACH_EDGE for _, r in rows_v], dtype=bool),
+            # lane 0 = ending right lane, 1 = continuing lane (the downstream edge counts as 1)
+            lane=np.array([r[VAR_LANE_INDEX] if r[VAR_ROAD_ID] == APPROACH_EDGE else 1 for _, r in rows_v], np.int64),
+            av=np.array([vid.startswith(AV_PREFIX) for vid in ids], dtype=bool),
+        )
+
+    def _count_merges(self, ev: StepEvents, road: "_Road") -> tuple[int, int]:
+        """Vehicles inserted on the ending lane must reach the continuing lane: merges and failures."""
+        ep = self.episode
+        for vid in ev.departed:
+            i = road.index.get(vid)
+            if i is not None and road.lane[i] == 0:
+                ep.right_unmerged.add(vid)
+        merges = failures = 0
+        for vid in list(ep.right_unmerged):
+            i = road.index.get(vid)
+            if i is None or road.lane[i] == 1:
+                ep.right_unmerged.discard(vid)
+                if i is None:
+                    failures += 1
+                else:
+                    merges += 1
+        return merges, failures
+
+    def _update_slots(self, road: "_Road"):
+        """Acting at t -> continuing or leaving (left the zone or vanished); then new AVs take slots.
+
+        Returns ``(acting, leaving, next, overflow)``: ``(slot, vehicle)`` lists and the AVs that
+        found no free slot this step (handed to SUMO's LC2013).
+        """
+        slots, ep = self.slots, self.episode
+        acting = slots.occupied()
+        leaving = [(s, v) for s, v in acting if v not in road.index or not road.on_approach[road.index[v]]]
+        for s, _ in leaving:
+            slots.release(s)
+        overflow = 0
+        for i in np.flatnonzero(road.av & road.on_approach).tolist():
+            vid = road.ids[i]
+            if vid not in slots.slot_of and vid not in ep.overflow and slots.assign(vid) is None:
+                overflow += 1
+                ep.overflow.add(vid)
+                if self._rl:
+                    self.session.set_lane_change_mode(vid, DEFAULT_LANE_CHANGE_MODE)
+        slots.end_step()
+        return acting, leaving, slots.occupied(), overflow
+
+    def _observation(self, view: LocalView, nxt) -> dict[str, np.ndarray]:
+        """The ``("agents", ...)`` observation arrays of the AVs acting next (``view``'s first rows)."""
+        N, K = self.n_slots, self.config.max_neighbours
+        out = {
+            "ego": np.zeros((N, EGO_DIM), np.float32),
+            "neighbours": np.zeros((N, K, NEIGHBOUR_DIM), np.float32),
+            "neighbour_mask": np.zeros((N, K), bool),
+            "mask": np.zeros(N, bool),
+            "target_gaps": np.zeros((N, 2), np.float32),
+            "action_mask": np.zeros((N, 2), bool),
+        }
+        out["action_mask"][:, 0] = True  # keep lane: always legal (the only action of an empty slot)
+        n = len(nxt)
+        if n:
+            sl = [s for s, _ in nxt]
+            out["ego"][sl] = view.ego[:n]
+            out["neighbours"][sl] = view.neighbours[:n]
+            out["neighbour_mask"][sl] = view.neighbour_mask[:n]
+            out["mask"][sl] = True
+            out["target_gaps"][sl] = view.target_gaps[:n]
+            self.episode.lane[sl] = view.ego[:n, 2]  # merged flag == lane index
+            out["action_mask"][sl, 1] = view.ego[:n, 2] < 0.5  # a merge request only from the ending lane
+        return out
+
+    def _reward(self, view: LocalView, rows, acting, ev: StepEvents) -> tuple[np.ndarray, np.ndarray]:
+        """``(reward [N, 1], weighted term sums [len(TERMS)])`` of the agents that acted this step.
+
+        ``rows`` are ``view``'s ``(slot, vehicle)`` rows; a vehicle that vanished (teleport,
+        removal) has no row and earns only its collision term.
+        """
+        cfg = self.config.reward
+        collided = np.array([v in ev.colliding for _, v in rows], dtype=bool)
+        weighted = rewards.weighted_terms(rewards.agent_terms(view, collided, cfg), cfg)
+        row_of = {s: j for j, (s, _) in enumerate(rows)}
+        reward = np.zeros((self.n_slots, 1), np.float32)
+        sums = np.zeros(len(rewards.TERMS))
+        collision_weight = rewards.weights(cfg)["collision"]
+        for s, v in acting:
+            j = row_of.get(s)
+            if j is None:
+                terms = [collision_weight if (v in ev.colliding and name == "collision") else 0.0
+                         for name in rewards.TERMS]
+            else:
+                terms = [weighted[name][j] for name in rewards.TERMS]
+            reward[s] = sum(terms)
+            sums += terms
+        return reward, sums
+
+    def _metrics(self, ev: StepEvents, road: "_Road", n_agents, merges, failures, overflow, reward_sums) -> np.ndarray:
+        """The packed ``metrics`` vector of the step (names in :data:`METRICS`)."""
+        cfg, session, ep = self.config, self.session, self.episode
+        collisions, brakes = session.statistic("safety.collisions"), session.statistic("safety.emergencyBraking")
+        travel = sum(ev.arrive_times[v] - ep.depart_time.pop(v, ev.arrive_times[v]) for v in ev.arrived)
+        x, speed, lane = road.x, road.speed, road.lane
+        stuck = (lane == 0) & (x >= cfg.approach_length_m - cfg.stuck_distance_m) & (speed < cfg.stuck_speed_mps)
+        V = len(road.ids)
+        metrics = np.array((
+            session.time, V, n_agents, len(ev.departed), len(ev.arrived), travel,
+            collisions - ep.collisions, brakes - ep.emergency_brakes, len(ev.teleported),
+            merges, failures, int(stuck.sum()), overflow,
+            float(speed.sum()) / max(V, 1), sum(1 for v in ev.colliding if v.startswith(AV_PREFIX)),
+            *reward_sums,
+        ), np.float32)
+        ep.collisions, ep.emergency_brakes = collisions, brakes
+        return metrics
+
+
+class _Road(NamedTuple):
+    """Every vehicle on the road at one decision step, as arrays over vehicles."""
+
+    ids: list
+    index: dict
+    x: np.ndarray  # front position along the road [m]
+    speed: np.ndarray  # [m/s]
+    on_approach: np.ndarray  # bool: on the controlled approach edge
+    lane: np.ndarray  # 0 ending lane, 1 continuing lane (downstream counts as 1)
+    av: np.ndarray  # bool
 
 
 class _Episode:

@@ -1,4 +1,4 @@
-"""Local observation and reward of each AV (paper, Sec. II), vectorised with numpy. No SUMO here.
+"""Local observation of each AV (paper, Sec. II), vectorised with numpy. No SUMO here.
 
 Inputs describe every vehicle in the network at one decision step (length-V arrays):
 ``x`` front position along the road [m] (merge point at ``approach_length``), ``speed`` [m/s],
@@ -11,8 +11,8 @@ Observation (normalised):
 - neighbours ``[A, K, 4]`` for the K nearest vehicles with |dx| <= range: dx / range,
   (v_j - v_i) / v_max, lane_j - lane_i (-1, 0, 1), is_av; padded, with mask ``[A, K]``.
 
-Reward ``R_t = w1 * R_s + w2 * R_c``: ``R_s`` = mean speed / v_max of the ego and every vehicle
-within range; ``R_c = -((x - d) / d)^2`` for distance-to-merge ``x <= d`` while not merged, else 0.
+Also per agent, for the reward (:mod:`merge_rl.envs.reward`): ``local_speed``, the mean speed /
+v_max of the ego and every vehicle within range, its distance to the merge point and merged flag.
 """
 from __future__ import annotations
 
@@ -30,9 +30,6 @@ class ObservationParams:
     max_neighbours: int
     speed_limit_mps: float
     approach_length_m: float
-    merge_threshold_m: float  # d
-    w_speed: float
-    w_merge: float
 
 
 @dataclass
@@ -40,19 +37,10 @@ class LocalView:
     ego: np.ndarray  # [A, 3] float32
     neighbours: np.ndarray  # [A, K, 4] float32
     neighbour_mask: np.ndarray  # [A, K] bool
-    speed_term: np.ndarray  # R_s [A]
-    merge_term: np.ndarray  # R_c [A]
+    local_speed: np.ndarray  # [A] mean speed / v_max of the ego and every vehicle within range
+    distance_m: np.ndarray  # [A] distance to the merge point (0 past it)
+    merged: np.ndarray  # [A] bool: in the continuing lane
     target_gaps: np.ndarray | None = None  # [A, 2] lead/lag headways [s], see target_lane_gaps
-
-    def reward(self, p: ObservationParams) -> np.ndarray:
-        return p.w_speed * self.speed_term + p.w_merge * self.merge_term
-
-
-def merge_term(distance_m: np.ndarray, merged: np.ndarray, d: float) -> np.ndarray:
-    """R_c = -((x - d)/d)^2 if x <= d (and not merged), else 0 (paper, Sec. II)."""
-    u = (distance_m - d) / d
-    rc = -(u * u)
-    return np.where((distance_m <= d) & ~merged, rc, 0.0)
 
 
 def local_view(x, speed, lane, is_av, agents, p: ObservationParams, with_gaps: bool = False) -> LocalView:
@@ -66,7 +54,7 @@ def local_view(x, speed, lane, is_av, agents, p: ObservationParams, with_gaps: b
     nmask = np.zeros((A, K), bool)
     if A == 0:
         empty = np.zeros(0)
-        return LocalView(ego, nb, nmask, empty, empty, np.zeros((0, 2), np.float32))
+        return LocalView(ego, nb, nmask, empty, empty, empty.astype(bool), np.zeros((0, 2), np.float32))
 
     xa, va, la = x[agents], speed[agents], lane[agents]
     dist = np.maximum(p.approach_length_m - xa, 0.0)
@@ -79,8 +67,8 @@ def local_view(x, speed, lane, is_av, agents, p: ObservationParams, with_gaps: b
     adx = np.abs(dx)
     in_range = adx <= p.neighbour_range_m
     in_range[np.arange(A), agents] = False
-    # R_s over the ego and everyone in range
-    speed_term = (va + (in_range * speed).sum(1)) / (1 + in_range.sum(1)) / p.speed_limit_mps
+    # mean normalised speed over the ego and everyone in range (the reward's R_s)
+    local_speed = (va + (in_range * speed).sum(1)) / (1 + in_range.sum(1)) / p.speed_limit_mps
 
     # K nearest in range
     key = np.where(in_range, adx, np.inf)
@@ -97,7 +85,7 @@ def local_view(x, speed, lane, is_av, agents, p: ObservationParams, with_gaps: b
     feats[~valid] = 0.0
 
     gaps = _gaps(dx, lane == 1, agents, speed, va) if with_gaps else None
-    return LocalView(ego, nb, nmask, speed_term, merge_term(dist, merged, p.merge_threshold_m), gaps)
+    return LocalView(ego, nb, nmask, local_speed, dist, merged, gaps)
 
 
 def target_lane_gaps(x, speed, lane, agents, vehicle_length_m: float = 5.0, cap_s: float = 10.0) -> np.ndarray:

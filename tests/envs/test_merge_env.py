@@ -11,7 +11,7 @@ from torchrl.envs import ParallelEnv
 from torchrl.envs.utils import check_env_specs
 
 import merge_rl
-from merge_rl.envs import metrics_dict
+from merge_rl.envs import metrics_dict, reward
 from merge_rl.envs.observation import local_view
 from merge_rl.policies import make_rule_policy
 from merge_rl.scenario import APPROACH_EDGE, is_av
@@ -92,7 +92,8 @@ def test_observation_and_reward_match_sumo_per_vehicle_queries(make_env):
             torch.testing.assert_close(nxt["agents", "ego"][s], torch.from_numpy(view.ego[0]))
             torch.testing.assert_close(nxt["agents", "neighbours"][s], torch.from_numpy(view.neighbours[0]))
             if prev_vehicles.get(s) == v:  # acted at t: its reward is the formula at t+1
-                expected = float(view.reward(env.obs_params)[0])
+                terms = reward.agent_terms(view, np.array([False]), env.config.reward)  # no collision here
+                expected = float(reward.total(terms, env.config.reward)[0])
                 assert nxt["agents", "reward"][s].item() == pytest.approx(expected, abs=1e-5)
                 checked += 1
         td = nxt.exclude("metrics")

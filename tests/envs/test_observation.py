@@ -1,18 +1,11 @@
 import numpy as np
 import pytest
 
-from merge_rl.envs.observation import ObservationParams, local_view, merge_term, target_lane_gaps
+from merge_rl.config import RewardConfig
+from merge_rl.envs import reward
+from merge_rl.envs.observation import ObservationParams, local_view, target_lane_gaps
 
-P = ObservationParams(neighbour_range_m=10.0, max_neighbours=2, speed_limit_mps=20.0, approach_length_m=300.0,
-                      merge_threshold_m=100.0, w_speed=1.0, w_merge=2.0)
-
-
-def test_merge_term_matches_paper_formula():
-    # R_c = -((x - d)/d)^2 for x <= d, else 0; 0 once merged
-    d = 100.0
-    x = np.array([150.0, 100.0, 50.0, 0.0, 50.0])
-    merged = np.array([False, False, False, False, True])
-    np.testing.assert_allclose(merge_term(x, merged, d), [0.0, 0.0, -0.25, -1.0, 0.0])
+P = ObservationParams(neighbour_range_m=10.0, max_neighbours=2, speed_limit_mps=20.0, approach_length_m=300.0)
 
 
 def test_local_view_hand_computed():
@@ -29,17 +22,21 @@ def test_local_view_hand_computed():
     np.testing.assert_allclose(view.neighbours[0, 1], [-8 / 10, -2 / 20, 0, 1])
     assert view.neighbour_mask.tolist() == [[True, True]]
     # R_s over ego + everyone within range (1, 2, 4): (10 + 14 + 8 + 12) / 4 / 20
-    assert view.speed_term[0] == pytest.approx(44 / 4 / 20)
+    assert view.local_speed[0] == pytest.approx(44 / 4 / 20)
+    assert view.distance_m[0] == pytest.approx(50.0) and not view.merged[0]
     # x = 50 <= d = 100: R_c = -((50 - 100)/100)^2 = -0.25
-    assert view.merge_term[0] == pytest.approx(-0.25)
-    assert view.reward(P)[0] == pytest.approx(0.55 + 2.0 * -0.25)
+    cfg = RewardConfig(w_speed=1.0, w_merge=2.0, merge_threshold_m=100.0)
+    terms = reward.agent_terms(view, np.array([False]), cfg)
+    assert terms["merge"][0] == pytest.approx(-0.25)
+    assert reward.total(terms, cfg)[0] == pytest.approx(0.55 + 2.0 * -0.25)
 
 
 def test_local_view_alone_and_merged():
     view = local_view([310.0], [20.0], [1], [True], [0], P)
     np.testing.assert_allclose(view.ego[0], [1.0, 0.0, 1.0])
     assert not view.neighbour_mask.any() and (view.neighbours == 0).all()
-    assert view.speed_term[0] == pytest.approx(1.0) and view.merge_term[0] == 0.0
+    assert view.local_speed[0] == pytest.approx(1.0) and view.merged[0]
+    assert reward.agent_terms(view, np.array([False]), RewardConfig())["merge"][0] == 0.0
 
 
 def test_target_lane_gaps_hand_computed():
