@@ -380,6 +380,8 @@ class EvalConfig:
     timespace_policy: Optional[str] = None  # policy of the time-space diagram; None = the first of `policies`
     timespace_demand: Optional[str] = None  # its demand; None = the last of `demand` (the busiest by default)
     timespace_seed: Optional[int] = None  # its seed; None = the first of `seeds`
+    speed: float = 1.0  # replay: simulated seconds per wall-clock second in sumo-gui (1 = real time)
+    gif: Optional[str] = None  # replay: write this GIF of one episode per policy instead (headless, no sumo-gui)
 
     def __post_init__(self) -> None:
         self.validate()
@@ -401,6 +403,8 @@ class EvalConfig:
         from merge_rl.limits import check_local_workers
 
         check_local_workers("workers", self.workers)
+        _positive("speed", self.speed)
+        _check(self.gif is None or str(self.gif).endswith(".gif"), "gif", "must be a path ending in .gif or null", self.gif)
         _check(self.timespace_policy is None or self.timespace_policy in self.policies, "timespace_policy",
                f"must be one of policies={list(self.policies)}", self.timespace_policy)
         _check(self.timespace_demand is None or self.timespace_demand in self.demand, "timespace_demand",
