@@ -15,7 +15,6 @@ builds a fresh collector (new episode seeds) up to ``collector.max_restarts`` ti
 from __future__ import annotations
 
 import functools
-import math
 import multiprocessing
 import queue
 import sys
@@ -28,6 +27,7 @@ from torchrl.weight_update import SharedMemWeightSyncScheme
 from merge_rl.config import Config, ConfigError
 from merge_rl.envs import MergeEnv
 from merge_rl.envs.sumo_session import SumoError
+from merge_rl.limits import floor2
 
 
 class _RemoteCollector(Collector):
@@ -131,7 +131,7 @@ def check_ray_fit(workers: int, cpus_per_worker: float) -> None:
     total, free = ray.cluster_resources(), ray.available_resources()
     cpus, asked = total.get("CPU", 0.0), workers * cpus_per_worker
     if asked > cpus + 1e-9:
-        fraction = math.floor(cpus / workers * 100) / 100
+        fraction = floor2(cpus / workers)
         hint = (f"lower collector.workers to {int(cpus // cpus_per_worker)}" if cpus >= cpus_per_worker
                 else "lower collector.workers")
         if fraction > 0:
