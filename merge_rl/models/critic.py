@@ -57,15 +57,42 @@ class POCACritic(nn.Module):
         # absorbing zero (Cohen et al. 2021); its input is the all-masked pooling (zeros) and n/N = 0
         return self.head(torch.cat([pooled, frac], -1))
 
+    #: rows (steps) per set computation: the sets of a call are padded to its most crowded step, so
+    #: steps are sorted by their number of active agents and computed in buckets of this many
+    #: (same outputs); ``None`` computes every row in one call
+    bucket_rows: int | None = 32
+
+    def _bucketed(self, fn, mask: torch.Tensor, *xs: torch.Tensor):
+        """``fn(mask, *xs)`` on rows of similar agent counts; outputs ``[R, ...]`` back in row order."""
+        lead = mask.shape[:-1]
+        mask, xs = mask.reshape(-1, mask.shape[-1]), [x.reshape(-1, *x.shape[len(lead):]) for x in xs]
+        rows = mask.shape[0]
+        if self.bucket_rows is None or rows <= self.bucket_rows:
+            outs = fn(mask, *xs)
+        else:
+            order = torch.argsort(mask.sum(-1), stable=True)
+            parts = [fn(mask[idx], *(x[idx] for x in xs)) for idx in order.split(self.bucket_rows)]
+            inverse = torch.empty_like(order)
+            inverse[order] = torch.arange(rows, device=order.device)
+            outs = tuple(torch.cat(col)[inverse] for col in zip(*parts))
+        return tuple(o.reshape(*lead, *o.shape[1:]) for o in outs)
+
     def value(self, ego, neighbours, neighbour_mask, mask) -> torch.Tensor:
         """``V(s)`` ``[*B, 1]``."""
+        return self._bucketed(lambda m, *x: (self._value(*x, m),), mask, ego, neighbours, neighbour_mask)[0]
+
+    def forward(self, ego, neighbours, neighbour_mask, mask, action) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(V [*B, 1], b [*B, N, 1])``."""
+        return self._bucketed(lambda m, *x: self._forward(*x[:3], m, x[3]), mask, ego, neighbours,
+                              neighbour_mask, action)
+
+    def _value(self, ego, neighbours, neighbour_mask, mask) -> torch.Tensor:
         n_slots = mask.shape[-1]
         mask, (ego, neighbours, neighbour_mask), _ = compact_slots(mask, ego, neighbours, neighbour_mask)
         obs = per_active(self.obs_encoder, mask, ego, neighbours, neighbour_mask)
         return self._head(obs, mask, n_slots)
 
-    def forward(self, ego, neighbours, neighbour_mask, mask, action) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(V [*B, 1], b [*B, N, 1])``."""
+    def _forward(self, ego, neighbours, neighbour_mask, mask, action) -> tuple[torch.Tensor, torch.Tensor]:
         n_slots = mask.shape[-1]
         # the critic is permutation invariant and ignores empty slots: work on the active ones
         mask, (ego, neighbours, neighbour_mask, action), index = compact_slots(

@@ -5,6 +5,7 @@ from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from merge_rl.models import make_actor, make_critic, make_value_module
+from merge_rl.models.critic import POCACritic
 
 E, F, N, K, H = 3, 4, 5, 6, 16
 
@@ -175,3 +176,26 @@ def test_works_with_time_and_env_batch_dims(nets):
     actor, critic = nets
     out = critic(actor(make_td(batch=(2, 3))))
     assert out["state_value"].shape == (2, 3, 1) and out["agents", "baseline"].shape == (2, 3, N, 1)
+
+
+def test_bucketed_critic_equals_one_call(nets):
+    """Rows sorted by agent count and computed in buckets give the one-call outputs and gradients."""
+    actor, critic = nets
+    td = make_td(batch=(40,), n_active=N)
+    g = torch.Generator().manual_seed(3)
+    td["agents", "mask"] = torch.rand(40, N, generator=g) > torch.rand(40, 1, generator=g)  # 0..N agents
+    module = critic.module
+    td = actor(td)  # one sample of actions for both
+    outs, grads = [], []
+    for bucket in (None, 7):
+        module.bucket_rows = bucket
+        critic.zero_grad()
+        out = critic(td.clone())
+        (out["state_value"].sum() + out["agents", "baseline"].pow(2).sum()).backward()
+        outs.append((out["state_value"], out["agents", "baseline"]))
+        grads.append([p.grad.clone() for p in critic.parameters() if p.grad is not None])
+    module.bucket_rows = POCACritic.bucket_rows
+    for a, b in zip(*outs):
+        torch.testing.assert_close(a, b)
+    for a, b in zip(*grads):
+        torch.testing.assert_close(a, b)
