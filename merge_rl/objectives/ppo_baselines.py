@@ -32,7 +32,7 @@ from torchrl.objectives.utils import ValueEstimators
 
 from merge_rl.models.actor import ACTOR_IN_KEYS
 from merge_rl.models.attention import EntityAttention, ObservationEncoder, zero_inactive
-from merge_rl.objectives.poca import decision_mask, masked_standardize
+from merge_rl.objectives.poca import decision_mask, masked_mean, masked_standardize
 
 
 class AgentValueNet(nn.Module):
@@ -130,8 +130,9 @@ class _MergeTargets:
         return td
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        """TorchRL's loss terms, plus ``approx_kl`` and ``explained_variance`` (of the value
-        w.r.t. its target over active slots) as in :class:`POCALoss`; non-scalar ``ESS`` dropped."""
+        """TorchRL's loss terms, plus ``approx_kl``, ``explained_variance`` (of the value w.r.t. its
+        target over active slots) and ``entropy`` over the decisions as in :class:`POCALoss`;
+        non-scalar ``ESS`` dropped."""
         out = super().forward(tensordict)
         out.set("approx_kl", out.get("kl_approx"))
         out.exclude("ESS", inplace=True)
@@ -140,6 +141,12 @@ class _MergeTargets:
             if self.functional else contextlib.nullcontext()
         ):
             pred = self.critic_network(tensordict.select(*self.critic_network.in_keys))
+        with torch.no_grad(), (
+            self.actor_network_params.to_module(self.actor_network)
+            if self.functional else contextlib.nullcontext()
+        ):  # logged entropy over the decisions, as POCALoss logs it (TorchRL's averages every slot)
+            entropy = self.actor_network.get_dist(tensordict).entropy()
+        out.set("entropy", masked_mean(entropy, decision_mask(tensordict)))
         m = tensordict.get(("agents", "mask"))
         target = tensordict.get(self.tensor_keys.value_target)[m]
         resid = target - pred.get(self.tensor_keys.value)[m]

@@ -100,6 +100,9 @@ def test_compute_targets_then_minibatch_loss(factory):
     out = loss(mb)
     assert {"loss_objective", "loss_critic", "loss_entropy", "approx_kl", "explained_variance"} <= set(out.keys())
     assert all(v.shape == () for v in out.values())
+    # the logged entropy is over the decisions (active, two legal actions), as POCA's
+    decisions = mb["agents", "mask"] & mb["agents", "action_mask"].all(-1)
+    torch.testing.assert_close(out["entropy"], actor.get_dist(mb).entropy()[decisions].mean().detach())
     sum(v for k, v in out.items() if k.startswith("loss_")).backward()
     g = [p.grad for p in loss.parameters() if p.grad is not None]
     assert g and all(torch.isfinite(x).all() for x in g)
