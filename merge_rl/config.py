@@ -221,7 +221,8 @@ class AlgoConfig:
 
     @property
     def effective_reward_scale(self) -> float:
-        """``reward_scale``, or ``1 - gamma`` (returns of O(1) for rewards of O(1)) when unset."""
+        """``reward_scale``, or ``1 - gamma`` (returns of O(1) for rewards of O(1)) when unset,
+        floored at 1e-3 so that ``gamma = 1`` does not scale every reward to 0."""
         return self.reward_scale if self.reward_scale is not None else max(1.0 - self.gamma, 1e-3)
 
 

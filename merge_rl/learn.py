@@ -210,7 +210,7 @@ def train_on_env(
             record = {"frames": frames, **batch_stats(batch)}
             record.update(target_stats(batch))
             record.update(optimise(loss, optimiser, buffer, epochs=epochs, minibatch_size=minibatch_size,
-                                   max_grad_norm=max_grad_norm))
+                                   max_grad_norm=max_grad_norm), policy_kl=policy_kl(actor, batch))
             collector.update_policy_weights_()
             record["wall_s"] = time.perf_counter() - start
             for key, value in record.items():
