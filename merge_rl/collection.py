@@ -14,6 +14,7 @@ builds a fresh collector (new episode seeds) up to ``collector.max_restarts`` ti
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
 import multiprocessing
 import queue
@@ -62,10 +63,15 @@ def episode_seed(cfg: Config, iteration: int, restart: int = 0) -> int:
     return cfg.seed + 100_003 * iteration + 7_919 * restart
 
 
+def training_env_config(cfg: Config):
+    """The env of training's workers: ``cfg.env`` with the collector's exploring holds."""
+    return dataclasses.replace(cfg.env, merge_hold_share=cfg.collector.merge_hold_share)
+
+
 def make_collector(cfg: Config, actor, total_frames: int, iteration: int = 0, restart: int = 0):
     """The collector of ``cfg.collector`` running ``actor`` for ``total_frames`` env steps."""
-    env_fn = functools.partial(MergeEnv, cfg.env, seed=cfg.seed)
     c = cfg.collector
+    env_fn = functools.partial(MergeEnv, training_env_config(cfg), seed=cfg.seed)
     if c.backend == "ray":
         collector = _ray_collector(cfg, actor, env_fn, total_frames)
     elif c.workers == 1:

@@ -103,6 +103,9 @@ class EnvConfig:
     )  # total inflow over both lanes [veh/h]
     right_lane_share: float = 0.5  # share of the inflow entering on the ending (right) lane
     av_share: float = 0.3  # probability that a spawned vehicle is an AV
+    # share of AVs held: a merge request is legal only within U(0, d) of the merge point (training's
+    # exploring starts, set from collector.merge_hold_share; 0 = the paper's task, as evaluated)
+    merge_hold_share: float = 0.0
     flow_episode_jitter: float = 0.2  # per-episode flow factor ~ U(1 - a, 1 + a)
     flow_segment_jitter: float = 0.3  # within-episode factor ~ U(1 - b, 1 + b), per segment
     flow_segment_s: float = 60.0  # length of a constant-rate demand segment [s]
@@ -140,7 +143,7 @@ class EnvConfig:
         for level, vph in self.demand_levels_vph.items():
             _finite(f"{prefix}.demand_levels_vph.{level}", vph)
             _check(vph >= 0, f"{prefix}.demand_levels_vph.{level}", "must be >= 0 veh/h", vph)
-        for name in ("right_lane_share", "av_share", "flow_episode_jitter", "flow_segment_jitter"):
+        for name in ("right_lane_share", "av_share", "flow_episode_jitter", "flow_segment_jitter", "merge_hold_share"):
             _fraction(f"{prefix}.{name}", getattr(self, name))
         _finite(f"{prefix}.time_to_teleport_s", self.time_to_teleport_s)
         self.reward.validate(f"{prefix}.reward")
@@ -256,6 +259,10 @@ class CollectorConfig:
     cpus_per_worker: float = 1.0  # ray: CPUs reserved per remote collector
     ray_num_cpus: Optional[int] = None  # ray: CPUs of the local cluster started here (None: all)
     address: Optional[str] = None  # ray: join an existing cluster ("auto", "ray://head:10001"); None: start one
+    # env.merge_hold_share of the training envs only: half the AVs reach the lane end unmerged, so the
+    # decisions that matter most (within d of the merge point) are sampled although a policy that
+    # merges early never drives there itself; evaluation always runs the paper's task (no holds)
+    merge_hold_share: float = 0.5
 
     def __post_init__(self) -> None:
         _check(self.backend in ("local", "ray"), "collector.backend", "must be one of ['local', 'ray']", self.backend)
@@ -267,6 +274,7 @@ class CollectorConfig:
         _check(isinstance(self.max_restarts, int) and self.max_restarts >= 0, "collector.max_restarts",
                "must be an integer >= 0", self.max_restarts)
         _positive("collector.cpus_per_worker", self.cpus_per_worker)
+        _fraction("collector.merge_hold_share", self.merge_hold_share)
         _check(self.ray_num_cpus is None or (isinstance(self.ray_num_cpus, int) and self.ray_num_cpus > 0),
                "collector.ray_num_cpus", "must be null or an integer > 0", self.ray_num_cpus)
         if self.backend == "ray":

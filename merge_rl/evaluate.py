@@ -48,7 +48,7 @@ REPO = Path(__file__).resolve().parents[1]
 DEFAULT_CHECKPOINT = REPO / "pretrained" / "poca"
 # env fields the trained policy takes from the evaluation config rather than from its checkpoint:
 # the demand, the horizon, the metric definitions and the tooling (SUMO backend and extra args)
-EVAL_ENV_FIELDS = ("demand", "demand_levels_vph", "episode_s", "emergency_decel_mps2", "stuck_speed_mps",
+EVAL_ENV_FIELDS = ("demand", "demand_levels_vph", "episode_s", "merge_hold_share", "emergency_decel_mps2", "stuck_speed_mps",
                    "stuck_distance_m", "backend", "sumo_extra_args")
 ROW_KEYS = ("policy", "demand", "seed", "episode", "episode_seed", *SUMMARY_KEYS)
 

@@ -8,7 +8,9 @@ left, executed by SUMO's lane-change model with safety gaps (lane-change mode 51
   [N,K], ``("agents","mask")`` [N] (slot holds an acting AV), ``("agents","target_gaps")`` [N,2]
   (lead/lag time headways in the continuing lane, for the gap-acceptance rule only),
   ``("agents","action_mask")`` [N,2] (legal actions, TorchRL's ``MaskedCategorical`` convention:
-  keep is always legal, a merge request only in the ending lane), ``("agents","action")`` [N] in {0,1},
+  keep is always legal, a merge request only in the ending lane and, for an AV drawn to be held
+  (``env.merge_hold_share``), only once it is within its hold distance of the merge point),
+  ``("agents","action")`` [N] in {0,1},
   ``("agents","reward")`` [N,1], ``("agents","done"|"terminated")`` [N,1]: the vehicle left the
   zone during this step (its slot is masked next step and reusable the step after).
 - root ``done``/``terminated``/``truncated`` [1]: the horizon ``env.episode_s`` (a truncation).
@@ -191,7 +193,7 @@ class MergeEnv(EnvBase):
         if not self.config.route_file:
             route.unlink(missing_ok=True)  # SUMO has read it; a user's own file stays
         self.slots.reset()
-        self.episode = _Episode(self.n_slots)
+        self.episode = _Episode(self.n_slots, seed)
         return self._zero_reset.clone()
 
     def close(self, *, raise_if_closed: bool = True) -> None:
@@ -208,9 +210,9 @@ class MergeEnv(EnvBase):
         cfg, session = self.config, self.session
         if self._rl:
             action = tensordict.get(("agents", "action")).numpy()
-            lane = self.episode.lane
+            legal = self.episode.merge_legal
             for slot, vid in self.slots.occupied():
-                if action[slot] == 1 and lane[slot] == 0:
+                if action[slot] == 1 and legal[slot]:  # an illegal request is ignored
                     session.request_lane_change(vid, 1, cfg.action_interval_s)
         events = session.advance(cfg.steps_per_action)
         return self._observe(events)
@@ -301,13 +303,34 @@ class MergeEnv(EnvBase):
         overflow = 0
         for i in np.flatnonzero(road.av & road.on_approach).tolist():
             vid = road.ids[i]
-            if vid not in slots.slot_of and vid not in ep.overflow and slots.assign(vid) is None:
+            if vid in slots.slot_of or vid in ep.overflow:
+                continue
+            slot = slots.assign(vid)
+            if slot is None:
                 overflow += 1
                 ep.overflow.add(vid)
                 if self._rl:
                     self.session.set_lane_change_mode(vid, DEFAULT_LANE_CHANGE_MODE)
+            else:
+                ep.hold_m[slot] = self._draw_hold()
         slots.end_step()
         return acting, leaving, slots.occupied(), overflow
+
+    def _draw_hold(self) -> float:
+        """Distance to the merge point from which a newly arrived AV may request a merge.
+
+        With probability ``env.merge_hold_share`` the AV is held: a merge becomes legal only
+        within ``U(0, d)`` of the merge point (d = ``env.reward.merge_threshold_m``), so it reaches
+        the lane end unmerged, the states where the merge decision matters most (exploring
+        starts for training). Otherwise it may request a merge anywhere on the ending lane.
+        """
+        share = self.config.merge_hold_share
+        if share <= 0.0:
+            return np.inf
+        rng = self.episode.rng
+        if rng.random() >= share:
+            return np.inf
+        return float(rng.uniform(0.0, self.config.reward.merge_threshold_m))
 
     def _observation(self, view: LocalView, nxt) -> dict[str, np.ndarray]:
         """The ``("agents", ...)`` observation arrays of the AVs acting next (``view``'s first rows)."""
@@ -330,7 +353,10 @@ class MergeEnv(EnvBase):
             out["mask"][sl] = True
             out["target_gaps"][sl] = view.target_gaps[:n]
             self.episode.lane[sl] = view.ego[:n, 2]  # merged flag == lane index
-            out["action_mask"][sl, 1] = view.ego[:n, 2] < 0.5  # a merge request only from the ending lane
+            # a merge request only from the ending lane (and, for a held AV, within its hold distance)
+            legal = (view.ego[:n, 2] < 0.5) & (view.distance_m[:n] <= self.episode.hold_m[sl])
+            out["action_mask"][sl, 1] = legal
+        self.episode.merge_legal = out["action_mask"][:, 1].copy()
         return out
 
     def _reward(self, view: LocalView, rows, acting, ev: StepEvents) -> tuple[np.ndarray, np.ndarray]:
@@ -391,8 +417,11 @@ class _Road(NamedTuple):
 class _Episode:
     """Per-episode bookkeeping, kept out of ``EnvBase.__setattr__`` (costly on the hot path)."""
 
-    def __init__(self, n_slots: int) -> None:
+    def __init__(self, n_slots: int, seed: int = 0) -> None:
         self.lane = np.zeros(n_slots, np.int64)  # lane of each slot's AV at the last step
+        self.merge_legal = np.zeros(n_slots, bool)  # the last observation's action_mask[:, 1]
+        self.hold_m = np.full(n_slots, np.inf)  # a merge is legal within this distance of the merge point
+        self.rng = np.random.default_rng([seed, 7])  # draws the holds (its own stream: demand untouched)
         self.overflow: set[str] = set()  # AVs that found no slot (left to SUMO)
         self.right_unmerged: set[str] = set()  # vehicles on the ending lane, not merged yet
         self.depart_time: dict[str, float] = {}

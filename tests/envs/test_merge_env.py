@@ -199,3 +199,32 @@ def test_second_libsumo_env_in_one_process_is_refused(make_env):
     b = make_env(SHORT)
     with pytest.raises(RuntimeError, match="one simulation per process"):
         b.reset()
+
+
+def test_held_avs_may_request_a_merge_only_within_their_hold_distance(make_env):
+    """env.merge_hold_share=1: every AV reaches the lane end's R_c zone (within d) unmerged."""
+    env = make_env(["env.episode_s=150", "env.demand=high"])
+    env.set_seed(4)
+    _, free = _episode_metrics(env, make_rule_policy("always_merge"))
+    env.close()
+    env = make_env(["env.episode_s=150", "env.demand=high", "env.merge_hold_share=1.0"])
+    env.set_seed(4)
+    m, held = _episode_metrics(env, make_rule_policy("always_merge"))
+    d, L = env.config.reward.merge_threshold_m, env.config.approach_length_m
+    for r in (free, held):
+        ego, legal = r["agents", "ego"], r["agents", "action_mask"][..., 1]
+        assert not (legal & (ego[..., 2] > 0.5)).any()  # never from the continuing lane
+        assert (legal <= r["agents", "mask"]).all()
+    dist = held["agents", "ego"][..., 1] * L
+    legal = held["agents", "action_mask"][..., 1]
+    assert legal.any() and (dist[legal] <= d + 1e-3).all()
+    # the AVs that merged did so from within d: ending lane at t, continuing lane at t+1, same vehicle
+    merged_from = []
+    for t in range(held.shape[0] - 1):
+        now, nxt = held[t]["agents"], held[t]["next", "agents"]
+        flips = now["mask"] & nxt["mask"] & (now["ego"][:, 2] < 0.5) & (nxt["ego"][:, 2] > 0.5)
+        merged_from += (now["ego"][flips, 1] * L).tolist()
+    assert merged_from and max(merged_from) <= d + 1e-3
+    free_dist = free["agents", "ego"][..., 1] * L
+    assert (free_dist[free["agents", "action_mask"][..., 1]] > d).any()  # without holds: merges upstream
+    assert m["merges"].sum() > 0
