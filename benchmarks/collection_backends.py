@@ -4,7 +4,7 @@
                                              [--json PATH] [--overrides env.demand=high ...]
 
 Each variant runs in its own fresh process through the training path itself
-(:func:`merge_rl.collection.batches`: the collector of ``cfg.collector``, the attention actor,
+(:func:`merge_rl.training.collection.batches`: the collector of ``cfg.collector``, the attention actor,
 and the weight push before every batch), on the default scenario:
 
 - local1: ``collector.workers=1``, TorchRL's ``Collector`` in the main process;
@@ -41,10 +41,10 @@ VARIANTS = {
 def measure(variant: str, args) -> dict:
     import torch
 
-    from merge_rl.collection import batches
+    from merge_rl.training.collection import batches
     from merge_rl.config import compose
     from merge_rl.envs import MergeEnv, metrics_dict
-    from merge_rl.train import build_learner
+    from merge_rl.objectives import build_learner
 
     torch.set_num_threads(1)
     n = args.warmup + args.batches

@@ -154,7 +154,7 @@ def run_collector(overrides, warmup, seconds, workers=1):
 
     from merge_rl import compose, make_env
     from merge_rl.envs import MergeEnv, metrics_dict
-    from merge_rl.train import build_learner
+    from merge_rl.objectives import build_learner
 
     torch.set_num_threads(1)
     cfg = compose(overrides)

@@ -58,7 +58,7 @@ def main(argv=None):
             list(pool.map(train, runs))
 
     from benchmarks.merge_probability import p_merge_within_d
-    from merge_rl.plotting import learning_curve
+    from merge_rl.evaluation.plotting import learning_curve
 
     curves, rows = {}, []
     for algo in a.algos:

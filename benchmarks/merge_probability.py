@@ -60,7 +60,7 @@ def p_merge_within_d(checkpoint, overrides=(), seeds=(1000, 1001), which: str = 
 
     from merge_rl.config import compose
     from merge_rl.envs import MergeEnv
-    from merge_rl.policy_io import load_policy
+    from merge_rl.training.policy import load_policy
 
     cfg = compose(list(overrides))
     env = MergeEnv(cfg.env)
@@ -77,7 +77,7 @@ def main() -> None:
 
     from merge_rl.config import compose
     from merge_rl.envs import MergeEnv
-    from merge_rl.policy_io import load_policy
+    from merge_rl.training.policy import load_policy
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("checkpoints", nargs="+", help="run folders or checkpoint files")

@@ -34,7 +34,7 @@ def main() -> None:
 
     from merge_rl.config import compose
     from merge_rl.envs import MergeEnv
-    from merge_rl.envs.summary import mean_ci95
+    from merge_rl.evaluation.stats import mean_ci95
     from merge_rl.policies import make_rule_policy
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -46,7 +46,7 @@ def main() -> None:
     torch.set_num_threads(1)
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-    from merge_rl.policy_io import load_policy
+    from merge_rl.training.policy import load_policy
 
     names = ["random", *[p for p in args.policies if p != "random"]]  # random first: the paired reference
     if args.checkpoint:

@@ -14,15 +14,15 @@ from __future__ import annotations
 
 import argparse
 import sys
+import tempfile
 import time
 from pathlib import Path
 
-import torch
-
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from merge_rl.config import compose  # noqa: E402
 from merge_rl.envs.synthetic import SyntheticCreditEnv  # noqa: E402
-from merge_rl.learn import make_actor_and_loss, train_on_env  # noqa: E402
+from merge_rl.training.loop import train  # noqa: E402
 
 #: env, model and budget of the test (tests/test_learning_synthetic.py)
 ENV = dict(num_envs=4, n_slots=32, horizon=32)
@@ -30,17 +30,26 @@ MODEL = dict(hidden=32, heads=2, gamma=0.5, lmbda=0.5, entropy_coeff=0.01)
 BUDGET = dict(frames_per_batch=128, iterations=30, epochs=4, minibatch_size=64, lr=3e-3, max_grad_norm=1.0)
 
 
+def overrides(algo: str, seed: int, model=MODEL, budget=BUDGET) -> list[str]:
+    """The training app's config for one run (one worker, reward scale 1, no checkpoints to speak of)."""
+    b = budget
+    return [f"algo={algo}", f"seed={seed}", "collector.workers=1", "algo.reward_scale=1.0",
+            "logger.checkpoint_every=1000", f"collector.frames_per_batch={b['frames_per_batch']}",
+            f"collector.total_frames={b['iterations'] * b['frames_per_batch']}", f"algo.epochs={b['epochs']}",
+            f"algo.minibatch_size={b['minibatch_size']}", f"algo.lr={b['lr']}", f"algo.max_grad_norm={b['max_grad_norm']}",
+            f"model.hidden={model['hidden']}", f"model.heads={model['heads']}", f"algo.gamma={model['gamma']}",
+            f"algo.lmbda={model['lmbda']}", f"algo.entropy_coeff={model['entropy_coeff']}"]
+
+
 def run(algo: str, seed: int, env_kwargs=ENV, model=MODEL, budget=BUDGET, verbose=False) -> dict:
-    """Train ``algo`` on a fresh game; returns ``{"team_reward": [per iteration], "wall_s": s}``."""
-    torch.set_num_threads(1)
-    torch.manual_seed(seed)
-    env = SyntheticCreditEnv(**env_kwargs, seed=seed)
-    actor, loss = make_actor_and_loss(env, algo, **model)
-    b = dict(budget)
-    iters = b.pop("iterations")
-    cb = (lambda i, r: print(f"  {algo} s{seed} it {i:3d} team {r['team_reward']:.3f}", flush=True)) if verbose else None
+    """Train ``algo`` on a fresh game with the app's loop; ``{"team_reward": [per iteration], "wall_s": s}``."""
     start = time.perf_counter()
-    h = train_on_env(env, loss, actor, seed=seed, total_frames=iters * b["frames_per_batch"], callback=cb, **b)
+    with tempfile.TemporaryDirectory() as run_dir:
+        cfg = compose([*overrides(algo, seed, model, budget), f"run_dir={run_dir}"])
+        h = train(cfg, env_fn=lambda: SyntheticCreditEnv(**env_kwargs, seed=seed))["history"]
+    if verbose:
+        for i, r in enumerate(h["team_reward"]):
+            print(f"  {algo} s{seed} it {i:3d} team {r:.3f}", flush=True)
     return dict(team_reward=h["team_reward"], wall_s=time.perf_counter() - start)
 
 

@@ -6,7 +6,7 @@
 In one run, each variant in its own fresh process, one after the other, per regime:
 
 - ``env``: one ``MergeEnv``, random legal actions, TorchRL's ``step_and_maybe_reset`` loop;
-- ``collect``: training's collection alone (:func:`merge_rl.collection.batches`: the config's
+- ``collect``: training's collection alone (:func:`merge_rl.training.collection.batches`: the config's
   collector and workers, the attention actor in the loop, the weight push before every batch);
 - ``train``: the full loop (``python -m merge_rl.train``, no evaluation), timed by its own
   ``collect_s`` / ``optimise_s`` scalars, the first iteration (worker start) left out.
@@ -68,10 +68,10 @@ def measure_env(overrides: list[str], steps: int) -> dict:
 def measure_collect(overrides: list[str], steps: int) -> dict:
     import torch
 
-    from merge_rl.collection import batches
+    from merge_rl.training.collection import batches
     from merge_rl.config import compose
     from merge_rl.envs import MergeEnv
-    from merge_rl.train import build_learner
+    from merge_rl.objectives import build_learner
 
     torch.set_num_threads(1)
     probe = compose(overrides)

@@ -7,6 +7,9 @@ from __future__ import annotations
 
 from merge_rl.config import Config, ConfigError, compose
 
+# The functions below import their wing when called, so that ``import merge_rl`` (configs, the
+# notebooks' first cell, worker processes) does not pay for torch, TorchRL and matplotlib.
+
 __all__ = ["Config", "ConfigError", "compose", "evaluate", "load_policy", "make_env", "train"]
 
 
@@ -24,24 +27,24 @@ def make_env(overrides: list[str] | None = None, **kwargs):
 
 
 def train(overrides: list[str] | None = None) -> dict:
-    """Train as ``python -m merge_rl.train <overrides>``; returns ``{"run_dir", "final"}``.
+    """Train as ``python -m merge_rl.train <overrides>``; returns ``{"run_dir", "final", "history"}``.
 
     Without ``run_dir=...`` the run goes to ``runs/<timestamp>`` under the current directory.
     """
-    from merge_rl.train import train as _train
+    from merge_rl.training.loop import train as _train
 
     return _train(compose(overrides))
 
 
 def load_policy(path, *, greedy: bool = True, which: str = "best"):
-    """The trained actor of a checkpoint or run folder (see :func:`merge_rl.policy_io.load_policy`)."""
-    from merge_rl.policy_io import load_policy as _load
+    """The trained actor of a checkpoint or run folder (see :func:`merge_rl.training.policy.load_policy`)."""
+    from merge_rl.training.policy import load_policy as _load
 
     return _load(path, greedy=greedy, which=which)
 
 
 def evaluate(overrides=None) -> list[dict]:
     """Score policies as ``python -m merge_rl.evaluate <overrides>``; returns the rows of results.csv."""
-    from merge_rl.evaluate import evaluate as _evaluate
+    from merge_rl.evaluation.evaluate import evaluate as _evaluate
 
     return _evaluate(overrides)

@@ -41,6 +41,22 @@ class Control(str, Enum):
     lc2013 = "lc2013"  # AVs handed back to SUMO's own LC2013 model (baseline)
 
 
+class CollectorBackend(str, Enum):
+    local = "local"  # worker processes on this machine
+    ray = "ray"  # Ray remote collectors
+
+
+class WorkerFailure(str, Enum):
+    stop = "stop"  # stop training with the last checkpoint
+    restart = "restart"  # replace the collector (up to collector.max_restarts)
+
+
+class LoggerBackend(str, Enum):
+    csv = "csv"
+    tensorboard = "tensorboard"
+    wandb = "wandb"  # offline
+
+
 class CollisionAction(str, Enum):
     remove = "remove"
     warn = "warn"
@@ -58,6 +74,12 @@ def _finite(name: str, value: float) -> None:
 def _positive(name: str, value: float) -> None:
     _finite(name, value)
     _check(value > 0, name, "must be > 0", value)
+
+
+def _one_of(name: str, value: Any, options: type[Enum]) -> None:
+    """A closed set of options: an Enum member or its value (dataclasses built in Python)."""
+    allowed = [o.value for o in options]
+    _check(getattr(value, "value", value) in allowed, name, f"must be one of {sorted(allowed)}", value)
 
 
 def _fraction(name: str, value: float) -> None:
@@ -175,17 +197,27 @@ class EnvConfig:
             setattr(self, name, path)
 
 
-class Algo(str, Enum):
-    poca = "poca"
-    mappo = "mappo"
-    ippo = "ippo"
+class GroupReward(str, Enum):
+    mean = "mean"  # the mean of the active agents' rewards, shared by all (default)
+    sum = "sum"  # their sum
+    own_plus_mean = "own_plus_mean"  # each agent's own reward plus the mean (ML-Agents' POCA)
+
+
+class LRSchedule(str, Enum):
+    constant = "constant"  # ML-Agents' POCA
+    linear = "linear"  # decays to 0 over the run
 
 
 @dataclass
 class AlgoConfig:
-    """PPO-family hyper-parameters shared by POCA (default) and the MAPPO / IPPO ablations."""
+    """PPO-family hyper-parameters shared by every registered algorithm.
 
-    name: Algo = Algo.poca
+    Each algorithm subclasses this in its own module (``merge_rl.objectives.poca.POCAConfig``, ...),
+    adds what belongs to it alone, and registers it (:mod:`merge_rl.objectives.registry`); ``name``
+    picks the algorithm.
+    """
+
+    name: str = "poca"  # a registered algorithm (merge_rl.objectives.ALGORITHMS)
     lr: float = 3e-4
     clip_epsilon: float = 0.2
     gamma: float = 0.99
@@ -196,12 +228,11 @@ class AlgoConfig:
     minibatch_size: int = 256  # env steps (each holding all agent slots) per minibatch
     entropy_coeff: float = 5e-3
     critic_coeff: float = 0.5
-    baseline_coeff: float = 0.5
     clip_value: Optional[float] = None  # value-clip radius (None: off; targets are O(1) after reward_scale)
     max_grad_norm: float = 0.5  # gradient-norm clip, applied to actor and critic separately
-    group_reward: str = "mean"  # "mean" | "sum" of the active agents' rewards | "own_plus_mean" (ML-Agents)
+    group_reward: GroupReward = GroupReward.mean
     reward_scale: Optional[float] = None  # factor on rewards before the targets; None = 1 - gamma
-    lr_schedule: str = "constant"  # "constant" (ML-Agents' POCA) or "linear" decay to 0 over the run
+    lr_schedule: LRSchedule = LRSchedule.constant
     max_faulty_iterations: int = 3  # consecutive iterations with skipped (non-finite) steps before stopping
 
     def validate(self, prefix: str = "algo") -> None:
@@ -211,13 +242,17 @@ class AlgoConfig:
             _fraction(f"{prefix}.{name}", getattr(self, name))
         for name in ("epochs", "minibatch_size", "max_faulty_iterations"):
             _check(isinstance(getattr(self, name), int) and getattr(self, name) > 0, f"{prefix}.{name}", "must be an integer > 0", getattr(self, name))
-        for name in ("entropy_coeff", "critic_coeff", "baseline_coeff"):
+        for name in ("entropy_coeff", "critic_coeff"):
             _finite(f"{prefix}.{name}", getattr(self, name))
-        _check(self.group_reward in ("mean", "sum", "own_plus_mean"), f"{prefix}.group_reward",
-               "must be one of ['mean', 'own_plus_mean', 'sum']", self.group_reward)
+        _check(isinstance(self.name, str) and self.name != "", f"{prefix}.name", "must name a registered algorithm", self.name)
+        own = type(self).__dataclass_fields__["name"].default
+        if type(self) is not AlgoConfig:  # an algorithm's own config (registered subclass)
+            _check(self.name == own, f"{prefix}.name", f"must be {own!r}, the algorithm of this config "
+                   "(choose an algorithm with algo=<name>, conf/algo/)", self.name)
+        _one_of(f"{prefix}.group_reward", self.group_reward, GroupReward)
+        _one_of(f"{prefix}.lr_schedule", self.lr_schedule, LRSchedule)
         if self.reward_scale is not None:
             _positive(f"{prefix}.reward_scale", self.reward_scale)
-        _check(self.lr_schedule in ("linear", "constant"), f"{prefix}.lr_schedule", "must be one of ['constant', 'linear']", self.lr_schedule)
 
     def __post_init__(self) -> None:
         self.validate()
@@ -250,11 +285,11 @@ class CollectorConfig:
     replaced by a fresh collector up to ``max_restarts`` times (``restart``).
     """
 
-    backend: str = "local"  # local | ray
+    backend: CollectorBackend = CollectorBackend.local
     workers: int = 2  # SUMO processes: local worker processes, or Ray remote collectors
     frames_per_batch: int = 2048  # env steps per iteration, over all workers
     total_frames: int = 200_000  # env steps of the whole run
-    on_worker_failure: str = "stop"  # stop | restart
+    on_worker_failure: WorkerFailure = WorkerFailure.stop
     max_restarts: int = 3  # restarts allowed over the whole run with on_worker_failure=restart
     cpus_per_worker: float = 1.0  # ray: CPUs reserved per remote collector
     ray_num_cpus: Optional[int] = None  # ray: CPUs of the local cluster started here (None: all)
@@ -265,9 +300,8 @@ class CollectorConfig:
     merge_hold_share: float = 0.5
 
     def __post_init__(self) -> None:
-        _check(self.backend in ("local", "ray"), "collector.backend", "must be one of ['local', 'ray']", self.backend)
-        _check(self.on_worker_failure in ("stop", "restart"), "collector.on_worker_failure",
-               "must be one of ['restart', 'stop']", self.on_worker_failure)
+        _one_of("collector.backend", self.backend, CollectorBackend)
+        _one_of("collector.on_worker_failure", self.on_worker_failure, WorkerFailure)
         for name in ("workers", "frames_per_batch", "total_frames"):
             v = getattr(self, name)
             _check(isinstance(v, int) and v > 0, f"collector.{name}", "must be an integer > 0", v)
@@ -293,19 +327,19 @@ class CollectorConfig:
 
 @dataclass
 class LoggerConfig:
-    backend: str = "csv"  # csv | tensorboard | wandb (offline)
+    backend: LoggerBackend = LoggerBackend.csv
     checkpoint_every: int = 5  # iterations between checkpoints
     keep_checkpoints: int = 3
     eval_every: int = 10  # iterations between greedy evaluations on eval_seeds (0 = never)
     eval_seeds: list[int] = field(default_factory=lambda: [900, 901])  # held out from training
 
     def __post_init__(self) -> None:
-        _check(self.backend in ("csv", "tensorboard", "wandb"), "logger.backend", "must be one of ['csv', 'tensorboard', 'wandb']", self.backend)
+        _one_of("logger.backend", self.backend, LoggerBackend)
         # TensorBoard is a default dependency and W&B the [wandb] extra: say so before any SUMO starts
         package, install = {"tensorboard": ("tensorboard", "pip install tensorboard"),
-                            "wandb": ("wandb", 'pip install -e ".[wandb]"')}.get(self.backend, (None, None))
+                            "wandb": ("wandb", 'pip install -e ".[wandb]"')}.get(LoggerBackend(self.backend).value, (None, None))
         if package is not None and importlib.util.find_spec(package) is None:
-            raise ConfigError(f"logger.backend={self.backend} needs {package}, which is not installed: {install}")
+            raise ConfigError(f"logger.backend={package} needs {package}, which is not installed: {install}")
         for name in ("checkpoint_every", "keep_checkpoints"):
             v = getattr(self, name)
             _check(isinstance(v, int) and v > 0, f"logger.{name}", "must be an integer > 0", v)
@@ -322,13 +356,10 @@ class Config:
     model: ModelConfig = field(default_factory=ModelConfig)
     collector: CollectorConfig = field(default_factory=CollectorConfig)
     logger: LoggerConfig = field(default_factory=LoggerConfig)
-    policy: str = "always_merge"  # rule policy used by `python -m merge_rl.run_rule`
     run_dir: Optional[str] = None  # defaults to Hydra's run directory
     resume: Optional[str] = None  # run dir or checkpoint to continue from
 
     def __post_init__(self) -> None:
-        rules = [p for p in POLICIES if p != "trained"]
-        _check(self.policy in rules, "policy", f"must be one of {rules}", self.policy)
         from merge_rl.limits import check_training
 
         check_training(self)  # batch vs minibatch vs run, and their memory on this machine
@@ -357,6 +388,7 @@ def compose(overrides: list[str] | None = None, config_name: str = "config"):
     from hydra import initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
 
+    importlib.import_module("merge_rl.objectives")  # registers each algorithm's schema (conf/algo/*.yaml)
     overrides = list(overrides or [])
     if GlobalHydra.instance().is_initialized():
         cfg = hydra_compose(config_name, overrides=overrides)

@@ -164,7 +164,7 @@ def check_local_workers(name: str, workers: int) -> None:
 
 def check_collector(c) -> None:
     """:class:`~merge_rl.config.CollectorConfig` against this machine (a joined Ray cluster is checked
-    against its own resources when Ray is up, in :func:`merge_rl.collection.check_ray_fit`)."""
+    against its own resources when Ray is up, in :func:`merge_rl.training.collection.check_ray_fit`)."""
     if c.backend == "ray" and c.address is None and c.ray_num_cpus is None:  # a local cluster of all our CPUs
         cpus, asked = machine_cpus(), c.workers * c.cpus_per_worker
         if asked > cpus + 1e-9:

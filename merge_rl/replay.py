@@ -18,7 +18,7 @@ ends the replay. Without a display (``DISPLAY`` / ``WAYLAND_DISPLAY`` unset on L
 one line and exits with status 2 before anything starts.
 
 ``gif=PATH``: one episode of each of ``policies`` on the first of ``demand`` and of ``seeds`` (the
-same traffic for all), recorded with libsumo and drawn by :func:`merge_rl.animation.merge_animation`
+same traffic for all), recorded with libsumo and drawn by :func:`merge_rl.evaluation.animation.merge_animation`
 around the merge point, one panel per policy, at ``speed``; no display is needed.
 """
 from __future__ import annotations
@@ -30,10 +30,16 @@ import sys
 import tempfile
 from pathlib import Path
 
+import torch
+
 from merge_rl.cli import app
 from merge_rl.config import Backend, EnvConfig, EvalConfig
+from merge_rl.envs import MergeEnv
 from merge_rl.envs.sumo_session import SumoError
-from merge_rl.evaluate import Job, checkpoint_env, checkpoint_path, make_policy, policy_env, run_job
+from merge_rl.evaluation.animation import merge_animation
+from merge_rl.evaluation.evaluate import Job, checkpoint_env, checkpoint_path, make_policy, policy_env, run_job
+from merge_rl.evaluation.summary import episode_summary
+from merge_rl.scenario import is_av
 
 AV_RGBA = (214, 39, 40, 255)  # red (the generated demand's vTypes are red and grey too)
 HDV_RGBA = (150, 150, 150, 255)  # grey
@@ -70,8 +76,6 @@ class _GuiView:
         self.placed = False
 
     def __call__(self, env, tensordict=None) -> None:
-        from merge_rl.scenario import is_av
-
         api = env.session.api
         if not self.placed:
             api.gui.setBoundary("View #0", self.lo, -12.0, self.hi, 12.0)
@@ -90,11 +94,6 @@ def replay(cfg: EvalConfig) -> None:
               "use gif=out.gif for a headless animation, or `python -m merge_rl.evaluate` for scores and a "
               "time-space diagram", file=sys.stderr)
         sys.exit(2)
-    import torch
-
-    from merge_rl.envs import MergeEnv
-    from merge_rl.envs.summary import episode_summary
-
     name = cfg.policies[0]
     ckpt = trained_env = None
     if name == "trained":
@@ -127,8 +126,6 @@ def replay(cfg: EvalConfig) -> None:
 
 def write_gif(cfg: EvalConfig) -> Path:
     """One episode of each of ``cfg.policies`` on the first demand and seed, as ``cfg.gif``."""
-    from merge_rl.animation import merge_animation
-
     demand, seed = cfg.demand[0], cfg.seeds[0]
     ckpt = trained_env = None
     if "trained" in cfg.policies:

@@ -21,12 +21,12 @@ from omegaconf import OmegaConf
 from torchrl.checkpoint import Checkpoint
 
 import merge_rl
-from merge_rl.collection import batches, worker_failure
+from merge_rl.training.collection import batches, worker_failure
 from merge_rl.config import ConfigError, compose
 from merge_rl.envs import MergeEnv
-from merge_rl.policy_io import resolve_checkpoint
-from merge_rl.report import report
-from merge_rl.train import build_learner
+from merge_rl.training.checkpoints import resolve_checkpoint
+from merge_rl.evaluation.report import report
+from merge_rl.objectives import build_learner
 
 ray = pytest.importorskip("ray")
 pytestmark = pytest.mark.distributed

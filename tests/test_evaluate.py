@@ -9,7 +9,7 @@ import xml.etree.ElementTree as ET
 import pytest
 
 from merge_rl.config import ConfigError
-from merge_rl.evaluate import ROW_KEYS, evaluate
+from merge_rl.evaluation.evaluate import ROW_KEYS, evaluate
 
 RULES = ["lc2013", "always_merge", "gap_acceptance", "keep_lane", "random"]
 SHORT = ["env.episode_s=60", "demand=[high]"]

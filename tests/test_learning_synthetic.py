@@ -39,43 +39,44 @@ POCA 0.975 / 0.981, IPPO 0.906 / 0.922, MAPPO 0.902 / 0.927). This test took 61 
 file 133 s on the loaded CPU.
 """
 import pytest
-import torch
 
+from merge_rl.config import compose
 from merge_rl.envs.synthetic import SyntheticCreditEnv, SyntheticMergeEnv
-from merge_rl.learn import make_actor_and_loss, train_on_env
+from merge_rl.training.loop import train
 
-BUDGET = dict(frames_per_batch=1024, total_frames=48 * 1024, epochs=4, minibatch_size=512, lr=3e-3,
-              max_grad_norm=1.0)
-# the credit game: same as benchmarks/synthetic_credit.py's ENV, MODEL and BUDGET
+# the app's loop with the games' budgets; reward_scale 1 (the games' rewards are their own scale)
+BUDGET = ["collector.frames_per_batch=1024", f"collector.total_frames={48 * 1024}", "algo.epochs=4",
+          "algo.minibatch_size=512", "algo.lr=3e-3", "algo.max_grad_norm=1.0", "model.hidden=32", "model.heads=2",
+          "algo.gamma=0.9", "algo.lmbda=0.9", "algo.entropy_coeff=0.01"]
+# the credit game: same as benchmarks/synthetic_credit.py's ENV and OVERRIDES
 CREDIT_ENV = dict(num_envs=4, n_slots=32, horizon=32)
-CREDIT_MODEL = dict(hidden=32, heads=2, gamma=0.5, lmbda=0.5, entropy_coeff=0.01)
-CREDIT_BUDGET = dict(frames_per_batch=128, total_frames=30 * 128, epochs=4, minibatch_size=64, lr=3e-3,
-                     max_grad_norm=1.0)
+CREDIT_BUDGET = ["collector.frames_per_batch=128", f"collector.total_frames={30 * 128}", "algo.epochs=4",
+                 "algo.minibatch_size=64", "algo.lr=3e-3", "algo.max_grad_norm=1.0", "model.hidden=32",
+                 "model.heads=2", "algo.gamma=0.5", "algo.lmbda=0.5", "algo.entropy_coeff=0.01"]
+LOOP = ["collector.workers=1", "algo.reward_scale=1.0", "logger.checkpoint_every=1000"]
 
 
 def final(r: list[float]) -> float:
     return sum(r[-3:]) / 3
 
 
-def run(algo: str, seed: int) -> list[float]:
-    torch.set_num_threads(1)  # tiny tensors: intra-op threads only contend with other processes
-    torch.manual_seed(seed)
-    env = SyntheticMergeEnv(32, 6, seed=seed)
-    actor, loss = make_actor_and_loss(env, algo, hidden=32, heads=2, gamma=0.9, lmbda=0.9, entropy_coeff=0.01)
-    return train_on_env(env, loss, actor, seed=seed, **BUDGET)["team_reward"]
+def train_synthetic(env_fn, algo: str, seed: int, budget: list[str], run_dir) -> list[float]:
+    """Team reward per iteration of the training app's loop on a synthetic game."""
+    cfg = compose([f"algo={algo}", f"seed={seed}", f"run_dir={run_dir}", *LOOP, *budget])
+    return train(cfg, env_fn=env_fn)["history"]["team_reward"]
 
 
-def run_credit(algo: str, seed: int) -> list[float]:
-    torch.set_num_threads(1)
-    torch.manual_seed(seed)
-    env = SyntheticCreditEnv(**CREDIT_ENV, seed=seed)
-    actor, loss = make_actor_and_loss(env, algo, **CREDIT_MODEL)
-    return train_on_env(env, loss, actor, seed=seed, **CREDIT_BUDGET)["team_reward"]
+def run(algo: str, seed: int, run_dir) -> list[float]:
+    return train_synthetic(lambda: SyntheticMergeEnv(32, 6, seed=seed), algo, seed, BUDGET, run_dir)
+
+
+def run_credit(algo: str, seed: int, run_dir) -> list[float]:
+    return train_synthetic(lambda: SyntheticCreditEnv(**CREDIT_ENV, seed=seed), algo, seed, CREDIT_BUDGET, run_dir)
 
 
 @pytest.mark.slow
-def test_poca_learns_the_coordination_game():
-    poca = run("poca", seed=1)
+def test_poca_learns_the_coordination_game(tmp_path):
+    poca = run("poca", 1, tmp_path)
     print(f"team reward (optimum 1.0): POCA {final(poca):.3f}")
     assert poca[0] < 0.5  # it starts far from the optimum
     # twice the ticket-blind plateau (0.4); measured 0.861, 0.916 and 0.969 on this seed: float results vary
@@ -84,9 +85,9 @@ def test_poca_learns_the_coordination_game():
 
 
 @pytest.mark.slow
-def test_poca_needs_its_counterfactual_baseline_on_the_credit_game():
-    poca = run_credit("poca", seed=0)
-    ippo = run_credit("ippo", seed=0)
+def test_poca_needs_its_counterfactual_baseline_on_the_credit_game(tmp_path):
+    poca = run_credit("poca", 0, tmp_path / "poca")
+    ippo = run_credit("ippo", 0, tmp_path / "ippo")
     print(f"credit game, team reward (optimum 1.0, gap-blind 0.5): POCA {final(poca):.3f}, IPPO {final(ippo):.3f}")
     assert poca[0] < 0.6  # it starts near gap-blind play
     assert final(poca) >= 0.95

@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 from matplotlib.figure import Figure
 
-from merge_rl.envs.summary import aggregate, mean_ci95, t975
-from merge_rl.plotting import comparison_chart, learning_curve, time_space_diagram
+from merge_rl.evaluation.stats import mean_ci95, t975
+from merge_rl.evaluation.summary import aggregate
+from merge_rl.evaluation.plotting import comparison_chart, learning_curve, time_space_diagram
 
 
 def test_t_quantiles_match_the_table_and_tend_to_normal():

@@ -20,15 +20,16 @@ import torch
 from hydra.errors import HydraException
 from omegaconf.errors import OmegaConfBaseException
 from torchrl.checkpoint import Checkpoint, GlobalRNGState
+from torchrl.collectors import Collector
 
 import merge_rl
 from merge_rl.config import ConfigError, compose
 from merge_rl.envs import MergeEnv
 from merge_rl.envs.sumo_session import SumoError
 from merge_rl.envs.synthetic import SyntheticMergeEnv
-from merge_rl.learn import make_actor_and_loss, make_buffer, make_collector, optimise
-from merge_rl.policy_io import resolve_checkpoint
-from merge_rl.train import build_learner
+from merge_rl.objectives import build_learner
+from merge_rl.training.checkpoints import resolve_checkpoint
+from merge_rl.training.loop import make_buffer, optimise
 
 TRAIN = [sys.executable, "-m", "merge_rl.train", "experiment=smoke", "logger.eval_every=0"]
 FPB = 240  # experiment=smoke frames per batch
@@ -80,27 +81,28 @@ BAD_RANGE = [
     ("algo.epochs=0", "algo.epochs must be an integer > 0"),
     ("algo.clip_epsilon=-0.1", "algo.clip_epsilon must be > 0"),
     ("algo.minibatch_size=0", "algo.minibatch_size must be an integer > 0"),
-    ("algo.group_reward=max", "algo.group_reward must be one of ['mean', 'own_plus_mean', 'sum']"),
-    ("algo.lr_schedule=cosine", "algo.lr_schedule must be one of ['constant', 'linear']"),
+    ("algo.name=sac", "algo.name must be 'poca', the algorithm of this config (choose an algorithm with algo=<name>"),
     ("collector.workers=0", "collector.workers must be an integer > 0"),
     ("collector.frames_per_batch=-1", "collector.frames_per_batch must be an integer > 0"),
     ("collector.total_frames=0", "collector.total_frames must be an integer > 0"),
     ("model.heads=3", "model.heads must be an integer > 0 dividing model.hidden=64"),
     ("model.hidden=0", "model.hidden must be an integer > 0"),
-    ("logger.backend=mlflow", "logger.backend must be one of ['csv', 'tensorboard', 'wandb']"),
     ("logger.checkpoint_every=0", "logger.checkpoint_every must be an integer > 0"),
     ("logger.eval_every=-1", "logger.eval_every must be an integer >= 0"),
     ("env.right_lane_share=-0.1", "env.right_lane_share must be in [0, 1]"),
     ("env.episode_s=0", "env.episode_s must be > 0"),
     ("env.reward.collision_penalty=-1", "env.reward.collision_penalty must be >= 0"),
-    ("policy=foo", "policy must be one of"),
 ]
 # refused by Hydra while composing (type / enum / config group): field and allowed values named
 BAD_COMPOSE = [
     ("algo=sac", ["algo/sac", "poca", "mappo", "ippo"]),
     ("env.control=human", ["env.control", "rl", "lc2013"]),
     ("env.collision_action=explode", ["env.collision_action", "remove", "warn"]),
-    ("algo.name=sac", ["algo.name", "poca"]),
+    ("algo.group_reward=max", ["algo.group_reward", "mean", "own_plus_mean", "sum"]),
+    ("algo.lr_schedule=cosine", ["algo.lr_schedule", "constant", "linear"]),
+    ("logger.backend=mlflow", ["logger.backend", "csv", "tensorboard", "wandb"]),
+    ("collector.backend=slurm", ["collector.backend", "local", "ray"]),
+    ("collector.on_worker_failure=retry", ["collector.on_worker_failure", "stop", "restart"]),
 ]
 
 
@@ -352,7 +354,7 @@ def test_kill9_loses_at_most_one_interval_and_resume_restores_the_last_checkpoin
     monkeypatch.setattr(torch.optim, "Adam", RecordingAdam)
     cfg = compose(["experiment=smoke", "logger.eval_every=0", f"resume={run_dir}",
                    f"collector.total_frames={frames + FPB}"])
-    from merge_rl.train import train
+    from merge_rl.training.loop import train
 
     out = train(cfg)  # nothing left to train: returns right after loading
     assert out["final"] == {}
@@ -495,7 +497,7 @@ def test_a_killed_collector_worker_stops_training_cleanly_with_the_last_checkpoi
 def test_checkpoint_files_are_fsynced_before_the_rename_and_the_rename_after(tmp_path, monkeypatch):
     from torchrl.checkpoint import CheckpointRotation
 
-    from merge_rl.checkpointing import DurableCheckpoint
+    from merge_rl.training.checkpoints import DurableCheckpoint
 
     events, real_fsync, real_replace = [], os.fsync, os.replace
 
@@ -527,7 +529,7 @@ def test_checkpoint_files_are_fsynced_before_the_rename_and_the_rename_after(tmp
 
 
 def test_pushing_weights_to_a_dead_worker_raises_instead_of_hanging():
-    from merge_rl.collection import make_collector as make_training_collector
+    from merge_rl.training.collection import make_collector as make_training_collector
 
     cfg = compose(["experiment=smoke"])
     actor, _ = build_learner(cfg, MergeEnv(cfg.env))
@@ -576,8 +578,8 @@ def test_a_killed_collector_worker_is_replaced_with_on_worker_failure_restart(tm
 def synthetic_batch():
     torch.manual_seed(0)
     env = SyntheticMergeEnv(8, 4, seed=0)
-    actor, loss = make_actor_and_loss(env, "poca", hidden=16, heads=2)
-    collector = make_collector(env, actor, 64, 64)
+    actor, loss = build_learner(compose(["model.hidden=16", "model.heads=2", "algo.reward_scale=1.0"]), env)
+    collector = Collector(env, actor, frames_per_batch=64, total_frames=64)
     batch = next(iter(collector))
     collector.shutdown()
     loss.compute_targets(batch)

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from merge_rl.animation import AV_COLOUR, HDV_COLOUR, _Tracks
+from merge_rl.evaluation.animation import AV_COLOUR, HDV_COLOUR, _Tracks
 from merge_rl.config import Backend, ConfigError, compose
 from merge_rl.replay import AV_RGBA, HDV_RGBA, _GuiView, gui_args, view_range
 

@@ -8,8 +8,8 @@ import sys
 import numpy as np
 import pytest
 
-from merge_rl.envs.summary import t975
-from merge_rl.report import ReportError, report
+from merge_rl.evaluation.stats import t975
+from merge_rl.evaluation.report import ReportError, report
 
 
 def _run(root, name, *, algo, seed, rewards, travel_time, lr=3e-4):
@@ -42,7 +42,7 @@ def test_runs_are_grouped_by_config_without_seed_with_t_intervals(tmp_path):
 
 
 def test_curves_of_unequal_length_are_cut_to_the_shortest_run(tmp_path):
-    from merge_rl.report import curves, group_runs, load_run
+    from merge_rl.evaluation.report import curves, group_runs, load_run
 
     runs = [load_run(_run(tmp_path, "a", algo="poca", seed=0, rewards=[1, 2, 3, 4], travel_time=1.0)),
             load_run(_run(tmp_path, "b", algo="poca", seed=1, rewards=[3, 4], travel_time=1.0))]

@@ -11,8 +11,8 @@ from torchrl.checkpoint import Checkpoint
 import merge_rl
 from merge_rl.config import compose
 from merge_rl.envs import MergeEnv
-from merge_rl.policy_io import resolve_checkpoint
-from merge_rl.train import build_learner
+from merge_rl.training.checkpoints import resolve_checkpoint
+from merge_rl.objectives import build_learner
 
 
 @pytest.fixture(scope="module")
@@ -120,10 +120,17 @@ def test_sigterm_writes_a_final_checkpoint_and_resume_continues(tmp_path):
     assert steps == list(range(240, frames + 241, 240))
 
 
-def test_python_api_train_stays_callable_after_importing_the_submodule():
-    import merge_rl.train as module  # rebinds the package attribute merge_rl.train to the module
+def test_the_api_functions_stay_functions_because_no_module_imports_the_entry_points():
+    """``merge_rl.train`` / ``merge_rl.evaluate`` are functions; importing the ``python -m`` entry
+    modules of the same names would rebind them, so no module of the project may import those."""
+    import importlib
+    import pkgutil
 
-    assert merge_rl.train is module and callable(merge_rl.train)
+    for info in pkgutil.walk_packages(merge_rl.__path__, "merge_rl."):
+        if info.name not in ("merge_rl.train", "merge_rl.evaluate", "merge_rl.report"):
+            importlib.import_module(info.name)
+    assert callable(merge_rl.train) and callable(merge_rl.evaluate)
+    assert not isinstance(merge_rl.train, type(merge_rl)) and not isinstance(merge_rl.evaluate, type(merge_rl))
 
 
 def test_tensorboard_logger_writes_an_events_file_that_tensorboard_reads_back(tmp_path):

@@ -1,2 +1,4 @@
 # Ablation: TorchRL's IPPOLoss with an independent critic on each agent's own observation.
-name: ippo
+defaults:
+  - ippo_schema
+  - _self_

@@ -1,2 +1,4 @@
 # Ablation: TorchRL's MAPPOLoss with a centralised attention critic per agent.
-name: mappo
+defaults:
+  - mappo_schema
+  - _self_

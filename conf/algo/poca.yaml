@@ -1,2 +1,4 @@
 # MA-POCA (Cohen et al. 2021): attention critic V(s) + counterfactual baseline b_i.
-name: poca
+defaults:
+  - poca_schema
+  - _self_

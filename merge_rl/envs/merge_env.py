@@ -33,7 +33,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from merge_rl.config import Control, EnvConfig
+from merge_rl.config import Backend, CollisionAction, Control, EnvConfig
 from merge_rl.envs import reward as rewards
 from merge_rl.envs.observation import EGO_DIM, NEIGHBOUR_DIM, LocalView, ObservationParams, local_view
 from merge_rl.envs.slots import SlotTable
@@ -165,14 +165,14 @@ class MergeEnv(EnvBase):
                 net_file=str(net),
                 step_length_s=cfg.step_length_s,
                 time_to_teleport_s=cfg.time_to_teleport_s,
-                collision_action=getattr(cfg.collision_action, "value", cfg.collision_action),
+                collision_action=CollisionAction(cfg.collision_action).value,
                 emergency_decel_mps2=cfg.emergency_decel_mps2,
                 gui=self.gui,
                 extra_args=tuple(cfg.sumo_extra_args),
             )
             self.session = SumoSession(
                 opts,
-                backend=getattr(cfg.backend, "value", cfg.backend),
+                backend=Backend(cfg.backend).value,
                 depart_lane_change_modes={AV_PREFIX: RL_LANE_CHANGE_MODE} if self._rl else None,
             )
             self._workdir = Path(tempfile.mkdtemp(prefix="merge_rl_"))

@@ -1,11 +1,13 @@
-"""Losses: MA-POCA (ours) and the MAPPO / IPPO ablations built on TorchRL's losses."""
-from merge_rl.objectives.poca import POCALoss, masked_standardize
+"""Losses and the algorithm registry: MA-POCA (ours) and the MAPPO / IPPO ablations on TorchRL's
+losses. Importing this package registers them (:mod:`merge_rl.objectives.registry`)."""
+from merge_rl.objectives.poca import POCAConfig, POCALoss, masked_standardize
 from merge_rl.objectives.ppo_baselines import (
-    AgentValueNet, MergeIPPOLoss, MergeMAPPOLoss, make_agent_value_network, make_ippo_loss,
-    make_mappo_loss,
+    IPPOConfig, MAPPOConfig, MergeIPPOLoss, MergeMAPPOLoss, make_ippo_loss, make_mappo_loss,
 )
+from merge_rl.objectives.registry import ALGORITHMS, Algorithm, EnvDims, algorithm, build_learner, env_dims, register
 
 __all__ = [
-    "AgentValueNet", "MergeIPPOLoss", "MergeMAPPOLoss", "POCALoss", "make_agent_value_network",
-    "make_ippo_loss", "make_mappo_loss", "masked_standardize",
+    "ALGORITHMS", "Algorithm", "EnvDims", "IPPOConfig", "MAPPOConfig", "MergeIPPOLoss", "MergeMAPPOLoss",
+    "POCAConfig", "POCALoss", "algorithm", "build_learner", "env_dims", "make_ippo_loss", "make_mappo_loss",
+    "masked_standardize", "register",
 ]

@@ -28,8 +28,10 @@ from tensordict.utils import NestedKey
 from torchrl.objectives import LossModule
 from torchrl.objectives.utils import distance_loss
 
+from merge_rl.config import AlgoConfig, ConfigError, ModelConfig
 from merge_rl.models.actor import ACTION_MASK_KEY
-from merge_rl.models.critic import POCACritic, make_value_module
+from merge_rl.models.critic import POCACritic, make_critic, make_value_module
+from merge_rl.objectives.registry import EnvDims, ppo_loss_kwargs, register
 
 GROUP_REWARDS = ("mean", "sum", "own_plus_mean")
 
@@ -148,7 +150,6 @@ class POCALoss(LossModule):
         normalize_advantage: bool = True,
         loss_critic_type: str = "l2",
     ) -> None:
-        group_reward = getattr(group_reward, "value", group_reward)
         if group_reward not in GROUP_REWARDS:
             raise ValueError(f"group_reward must be one of {GROUP_REWARDS}, got {group_reward!r}")
         super().__init__()
@@ -344,3 +345,25 @@ def explained_var(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) 
     if t.numel() == 0:
         return torch.zeros((), dtype=target.dtype)
     return torch.nan_to_num(1 - resid.var(correction=0) / (t.var(correction=0) + 1e-8))
+
+
+@dataclass
+class POCAConfig(AlgoConfig):
+    """MA-POCA (``conf/algo/poca.yaml``): the shared PPO settings plus the baseline's weight."""
+
+    name: str = "poca"
+    baseline_coeff: float = 0.5  # weight of the counterfactual baseline's regression in the critic loss
+
+    def validate(self, prefix: str = "algo") -> None:
+        super().validate(prefix)
+        if not isinstance(self.baseline_coeff, (int, float)) or not torch.isfinite(torch.tensor(float(self.baseline_coeff))):
+            raise ConfigError(f"{prefix}.baseline_coeff must be a finite number, got {self.baseline_coeff!r}")
+
+
+def build_poca_loss(actor: TensorDictModule, algo: POCAConfig, dims: EnvDims, model: ModelConfig) -> POCALoss:
+    """POCA's loss: a fresh attention critic (V and the counterfactual baseline) around ``actor``."""
+    critic = make_critic(dims.ego_dim, dims.neighbour_dim, model.hidden, model.heads, dims.n_actions)
+    return POCALoss(actor, critic, baseline_coeff=algo.baseline_coeff, **ppo_loss_kwargs(algo))
+
+
+register(POCAConfig, build_poca_loss)

@@ -22,56 +22,18 @@ what the merge data needs, so the train loop treats all algorithms alike
 from __future__ import annotations
 
 import contextlib
+from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule
-from torch import nn
 from torchrl.objectives.multiagent import IPPOLoss, MAPPOLoss
 from torchrl.objectives.utils import ValueEstimators
 
-from merge_rl.models.actor import ACTOR_IN_KEYS
-from merge_rl.models.attention import EntityAttention, ObservationEncoder, zero_inactive
+from merge_rl.config import AlgoConfig, ModelConfig
+from merge_rl.models import make_agent_value_network
 from merge_rl.objectives.poca import decision_mask, masked_mean, masked_standardize
-
-
-class AgentValueNet(nn.Module):
-    """Per-agent value ``V_i`` ``[*B, N, 1]`` (zero in inactive slots).
-
-    ``centralised=True``: ``V_i = f(RSA_i({g(o_j): j active}), n/N)`` (agent i's output of the
-    masked attention over all active agents); ``False``: ``V_i = f(g(o_i))``.
-    Inputs as :class:`~merge_rl.models.actor.PolicyNet`.
-    """
-
-    def __init__(
-        self, ego_dim: int = 3, neighbour_dim: int = 4, hidden: int = 128, heads: int = 4,
-        centralised: bool = True,
-    ) -> None:
-        super().__init__()
-        self.encoder = ObservationEncoder(ego_dim, neighbour_dim, hidden, heads)
-        self.agents = EntityAttention(hidden, hidden, heads) if centralised else None
-        width = hidden + 1 if centralised else hidden
-        self.head = nn.Sequential(nn.Linear(width, hidden), nn.ReLU(), nn.Linear(hidden, 1))
-
-    def forward(self, ego, neighbours, neighbour_mask, mask) -> torch.Tensor:
-        h = self.encoder(zero_inactive(ego, mask), zero_inactive(neighbours, mask), neighbour_mask)
-        if self.agents is not None:
-            h, _ = self.agents(h, mask)
-            frac = mask.sum(-1, keepdim=True).to(h.dtype) / mask.shape[-1]
-            h = torch.cat([h, frac.unsqueeze(-1).expand(*h.shape[:-1], 1)], -1)
-        return zero_inactive(self.head(h), mask)
-
-
-def make_agent_value_network(
-    ego_dim: int = 3, neighbour_dim: int = 4, hidden: int = 128, heads: int = 4,
-    centralised: bool = True,
-) -> TensorDictModule:
-    """``TensorDictModule`` over the actor's keys writing ``("agents","state_value")`` ``[*B, N, 1]``."""
-    return TensorDictModule(
-        AgentValueNet(ego_dim, neighbour_dim, hidden, heads, centralised),
-        in_keys=list(ACTOR_IN_KEYS),
-        out_keys=[("agents", "state_value")],
-    )
+from merge_rl.objectives.registry import EnvDims, ppo_loss_kwargs, register
 
 
 class _MergeTargets:
@@ -177,3 +139,29 @@ def make_ippo_loss(
     """IPPO with an independent (own-observation) value; ``kwargs`` go to :class:`MergeIPPOLoss`."""
     critic = make_agent_value_network(ego_dim, neighbour_dim, hidden, heads, centralised=False)
     return MergeIPPOLoss(actor, critic, **kwargs)
+
+
+@dataclass
+class MAPPOConfig(AlgoConfig):
+    """MAPPO (``conf/algo/mappo.yaml``): the shared PPO settings, a centralised value per agent."""
+
+    name: str = "mappo"
+
+
+@dataclass
+class IPPOConfig(AlgoConfig):
+    """IPPO (``conf/algo/ippo.yaml``): the shared PPO settings, an independent value per agent."""
+
+    name: str = "ippo"
+
+
+def build_mappo_loss(actor: TensorDictModule, algo: MAPPOConfig, dims: EnvDims, model: ModelConfig):
+    return make_mappo_loss(actor, dims.ego_dim, dims.neighbour_dim, model.hidden, model.heads, **ppo_loss_kwargs(algo))
+
+
+def build_ippo_loss(actor: TensorDictModule, algo: IPPOConfig, dims: EnvDims, model: ModelConfig):
+    return make_ippo_loss(actor, dims.ego_dim, dims.neighbour_dim, model.hidden, model.heads, **ppo_loss_kwargs(algo))
+
+
+register(MAPPOConfig, build_mappo_loss)
+register(IPPOConfig, build_ippo_loss)

@@ -1,7 +1,7 @@
 """Figures as matplotlib ``Figure`` objects (notebooks show them, apps save them as PNG).
 
 Inputs are plain sequences and dicts (rows of ``results.csv``, a recorded trajectory); the only
-project import is the 95% interval helper, inside :func:`comparison_chart`.
+project import is the 95% interval helper (:mod:`merge_rl.evaluation.stats`).
 """
 from __future__ import annotations
 
@@ -12,6 +12,8 @@ import matplotlib
 matplotlib.use("Agg", force=False)
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+
+from merge_rl.evaluation.stats import mean_ci95  # noqa: E402
 
 
 def learning_curve(curves: Mapping[str, tuple[Sequence[float], Sequence[float]]], *,
@@ -63,8 +65,6 @@ def comparison_chart(rows: Sequence[Mapping], metric: str, *, policies: Sequence
     rows of ``results.csv``); ``policies`` / ``demands`` fix the order (default: first seen).
     Groups of one episode have no interval and get no error bar.
     """
-    from merge_rl.envs.summary import mean_ci95
-
     policies = list(policies or _unique(r["policy"] for r in rows))
     demands = list(demands or _unique(r["demand"] for r in rows))
     width = 0.8 / max(len(policies), 1)

@@ -1,13 +1,13 @@
 """Episode-level traffic metrics from the env's per-step ``"metrics"`` vectors, and their means
-with 95% intervals over episodes (:func:`mean_ci95`, :func:`aggregate`)."""
+with 95% intervals over episodes (:func:`aggregate`, from :func:`~merge_rl.evaluation.stats.mean_ci95`)."""
 from __future__ import annotations
 
-import math
-from typing import Iterable, Mapping, Sequence
+from typing import Mapping, Sequence
 
 import torch
 
 from merge_rl.envs.merge_env import METRICS, metrics_dict
+from merge_rl.evaluation.stats import mean_ci95
 
 SUMMARY_KEYS = (
     "merge_success_rate",  # merged / (merged + failed + stuck at the lane end when the episode ends)
@@ -57,34 +57,6 @@ def episode_summary(metrics: torch.Tensor, episode_s: float) -> dict[str, float]
 # Two-sided 95% quantiles of Student's t (scipy.stats.t.ppf(0.975, df)) for df = 1..30, then rows
 # at df = 30, 40, 60, 120, 1000; between rows the lower row's value (slightly conservative).
 # Hard-coded: scipy is not a dependency.
-_T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160, 2.145,
-         2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048,
-         2.045, 2.042)
-_T975_LARGE = ((1000, 1.962), (120, 1.980), (60, 2.000), (40, 2.021), (30, 2.042))
-
-
-def t975(df: int) -> float:
-    """The 97.5% quantile of Student's t with ``df`` degrees of freedom (NaN for ``df < 1``)."""
-    if df < 1:
-        return math.nan
-    if df <= len(_T975):
-        return _T975[df - 1]
-    return next(q for limit, q in _T975_LARGE if df >= limit)
-
-
-def mean_ci95(values: Iterable[float]) -> tuple[float, float]:
-    """``(mean, half_width)`` of the 95% t-interval of the mean; half width NaN for one value."""
-    v = [float(x) for x in values]
-    n = len(v)
-    if n == 0:
-        return math.nan, math.nan
-    mean = sum(v) / n
-    if n == 1:
-        return mean, math.nan
-    sd = math.sqrt(sum((x - mean) ** 2 for x in v) / (n - 1))
-    return mean, t975(n - 1) * sd / math.sqrt(n)
-
-
 def aggregate(rows: Sequence[Mapping], metrics: Sequence[str] = HEADLINE_KEYS,
               by: Sequence[str] = ("policy", "demand")) -> list[dict]:
     """One dict per group of ``rows`` (first-seen order): the ``by`` keys, ``n`` and for each metric

@@ -23,9 +23,10 @@ from typing import Callable, Iterator
 
 from tensordict import TensorDictBase
 from torchrl.collectors import Collector, MultiSyncCollector
+from torchrl.envs import EnvBase
 from torchrl.weight_update import SharedMemWeightSyncScheme
 
-from merge_rl.config import Config, ConfigError
+from merge_rl.config import CollectorBackend, Config, ConfigError, WorkerFailure
 from merge_rl.envs import MergeEnv
 from merge_rl.envs.sumo_session import SumoError
 from merge_rl.limits import floor2
@@ -68,11 +69,13 @@ def training_env_config(cfg: Config):
     return dataclasses.replace(cfg.env, merge_hold_share=cfg.collector.merge_hold_share)
 
 
-def make_collector(cfg: Config, actor, total_frames: int, iteration: int = 0, restart: int = 0):
-    """The collector of ``cfg.collector`` running ``actor`` for ``total_frames`` env steps."""
+def make_collector(cfg: Config, actor, total_frames: int, iteration: int = 0, restart: int = 0,
+                   env_fn: Callable[[], EnvBase] | None = None):
+    """The collector of ``cfg.collector`` running ``actor`` for ``total_frames`` env steps on
+    ``env_fn``'s envs (default: SUMO's ``MergeEnv`` of :func:`training_env_config`)."""
     c = cfg.collector
-    env_fn = functools.partial(MergeEnv, training_env_config(cfg), seed=cfg.seed)
-    if c.backend == "ray":
+    env_fn = env_fn or functools.partial(MergeEnv, training_env_config(cfg), seed=cfg.seed)
+    if c.backend == CollectorBackend.ray:
         collector = _ray_collector(cfg, actor, env_fn, total_frames)
     elif c.workers == 1:
         collector = Collector(env_fn(), actor, frames_per_batch=c.frames_per_batch, total_frames=total_frames,
@@ -166,14 +169,15 @@ def worker_failure(exc: BaseException) -> str | None:
 
 
 def batches(cfg: Config, actor, counters: dict, on_restart: Callable[[str], None] = print,
-            ) -> Iterator[TensorDictBase]:
+            env_fn: Callable[[], EnvBase] | None = None) -> Iterator[TensorDictBase]:
     """Training batches until ``collector.total_frames``; see the module docstring for failures.
 
     ``counters`` (``iteration``, ``frames``) are the loop's, read when a collector is (re)built.
     """
     c, restarts = cfg.collector, 0
     while c.total_frames - counters["frames"] >= c.frames_per_batch:
-        collector = make_collector(cfg, actor, c.total_frames - counters["frames"], counters["iteration"], restarts)
+        collector = make_collector(cfg, actor, c.total_frames - counters["frames"], counters["iteration"], restarts,
+                                   env_fn)
         try:
             for batch in collector:
                 yield batch
@@ -183,7 +187,7 @@ def batches(cfg: Config, actor, counters: dict, on_restart: Callable[[str], None
             what = worker_failure(exc)
             if what is None:
                 raise
-            if c.on_worker_failure == "restart" and restarts < c.max_restarts:
+            if c.on_worker_failure == WorkerFailure.restart and restarts < c.max_restarts:
                 restarts += 1
                 on_restart(f"a collector worker died ({what}); restart {restarts} of {c.max_restarts} "
                            f"at {counters['frames']} frames, the batch in progress is dropped")

@@ -1,0 +1,213 @@
+"""Bottleneck capacity: the discharge rate (veh/h) of the merge, measured downstream of a standing queue.
+
+    python benchmarks/bottleneck_capacity.py [--seeds 5] [--warmup-s 120] [--window-s 600]
+                                             [--demand-vph 4000] [--jobs 1] [--json PATH]
+
+Why downstream of a standing queue: the capacity of a bottleneck is the flow it discharges while
+it is saturated, i.e. while a queue stands upstream of it so that it never waits for arrivals.
+Counting at a lower demand measures the demand, not the road. So the road of
+:mod:`merge_rl.scenario` (two-lane ``approach``, right lane 0 ending at 300 m, then a single-lane
+``downstream``) is fed well above capacity (``--demand-vph`` over both lanes, half on the ending
+lane), every vehicle an HDV driven by SUMO's LC2013 (``av_share=0``: LC2013 cooperates with
+mergers), constant Poisson rates (the episode/segment flow jitter is switched off, so the
+overload never dips). After ``--warmup-s`` (the queue forms), an induction loop (E1) 100 m down
+the single lane counts the vehicles passing it for ``--window-s``; capacity = count / window x 3600.
+
+That the queue really stands is checked and printed, per run: the share of 1 s samples with a
+vehicle waiting (< 0.5 m/s) in the last 10 m of the ending lane, the mean number of halted
+vehicles per approach lane, and the pending insertions (vehicles due but not yet in the network)
+at the start and end of the window, which grow when demand exceeds what passes. Teleported
+vehicles (SUMO's --time-to-teleport) are left out of the count and reported.
+
+For contrast, the same demand all on the continuing lane (``right_lane_share=0``): no merge, and
+the rate is the arrival limit of a single inserting lane (SUMO's insertion at ``departSpeed=max``
+needs a larger gap than car-following at capacity), which is not the road's capacity.
+
+Each simulation runs in its own spawned process (libsumo allows one simulation per process), with
+the env's SUMO options (``merge_rl.envs.sumo_session.sumo_command``, restated here so a measuring
+process does not import torch), ``--jobs`` at a time. The cooperative scenario places its demand
+levels at 0.8x / 1.0x / 1.2x the mean capacity (rounded to 10 veh/h), written with everything
+else to ``benchmarks/results/bottleneck_capacity.json``. CI runs the plumbing on a tiny budget
+(``tests/test_benchmarks.py``).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import os
+import statistics
+import sys
+import tempfile
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # runnable without installing the package
+
+DETECTOR_POS_M = 100.0  # E1 position on the downstream lane, metres past the merge point
+LANE_END_M = 10.0  # "at the lane end": within this distance of the end of the ending lane ...
+WAITING_MPS = 0.5  # ... and slower than this (the env's stuck_distance_m / stuck_speed_mps)
+CASES = {  # name -> share of the demand entering on the ending lane
+    "merge": 0.5,  # both lanes feed the merge: the bottleneck capacity
+    "continuing_lane_only": 0.0,  # contrast: one inserting lane, no merge (the insertion limit)
+}
+LEVELS = (0.8, 1.0, 1.2)
+
+
+def measure_one(right_lane_share: float, seed: int, demand_vph: float, warmup_s: float, window_s: float) -> dict:
+    """One simulation (in a fresh process): vehicles past the E1 in the window, and the queue's state."""
+    import libsumo
+
+    from merge_rl.config import EnvConfig
+    from merge_rl.scenario import APPROACH_EDGE, DOWNSTREAM_EDGE, DemandSpec, RoadGeometry, build_network, sumo_binary
+    from merge_rl.scenario import write_routes
+
+    ec = EnvConfig()
+    geometry = RoadGeometry(ec.approach_length_m, ec.downstream_length_m, ec.speed_limit_mps)
+    net = build_network(geometry)
+    work = Path(tempfile.mkdtemp(prefix="merge_rl_capacity_"))
+    end_s = warmup_s + window_s
+    spec = DemandSpec(flow_vph=demand_vph, right_lane_share=right_lane_share, av_share=0.0, horizon_s=end_s,
+                      episode_jitter=0.0, segment_jitter=0.0, speed_limit_mps=ec.speed_limit_mps)
+    routes = write_routes(spec, seed, work / "routes.rou.xml")
+    loop = "capacity"
+    additional = work / "detector.add.xml"
+    additional.write_text(f'<additional>\n  <inductionLoop id="{loop}" lane="{DOWNSTREAM_EDGE}_0" '
+                          f'pos="{DETECTOR_POS_M}" period="60" file="{work / "e1.xml"}"/>\n</additional>\n')
+    dt = ec.step_length_s
+    libsumo.start([
+        sumo_binary(), "--net-file", str(net), "--route-files", str(routes), "--additional-files", str(additional),
+        "--step-length", str(dt), "--time-to-teleport", str(ec.time_to_teleport_s),
+        "--collision.mingap-factor", "0", "--collision.action", getattr(ec.collision_action, "value", "remove"),
+        "--collision.check-junctions", "true", "--no-step-log", "true", "--no-warnings", "true",
+        "--duration-log.disable", "true", "--seed", str(seed),
+    ])
+    right, left = f"{APPROACH_EDGE}_0", f"{APPROACH_EDGE}_1"
+    lane_end = libsumo.lane.getLength(right) - LANE_END_M
+    sample_every = int(round(1.0 / dt))  # queue samples once per simulated second
+    seen: set[str] = set()
+    teleported: set[str] = set()
+    crossings: list[float] = []  # times at which counted vehicles reached the E1 (within the window)
+    teleports_in_window = colliding = departed_in_window = 0
+    samples = waiting_at_end = halted_right = halted_left = 0
+    pending_start = pending_end = 0
+    wall0 = time.perf_counter()
+    step = 0
+    while libsumo.simulation.getTime() < end_s - 1e-9:
+        libsumo.simulationStep()
+        step += 1
+        now = libsumo.simulation.getTime()
+        measuring = now > warmup_s + 1e-9
+        new_teleports = libsumo.simulation.getStartingTeleportIDList()
+        teleported.update(new_teleports)
+        for vid in libsumo.inductionloop.getLastStepVehicleIDs(loop):
+            if vid not in seen:
+                seen.add(vid)
+                if measuring and vid not in teleported:
+                    crossings.append(now)
+        if not measuring:
+            if now >= warmup_s - 1e-9:
+                pending_start = len(libsumo.simulation.getPendingVehicles())
+            continue
+        teleports_in_window += len(new_teleports)
+        colliding += libsumo.simulation.getCollidingVehiclesNumber()
+        departed_in_window += libsumo.simulation.getDepartedNumber()
+        if step % sample_every == 0:
+            samples += 1
+            halted_right += libsumo.lane.getLastStepHaltingNumber(right)
+            halted_left += libsumo.lane.getLastStepHaltingNumber(left)
+            waiting_at_end += any(libsumo.vehicle.getLanePosition(v) >= lane_end
+                                  and libsumo.vehicle.getSpeed(v) < WAITING_MPS
+                                  for v in libsumo.lane.getLastStepVehicleIDs(right))
+    pending_end = len(libsumo.simulation.getPendingVehicles())
+    version = libsumo.getVersion()[1]
+    libsumo.close()
+    wall = time.perf_counter() - wall0
+    half = warmup_s + window_s / 2
+    first = sum(t <= half for t in crossings)
+    samples = max(samples, 1)
+    return dict(
+        right_lane_share=right_lane_share, seed=seed, count=len(crossings),
+        rate_vph=len(crossings) / window_s * 3600.0,
+        # stationarity: the two halves of the window should agree within Poisson noise
+        first_half_vph=first / (window_s / 2) * 3600.0, second_half_vph=(len(crossings) - first) / (window_s / 2) * 3600.0,
+        inserted_vph=departed_in_window / window_s * 3600.0,
+        lane_end_wait_share=waiting_at_end / samples,
+        halted_right_mean=halted_right / samples, halted_left_mean=halted_left / samples,
+        pending_start=pending_start, pending_end=pending_end,
+        teleports_in_window=teleports_in_window, teleported_total=len(teleported), colliding_vehicles_in_window=colliding,
+        wall_s=wall, sumo_version=version,
+    )
+
+
+def _summary(values: list[float]) -> dict:
+    return dict(mean=statistics.fmean(values), sd=statistics.stdev(values) if len(values) > 1 else 0.0,
+                min=min(values), max=max(values), n=len(values))
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--seeds", type=int, default=5, help="simulations per case (seeds 0..N-1)")
+    p.add_argument("--warmup-s", type=float, default=120.0, help="simulated time before counting [s]")
+    p.add_argument("--window-s", type=float, default=600.0, help="simulated counting window [s]")
+    p.add_argument("--demand-vph", type=float, default=4000.0, help="total demand over both lanes [veh/h]")
+    p.add_argument("--jobs", type=int, default=1, help="simulations at a time (one process each)")
+    p.add_argument("--json", type=Path, default=Path(__file__).resolve().parent / "results" / "bottleneck_capacity.json")
+    a = p.parse_args(argv)
+
+    load_start = os.getloadavg()[0]
+    print(f"demand {a.demand_vph:g} veh/h, {a.seeds} seed(s), warm-up {a.warmup_s:g} s + window {a.window_s:g} s "
+          f"simulated, E1 at {DETECTOR_POS_M:g} m past the merge; {a.jobs} job(s), cpus={os.cpu_count()} "
+          f"load1={load_start:.2f}", flush=True)
+    jobs = [(case, seed) for case in CASES for seed in range(a.seeds)]
+    # one process per simulation (max_tasks_per_child=1): libsumo runs one simulation per process
+    with ProcessPoolExecutor(a.jobs, mp_context=mp.get_context("spawn"), max_tasks_per_child=1) as pool:
+        futures = {job: pool.submit(measure_one, CASES[job[0]], job[1], a.demand_vph, a.warmup_s, a.window_s)
+                   for job in jobs}
+        runs = {case: [] for case in CASES}
+        for (case, seed), fut in futures.items():
+            r = fut.result()
+            runs[case].append(r)
+            print(f"{case:<21} seed {seed}: {r['rate_vph']:6.0f} veh/h (halves {r['first_half_vph']:.0f} / "
+                  f"{r['second_half_vph']:.0f}), lane-end wait {r['lane_end_wait_share']:.2f}, halted R/L "
+                  f"{r['halted_right_mean']:.1f}/{r['halted_left_mean']:.1f}, pending {r['pending_start']} -> "
+                  f"{r['pending_end']}, teleports {r['teleports_in_window']}, colliding "
+                  f"{r['colliding_vehicles_in_window']}  [{r['wall_s']:.0f} s wall]", flush=True)
+
+    cases = {}
+    for case, rs in runs.items():
+        cases[case] = dict(right_lane_share=CASES[case], rate_vph=_summary([r["rate_vph"] for r in rs]),
+                           lane_end_wait_share=statistics.fmean(r["lane_end_wait_share"] for r in rs),
+                           pending_growth=statistics.fmean(r["pending_end"] - r["pending_start"] for r in rs),
+                           teleports_in_window=sum(r["teleports_in_window"] for r in rs),
+                           colliding_vehicles_in_window=sum(r["colliding_vehicles_in_window"] for r in rs), runs=rs)
+    capacity = cases["merge"]["rate_vph"]
+    levels = {f"{f:.1f}x": round(capacity["mean"] * f / 10.0) * 10 for f in LEVELS}
+    queue_stands = all(r["lane_end_wait_share"] > 0.5 and r["pending_end"] > r["pending_start"]
+                       for r in runs["merge"])
+    load_end = os.getloadavg()[0]
+
+    print(f"\nload average {load_start:.2f} -> {load_end:.2f}")
+    print("| case | right-lane share | veh/h mean | sd | min-max | lane-end wait share | pending growth | teleports |")
+    print("|---|---|---|---|---|---|---|---|")
+    for case, c in cases.items():
+        s = c["rate_vph"]
+        print(f"| {case} | {c['right_lane_share']:g} | {s['mean']:.0f} | {s['sd']:.0f} | {s['min']:.0f}-{s['max']:.0f} | "
+              f"{c['lane_end_wait_share']:.2f} | {c['pending_growth']:.0f} | {c['teleports_in_window']} |")
+    print(f"\ncapacity {capacity['mean']:.0f} +- {capacity['sd']:.0f} veh/h ({capacity['n']} seeds; queue stands: "
+          f"{'yes' if queue_stands else 'NO'}); suggested demand levels "
+          + ", ".join(f"{k} {v} veh/h" for k, v in levels.items()))
+
+    config = dict(demand_vph=a.demand_vph, seeds=a.seeds, warmup_s=a.warmup_s, window_s=a.window_s,
+                  detector_pos_m=DETECTOR_POS_M, av_share=0.0, flow_jitter=0.0,
+                  sumo_version=runs['merge'][0]['sumo_version'], cpus=os.cpu_count())
+    result = dict(config=config, capacity_vph=capacity, suggested_levels_vph=levels, queue_stands=queue_stands,
+                  cases=cases, load_average_start=load_start, load_average_end=load_end)
+    a.json.parent.mkdir(parents=True, exist_ok=True)
+    a.json.write_text(json.dumps(result, indent=2) + "\n")
+    print(f"wrote {a.json}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,48 @@
+"""Per-agent value networks of the MAPPO / IPPO ablations (POCA's critic is :mod:`merge_rl.models.critic`)."""
+from __future__ import annotations
+
+import torch
+from tensordict.nn import TensorDictModule
+from torch import nn
+
+from merge_rl.models.actor import ACTOR_IN_KEYS
+from merge_rl.models.attention import EntityAttention, ObservationEncoder, zero_inactive
+
+
+class AgentValueNet(nn.Module):
+    """Per-agent value ``V_i`` ``[*B, N, 1]`` (zero in inactive slots).
+
+    ``centralised=True``: ``V_i = f(RSA_i({g(o_j): j active}), n/N)`` (agent i's output of the
+    masked attention over all active agents); ``False``: ``V_i = f(g(o_i))``.
+    Inputs as :class:`~merge_rl.models.actor.PolicyNet`.
+    """
+
+    def __init__(
+        self, ego_dim: int = 3, neighbour_dim: int = 4, hidden: int = 128, heads: int = 4,
+        centralised: bool = True,
+    ) -> None:
+        super().__init__()
+        self.encoder = ObservationEncoder(ego_dim, neighbour_dim, hidden, heads)
+        self.agents = EntityAttention(hidden, hidden, heads) if centralised else None
+        width = hidden + 1 if centralised else hidden
+        self.head = nn.Sequential(nn.Linear(width, hidden), nn.ReLU(), nn.Linear(hidden, 1))
+
+    def forward(self, ego, neighbours, neighbour_mask, mask) -> torch.Tensor:
+        h = self.encoder(zero_inactive(ego, mask), zero_inactive(neighbours, mask), neighbour_mask)
+        if self.agents is not None:
+            h, _ = self.agents(h, mask)
+            frac = mask.sum(-1, keepdim=True).to(h.dtype) / mask.shape[-1]
+            h = torch.cat([h, frac.unsqueeze(-1).expand(*h.shape[:-1], 1)], -1)
+        return zero_inactive(self.head(h), mask)
+
+
+def make_agent_value_network(
+    ego_dim: int = 3, neighbour_dim: int = 4, hidden: int = 128, heads: int = 4,
+    centralised: bool = True,
+) -> TensorDictModule:
+    """``TensorDictModule`` over the actor's keys writing ``("agents","state_value")`` ``[*B, N, 1]``."""
+    return TensorDictModule(
+        AgentValueNet(ego_dim, neighbour_dim, hidden, heads, centralised),
+        in_keys=list(ACTOR_IN_KEYS),
+        out_keys=[("agents", "state_value")],
+    )

@@ -1,0 +1,103 @@
+"""Checkpoints: TorchRL's atomic ``Checkpoint`` made durable, found in run folders, and the
+config they hold read back (the one way every app loads a checkpoint's config).
+
+``torchrl.checkpoint.Checkpoint`` writes every checkpoint into a hidden staging folder and renames
+it into place, so a crash leaves either the old or the new checkpoint, never half of one; but it
+does not fsync, so after a power cut or kernel crash the renamed folder may hold files whose data
+never reached the disk. :class:`DurableCheckpoint` flushes every staged file and folder before
+the rename and the parent folder after it (the rename itself).
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+from pathlib import Path
+
+from omegaconf import OmegaConf
+from torchrl.checkpoint import Checkpoint, CheckpointRotation
+
+from merge_rl.config import Config, ConfigError, to_config
+from merge_rl.objectives.registry import ALGORITHMS, algorithm
+
+CHECKPOINTS = "checkpoints"  # the checkpoint folder of a run
+
+
+def fsync_path(path: Path) -> None:
+    """fsync one file or folder (a folder's fsync makes its entries, e.g. a rename, durable)."""
+    fd = os.open(path, os.O_RDONLY | (os.O_DIRECTORY if path.is_dir() else 0))
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def fsync_tree(root: Path) -> None:
+    """fsync every file under ``root``, then every folder bottom-up, ``root`` last."""
+    root = Path(root)
+    if root.is_file():
+        fsync_path(root)
+        return
+    for folder, _, files in os.walk(root, topdown=False):
+        for name in files:
+            fsync_path(Path(folder) / name)
+        fsync_path(Path(folder))
+
+
+class DurableCheckpoint(Checkpoint):
+    """A ``Checkpoint`` whose saves are on disk when ``save`` returns (see the module docstring)."""
+
+    @staticmethod
+    def _publish_path(source: Path, destination: Path) -> None:
+        fsync_tree(source)  # the staged checkpoint's data, before it becomes visible
+        Checkpoint._publish_path(source, destination)
+        fsync_path(destination.parent)  # the rename
+
+
+def resolve_checkpoint(path: str | Path, which: str = "best", field: str = "checkpoint") -> Path:
+    """A checkpoint path from a checkpoint, a run folder or its ``checkpoints/`` folder.
+
+    ``which``: ``"best"`` (highest episode reward, the default) or ``"latest"``; ``field`` names
+    the option in the error message when nothing is found.
+    """
+    path = Path(path)
+    if Checkpoint.is_checkpoint(path):
+        return path
+    folder = path / CHECKPOINTS if (path / CHECKPOINTS).is_dir() else path
+    if not folder.is_dir():  # a file that is not a checkpoint (torchrl would raise NotADirectoryError)
+        raise ConfigError(f"{field}: {str(path)!r} is neither a checkpoint nor a folder holding checkpoints")
+    rotation = CheckpointRotation(folder, keep_last=1, keep_best=("episode_reward", "max"))
+    found = rotation.best() if which == "best" else rotation.latest()
+    found = found or rotation.latest()
+    if found is None:
+        raise ConfigError(f"{field}: no checkpoint found at {str(path)!r}")
+    return found
+
+
+def stored_config(path: Path) -> dict:
+    """The raw config dict that training stored in checkpoint ``path``."""
+    stored = Checkpoint(config=None).load(path, components=["config"], strict="ignore").values.get("config")
+    if not isinstance(stored, dict):
+        raise ConfigError(f"checkpoint {str(path)!r} holds no merge-rl config (older format?)")
+    return stored
+
+
+def checkpoint_config(path: Path) -> Config:
+    """The :class:`Config` a checkpoint was trained with, its ``algo`` as its algorithm's class.
+
+    Fields that the schema no longer has (``algo`` fields of another algorithm, written when every
+    algorithm shared one flat schema; the removed top-level ``policy``) are dropped.
+    """
+    stored = {k: v for k, v in stored_config(path).items() if k in {f.name for f in dataclasses.fields(Config)}}
+    algo = dict(stored.get("algo") or {})
+    name = algo.get("name", "poca")
+    if name not in ALGORITHMS:
+        raise ConfigError(f"checkpoint {str(path)!r} was trained with algo.name={name!r}, "
+                          f"not a registered algorithm ({sorted(ALGORITHMS)})")
+    cls = algorithm(name).config
+    known = {f.name for f in dataclasses.fields(cls)}
+    stored = {**stored, "algo": {k: v for k, v in algo.items() if k in known}}
+    try:
+        schema = OmegaConf.merge(OmegaConf.structured(Config), {"algo": OmegaConf.structured(cls)})
+        return to_config(OmegaConf.merge(schema, stored))
+    except Exception as exc:  # noqa: BLE001 - any schema mismatch means another format
+        raise ConfigError(f"checkpoint {str(path)!r} was written by an incompatible config: {exc}") from exc

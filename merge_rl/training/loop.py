@@ -1,0 +1,324 @@
+"""The training loop: MA-POCA (or any registered algorithm) on the SUMO merge scenario.
+
+    python -m merge_rl.train                       # default config (conf/config.yaml)
+    python -m merge_rl.train experiment=smoke      # a few real iterations, CI-sized
+    python -m merge_rl.train algo=mappo seed=3 collector.workers=2
+    python -m merge_rl.train collector=ray collector.workers=8   # Ray remote collectors
+    python -m merge_rl.train resume=runs/2026-12-12_12-00-00
+
+One loop, :func:`train`, read top to bottom (CleanRL's shape, TorchRL's pieces); its phases are the
+short functions after it: collect a ``[W, T]`` batch (:func:`merge_rl.training.collection.batches`:
+``Collector`` / ``MultiSyncCollector`` / ``RayCollector``, one SUMO per worker) -> targets and
+epochs of minibatch updates (:func:`learn`) -> diagnostics -> log -> checkpoint -> greedy evaluation
+on held-out seeds. ``train(cfg, env_fn=...)`` runs the same loop on any env of the agent-slot
+contract (the synthetic games of :mod:`merge_rl.envs.synthetic`; no evaluation, no traffic stats).
+
+The run folder holds ``config.yaml`` (resolved), ``scalars/*.csv`` (TorchRL's CSV logger, one file
+per metric, x = environment steps), ``checkpoints/`` (``torchrl.checkpoint``: atomic writes,
+rotation, best-so-far by episode reward; fsynced by :mod:`merge_rl.training.checkpoints`) and
+``learning_curve.png``.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import signal
+import sys
+import time
+from collections import defaultdict
+from collections.abc import Callable
+from pathlib import Path
+
+import torch
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import OmegaConf
+from tensordict import TensorDictBase
+from torchrl.checkpoint import Checkpoint, CheckpointRotation, GlobalRNGState
+from torchrl.data import LazyTensorStorage, ReplayBuffer
+from torchrl.data.replay_buffers.samplers import SamplerWithoutReplacement
+from torchrl.envs import EnvBase
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+from torchrl.objectives import LossModule
+from torchrl.record.loggers import get_logger
+from tqdm.auto import tqdm
+
+from merge_rl.config import AlgoConfig, Backend, Config, ConfigError, LoggerBackend, LRSchedule, TrainingError
+from merge_rl.envs import MergeEnv
+from merge_rl.envs.sumo_session import SumoError
+from merge_rl.evaluation.plotting import learning_curve
+from merge_rl.evaluation.summary import episode_summary
+from merge_rl.objectives import build_learner
+from merge_rl.training.checkpoints import (
+    CHECKPOINTS, DurableCheckpoint, resolve_checkpoint, stored_config,
+)
+from merge_rl.training.collection import batches
+from merge_rl.training.diagnostics import (
+    EpisodeTracker, batch_stats, policy_kl, target_stats, traffic_stats,
+)
+
+
+def train(cfg: Config, env_fn: Callable[[], EnvBase] | None = None) -> dict:
+    """Run the training of ``cfg``; returns ``{"run_dir", "final", "history"}`` (the last
+    iteration's record and ``{key: [value per iteration]}`` of this call's iterations).
+
+    ``env_fn``: a factory of the env to train on instead of SUMO's ``MergeEnv`` (see the module
+    docstring); ``cfg.env`` is then unused.
+    """
+    run_dir = _run_dir(cfg)
+    if cfg.resume:
+        _check_resumable(cfg)  # before anything is written into the run folder
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(OmegaConf.structured(cfg)))
+    # One thread: the tensors are small, and on 2 cores shared with the SUMO workers intra-op
+    # threads cost more than they give (measured: an optimisation epoch 6.5x slower with 2).
+    torch.set_num_threads(1)
+    torch.manual_seed(cfg.seed)
+    c, a = cfg.collector, cfg.algo
+
+    actor, loss = build_learner(cfg, env_fn() if env_fn else MergeEnv(cfg.env))  # specs only: no SUMO starts
+    optimiser, scheduler = make_optimiser(loss, a, n_iterations=max(1, c.total_frames // c.frames_per_batch))
+    counters = {"iteration": 0, "frames": 0}
+    checkpoint = DurableCheckpoint(loss=loss, optimiser=optimiser, scheduler=scheduler, rng=GlobalRNGState(),
+                                   config=json.loads(json.dumps(dataclasses.asdict(cfg), default=str)))
+    rotation = CheckpointRotation(run_dir / CHECKPOINTS, keep_last=cfg.logger.keep_checkpoints,
+                                  keep_best=("episode_reward", "max"))
+    if cfg.resume:
+        _restore(cfg, run_dir, checkpoint, counters)
+    backend = LoggerBackend(cfg.logger.backend).value
+    logger = get_logger(backend, logger_name=str(run_dir.parent), experiment_name=run_dir.name,
+                        **({"wandb_kwargs": {"offline": True}} if backend == "wandb" else {}))
+    if c.total_frames - counters["frames"] < c.frames_per_batch:
+        print(f"nothing to do: {counters['frames']} of {c.total_frames} frames already trained")
+        return {"run_dir": str(run_dir), "final": {}, "history": {}}
+    buffer = make_buffer(c.frames_per_batch, a.minibatch_size)
+    episodes, score, record, faulty, history = EpisodeTracker(), None, {}, 0, defaultdict(list)
+    steps_per_episode = cfg.env.episode_s / cfg.env.action_interval_s
+
+    bar = tqdm(total=c.total_frames, initial=counters["frames"], unit="step", dynamic_ncols=True)
+    start = t_collect = time.perf_counter()
+    stream = batches(cfg, actor, counters, env_fn=env_fn,
+                     on_restart=lambda msg: tqdm.write(f"warning: {msg}", file=sys.stderr))
+    previous_sigterm = signal.signal(signal.SIGTERM, _raise_interrupt)
+    try:
+        for batch in stream:
+            collect_s = time.perf_counter() - t_collect
+            t0 = time.perf_counter()
+            record = learn(loss, optimiser, buffer, batch, actor, a)
+            faulty = faulty + 1 if record["skipped_steps"] > 0 else 0
+            if faulty >= a.max_faulty_iterations:  # repeated numerical faults: stop, keep the last good state
+                raise TrainingError(
+                    f"non-finite loss or gradient in {faulty} consecutive iterations (iteration "
+                    f"{counters['iteration'] + 1}); stopped. Last good checkpoint: {rotation.latest()}; "
+                    "lower algo.lr or check the rewards")
+            scheduler.step()
+            counters["iteration"] += 1
+            counters["frames"] += batch.numel()
+            finished = episodes.update(batch)
+            record.update(batch_stats(batch), **traffic_stats(batch), collect_s=collect_s,
+                          optimise_s=time.perf_counter() - t0, lr=scheduler.get_last_lr()[0])
+            if finished:
+                record["episode_reward"] = sum(finished) / len(finished)
+            # best-checkpoint score: the latest finished episodes (an estimate before the first one)
+            score = record.get("episode_reward", score if score is not None
+                               else record["team_reward"] * steps_per_episode)
+            if env_fn is None and cfg.logger.eval_every and counters["iteration"] % cfg.logger.eval_every == 0:
+                record.update(evaluate_greedy(actor, cfg))
+            record["wall_s"] = time.perf_counter() - start
+            log_iteration(logger, bar, history, record, counters, batch.numel())
+            last = counters["frames"] + c.frames_per_batch > c.total_frames
+            if counters["iteration"] % cfg.logger.checkpoint_every == 0 or last:
+                rotation.save(checkpoint, step=counters["frames"],
+                              metadata={"counters": dict(counters), "episode_reward": score})
+            t_collect = time.perf_counter()
+    except KeyboardInterrupt:  # SIGINT / SIGTERM: keep what was trained, then stop
+        rotation.save(checkpoint, step=counters["frames"],
+                      metadata={"counters": dict(counters), "episode_reward": score or 0.0})
+        print(f"interrupted: checkpoint written at {counters['frames']} frames; continue with resume={run_dir}")
+        raise
+    except SumoError as exc:  # SUMO failed, in this process or in a collector worker
+        if rotation.latest() is None:  # nothing trained yet: nothing to resume
+            raise
+        raise SumoError(f"{exc} Last checkpoint: {rotation.latest()}; continue with resume={run_dir}") from exc
+    finally:
+        signal.signal(signal.SIGTERM, previous_sigterm)
+        bar.close()
+        stream.close()  # shuts the collector down
+    _save_learning_curve(run_dir)
+    return {"run_dir": str(run_dir), "final": record, "history": dict(history)}
+
+
+# -- phases ------------------------------------------------------------------------------------
+def make_optimiser(loss: LossModule, a: AlgoConfig, n_iterations: int):
+    """Adam over every parameter of ``loss`` and the ``algo.lr_schedule`` (stepped once per iteration)."""
+    optimiser = torch.optim.Adam(loss.parameters(), lr=a.lr)
+    linear = a.lr_schedule == LRSchedule.linear
+    schedule = (lambda i: max(0.0, 1.0 - i / n_iterations)) if linear else (lambda i: 1.0)
+    return optimiser, torch.optim.lr_scheduler.LambdaLR(optimiser, schedule)
+
+
+def learn(loss: LossModule, optimiser: torch.optim.Optimizer, buffer: ReplayBuffer, batch: TensorDictBase,
+          actor, a: AlgoConfig) -> dict[str, float]:
+    """One iteration's learning on ``batch``: targets on the ``[*B, T]`` batch, flattened into the
+    on-policy buffer, ``a.epochs`` of minibatch updates; returns the update's diagnostics."""
+    loss.compute_targets(batch)
+    buffer.empty()
+    buffer.extend(batch.reshape(-1))
+    targets = target_stats(batch)
+    record = optimise(loss, optimiser, buffer, epochs=a.epochs, minibatch_size=a.minibatch_size,
+                      max_grad_norm=a.max_grad_norm)
+    record.update(targets, policy_kl=policy_kl(actor, batch))
+    return record
+
+
+def make_buffer(frames_per_batch: int, minibatch_size: int) -> ReplayBuffer:
+    """On-policy buffer over one flattened batch, sampled without replacement."""
+    return ReplayBuffer(storage=LazyTensorStorage(frames_per_batch), sampler=SamplerWithoutReplacement(),
+                        batch_size=minibatch_size)
+
+
+def module_parameters(loss: LossModule) -> dict[str, list[torch.nn.Parameter]]:
+    """``{"actor": [...], "critic": [...]}``: the loss's parameters by network (critic = every
+    parameter not of the actor), clipped separately: the critic's gradient norm is orders of
+    magnitude above the actor's, so one clip over both would shrink the actor's step."""
+    groups: dict[str, list[torch.nn.Parameter]] = {"actor": [], "critic": []}
+    for name, p in loss.named_parameters():
+        groups["actor" if name.startswith("actor_network") else "critic"].append(p)
+    return groups
+
+
+def loss_keys(loss: LossModule, out: TensorDictBase) -> tuple[str, ...]:
+    """The terms of ``out`` to backpropagate: ``POCALoss.LOSS_TERMS`` (its ``loss_value`` and
+    ``loss_baseline`` are detached diagnostics), else every ``loss_*`` entry (TorchRL's PPO)."""
+    terms = getattr(loss, "LOSS_TERMS", None)
+    return tuple(terms) if terms else tuple(k for k in out.keys() if k.startswith("loss_"))
+
+
+def optimise(
+    loss: LossModule, optimiser: torch.optim.Optimizer, buffer: ReplayBuffer, *, epochs: int,
+    minibatch_size: int, max_grad_norm: float,
+) -> dict[str, float]:
+    """``epochs`` passes of minibatch updates over the ``len(buffer)`` steps in ``buffer`` (whose
+    targets are already computed). Gradients are norm-clipped to ``max_grad_norm`` per network
+    (:func:`module_parameters`). Returns the mean of every scalar loss output, plus ``loss``
+    (the summed terms), ``grad_norm_actor`` / ``grad_norm_critic`` (before clipping) and
+    ``skipped_steps``: minibatches whose loss or gradient was not finite, skipped without
+    touching the parameters."""
+    groups = module_parameters(loss)
+    sums: dict[str, float] = defaultdict(float)
+    n = 0
+    for _ in range(epochs):
+        for _ in range(max(1, len(buffer) // minibatch_size)):
+            out = loss(buffer.sample())
+            total = sum(out.get(k) for k in loss_keys(loss, out))
+            optimiser.zero_grad(set_to_none=True)
+            if not torch.isfinite(total):  # a numerical fault: skip the step, count it
+                sums["skipped_steps"] += 1
+                continue
+            total.backward()
+            norms = {name: torch.nn.utils.clip_grad_norm_(ps, max_grad_norm)
+                     for name, ps in groups.items() if ps}
+            if not all(torch.isfinite(v) for v in norms.values()):
+                optimiser.zero_grad(set_to_none=True)
+                sums["skipped_steps"] += 1
+                continue
+            optimiser.step()
+            for key, value in out.items():
+                if isinstance(value, torch.Tensor) and value.numel() == 1:
+                    sums[key] += float(value.detach())
+            sums["loss"] += float(total.detach())
+            for name, norm in norms.items():
+                sums[f"grad_norm_{name}"] += float(norm)
+            n += 1
+    skipped = sums.pop("skipped_steps", 0.0)
+    return {**{k: v / max(n, 1) for k, v in sums.items()}, "skipped_steps": skipped}
+
+
+def log_iteration(logger, bar, history: dict, record: dict, counters: dict, frames: int) -> None:
+    """Every scalar of ``record`` to the logger (x = env steps) and the history; the progress bar."""
+    for key, value in record.items():
+        logger.log_scalar(key, value, step=counters["frames"])
+        history[key].append(value)
+    bar.update(frames)
+    postfix = dict(it=counters["iteration"], reward=f"{record.get('episode_reward', float('nan')):.2f}",
+                   H=f"{record.get('entropy', float('nan')):.3f}",
+                   ev=f"{record.get('explained_variance', float('nan')):.2f}")
+    if "merge_rate" in record:
+        postfix["merge"] = f"{record['merge_rate']:.2f}"
+    bar.set_postfix(**postfix)
+
+
+@torch.no_grad()
+def evaluate_greedy(actor, cfg: Config) -> dict[str, float]:
+    """Mean episode metrics of the greedy ``actor`` on ``cfg.logger.eval_seeds`` (held out).
+
+    TraCI when the collector runs in this process (it holds the one libsumo), libsumo otherwise.
+    """
+    in_process = cfg.collector.backend == "local" and cfg.collector.workers == 1
+    backend = Backend.traci if in_process else Backend.libsumo
+    env = MergeEnv(dataclasses.replace(cfg.env, backend=backend))
+    rows = []
+    try:
+        with set_exploration_type(ExplorationType.DETERMINISTIC):
+            for seed in cfg.logger.eval_seeds:
+                env.set_seed(seed)
+                r = env.rollout(10**7, actor, break_when_any_done=True)
+                rows.append(episode_summary(r.get(("next", "metrics")), cfg.env.episode_s))
+    finally:
+        env.close()
+    return {f"eval_{k}": sum(row[k] for row in rows) / len(rows) for k in rows[0]} if rows else {}
+
+
+# -- the run folder: where, resume, curve -------------------------------------------------------
+def _run_dir(cfg: Config) -> Path:
+    if cfg.resume:
+        path = Path(cfg.resume)
+        if not path.exists():
+            raise ConfigError(f"resume must be a run folder or checkpoint, got {cfg.resume!r} (not found)")
+        return path.parent.parent if Checkpoint.is_checkpoint(path) else path
+    if cfg.run_dir:
+        return Path(cfg.run_dir)
+    try:
+        return Path(HydraConfig.get().runtime.output_dir)
+    except ValueError:  # not inside a Hydra app (notebooks, tests)
+        return Path("runs") / time.strftime("%Y-%m-%d_%H-%M-%S")
+
+
+def _check_resumable(cfg: Config) -> None:
+    """Refuse to resume a checkpoint whose weights were shaped by another model or algo (else a torch shape error)."""
+    path = resolve_checkpoint(cfg.resume, "latest", field="resume")  # ConfigError if there is none
+    stored = stored_config(path)
+    ours = json.loads(json.dumps(dataclasses.asdict(cfg), default=str))
+    diff = [f"{group}.{key}={stored.get(group, {}).get(key)!r} (this run: {ours[group][key]!r})"
+            for group, keys in (("model", list(ours["model"])), ("algo", ["name"]))
+            for key in keys if stored.get(group, {}).get(key) != ours[group][key]]
+    if diff:
+        raise ConfigError(f"resume: checkpoint {str(path)!r} was trained with {', '.join(diff)}; "
+                          "resume with the same model and algo")
+
+
+def _restore(cfg: Config, run_dir: Path, checkpoint: Checkpoint, counters: dict) -> None:
+    """Load the latest checkpoint of ``cfg.resume`` into the learner and ``counters``."""
+    path = resolve_checkpoint(cfg.resume, "latest", field="resume")
+    checkpoint.load(path, components=["loss", "optimiser", "scheduler", "rng"])
+    counters.update(Checkpoint.manifest(path)["metadata"]["counters"])
+    _truncate_scalars(run_dir, counters["frames"])
+
+
+def _truncate_scalars(run_dir: Path, frames: int) -> None:
+    """Drop log rows written after the checkpoint we resume from, so no iteration is logged twice."""
+    for f in (run_dir / "scalars").rglob("*.csv"):
+        rows = [r for r in f.read_text().splitlines() if r and int(float(r.split(",")[0])) <= frames]
+        f.write_text("".join(r + "\n" for r in rows))
+
+
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
+def _save_learning_curve(run_dir: Path) -> None:
+    f = run_dir / "scalars" / "episode_reward.csv"
+    if not f.is_file():
+        return
+    rows = [tuple(map(float, r.split(","))) for r in f.read_text().splitlines() if r]
+    fig = learning_curve({"train": ([r[0] for r in rows], [r[1] for r in rows])}, title=run_dir.name)
+    fig.savefig(run_dir / "learning_curve.png", dpi=120)

@@ -1,0 +1,34 @@
+"""Load a trained actor from a checkpoint for evaluation and deployment."""
+from __future__ import annotations
+
+from pathlib import Path
+
+from tensordict.nn import InteractionType, ProbabilisticTensorDictModule
+from torchrl.checkpoint import Checkpoint
+
+from merge_rl.config import ConfigError
+from merge_rl.envs import MergeEnv
+from merge_rl.objectives import build_learner
+from merge_rl.training.checkpoints import checkpoint_config, resolve_checkpoint
+
+
+def load_policy(path: str | Path, *, greedy: bool = True, which: str = "best"):
+    """The trained actor of ``path`` (checkpoint or run folder) as a TensorDict module.
+
+    It reads the env's ``("agents", ...)`` observation keys and writes ``("agents","action")``;
+    greedy (argmax) by default, sampling with ``greedy=False`` (an explicit
+    ``set_exploration_type`` context, as collectors set, takes precedence). The model is rebuilt from the
+    config stored in the checkpoint, so no config needs to be passed.
+    """
+    ckpt_path = resolve_checkpoint(path, which)
+    cfg = checkpoint_config(ckpt_path)
+    actor, loss = build_learner(cfg, MergeEnv(cfg.env))
+    result = Checkpoint(loss=loss).load(ckpt_path, components=["loss"], strict="error")
+    if "loss" not in result.loaded:
+        raise ConfigError(f"checkpoint {str(ckpt_path)!r}: weights do not fit this model: {result.incompatible}")
+    actor.eval()
+    mode = InteractionType.DETERMINISTIC if greedy else InteractionType.RANDOM
+    for m in actor.modules():  # the distribution module decides when no exploration context is set
+        if isinstance(m, ProbabilisticTensorDictModule):
+            m.default_interaction_type = mode
+    return actor
