@@ -4,30 +4,34 @@
                                              [--demand-vph 4000] [--jobs 1] [--json PATH]
 
 Why downstream of a standing queue: the capacity of a bottleneck is the flow it discharges while
-it is saturated, i.e. while a queue stands upstream of it so that it never waits for arrivals.
-Counting at a lower demand measures the demand, not the road. So the road of
+it is saturated, i.e. while a queue stands upstream of it so that it never waits for arrivals;
+counting at a lower demand measures the demand, not the road. So the road of
 :mod:`merge_rl.scenario` (two-lane ``approach``, right lane 0 ending at 300 m, then a single-lane
 ``downstream``) is fed well above capacity (``--demand-vph`` over both lanes, half on the ending
-lane), every vehicle an HDV driven by SUMO's LC2013 (``av_share=0``: LC2013 cooperates with
-mergers), constant Poisson rates (the episode/segment flow jitter is switched off, so the
-overload never dips). After ``--warmup-s`` (the queue forms), an induction loop (E1) 100 m down
-the single lane counts the vehicles passing it for ``--window-s``; capacity = count / window x 3600.
+lane), every vehicle an HDV driven by SUMO's LC2013 (``av_share=0``; LC2013 cooperates with
+mergers), at constant Poisson rates (the episode/segment flow jitter is off, so the overload never
+dips). After ``--warmup-s`` an induction loop (E1) 100 m down the single lane counts the vehicles
+passing it for ``--window-s``: capacity = count / window x 3600. The cooperative scenario places
+its demand levels at 0.8x / 1.0x / 1.2x the mean capacity (rounded to 10 veh/h).
 
-That the queue really stands is checked and printed, per run: the share of 1 s samples with a
-vehicle waiting (< 0.5 m/s) in the last 10 m of the ending lane, the mean number of halted
-vehicles per approach lane, and the pending insertions (vehicles due but not yet in the network)
-at the start and end of the window, which grow when demand exceeds what passes. Teleported
-vehicles (SUMO's --time-to-teleport) are left out of the count and reported.
+Where the queue stands, checked and printed per run: LC2013 merges all along the approach
+(median 70-180 m after the entry, depending on the seed), not at the lane end, so the queue is the
+insertion backlog at the entry (pending vehicles: due but not yet inserted) and the dense, slow
+approach (~8 m/s on both lanes), not vehicles waiting at the lane end. ``queue_stands`` means the backlog grew over the window in every run.
+Also printed: the share of 1 s samples with a vehicle waiting (< 0.5 m/s) in the last 10 m of the
+ending lane, halted vehicles and mean speed per approach lane (an empty lane reads the speed
+limit), the number and positions of the changes off the ending lane, teleports (left out of the
+count) and colliding vehicles. While writing this, the rate came out the same (~2,500 veh/h) for
+demands 2,800 to 8,000 veh/h and right-lane shares 0.25 to 1.0: it is the road's, not the demand's.
 
 For contrast, the same demand all on the continuing lane (``right_lane_share=0``): no merge, and
 the rate is the arrival limit of a single inserting lane (SUMO's insertion at ``departSpeed=max``
 needs a larger gap than car-following at capacity), which is not the road's capacity.
 
 Each simulation runs in its own spawned process (libsumo allows one simulation per process), with
-the env's SUMO options (``merge_rl.envs.sumo_session.sumo_command``, restated here so a measuring
-process does not import torch), ``--jobs`` at a time. The cooperative scenario places its demand
-levels at 0.8x / 1.0x / 1.2x the mean capacity (rounded to 10 veh/h), written with everything
-else to ``benchmarks/results/bottleneck_capacity.json``. CI runs the plumbing on a tiny budget
+the env's SUMO options (``merge_rl.envs.sumo_session.sumo_command``, restated here so that a
+measuring process does not import torch), ``--jobs`` at a time. Results go to
+``benchmarks/results/bottleneck_capacity.json``; CI runs the plumbing on a tiny budget
 (``tests/test_benchmarks.py``).
 """
 from __future__ import annotations
@@ -36,6 +40,7 @@ import argparse
 import json
 import multiprocessing as mp
 import os
+import shutil
 import statistics
 import sys
 import tempfile
@@ -79,7 +84,7 @@ def measure_one(right_lane_share: float, seed: int, demand_vph: float, warmup_s:
     libsumo.start([
         sumo_binary(), "--net-file", str(net), "--route-files", str(routes), "--additional-files", str(additional),
         "--step-length", str(dt), "--time-to-teleport", str(ec.time_to_teleport_s),
-        "--collision.mingap-factor", "0", "--collision.action", getattr(ec.collision_action, "value", "remove"),
+        "--collision.mingap-factor", "0", "--collision.action", getattr(ec.collision_action, "value", ec.collision_action),
         "--collision.check-junctions", "true", "--no-step-log", "true", "--no-warnings", "true",
         "--duration-log.disable", "true", "--seed", str(seed),
     ])
@@ -90,7 +95,10 @@ def measure_one(right_lane_share: float, seed: int, demand_vph: float, warmup_s:
     teleported: set[str] = set()
     crossings: list[float] = []  # times at which counted vehicles reached the E1 (within the window)
     teleports_in_window = colliding = departed_in_window = 0
-    samples = waiting_at_end = halted_right = halted_left = 0
+    samples = waiting_at_end = halted_right = halted_left = speed_right = speed_left = 0
+    lane_of: dict[str, str] = {}  # approach lane each vehicle was last seen on
+    merge_positions: list[float] = []  # position of each change from the ending lane, in the window
+    changes_to_right = 0
     pending_start = pending_end = 0
     wall0 = time.perf_counter()
     step = 0
@@ -106,6 +114,13 @@ def measure_one(right_lane_share: float, seed: int, demand_vph: float, warmup_s:
                 seen.add(vid)
                 if measuring and vid not in teleported:
                     crossings.append(now)
+        for vid in libsumo.lane.getLastStepVehicleIDs(left):  # where the merges happen
+            if lane_of.get(vid) == right and measuring:
+                merge_positions.append(libsumo.vehicle.getLanePosition(vid))
+            lane_of[vid] = left
+        for vid in libsumo.lane.getLastStepVehicleIDs(right):
+            changes_to_right += lane_of.get(vid) == left and measuring  # LC2013 keeping right onto the ending lane
+            lane_of[vid] = right
         if not measuring:
             if now >= warmup_s - 1e-9:
                 pending_start = len(libsumo.simulation.getPendingVehicles())
@@ -117,6 +132,8 @@ def measure_one(right_lane_share: float, seed: int, demand_vph: float, warmup_s:
             samples += 1
             halted_right += libsumo.lane.getLastStepHaltingNumber(right)
             halted_left += libsumo.lane.getLastStepHaltingNumber(left)
+            speed_right += libsumo.lane.getLastStepMeanSpeed(right)  # the limit when empty
+            speed_left += libsumo.lane.getLastStepMeanSpeed(left)
             waiting_at_end += any(libsumo.vehicle.getLanePosition(v) >= lane_end
                                   and libsumo.vehicle.getSpeed(v) < WAITING_MPS
                                   for v in libsumo.lane.getLastStepVehicleIDs(right))
@@ -124,6 +141,7 @@ def measure_one(right_lane_share: float, seed: int, demand_vph: float, warmup_s:
     version = libsumo.getVersion()[1]
     libsumo.close()
     wall = time.perf_counter() - wall0
+    shutil.rmtree(work, ignore_errors=True)
     half = warmup_s + window_s / 2
     first = sum(t <= half for t in crossings)
     samples = max(samples, 1)
@@ -135,6 +153,9 @@ def measure_one(right_lane_share: float, seed: int, demand_vph: float, warmup_s:
         inserted_vph=departed_in_window / window_s * 3600.0,
         lane_end_wait_share=waiting_at_end / samples,
         halted_right_mean=halted_right / samples, halted_left_mean=halted_left / samples,
+        speed_right_mean_mps=speed_right / samples, speed_left_mean_mps=speed_left / samples,
+        merges=len(merge_positions), changes_to_ending_lane=changes_to_right,
+        merge_position_quartiles_m=statistics.quantiles(merge_positions, n=4) if len(merge_positions) > 1 else [],
         pending_start=pending_start, pending_end=pending_end,
         teleports_in_window=teleports_in_window, teleported_total=len(teleported), colliding_vehicles_in_window=colliding,
         wall_s=wall, sumo_version=version,
@@ -170,33 +191,45 @@ def main(argv=None) -> None:
             r = fut.result()
             runs[case].append(r)
             print(f"{case:<21} seed {seed}: {r['rate_vph']:6.0f} veh/h (halves {r['first_half_vph']:.0f} / "
-                  f"{r['second_half_vph']:.0f}), lane-end wait {r['lane_end_wait_share']:.2f}, halted R/L "
-                  f"{r['halted_right_mean']:.1f}/{r['halted_left_mean']:.1f}, pending {r['pending_start']} -> "
-                  f"{r['pending_end']}, teleports {r['teleports_in_window']}, colliding "
-                  f"{r['colliding_vehicles_in_window']}  [{r['wall_s']:.0f} s wall]", flush=True)
+                  f"{r['second_half_vph']:.0f}), pending {r['pending_start']} -> {r['pending_end']}, lane-end wait "
+                  f"{r['lane_end_wait_share']:.2f}, halted R/L {r['halted_right_mean']:.1f}/{r['halted_left_mean']:.1f}, "
+                  f"speed R/L {r['speed_right_mean_mps']:.1f}/{r['speed_left_mean_mps']:.1f} m/s, merges "
+                  f"{r['merges']}, teleports {r['teleports_in_window']}, colliding "
+                  f"{r['colliding_vehicles_in_window']}  [{r['wall_s']:.1f} s wall]", flush=True)
 
     cases = {}
     for case, rs in runs.items():
-        cases[case] = dict(right_lane_share=CASES[case], rate_vph=_summary([r["rate_vph"] for r in rs]),
-                           lane_end_wait_share=statistics.fmean(r["lane_end_wait_share"] for r in rs),
-                           pending_growth=statistics.fmean(r["pending_end"] - r["pending_start"] for r in rs),
-                           teleports_in_window=sum(r["teleports_in_window"] for r in rs),
-                           colliding_vehicles_in_window=sum(r["colliding_vehicles_in_window"] for r in rs), runs=rs)
+        mean = lambda key: statistics.fmean(r[key] for r in rs)  # noqa: E731
+        cases[case] = dict(
+            right_lane_share=CASES[case], rate_vph=_summary([r["rate_vph"] for r in rs]),
+            # the queue: pending insertions grow in every run (demand exceeds what enters)
+            queue_stands=all(r["pending_end"] > r["pending_start"] for r in rs),
+            pending_growth=statistics.fmean(r["pending_end"] - r["pending_start"] for r in rs),
+            lane_end_wait_share=mean("lane_end_wait_share"),
+            speed_right_mean_mps=mean("speed_right_mean_mps"), speed_left_mean_mps=mean("speed_left_mean_mps"),
+            merged_share=sum(r["merges"] for r in rs) / max(1, sum(r["count"] for r in rs)),
+            merge_position_median_m=(statistics.median(r["merge_position_quartiles_m"][1] for r in rs)
+                                     if all(r["merge_position_quartiles_m"] for r in rs) else None),
+            teleports_in_window=sum(r["teleports_in_window"] for r in rs),
+            colliding_vehicles_in_window=sum(r["colliding_vehicles_in_window"] for r in rs), runs=rs)
     capacity = cases["merge"]["rate_vph"]
-    levels = {f"{f:.1f}x": round(capacity["mean"] * f / 10.0) * 10 for f in LEVELS}
-    queue_stands = all(r["lane_end_wait_share"] > 0.5 and r["pending_end"] > r["pending_start"]
-                       for r in runs["merge"])
+    levels = {f"{f:.1f}x": int(round(capacity["mean"] * f / 10.0)) * 10 for f in LEVELS}
+    queue_stands = cases["merge"]["queue_stands"]
     load_end = os.getloadavg()[0]
 
     print(f"\nload average {load_start:.2f} -> {load_end:.2f}")
-    print("| case | right-lane share | veh/h mean | sd | min-max | lane-end wait share | pending growth | teleports |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| case | right-lane share | veh/h mean | sd | min-max | pending growth | lane-end wait share | "
+          "approach speed R / L [m/s] | merged share | median merge at [m] | teleports |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for case, c in cases.items():
-        s = c["rate_vph"]
+        s, m = c["rate_vph"], c["merge_position_median_m"]
         print(f"| {case} | {c['right_lane_share']:g} | {s['mean']:.0f} | {s['sd']:.0f} | {s['min']:.0f}-{s['max']:.0f} | "
-              f"{c['lane_end_wait_share']:.2f} | {c['pending_growth']:.0f} | {c['teleports_in_window']} |")
-    print(f"\ncapacity {capacity['mean']:.0f} +- {capacity['sd']:.0f} veh/h ({capacity['n']} seeds; queue stands: "
-          f"{'yes' if queue_stands else 'NO'}); suggested demand levels "
+              f"{c['pending_growth']:.0f} | {c['lane_end_wait_share']:.2f} | {c['speed_right_mean_mps']:.1f} / "
+              f"{c['speed_left_mean_mps']:.1f} | {c['merged_share']:.2f} | {'-' if m is None else f'{m:.0f}'} | "
+              f"{c['teleports_in_window']} |")
+    print(f"\ncapacity {capacity['mean']:.0f} +- {capacity['sd']:.0f} veh/h (sd over {capacity['n']} seeds; queue "
+          f"stands: {'yes' if queue_stands else 'NO'}); contrast, all demand on the continuing lane: "
+          f"{cases['continuing_lane_only']['rate_vph']['mean']:.0f} veh/h; suggested demand levels "
           + ", ".join(f"{k} {v} veh/h" for k, v in levels.items()))
 
     config = dict(demand_vph=a.demand_vph, seeds=a.seeds, warmup_s=a.warmup_s, window_s=a.window_s,

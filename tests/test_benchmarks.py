@@ -24,3 +24,19 @@ def test_training_throughput_measures_all_three_variants(tmp_path):
     # the ratios are the measured rates' quotients, nothing else
     assert abs(result["train_ratio"] - result["train"]["steps_per_s"] / result["env"]["steps_per_s"]) < 1e-9
     assert "| default |" in proc.stdout
+
+
+def test_bottleneck_capacity_measures_a_positive_capacity(tmp_path):
+    out = tmp_path / "capacity.json"
+    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "bottleneck_capacity.py"),
+                           "--seeds", "1", "--warmup-s", "60", "--window-s", "60", "--json", str(out)],
+                          capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads(out.read_text())
+    assert result["capacity_vph"]["mean"] > 0 and result["capacity_vph"]["n"] == 1
+    assert set(result["suggested_levels_vph"]) == {"0.8x", "1.0x", "1.2x"}
+    assert all(v % 10 == 0 for v in result["suggested_levels_vph"].values())
+    assert set(result["cases"]) == {"merge", "continuing_lane_only"}
+    assert result["cases"]["continuing_lane_only"]["rate_vph"]["mean"] > 0
+    assert isinstance(result["queue_stands"], bool)
+    assert "| merge |" in proc.stdout
