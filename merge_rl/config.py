@@ -41,6 +41,11 @@ class Control(str, Enum):
     lc2013 = "lc2013"  # AVs handed back to SUMO's own LC2013 model (baseline)
 
 
+class ActionSet(str, Enum):
+    merge = "merge"  # the paper's: keep lane / request a merge (only right-lane AVs have a choice)
+    cooperative = "cooperative"  # lane intent x longitudinal intent (cruise / ease off): every AV acts
+
+
 class CollectorBackend(str, Enum):
     local = "local"  # worker processes on this machine
     ray = "ray"  # Ray remote collectors
@@ -89,19 +94,25 @@ def _fraction(name: str, value: float) -> None:
 
 @dataclass
 class RewardConfig:
-    """Per-agent reward R_t = w_speed * R_s + w_merge * R_c (paper, Sec. II) - collision_penalty."""
+    """Per-agent reward R_t = w_speed * R_s + w_merge * R_c (paper, Sec. II) - collision_penalty, plus
+    the team terms of ``scenario=cooperative`` (0 by default): - w_delay * delay rate + w_discharge *
+    vehicles discharged - emergency_brake_penalty * emergency brakes (:mod:`merge_rl.envs.reward`)."""
 
     w_speed: float = 1.0  # w1: weight of the mean normalised speed of ego + neighbours
     w_merge: float = 1.0  # w2: weight of R_c = -((x - d) / d)^2 for x <= d, 0 once merged
     merge_threshold_m: float = 100.0  # d: distance to the merge point where R_c starts [m]
     collision_penalty: float = 1.0  # subtracted once from an AV involved in a collision (not in the paper)
+    w_delay: float = 0.0  # team: weight of the delay rate of every due vehicle (delay accrued / decision interval)
+    w_discharge: float = 0.0  # team: weight of the vehicles that reached the end of the road in the step
+    emergency_brake_penalty: float = 0.0  # team: per emergency brake (any vehicle) in the step
 
     def validate(self, prefix: str = "env.reward") -> None:
         _finite(f"{prefix}.w_speed", self.w_speed)
         _finite(f"{prefix}.w_merge", self.w_merge)
         _positive(f"{prefix}.merge_threshold_m", self.merge_threshold_m)
-        _finite(f"{prefix}.collision_penalty", self.collision_penalty)
-        _check(self.collision_penalty >= 0, f"{prefix}.collision_penalty", "must be >= 0", self.collision_penalty)
+        for name in ("collision_penalty", "w_delay", "w_discharge", "emergency_brake_penalty"):
+            _finite(f"{prefix}.{name}", getattr(self, name))
+            _check(getattr(self, name) >= 0, f"{prefix}.{name}", "must be >= 0", getattr(self, name))
 
 
 @dataclass
@@ -110,6 +121,10 @@ class EnvConfig:
 
     backend: Backend = Backend.libsumo
     control: Control = Control.rl
+    # merge: the paper's binary action and local observation; cooperative: (keep | merge) x (cruise |
+    # ease off), leader/follower observation in both lanes (envs/merge_env.py, envs/observation.py)
+    actions: ActionSet = ActionSet.merge
+    ease_off_decel_mps2: float = 1.0  # cooperative "ease off": the AV slows down at this rate over the decision
     max_agents: int = 16  # padded agent slots
     max_neighbours: int = 6  # padded neighbour set per agent
     neighbour_range_m: float = 8.0  # longitudinal range of the local observation [m] (paper: 8 m)
@@ -157,7 +172,7 @@ class EnvConfig:
         _check(isinstance(self.max_neighbours, int) and self.max_neighbours > 0, f"{prefix}.max_neighbours", "must be an integer > 0", self.max_neighbours)
         for name in ("neighbour_range_m", "step_length_s", "action_interval_s", "episode_s", "approach_length_m",
                      "downstream_length_m", "speed_limit_mps", "flow_segment_s", "stuck_speed_mps",
-                     "stuck_distance_m", "emergency_decel_mps2"):
+                     "stuck_distance_m", "emergency_decel_mps2", "ease_off_decel_mps2"):
             _positive(f"{prefix}.{name}", getattr(self, name))
         ratio = self.action_interval_s / self.step_length_s
         _check(abs(ratio - round(ratio)) < 1e-6, f"{prefix}.action_interval_s", f"must be a multiple of step_length_s={self.step_length_s}", self.action_interval_s)
@@ -168,6 +183,10 @@ class EnvConfig:
         for name in ("right_lane_share", "av_share", "flow_episode_jitter", "flow_segment_jitter", "merge_hold_share"):
             _fraction(f"{prefix}.{name}", getattr(self, name))
         _finite(f"{prefix}.time_to_teleport_s", self.time_to_teleport_s)
+        _one_of(f"{prefix}.actions", self.actions, ActionSet)
+        if ActionSet(self.actions) == ActionSet.cooperative:
+            _check(self.max_neighbours >= 4, f"{prefix}.max_neighbours", "must be >= 4 with env.actions=cooperative "
+                   "(leader and follower in the own and the adjacent lane)", self.max_neighbours)
         self.reward.validate(f"{prefix}.reward")
         from merge_rl.limits import check_env
 
@@ -398,7 +417,29 @@ def compose(overrides: list[str] | None = None, config_name: str = "config"):
     return OmegaConf.to_object(cfg)
 
 
-POLICIES = ("trained", "lc2013", "always_merge", "gap_acceptance", "keep_lane", "random")
+POLICIES = ("trained", "lc2013", "always_merge", "zipper", "gap_acceptance", "courtesy", "keep_lane", "random")
+COOPERATIVE_ONLY = ("courtesy",)  # rules that need env.actions=cooperative (they ease off)
+
+
+def default_policies(env: "EnvConfig") -> list[str]:
+    """Every policy of :data:`POLICIES` that ``env``'s action set supports."""
+    if ActionSet(env.actions) == ActionSet.cooperative:
+        return list(POLICIES)
+    return [p for p in POLICIES if p not in COOPERATIVE_ONLY]
+
+
+@dataclass
+class RuleConfig:
+    """Parameters of the rule baselines (:mod:`merge_rl.policies.rules`), tuned by a sweep (README)."""
+
+    zipper_m: float = 100.0  # zipper: right-lane AVs request the merge only within this distance of the merge point
+    gap_headway_s: float = 1.0  # gap_acceptance: lead and lag time headway in the target lane above this
+    courtesy_gap_m: float = 10.0  # courtesy: ease off for a right-lane vehicle at most this far ahead (bumper gap)
+    courtesy_distance_m: float = 150.0  # courtesy: ... while within this distance of the merge point
+
+    def __post_init__(self) -> None:
+        for name in ("zipper_m", "gap_headway_s", "courtesy_gap_m", "courtesy_distance_m"):
+            _positive(f"rules.{name}", getattr(self, name))
 
 
 @dataclass
@@ -411,8 +452,12 @@ class EvalConfig:
     """
 
     env: EnvConfig = field(default_factory=EnvConfig)
-    policies: list[str] = field(default_factory=lambda: list(POLICIES))  # names from POLICIES, in table order
-    checkpoint: Optional[str] = None  # for `trained`: checkpoint file or run folder; None = <repo>/pretrained/poca
+    # names from POLICIES, in table order; None = every policy the scenario's action set supports
+    policies: Optional[list[str]] = None
+    rules: RuleConfig = field(default_factory=RuleConfig)
+    # for `trained`: checkpoint file or run folder; None = <repo>/pretrained/poca (pretrained/cooperative
+    # with env.actions=cooperative)
+    checkpoint: Optional[str] = None
     seeds: list[int] = field(default_factory=lambda: list(range(1000, 1010)))  # held out (training uses small seeds)
     demand: list[str] = field(default_factory=lambda: ["low", "medium", "high"])  # keys of env.demand_levels_vph
     episodes: int = 1  # episodes per (policy, demand, seed); env.set_seed(seed) once, then consecutive episodes
@@ -428,9 +473,13 @@ class EvalConfig:
         self.validate()
 
     def validate(self) -> None:
+        if self.policies is None:
+            self.policies = default_policies(self.env)
         _check(len(self.policies) > 0, "policies", "must name at least one policy", self.policies)
         for p in self.policies:
             _check(p in POLICIES, "policies", f"must be a subset of {list(POLICIES)}", p)
+            _check(p not in COOPERATIVE_ONLY or ActionSet(self.env.actions) == ActionSet.cooperative, "policies",
+                   "names a rule that needs env.actions=cooperative (scenario=cooperative)", p)
         _check(len(set(self.policies)) == len(self.policies), "policies", "must not repeat a name", self.policies)
         _check(len(self.seeds) > 0 and all(isinstance(s, int) for s in self.seeds), "seeds", "must be a non-empty list of integers", self.seeds)
         _check(len(set(self.seeds)) == len(self.seeds), "seeds", "must not repeat a seed", self.seeds)

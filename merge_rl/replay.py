@@ -108,7 +108,7 @@ def replay(cfg: EvalConfig) -> None:
                                               sumo_extra_args=[*env_cfg.sumo_extra_args, *extra])
                 env = MergeEnv(env_cfg)
                 env.gui = True  # read by MergeEnv when it starts SUMO
-                policy = make_policy(name, seed, None if ckpt is None else str(ckpt))
+                policy = make_policy(name, seed, None if ckpt is None else str(ckpt), env_cfg, cfg.rules)
                 try:
                     env.set_seed(seed)
                     for episode in range(cfg.episodes):
@@ -135,7 +135,7 @@ def write_gif(cfg: EvalConfig) -> Path:
     for name in cfg.policies:
         env_cfg = dataclasses.replace(policy_env(name, demand, cfg.env, trained_env), backend=Backend.libsumo)
         rows, trajectory = run_job(Job(name, demand, seed, 1, env_cfg, None if ckpt is None else str(ckpt),
-                                       record=True))
+                                       record=True, rules=cfg.rules))
         print(json.dumps({k: (round(v, 3) if isinstance(v, float) else v) for k, v in rows[0].items()}))
         trajectories[name] = trajectory
     path = merge_animation(trajectories, cfg.gif, merge_x=cfg.env.approach_length_m, x_range=view_range(cfg.env),

@@ -1,8 +1,17 @@
 """The highway-merge scenario as a TorchRL ``EnvBase`` with padded, masked agent slots.
 
 One decision step = ``env.steps_per_action`` SUMO steps. Each AV on the approach edge (the
-controlled zone) holds a slot of ``("agents", ...)``; its action is 0 keep lane / 1 request a merge
-left, executed by SUMO's lane-change model with safety gaps (lane-change mode 512). Keys:
+controlled zone) holds a slot of ``("agents", ...)``. Its action (``env.actions``):
+
+- ``merge`` (the paper's): 0 keep lane / 1 request a merge left, executed by SUMO's lane-change
+  model with safety gaps (lane-change mode 512); only right-lane AVs have a choice.
+- ``cooperative``: :data:`COOPERATIVE_ACTIONS`, a lane intent (keep / merge) times a longitudinal
+  intent (cruise: SUMO's car following / ease off: slow down at ``env.ease_off_decel_mps2`` over
+  the decision, through SUMO's safe speed control, so SUMO still prevents collisions); every AV
+  has a choice, a merge only from the ending lane. The observation is the leader and follower in
+  the own and the adjacent lane (:func:`~merge_rl.envs.observation.leader_follower_view`).
+
+Keys:
 
 - ``("agents","ego")`` [N,3], ``("agents","neighbours")`` [N,K,4], ``("agents","neighbour_mask")``
   [N,K], ``("agents","mask")`` [N] (slot holds an acting AV), ``("agents","target_gaps")`` [N,2]
@@ -33,21 +42,27 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from merge_rl.config import Backend, CollisionAction, Control, EnvConfig
+from merge_rl.config import ActionSet, Backend, CollisionAction, Control, EnvConfig
 from merge_rl.envs import reward as rewards
-from merge_rl.envs.observation import EGO_DIM, NEIGHBOUR_DIM, LocalView, ObservationParams, local_view
+from merge_rl.envs.delay import DelayLedger, scheduled_departures
+from merge_rl.envs.observation import (
+    EGO_DIM, NEIGHBOUR_DIM, LocalView, ObservationParams, leader_follower_view, local_view,
+)
 from merge_rl.envs.slots import SlotTable
 from merge_rl.envs.sumo_session import (
     VAR_LANE_INDEX,
     VAR_POSITION,
     VAR_ROAD_ID,
     VAR_SPEED,
+    VAR_TIMELOSS,
     StepEvents,
     SumoOptions,
     SumoSession,
 )
 from merge_rl.scenario import APPROACH_EDGE, AV_PREFIX, DemandSpec, RoadGeometry, build_network, write_routes
 
+MERGE_ACTIONS = ("keep", "merge")
+COOPERATIVE_ACTIONS = ("keep", "merge", "keep_ease_off", "merge_ease_off")  # index = lane + 2 * ease
 RL_LANE_CHANGE_MODE = 512  # no own lane-change decisions; TraCI requests respect safety gaps
 DEFAULT_LANE_CHANGE_MODE = 1621  # SUMO's default (LC2013 decides)
 
@@ -67,6 +82,9 @@ METRICS = (
     "overflow",  # AVs that found no free slot (left to SUMO's LC2013)
     "mean_speed",  # mean speed over the vehicles in the network [m/s]
     "av_collisions",  # AVs among the colliding vehicles
+    "delay",  # delay accrued during the step by every due vehicle, waiting ones included [s] (envs/delay.py)
+    "due",  # vehicles whose scheduled departure passed during the step
+    "waiting",  # due vehicles not inserted yet (a jammed entry)
     *(f"reward_{term}" for term in rewards.TERMS),  # each weighted reward term, summed over the acting agents
 )
 
@@ -103,6 +121,9 @@ class MergeEnv(EnvBase):
             segment_s=cfg.flow_segment_s,
             speed_limit_mps=cfg.speed_limit_mps,
         )
+        self.cooperative = ActionSet(cfg.actions) == ActionSet.cooperative
+        self.actions = COOPERATIVE_ACTIONS if self.cooperative else MERGE_ACTIONS
+        self._view = leader_follower_view if self.cooperative else local_view
         self._make_specs(N, K)
         self.session: SumoSession | None = None
         self.slots = SlotTable(N)
@@ -125,12 +146,12 @@ class MergeEnv(EnvBase):
                 neighbour_mask=Categorical(shape=(N, K), **flag),
                 mask=Categorical(shape=(N,), **flag),
                 target_gaps=Unbounded((N, 2)),
-                action_mask=Categorical(shape=(N, 2), **flag),
+                action_mask=Categorical(shape=(N, len(self.actions)), **flag),
                 shape=(N,),
             ),
             metrics=Unbounded((len(METRICS),)),
         )
-        self.action_spec = Composite(agents=Composite(action=Categorical(2, shape=(N,)), shape=(N,)))
+        self.action_spec = Composite(agents=Composite(action=Categorical(len(self.actions), shape=(N,)), shape=(N,)))
         self.reward_spec = Composite(agents=Composite(reward=Unbounded((N, 1)), shape=(N,)))
         self.done_spec = Composite(
             done=Categorical(shape=(1,), **flag),
@@ -144,7 +165,7 @@ class MergeEnv(EnvBase):
         )
         self._zero_reset = self.observation_spec.zero()
         self._zero_reset.update(self.full_done_spec.zero())
-        self._zero_reset["agents", "action_mask"][:, 0] = True  # keep lane is always legal
+        self._zero_reset["agents", "action_mask"][:, 0] = True  # keep lane (and cruise) is always legal
 
     # -- lifecycle -----------------------------------------------------------------------
     def _set_seed(self, seed: int | None) -> None:
@@ -190,10 +211,11 @@ class MergeEnv(EnvBase):
         self.episode_seed = seed = self._next_episode_seed()
         route = self.route_file(seed)
         session.reset(route, seed)
+        schedule = scheduled_departures(route)
         if not self.config.route_file:
             route.unlink(missing_ok=True)  # SUMO has read it; a user's own file stays
         self.slots.reset()
-        self.episode = _Episode(self.n_slots, seed)
+        self.episode = _Episode(self.n_slots, seed, DelayLedger(schedule))
         return self._zero_reset.clone()
 
     def close(self, *, raise_if_closed: bool = True) -> None:
@@ -210,10 +232,21 @@ class MergeEnv(EnvBase):
         cfg, session = self.config, self.session
         if self._rl:
             action = tensordict.get(("agents", "action")).numpy()
-            legal = self.episode.merge_legal
+            ep = self.episode
+            legal = ep.merge_legal
             for slot, vid in self.slots.occupied():
-                if action[slot] == 1 and legal[slot]:  # an illegal request is ignored
+                a = int(action[slot])
+                if a % 2 == 1 and legal[slot]:  # a merge request; an illegal one is ignored
                     session.request_lane_change(vid, 1, cfg.action_interval_s)
+                if not self.cooperative:
+                    continue
+                if a >= 2:  # ease off: slow down smoothly over the decision interval
+                    target = max(0.0, ep.speed[slot] - cfg.ease_off_decel_mps2 * cfg.action_interval_s)
+                    session.slow_down(vid, target, cfg.action_interval_s)
+                    ep.easing.add(vid)
+                elif vid in ep.easing:  # cruise again: SUMO's car following takes over
+                    session.release_speed(vid)
+                    ep.easing.discard(vid)
         events = session.advance(cfg.steps_per_action)
         return self._observe(events)
 
@@ -231,16 +264,17 @@ class MergeEnv(EnvBase):
         road = self._read_road(ev)
         merges, failures = self._count_merges(ev, road)
         acting, leaving, nxt, overflow = self._update_slots(road)
+        counts = self._count_step(ev)
         # one vectorised pass over the AVs that need an observation (next) or a reward (acting)
         rows = nxt + [(s, v) for s, v in leaving if v in road.index]
-        view = local_view(road.x, road.speed, road.lane, road.av, [road.index[v] for _, v in rows],
+        view = self._view(road.x, road.speed, road.lane, road.av, [road.index[v] for _, v in rows],
                           self.obs_params, with_gaps=True)
         agents = self._observation(view, nxt)
-        agents["reward"], reward_sums = self._reward(view, rows, acting, ev)
+        agents["reward"], reward_sums = self._reward(view, rows, acting, ev, counts)
         agent_done = np.zeros((self.n_slots, 1), bool)
         agent_done[[s for s, _ in leaving]] = True
         agents["done"], agents["terminated"] = agent_done, agent_done.copy()
-        metrics = self._metrics(ev, road, len(nxt), merges, failures, overflow, reward_sums)
+        metrics = self._metrics(ev, road, len(nxt), merges, failures, overflow, reward_sums, counts)
         now = self.session.time
         done = self._true if now >= self.config.episode_s - 1e-6 else self._false
         # TensorDict._new_unsafe skips the per-leaf validation that TensorDict() performs: every
@@ -257,7 +291,14 @@ class MergeEnv(EnvBase):
     def _read_road(self, ev: StepEvents) -> "_Road":
         """Every vehicle on the road, as arrays (teleporting vehicles report no road: skipped)."""
         veh = self.session.vehicles()
-        self.episode.depart_time.update(ev.depart_times)
+        ep = self.episode
+        ep.depart_time.update(ev.depart_times)
+        ledger = ep.delay
+        ledger.advance(self.session.time)
+        for vid, t in ev.depart_times.items():  # read after the step in which SUMO inserted it, at t - dt
+            ledger.insert(vid, t - self.config.step_length_s)
+        for vid, r in veh.items():
+            ledger.read_time_loss(vid, r[VAR_TIMELOSS])
         rows_v = [(vid, r) for vid, r in veh.items() if r[VAR_ROAD_ID]]
         ids = [vid for vid, _ in rows_v]
         return _Road(
@@ -298,8 +339,12 @@ class MergeEnv(EnvBase):
         slots, ep = self.slots, self.episode
         acting = slots.occupied()
         leaving = [(s, v) for s, v in acting if v not in road.index or not road.on_approach[road.index[v]]]
-        for s, _ in leaving:
+        for s, v in leaving:
             slots.release(s)
+            if v in ep.easing:  # out of the controlled zone: back to SUMO's car following
+                ep.easing.discard(v)
+                if v in road.index:
+                    self.session.release_speed(v)
         overflow = 0
         for i in np.flatnonzero(road.av & road.on_approach).tolist():
             vid = road.ids[i]
@@ -341,7 +386,7 @@ class MergeEnv(EnvBase):
             "neighbour_mask": np.zeros((N, K), bool),
             "mask": np.zeros(N, bool),
             "target_gaps": np.zeros((N, 2), np.float32),
-            "action_mask": np.zeros((N, 2), bool),
+            "action_mask": np.zeros((N, len(self.actions)), bool),
         }
         out["action_mask"][:, 0] = True  # keep lane: always legal (the only action of an empty slot)
         n = len(nxt)
@@ -353,13 +398,28 @@ class MergeEnv(EnvBase):
             out["mask"][sl] = True
             out["target_gaps"][sl] = view.target_gaps[:n]
             self.episode.lane[sl] = view.ego[:n, 2]  # merged flag == lane index
+            self.episode.speed[sl] = view.ego[:n, 0] * self.config.speed_limit_mps
             # a merge request only from the ending lane (and, for a held AV, within its hold distance)
             legal = (view.ego[:n, 2] < 0.5) & (view.distance_m[:n] <= self.episode.hold_m[sl])
             out["action_mask"][sl, 1] = legal
+            if self.cooperative:  # ease off: always legal; merge while easing off: as a merge
+                out["action_mask"][sl, 2] = True
+                out["action_mask"][sl, 3] = legal
         self.episode.merge_legal = out["action_mask"][:, 1].copy()
         return out
 
-    def _reward(self, view: LocalView, rows, acting, ev: StepEvents) -> tuple[np.ndarray, np.ndarray]:
+    def _count_step(self, ev: StepEvents) -> "_StepCounts":
+        """SUMO's safety counters and the delay ledger over the step (read once: reward and metrics)."""
+        session, ep = self.session, self.episode
+        collisions, brakes = session.statistic("safety.collisions"), session.statistic("safety.emergencyBraking")
+        now = session.time
+        due = ep.delay.due
+        counts = _StepCounts(now=now, collisions=collisions - ep.collisions, emergency_brakes=brakes - ep.emergency_brakes,
+                             delay_s=ep.delay.step(now), due=due - ep.due, waiting=ep.delay.waiting)
+        ep.collisions, ep.emergency_brakes, ep.due = collisions, brakes, due
+        return counts
+
+    def _reward(self, view: LocalView, rows, acting, ev: StepEvents, counts: "_StepCounts") -> tuple[np.ndarray, np.ndarray]:
         """``(reward [N, 1], weighted term sums [len(TERMS)])`` of the agents that acted this step.
 
         ``rows`` are ``view``'s ``(slot, vehicle)`` rows; a vehicle that vanished (teleport,
@@ -368,6 +428,9 @@ class MergeEnv(EnvBase):
         cfg = self.config.reward
         collided = np.array([v in ev.colliding for _, v in rows], dtype=bool)
         weighted = rewards.weighted_terms(rewards.agent_terms(view, collided, cfg), cfg)
+        team = rewards.weighted_terms(rewards.team_terms(counts.delay_s, self.config.action_interval_s,
+                                                         len(ev.arrived), counts.emergency_brakes), cfg)
+        team_terms = [team[name] for name in rewards.TEAM_TERMS]
         row_of = {s: j for j, (s, _) in enumerate(rows)}
         reward = np.zeros((self.n_slots, 1), np.float32)
         sums = np.zeros(len(rewards.TERMS))
@@ -376,30 +439,41 @@ class MergeEnv(EnvBase):
             j = row_of.get(s)
             if j is None:
                 terms = [collision_weight if (v in ev.colliding and name == "collision") else 0.0
-                         for name in rewards.TERMS]
+                         for name in rewards.AGENT_TERMS]
             else:
-                terms = [weighted[name][j] for name in rewards.TERMS]
+                terms = [weighted[name][j] for name in rewards.AGENT_TERMS]
+            terms += team_terms
             reward[s] = sum(terms)
             sums += terms
         return reward, sums
 
-    def _metrics(self, ev: StepEvents, road: "_Road", n_agents, merges, failures, overflow, reward_sums) -> np.ndarray:
+    def _metrics(self, ev: StepEvents, road: "_Road", n_agents, merges, failures, overflow, reward_sums,
+                 counts: "_StepCounts") -> np.ndarray:
         """The packed ``metrics`` vector of the step (names in :data:`METRICS`)."""
-        cfg, session, ep = self.config, self.session, self.episode
-        collisions, brakes = session.statistic("safety.collisions"), session.statistic("safety.emergencyBraking")
+        cfg, ep = self.config, self.episode
         travel = sum(ev.arrive_times[v] - ep.depart_time.pop(v, ev.arrive_times[v]) for v in ev.arrived)
         x, speed, lane = road.x, road.speed, road.lane
         stuck = (lane == 0) & (x >= cfg.approach_length_m - cfg.stuck_distance_m) & (speed < cfg.stuck_speed_mps)
         V = len(road.ids)
-        metrics = np.array((
-            session.time, V, n_agents, len(ev.departed), len(ev.arrived), travel,
-            collisions - ep.collisions, brakes - ep.emergency_brakes, len(ev.teleported),
+        return np.array((
+            counts.now, V, n_agents, len(ev.departed), len(ev.arrived), travel,
+            counts.collisions, counts.emergency_brakes, len(ev.teleported),
             merges, failures, int(stuck.sum()), overflow,
             float(speed.sum()) / max(V, 1), sum(1 for v in ev.colliding if v.startswith(AV_PREFIX)),
+            counts.delay_s, counts.due, counts.waiting,
             *reward_sums,
         ), np.float32)
-        ep.collisions, ep.emergency_brakes = collisions, brakes
-        return metrics
+
+
+class _StepCounts(NamedTuple):
+    """Counts over one decision step, shared by the reward and the metrics."""
+
+    now: float  # simulation time at the end of the step [s]
+    collisions: float
+    emergency_brakes: float
+    delay_s: float  # delay accrued by every due vehicle (envs/delay.py)
+    due: int  # vehicles that became due
+    waiting: int  # due vehicles not inserted yet
 
 
 class _Road(NamedTuple):
@@ -417,13 +491,17 @@ class _Road(NamedTuple):
 class _Episode:
     """Per-episode bookkeeping, kept out of ``EnvBase.__setattr__`` (costly on the hot path)."""
 
-    def __init__(self, n_slots: int, seed: int = 0) -> None:
+    def __init__(self, n_slots: int, seed: int = 0, delay: DelayLedger | None = None) -> None:
         self.lane = np.zeros(n_slots, np.int64)  # lane of each slot's AV at the last step
         self.merge_legal = np.zeros(n_slots, bool)  # the last observation's action_mask[:, 1]
+        self.speed = np.zeros(n_slots)  # speed of each slot's AV at the last step [m/s]
+        self.easing: set[str] = set()  # AVs whose speed the env controls (cooperative: easing off)
         self.hold_m = np.full(n_slots, np.inf)  # a merge is legal within this distance of the merge point
         self.rng = np.random.default_rng([seed, 7])  # draws the holds (its own stream: demand untouched)
         self.overflow: set[str] = set()  # AVs that found no slot (left to SUMO)
         self.right_unmerged: set[str] = set()  # vehicles on the ending lane, not merged yet
         self.depart_time: dict[str, float] = {}
+        self.delay = delay or DelayLedger({})  # every due vehicle's delay (envs/delay.py)
+        self.due = 0  # vehicles due at the last step
         self.collisions = 0.0  # SUMO's cumulative counters at the last step
         self.emergency_brakes = 0.0

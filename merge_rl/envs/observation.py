@@ -16,6 +16,7 @@ v_max of the ego and every vehicle within range, its distance to the merge point
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -115,3 +116,44 @@ def _gaps(dx, target, agents, speed, v_ego, vehicle_length_m: float = 5.0, cap_s
     out[:, 0] = np.maximum(ahead[rows, j_lead] - vehicle_length_m, 0) / np.maximum(v_ego, 0.1)
     out[:, 1] = np.maximum(behind[rows, j_lag] - vehicle_length_m, 0) / np.maximum(speed[j_lag], 0.1)
     return np.minimum(out, cap_s, out=out)
+
+
+LEADER_FOLLOWER = ("own_leader", "own_follower", "adjacent_leader", "adjacent_follower")
+
+
+def leader_follower_view(x, speed, lane, is_av, agents, p: ObservationParams, with_gaps: bool = False,
+                         vehicle_length_m: float = 5.0) -> LocalView:
+    """What cooperation needs (``env.actions=cooperative``): the ego and reward pieces of
+    :func:`local_view`, with the neighbour set replaced by the leader and the follower in the own
+    and in the adjacent lane (:data:`LEADER_FOLLOWER`, in that order, rows 0-3 of K >= 4), each
+    within ``neighbour_range_m``: bumper gap / range (signed: + ahead, - behind),
+    (v_j - v_i) / v_max, lane_j - lane_i, is_av; a missing one is masked out.
+    """
+    view = local_view(x, speed, lane, is_av, agents, p, with_gaps)
+    A, K = len(view.ego), p.max_neighbours
+    nb = np.zeros((A, K, NEIGHBOUR_DIM), np.float32)
+    nmask = np.zeros((A, K), bool)
+    if A == 0:
+        return dataclasses.replace(view, neighbours=nb, neighbour_mask=nmask)
+    x = np.asarray(x, dtype=np.float64)
+    speed = np.asarray(speed, dtype=np.float64)
+    lane = np.asarray(lane, dtype=np.int64)
+    agents = np.asarray(agents, dtype=np.int64)
+    rows = np.arange(A)
+    xa, va, la = x[agents], speed[agents], lane[agents]
+    dx = x[None, :] - xa[:, None]  # [A, V]
+    near = np.abs(dx) <= p.neighbour_range_m
+    near[rows, agents] = False
+    same = lane[None, :] == la[:, None]
+    for k, (in_lane, ahead) in enumerate(((same, True), (same, False), (~same, True), (~same, False))):
+        cand = near & in_lane & ((dx > 0) if ahead else (dx <= 0))
+        key = np.where(cand, np.abs(dx), np.inf)
+        j = key.argmin(1)
+        found = np.isfinite(key[rows, j])
+        gap = np.where(ahead, dx[rows, j] - vehicle_length_m, dx[rows, j] + vehicle_length_m)
+        nb[:, k, 0] = np.where(found, gap / p.neighbour_range_m, 0.0)
+        nb[:, k, 1] = np.where(found, (speed[j] - va) / p.speed_limit_mps, 0.0)
+        nb[:, k, 2] = np.where(found, lane[j] - la, 0)
+        nb[:, k, 3] = np.where(found, np.asarray(is_av, bool)[j], False)
+        nmask[:, k] = found
+    return dataclasses.replace(view, neighbours=nb, neighbour_mask=nmask)

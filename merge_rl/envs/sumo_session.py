@@ -22,7 +22,8 @@ VAR_SPEED = 0x40
 VAR_POSITION = 0x42
 VAR_ROAD_ID = 0x50
 VAR_LANE_INDEX = 0x52
-VEHICLE_VARS = (VAR_POSITION, VAR_SPEED, VAR_LANE_INDEX, VAR_ROAD_ID)
+VAR_TIMELOSS = 0x8C
+VEHICLE_VARS = (VAR_POSITION, VAR_SPEED, VAR_LANE_INDEX, VAR_ROAD_ID, VAR_TIMELOSS)
 _DEPARTED_IDS = 0x74
 _ARRIVED_IDS = 0x7A
 _TELEPORT_START_IDS = 0x76
@@ -208,6 +209,20 @@ class SumoSession:
     def set_lane_change_mode(self, vehicle_id: str, mode: int) -> None:
         try:
             self.api.vehicle.setLaneChangeMode(vehicle_id, mode)
+        except Exception as exc:
+            raise self._error(exc) from exc
+
+    def slow_down(self, vehicle_id: str, speed_mps: float, duration_s: float) -> None:
+        """Change the speed linearly to ``speed_mps`` over ``duration_s``, within SUMO's safe speed."""
+        try:
+            self.api.vehicle.slowDown(vehicle_id, speed_mps, duration_s)
+        except Exception as exc:
+            raise self._error(exc) from exc
+
+    def release_speed(self, vehicle_id: str) -> None:
+        """Hand the speed back to SUMO's car-following model."""
+        try:
+            self.api.vehicle.setSpeed(vehicle_id, -1)
         except Exception as exc:
             raise self._error(exc) from exc
 

@@ -42,7 +42,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import OmegaConf
 from tqdm.auto import tqdm
 
-from merge_rl.config import ConfigError, EnvConfig, EvalConfig, compose
+from merge_rl.config import ActionSet, ConfigError, EnvConfig, EvalConfig, RuleConfig, compose
 from merge_rl.envs import MergeEnv
 from merge_rl.envs.sumo_session import VAR_LANE_INDEX, VAR_POSITION, VAR_ROAD_ID, VAR_SPEED
 from merge_rl.evaluation.plotting import comparison_chart, time_space_diagram
@@ -53,7 +53,8 @@ from merge_rl.training.checkpoints import checkpoint_config, resolve_checkpoint
 from merge_rl.training.policy import load_policy
 
 REPO = Path(__file__).resolve().parents[2]
-DEFAULT_CHECKPOINT = REPO / "pretrained" / "poca"
+DEFAULT_CHECKPOINT = REPO / "pretrained" / "poca"  # scenario=paper / default (env.actions=merge)
+DEFAULT_COOPERATIVE_CHECKPOINT = REPO / "pretrained" / "cooperative"  # env.actions=cooperative
 # env fields the trained policy takes from the evaluation config rather than from its checkpoint:
 # the demand, the horizon, the metric definitions and the tooling (SUMO backend and extra args)
 EVAL_ENV_FIELDS = ("demand", "demand_levels_vph", "episode_s", "merge_hold_share", "emergency_decel_mps2", "stuck_speed_mps",
@@ -69,7 +70,8 @@ def compose_eval(overrides: Sequence[str] | None = None) -> EvalConfig:
 
 def checkpoint_path(cfg: EvalConfig) -> Path:
     """The checkpoint of ``trained`` (``checkpoint``, default ``<repo>/pretrained/poca``), resolved."""
-    path = Path(cfg.checkpoint) if cfg.checkpoint else DEFAULT_CHECKPOINT
+    default = DEFAULT_COOPERATIVE_CHECKPOINT if ActionSet(cfg.env.actions) == ActionSet.cooperative else DEFAULT_CHECKPOINT
+    path = Path(cfg.checkpoint) if cfg.checkpoint else default
     if not path.exists():
         what = "the pretrained policy" if not cfg.checkpoint else "checkpoint"
         raise ConfigError(f"checkpoint: {what} {str(path)!r} does not exist; pass checkpoint=PATH (a checkpoint "
@@ -143,18 +145,24 @@ class Job:
     env: EnvConfig
     checkpoint: str | None = None  # resolved checkpoint file, for `trained`
     record: bool = False  # record the first episode's trajectory
+    rules: RuleConfig = dataclasses.field(default_factory=RuleConfig)  # parameters of the rule policies
 
 
-def make_policy(name: str, seed: int, checkpoint: str | None = None):
-    """The TensorDict module of policy ``name``; ``random`` is seeded by ``seed``."""
+def make_policy(name: str, seed: int, checkpoint: str | None = None, env: EnvConfig | None = None,
+                rules: RuleConfig | None = None):
+    """The TensorDict module of policy ``name``; ``random`` is seeded by ``seed``; the rules read
+    ``env``'s normalised observation with the parameters ``rules``."""
     if name == "trained":
         return load_policy(checkpoint, greedy=True)
-    return make_rule_policy(name, seed=seed)
+    env, rules = env or EnvConfig(), rules or RuleConfig()
+    return make_rule_policy(name, seed=seed, headway_s=rules.gap_headway_s, zipper_m=rules.zipper_m,
+                            courtesy_gap_m=rules.courtesy_gap_m, courtesy_distance_m=rules.courtesy_distance_m,
+                            approach_length_m=env.approach_length_m, neighbour_range_m=env.neighbour_range_m)
 
 
 def run_job(job: Job) -> tuple[list[dict], dict | None]:
     """Rows of one (policy, demand, seed) job and, if ``job.record``, its first episode's trajectory."""
-    policy = make_policy(job.policy, job.seed, job.checkpoint)
+    policy = make_policy(job.policy, job.seed, job.checkpoint, job.env, job.rules)
     env = MergeEnv(job.env)
     rows, trajectory = [], None
     try:
@@ -183,7 +191,7 @@ def make_jobs(cfg: EvalConfig, checkpoint: Path | None = None, trained_env: EnvC
     ts = (cfg.timespace_policy or cfg.policies[0], cfg.timespace_demand or cfg.demand[-1],
           cfg.timespace_seed if cfg.timespace_seed is not None else cfg.seeds[0])
     return [Job(policy, demand, seed, cfg.episodes, policy_env(policy, demand, cfg.env, trained_env),
-                str(checkpoint) if policy == "trained" else None, record=(policy, demand, seed) == ts)
+                str(checkpoint) if policy == "trained" else None, record=(policy, demand, seed) == ts, rules=cfg.rules)
             for policy in cfg.policies for demand in cfg.demand for seed in cfg.seeds]
 
 
@@ -233,7 +241,7 @@ def _out_dir(cfg: EvalConfig) -> Path:
 
 
 # -- outputs --------------------------------------------------------------------------------
-_DIGITS = {"merge_success_rate": 3, "mean_speed_mps": 2, "mean_travel_time_s": 1, "throughput_vph": 0,
+_DIGITS = {"merge_success_rate": 3, "mean_speed_mps": 2, "mean_travel_time_s": 1, "mean_delay_s": 1, "throughput_vph": 0,
            "collisions_per_1000_veh": 2, "emergency_brakes_per_1000_veh": 2}
 
 

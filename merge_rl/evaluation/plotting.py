@@ -50,6 +50,7 @@ METRIC_LABELS = {
     "mean_speed_mps": "mean speed [m/s]",
     "throughput_vph": "throughput past the merge [veh/h]",
     "mean_travel_time_s": "mean travel time [s]",
+    "mean_delay_s": "mean delay [s]",
 }
 
 

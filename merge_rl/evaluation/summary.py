@@ -16,6 +16,9 @@ SUMMARY_KEYS = (
     "mean_speed_mps",  # vehicle-weighted over the episode
     "throughput_vph",  # vehicles reaching the end of the road per hour
     "mean_travel_time_s",  # of the vehicles that arrived
+    # time loss + insertion delay per vehicle due by the horizon, those still on the road or waiting
+    # to be inserted with their delay so far (travel time counts only arrivals: it flatters a jam)
+    "mean_delay_s",
     "teleports",
     "stuck_at_end",
     "overflow",
@@ -24,7 +27,7 @@ SUMMARY_KEYS = (
     "collisions",  # counts behind the per-1000 rates
     "emergency_brakes",
 )
-HEADLINE_KEYS = SUMMARY_KEYS[:6]  # the metrics of design.md section 5, in table order
+HEADLINE_KEYS = SUMMARY_KEYS[:7]  # the metrics of design.md section 5 and the delay, in table order
 
 
 def episode_summary(metrics: torch.Tensor, episode_s: float) -> dict[str, float]:
@@ -44,6 +47,7 @@ def episode_summary(metrics: torch.Tensor, episode_s: float) -> dict[str, float]
         "mean_speed_mps": (m["mean_speed"] * m["vehicles"]).sum().item() / max(veh, 1.0),
         "throughput_vph": arrived * 3600.0 / episode_s,
         "mean_travel_time_s": m["travel_time_sum"].sum().item() / max(arrived, 1.0),
+        "mean_delay_s": m["delay"].sum().item() / max(m["due"].sum().item(), 1.0),
         "teleports": m["teleports"].sum().item(),
         "stuck_at_end": stuck,
         "overflow": m["overflow"].sum().item(),

@@ -1,6 +1,7 @@
 """Rule policies as TensorDict modules that act through the same env as the learned policy.
 
-Each writes ``("agents","action")`` [*B, N] (0 keep lane, 1 request a merge left) from the env's
+Each writes ``("agents","action")`` [*B, N] (0 keep lane, 1 request a merge left; with
+``env.actions=cooperative`` also 2 keep and ease off, 3 merge and ease off) from the env's
 TensorDict, so every baseline is scored by the same env and metrics code. ``lc2013`` is not a
 module-level rule: it hands the AVs back to SUMO's own lane-change model through the env option
 ``env.control=lc2013`` (see :data:`RULE_ENV_OVERRIDES`); its module only fills the action key.
@@ -13,7 +14,11 @@ from torch import nn
 
 MASK = ("agents", "mask")
 GAPS = ("agents", "target_gaps")
+EGO = ("agents", "ego")
+NEIGHBOURS = ("agents", "neighbours")
+NEIGHBOUR_MASK = ("agents", "neighbour_mask")
 ACTION = ("agents", "action")
+ADJACENT_LEADER = 2  # row of the leader in the adjacent lane (observation.LEADER_FOLLOWER)
 
 
 class KeepLane(nn.Module):
@@ -48,14 +53,54 @@ class GapAcceptance(nn.Module):
         return (gaps > self.headway_s).all(-1).long()
 
 
-RULES = ("keep_lane", "always_merge", "gap_acceptance", "random", "lc2013")
+class Zipper(nn.Module):
+    """Request the merge only within ``zipper_m`` of the merge point (a late, zipper-style merge)."""
+
+    def __init__(self, zipper_m: float = 100.0, approach_length_m: float = 300.0) -> None:
+        super().__init__()
+        self.threshold = zipper_m / approach_length_m  # ego[..., 1] is distance / approach length
+
+    def forward(self, ego: torch.Tensor) -> torch.Tensor:
+        return (ego[..., 1] <= self.threshold).long()
+
+
+class Courtesy(nn.Module):
+    """Cooperative rule (``env.actions=cooperative``): right-lane AVs request the merge at once;
+    a continuing-lane AV within ``distance_m`` of the merge point eases off while a right-lane
+    vehicle is ahead of it in the adjacent lane within ``gap_m`` (bumper gap), opening a gap."""
+
+    def __init__(self, gap_m: float = 10.0, distance_m: float = 150.0, approach_length_m: float = 300.0,
+                 neighbour_range_m: float = 100.0) -> None:
+        super().__init__()
+        self.gap = gap_m / neighbour_range_m  # neighbour feature 0 is the gap / range
+        self.distance = distance_m / approach_length_m
+
+    def forward(self, ego: torch.Tensor, neighbours: torch.Tensor, neighbour_mask: torch.Tensor) -> torch.Tensor:
+        merged = ego[..., 2] > 0.5
+        lead = neighbours[..., ADJACENT_LEADER, :]
+        alongside = neighbour_mask[..., ADJACENT_LEADER] & (lead[..., 0] >= 0) & (lead[..., 0] <= self.gap)
+        yield_ = merged & alongside & (lead[..., 2] < 0) & (ego[..., 1] <= self.distance)  # the leader is on the ending lane
+        return torch.where(merged, 2 * yield_.long(), torch.ones_like(ego[..., 0], dtype=torch.long))
+
+
+RULES = ("keep_lane", "always_merge", "zipper", "gap_acceptance", "courtesy", "random", "lc2013")
 RULE_ENV_OVERRIDES: dict[str, list[str]] = {"lc2013": ["env.control=lc2013"]}
 
 
-def make_rule_policy(name: str, *, headway_s: float = 1.0, p: float = 0.5, seed: int = 0) -> TensorDictModule:
-    """The rule ``name`` (one of :data:`RULES`) as a TensorDictModule writing ``("agents","action")``."""
+def make_rule_policy(name: str, *, headway_s: float = 1.0, p: float = 0.5, seed: int = 0, zipper_m: float = 100.0,
+                     courtesy_gap_m: float = 10.0, courtesy_distance_m: float = 150.0,
+                     approach_length_m: float = 300.0, neighbour_range_m: float = 100.0) -> TensorDictModule:
+    """The rule ``name`` (one of :data:`RULES`) as a TensorDictModule writing ``("agents","action")``.
+
+    The road lengths are the env's (``env.approach_length_m``, ``env.neighbour_range_m``): the
+    rules read its normalised observation."""
     if name == "gap_acceptance":
         return TensorDictModule(GapAcceptance(headway_s), in_keys=[GAPS], out_keys=[ACTION])
+    if name == "zipper":
+        return TensorDictModule(Zipper(zipper_m, approach_length_m), in_keys=[EGO], out_keys=[ACTION])
+    if name == "courtesy":
+        return TensorDictModule(Courtesy(courtesy_gap_m, courtesy_distance_m, approach_length_m, neighbour_range_m),
+                                in_keys=[EGO, NEIGHBOURS, NEIGHBOUR_MASK], out_keys=[ACTION])
     modules = {
         "keep_lane": KeepLane,
         "lc2013": KeepLane,  # actions are ignored under env.control=lc2013

@@ -24,7 +24,7 @@ def test_terms_weights_and_total_by_hand():
     cfg = RewardConfig(w_speed=2.0, w_merge=3.0, merge_threshold_m=100.0, collision_penalty=5.0)
     v = view([0.5, 0.8, 1.0], [50.0, 0.0, 200.0], [False, False, True])
     terms = reward.agent_terms(v, np.array([False, True, False]), cfg)
-    assert set(terms) == set(reward.TERMS)
+    assert set(terms) == set(reward.AGENT_TERMS)
     np.testing.assert_allclose(terms["speed"], [0.5, 0.8, 1.0])
     np.testing.assert_allclose(terms["merge"], [-0.25, -1.0, 0.0])
     np.testing.assert_allclose(terms["collision"], [0.0, 1.0, 0.0])
