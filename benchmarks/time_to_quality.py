@@ -1,0 +1,128 @@
+"""Time to quality: how long training takes until the learned policy meets the scenario's bar.
+
+    python benchmarks/time_to_quality.py --overrides experiment=cooperative --eval-overrides scenario=cooperative \\
+        --chunk 10 --budget-s 3600 --out runs/ttq_s0 --seed 0
+
+Trains in chunks of ``--chunk`` iterations (``python -m merge_rl.train ... resume=<run>``: the same
+run folder, counters, optimiser and RNG carried over), and after each chunk scores the latest
+checkpoint greedily on held-out seeds at each ``--demand`` level with the evaluation's own code
+(``merge_rl.evaluation.evaluate``), next to the rules, which are scored once at the start on the
+same seeds. Records per chunk: training wall-clock (cumulative, evaluation time excluded), env
+steps, the trained policy's ``--metric`` (default ``mean_delay_s``) per level and the best rule's.
+Writes ``<out>/time_to_quality.csv`` and ``.png`` (the trained policy's metric over wall-clock,
+the rules as horizontal lines) and prints the wall-clock at which the bar was first met: the
+trained metric at most ``--ratio`` x the best rule's at every level (issue 13's bar: 0.9 on
+mean delay at the two highest demand levels). Stops at the bar, at ``--budget-s`` of training
+or at the config's total frames.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from merge_rl.config import compose  # noqa: E402
+from merge_rl.evaluation.evaluate import evaluate  # noqa: E402
+from merge_rl.evaluation.stats import mean_ci95  # noqa: E402
+from merge_rl.training.checkpoints import resolve_checkpoint  # noqa: E402
+
+RULES = ("lc2013", "always_merge", "zipper", "gap_acceptance", "courtesy")
+
+
+def score(policies, checkpoint, eval_overrides, seeds, demand, metric) -> dict[tuple[str, str], float]:
+    """Mean ``metric`` per (policy, demand level) over ``seeds``."""
+    with tempfile.TemporaryDirectory() as out:
+        rows = evaluate([*eval_overrides, f"policies=[{','.join(policies)}]", f"seeds=[{','.join(map(str, seeds))}]",
+                         f"demand=[{','.join(demand)}]", f"out_dir={out}", "workers=1",
+                         *([f"checkpoint={checkpoint}"] if checkpoint else [])])
+    return {(p, d): mean_ci95(r[metric] for r in rows if r["policy"] == p and r["demand"] == d)[0]
+            for p in policies for d in demand}
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--overrides", nargs="*", default=["experiment=cooperative"], help="training overrides")
+    p.add_argument("--eval-overrides", nargs="*", default=["scenario=cooperative"],
+                   help="the evaluation's scenario (its env.* must match the training's)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--chunk", type=int, default=10, help="iterations between evaluations")
+    p.add_argument("--budget-s", type=float, default=3600.0, help="training wall-clock budget")
+    p.add_argument("--seeds", type=int, nargs="+", default=list(range(1000, 1010)), help="held-out evaluation seeds")
+    p.add_argument("--demand", nargs="+", default=["medium", "high"])
+    p.add_argument("--rules", nargs="+", default=list(RULES))
+    p.add_argument("--metric", default="mean_delay_s", help="lower is better")
+    p.add_argument("--ratio", type=float, default=0.9, help="bar: trained <= ratio x best rule at every level")
+    p.add_argument("--out", type=Path, default=Path("runs/time_to_quality"))
+    a = p.parse_args(argv)
+    a.out.mkdir(parents=True, exist_ok=True)
+    cfg = compose([*a.overrides, f"seed={a.seed}"])
+    fpb = cfg.collector.frames_per_batch
+    eval_overrides = a.eval_overrides
+    if cfg.env.actions.value != "cooperative":
+        a.rules = [r for r in a.rules if r != "courtesy"]
+
+    rules = score(a.rules, None, eval_overrides, a.seeds, a.demand, a.metric)
+    best = {d: min(rules[r, d] for r in a.rules) for d in a.demand}
+    best_rule = {d: min(a.rules, key=lambda r: rules[r, d]) for d in a.demand}
+    print("best rule per level:", {d: f"{best_rule[d]} {best[d]:.2f}" for d in a.demand}, flush=True)
+
+    run, rows, train_s, met_at = a.out / "run", [], 0.0, None
+    frames = 0
+    while frames + fpb <= cfg.collector.total_frames and train_s < a.budget_s:
+        target = min(frames + a.chunk * fpb, cfg.collector.total_frames)
+        cmd = [sys.executable, "-m", "merge_rl.train", *a.overrides, f"seed={a.seed}", f"run_dir={run}",
+               f"collector.total_frames={target}", "logger.eval_every=0",
+               *([f"resume={run}"] if frames else [])]
+        t0 = time.perf_counter()
+        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+        train_s += time.perf_counter() - t0
+        frames = target
+        trained = score(["trained"], resolve_checkpoint(run, "latest"), eval_overrides, a.seeds, a.demand, a.metric)
+        ok = all(trained["trained", d] <= a.ratio * best[d] for d in a.demand)
+        row = {"wall_s": round(train_s, 1), "frames": frames, "met": ok,
+               **{f"trained_{d}": trained["trained", d] for d in a.demand},
+               **{f"best_rule_{d}": best[d] for d in a.demand}}
+        rows.append(row)
+        print(row, flush=True)
+        if ok and met_at is None:
+            met_at = row
+            break
+    with open(a.out / "time_to_quality.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]) if rows else ["wall_s"])
+        writer.writeheader()
+        writer.writerows(rows)
+    _plot(rows, a, best, best_rule)
+    if met_at:
+        print(f"bar met after {met_at['wall_s']:.0f} s of training ({met_at['frames']} env steps)")
+    else:
+        print(f"bar not met within {train_s:.0f} s of training ({frames} env steps)")
+
+
+def _plot(rows, a, best, best_rule) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for i, d in enumerate(a.demand):
+        colour = f"C{i}"
+        ax.plot([r["wall_s"] / 60 for r in rows], [r[f"trained_{d}"] for r in rows], "o-", color=colour,
+                label=f"trained, {d}")
+        ax.axhline(best[d], color=colour, ls="--", label=f"best rule ({best_rule[d]}), {d}")
+        ax.axhline(a.ratio * best[d], color=colour, ls=":", lw=0.8)
+    ax.set_xlabel("training wall-clock [min]")
+    ax.set_ylabel(a.metric)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(a.out / "time_to_quality.png", dpi=120)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,25 @@
+"""benchmarks/time_to_quality.py's plumbing on a tiny budget (the benchmark itself is not run in CI)."""
+from __future__ import annotations
+
+import csv
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.slow
+def test_time_to_quality_trains_in_chunks_scores_each_and_writes_csv_and_plot(tmp_path, capsys):
+    spec = importlib.util.spec_from_file_location("ttq", ROOT / "benchmarks" / "time_to_quality.py")
+    ttq = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(ttq)
+    ttq.main(["--overrides", "experiment=smoke", "collector.total_frames=480", "--eval-overrides", "env.episode_s=90",
+              "--chunk", "1", "--seeds", "900", "--demand", "medium", "--rules", "always_merge", "keep_lane",
+              "--ratio", "0.01", "--out", str(tmp_path)])
+    rows = list(csv.DictReader(open(tmp_path / "time_to_quality.csv")))
+    assert [int(r["frames"]) for r in rows] == [240, 480]  # two chunks of one iteration, resumed
+    assert all(float(r["trained_medium"]) > 0 and float(r["best_rule_medium"]) > 0 for r in rows)
+    assert (tmp_path / "time_to_quality.png").is_file()
+    assert "bar not met" in capsys.readouterr().out  # a ratio of 0.01 cannot be met
