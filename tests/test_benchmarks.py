@@ -40,3 +40,29 @@ def test_bottleneck_capacity_measures_a_positive_capacity(tmp_path):
     assert result["cases"]["continuing_lane_only"]["rate_vph"]["mean"] > 0
     assert isinstance(result["queue_stands"], bool)
     assert "| merge |" in proc.stdout
+
+
+def test_rule_sweep_scores_a_tiny_grid(tmp_path):
+    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "rule_sweep.py"),
+                           "--seeds", "2000", "--demand", "high", "--rules", "zipper", "--zipper-m", "50", "100",
+                           "--overrides", "env.episode_s=60", "--out", str(tmp_path)],
+                          capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads((tmp_path / "rule_sweep.json").read_text())
+    assert result["config"]["seeds"] == [2000] and result["config"]["demand"] == ["high"]
+    assert result["config"]["episode_s"] == 60 and result["config"]["av_share"] == 0.6
+    assert set(result["rules"]) == {"zipper"}
+    zipper = result["rules"]["zipper"]
+    assert zipper["params"] == ["zipper_m"] and zipper["default"] == {"zipper_m": 100.0}
+    assert [s["params"] for s in zipper["settings"]] == [{"zipper_m": 50.0}, {"zipper_m": 100.0}]
+    for s in zipper["settings"]:
+        level = s["levels"]["high"]
+        assert level["n"] == 1 and level["mean_delay_s"] >= 0 and level["throughput_vph"] > 0
+        assert s["criterion_delay_s"] == level["mean_delay_s"]  # one level, one seed
+    best = zipper["best"]
+    assert best["criterion_delay_s"] == min(s["criterion_delay_s"] for s in zipper["settings"])
+    assert best["overrides"] == [f"rules.zipper_m={best['params']['zipper_m']:g}"]
+    assert result["best_overrides"] == best["overrides"]
+    assert zipper["default_criterion_delay_s"] is not None and "minus_default_s" in best
+    md = (tmp_path / "rule_sweep.md").read_text()
+    assert "### zipper" in md and "| zipper_m |" in md and "best: zipper_m=" in md
