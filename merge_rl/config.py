@@ -5,8 +5,9 @@ the range checks in ``__post_init__`` run when :func:`to_config` turns the compo
 dataclasses, i.e. once, before any SUMO or worker process starts. Every failure is a
 :class:`ConfigError` whose one-line message names the field (``env.max_agents must be > 0, got -1``).
 
-This module is a leaf: it imports nothing of the project at import time (the checks of user-supplied
-SUMO files come from :mod:`merge_rl.scenario.files` when such a file is configured).
+It imports only the project's leaves: its errors (:mod:`merge_rl.errors`), the bounds from the road
+and the machine (:mod:`merge_rl.limits`) and the checks of user-supplied SUMO files
+(:mod:`merge_rl.scenario.files`); nothing that imports torch, TorchRL or SUMO.
 """
 from __future__ import annotations
 
@@ -20,15 +21,12 @@ from typing import Any, Optional
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
+from merge_rl.errors import ConfigError, TrainingError  # noqa: F401 - re-exported: merge_rl.config.ConfigError
+from merge_rl.limits import check_collector, check_env, check_local_workers, check_training
+from merge_rl.scenario.files import ScenarioFileError, check_network, check_routes
+from merge_rl.scenario.network import ROUTE_EDGES
+
 CONF_DIR = Path(__file__).resolve().parents[1] / "conf"
-
-
-class ConfigError(ValueError):
-    """A configuration value is out of range; the message names the field."""
-
-
-class TrainingError(RuntimeError):
-    """Training cannot go on (e.g. repeated numerical faults); the message says what to do."""
 
 
 class Backend(str, Enum):
@@ -188,17 +186,12 @@ class EnvConfig:
             _check(self.max_neighbours >= 4, f"{prefix}.max_neighbours", "must be >= 4 with env.actions=cooperative "
                    "(leader and follower in the own and the adjacent lane)", self.max_neighbours)
         self.reward.validate(f"{prefix}.reward")
-        from merge_rl.limits import check_env
-
         check_env(self, prefix)  # upper bounds from the road and the machine
         if self.net_file is not None or self.route_file is not None:
             self._check_sumo_files(prefix)
 
     def _check_sumo_files(self, prefix: str) -> None:
         """Custom SUMO files: absolute paths (worker processes may start elsewhere), checked now."""
-        from merge_rl.scenario.files import ScenarioFileError, check_network, check_routes
-        from merge_rl.scenario.network import ROUTE_EDGES
-
         edges = set(ROUTE_EDGES)
         for name in ("net_file", "route_file"):
             path = getattr(self, name)
@@ -339,8 +332,6 @@ class CollectorConfig:
                    self.ray_num_cpus)
             if importlib.util.find_spec("ray") is None:
                 raise ConfigError('collector=ray needs Ray, which is not installed: pip install -e ".[distributed]"')
-        from merge_rl.limits import check_collector
-
         check_collector(self)  # CPUs (Ray) and memory (worker processes) of this machine
 
 
@@ -379,8 +370,6 @@ class Config:
     resume: Optional[str] = None  # run dir or checkpoint to continue from
 
     def __post_init__(self) -> None:
-        from merge_rl.limits import check_training
-
         check_training(self)  # batch vs minibatch vs run, and their memory on this machine
 
 
@@ -490,8 +479,6 @@ class EvalConfig:
         for name in ("episodes", "workers"):
             v = getattr(self, name)
             _check(isinstance(v, int) and v > 0, name, "must be an integer > 0", v)
-        from merge_rl.limits import check_local_workers
-
         check_local_workers("workers", self.workers)
         _positive("speed", self.speed)
         _check(self.gif is None or str(self.gif).endswith(".gif"), "gif", "must be a path ending in .gif or null", self.gif)

@@ -21,6 +21,8 @@ import math
 import os
 from pathlib import Path
 
+from merge_rl.errors import ConfigError
+
 GiB = 1024**3
 VEHICLE_LENGTH_M = 5.0  # SUMO's default passenger car
 MIN_GAP_M = 2.5  # SUMO's default standstill gap
@@ -101,8 +103,6 @@ def floor2(x: float) -> float:
 # the checks, called by the dataclasses' validation in merge_rl.config (one ConfigError each)
 # ---------------------------------------------------------------------------------------------
 def _refuse(name: str, msg: str, value) -> None:
-    from merge_rl.config import ConfigError
-
     raise ConfigError(f"{name} {msg}, got {value!r}")
 
 
@@ -168,8 +168,6 @@ def check_collector(c) -> None:
     if c.backend == "ray" and c.address is None and c.ray_num_cpus is None:  # a local cluster of all our CPUs
         cpus, asked = machine_cpus(), c.workers * c.cpus_per_worker
         if asked > cpus + 1e-9:
-            from merge_rl.config import ConfigError
-
             raise ConfigError(
                 f"collector.workers x collector.cpus_per_worker = {c.workers} x {c.cpus_per_worker:g} = {asked:g} "
                 f"CPUs do not fit this machine's {cpus} CPUs (the Ray cluster started here): lower "
