@@ -33,6 +33,8 @@ from merge_rl.evaluation.stats import mean_ci95  # noqa: E402
 from merge_rl.training.checkpoints import resolve_checkpoint  # noqa: E402
 
 RULES = ("lc2013", "always_merge", "zipper", "gap_acceptance", "courtesy")
+# the rules' settings tuned on the cooperative scenario (benchmarks/rule_sweep.py, results/rule_sweep.md)
+TUNED_RULES = ("rules.zipper_m=150", "rules.gap_headway_s=1.5", "rules.courtesy_gap_m=5", "rules.courtesy_distance_m=200")
 
 
 def score(policies, checkpoint, eval_overrides, seeds, demand, metric) -> dict[tuple[str, str], float]:
@@ -48,7 +50,7 @@ def score(policies, checkpoint, eval_overrides, seeds, demand, metric) -> dict[t
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--overrides", nargs="*", default=["experiment=cooperative"], help="training overrides")
-    p.add_argument("--eval-overrides", nargs="*", default=["scenario=cooperative"],
+    p.add_argument("--eval-overrides", nargs="*", default=["scenario=cooperative", *TUNED_RULES],
                    help="the evaluation's scenario (its env.* must match the training's)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--chunk", type=int, default=10, help="iterations between evaluations")
