@@ -16,10 +16,10 @@ Keys:
 - ``("agents","ego")`` [N,3], ``("agents","neighbours")`` [N,K,4], ``("agents","neighbour_mask")``
   [N,K], ``("agents","mask")`` [N] (slot holds an acting AV), ``("agents","target_gaps")`` [N,2]
   (lead/lag time headways in the continuing lane, for the gap-acceptance rule only),
-  ``("agents","action_mask")`` [N,2] (legal actions, TorchRL's ``MaskedCategorical`` convention:
+  ``("agents","action_mask")`` [N,A] (A = 2 or 4 actions; legal actions, TorchRL's ``MaskedCategorical`` convention:
   keep is always legal, a merge request only in the ending lane and, for an AV drawn to be held
   (``env.merge_hold_share``), only once it is within its hold distance of the merge point),
-  ``("agents","action")`` [N] in {0,1},
+  ``("agents","action")`` [N] in {0..A-1},
   ``("agents","reward")`` [N,1], ``("agents","done"|"terminated")`` [N,1]: the vehicle left the
   zone during this step (its slot is masked next step and reusable the step after).
 - root ``done``/``terminated``/``truncated`` [1]: the horizon ``env.episode_s`` (a truncation).
