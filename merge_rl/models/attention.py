@@ -57,27 +57,108 @@ class EntityAttention(nn.Module):
     def forward(self, x: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         return self.attend(*self.project(x, mask), mask)
 
-    def project(self, x: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    def project(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> tuple[torch.Tensor, ...]:
         """Per-entity embedding ``h [..., S, H]`` and ``q, k, v [..., S, heads, H/heads]``.
 
         Row-wise, so a caller that assembles many sets from the same entities (the POCA
-        baselines) projects each entity once and gathers, instead of once per set.
+        baselines) projects each entity once and gathers, instead of once per set. ``mask``
+        zeroes the inputs of masked entities first; ``None``: every row is an active entity.
         """
-        h = self.embed(torch.where(mask.unsqueeze(-1), x, torch.zeros_like(x)))
+        h = self.embed(x if mask is None else torch.where(mask.unsqueeze(-1), x, torch.zeros_like(x)))
         q, k, v = self.qkv(h).unflatten(-1, (3, self.heads, -1)).unbind(-3)
         return h, q, k, v
 
     def attend(self, h, q, k, v, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Masked residual self-attention over the set, LayerNorm, masked mean pool."""
         keep = mask.unsqueeze(-1)
-        logits = torch.einsum("...qhd,...khd->...hqk", q, k) * q.shape[-1] ** -0.5
-        key_mask = mask.unsqueeze(-2).unsqueeze(-2)  # [..., 1, 1, S]
-        logits = logits.masked_fill(~key_mask, torch.finfo(logits.dtype).min)
-        weights = logits.softmax(-1) * key_mask.to(logits.dtype)  # exact zeros at masked keys
-        att = torch.einsum("...hqk,...khd->...qhd", weights, v).flatten(-2)  # [..., S, H]
+        # PyTorch's fused attention (softmax(q k^T / sqrt(d)) v, masked keys at weight 0); a set
+        # with no active entity attends to all of them instead (finite, and zeroed below)
+        key_mask = (mask | ~mask.any(-1, keepdim=True)).unsqueeze(-2).unsqueeze(-2)  # [..., 1, 1, S]
+        att = nn.functional.scaled_dot_product_attention(
+            q.transpose(-3, -2), k.transpose(-3, -2), v.transpose(-3, -2), attn_mask=key_mask)
+        att = att.transpose(-3, -2).flatten(-2)  # [..., S, H]
         out = self.norm(h + self.proj(att))
         out = torch.where(keep, out, torch.zeros_like(out))
         return out, masked_mean(out, mask)
+
+    def attend_counterfactual(self, own, other, mask: torch.Tensor) -> torch.Tensor:
+        """Pooled outputs ``[B, S, H]`` of the ``S`` sets ``X_i = {own_i} + {other_j : j != i}``.
+
+        ``own`` and ``other`` are :meth:`project` outputs ``[B, S, ...]`` of the same ``S``
+        entities, ``mask`` ``[B, S]`` the active ones. Row ``i`` is ``attend(*X_i, mask)[1]``
+        (the POCA baseline's set of agent i: its observation alone, the others' observation-action
+        pairs), up to float rounding, without building a set or any ``[S, S, S]`` tensor:
+
+        * query ``j == i`` (the own entity): one softmax over its ``S`` logits, as in :meth:`attend`;
+        * query ``j != i`` sees the logits of row ``j`` of the other-other logits except that key
+          ``i`` is replaced by the own entity ``i``. Its softmax is assembled from the row's sums
+          ``sum_l e^(L_jl - t) (1, v_l)`` minus key i's term plus the own key's, with ``t`` the
+          row's largest logit, or the second largest when key i is the largest (whose sum is then
+          taken without it): the kept maximal term makes every denominator >= 1, so nothing
+          cancels or under/overflows. The value projection is linear, so it is applied to those
+          per-row sums and per-entity values first, and each pair's input to the LayerNorm is a
+          ``2 heads + 1``-term combination of ``H``-vectors (one thin matmul for the ``j`` terms,
+          one for the ``i`` terms) instead of an ``H x H`` product.
+
+        Work is ``O(S^2 H)`` per row (the pairs' LayerNorm), against ``O(S^3 H)`` for ``S`` calls of
+        :meth:`attend`. A masked ``i`` gives a finite row (its set holds only the others); callers
+        drop it.
+        """
+        hg, qg, kg, vg = own
+        hh, qh, kh, vh = other
+        rows, size = mask.shape
+        heads, d = qh.shape[-2:]
+        hidden = hg.shape[-1]
+        scale, low = d ** -0.5, torch.finfo(hg.dtype).min
+        slots = torch.arange(size, device=mask.device)
+        eye = slots[:, None] == slots
+        key_ok = mask[:, None, None, :]  # [B, 1, 1, l]
+        count = mask.sum(-1).clamp_min(1).to(hg.dtype)  # the mean's denominator, [B]
+        vhT, vgT = vh.transpose(1, 2), vg.transpose(1, 2)  # [B, heads, S, d]
+
+        # own queries (j == i): keys other_l (l != i) and own_i
+        lq = torch.einsum("bihd,blhd->bhil", qg, kh) * scale
+        l_gg = (qg * kg).sum(-1).transpose(1, 2) * scale  # [B, heads, i]
+        wq = torch.where(eye, l_gg.unsqueeze(-1), lq).masked_fill(~key_ok, low).softmax(-1)  # [B, heads, i, l]
+        att_own = wq @ vhT + torch.diagonal(wq, dim1=-2, dim2=-1).unsqueeze(-1) * (vgT - vhT)
+        x_own = hg + self.proj(att_own.transpose(1, 2).flatten(-2))  # [B, i, H]
+        pooled = self.norm(x_own) * (mask / count[:, None]).unsqueeze(-1).to(hg.dtype)
+        if size == 1:
+            return pooled
+
+        # other queries j != i: row j of the other-other logits with key i replaced by own_i
+        logits = (torch.einsum("bjhd,blhd->bhjl", qh, kh) * scale).masked_fill(~key_ok, low)  # [B, heads, j, l]
+        own_key = (torch.einsum("bjhd,bihd->bhij", qh, kg) * scale).masked_fill(~mask[:, None, :, None], low)
+        top = logits.detach().topk(2, -1)  # shifts: the result does not depend on them
+        t1, t2, first = top.values[..., 0], top.values[..., 1], top.indices[..., 0]  # [B, heads, j]
+        t2 = torch.where(t2 > low, t2, t1)  # fewer than two active keys
+        e1 = torch.where(key_ok, (logits - t1.unsqueeze(-1)).exp(), 0)  # <= 1, 1 at the largest
+        e2 = torch.where(key_ok & (slots != first.unsqueeze(-1)),  # without the largest; the clamp
+                         (logits - t2.unsqueeze(-1)).clamp_max(0).exp(), 0)  # only guards that one
+        sum1, sum2 = e1.sum(-1).unsqueeze(-2), e2.sum(-1).unsqueeze(-2)  # [B, heads, 1, j]
+        e1_ji = e1.transpose(-1, -2)  # [B, heads, i, j]: e1[j, i]
+        is_first = first.unsqueeze(-2) == slots[:, None]  # [B, heads, i, j]: key i is row j's largest
+        t = torch.where(is_first, t2.unsqueeze(-2), t1.unsqueeze(-2))
+        shift = torch.maximum(t, own_key.detach())
+        others, own_w = (t - shift).exp(), (own_key - shift).exp()  # scale of the others' sums, own key's weight
+        valid = mask[:, None, None, :] & ~eye  # [B, 1, i, j]: active query j of another agent's set
+        den = others * torch.where(is_first, sum2, sum1 - e1_ji) + own_w  # >= 1 where valid
+        s = others / torch.where(valid, den, 1)
+        zero = torch.zeros_like(s)
+        coef_j = torch.stack([torch.where(is_first, zero, s), torch.where(is_first, s, zero)], -1)  # on sums 1, 2
+        coef_i = torch.stack([torch.where(is_first, zero, -s * e1_ji), own_w / torch.where(valid, den, 1)], -1)
+        # the value projection per head, W_h [H, d], applied before the combination
+        w = self.proj.weight.view(hidden, heads, d)
+        p_j = torch.einsum("bhjkd,ghd->bjhkg", torch.stack([e1 @ vhT, e2 @ vhT], -2), w)  # [B, j, heads, 2, H]
+        p_i = torch.einsum("bhikd,ghd->bihkg", torch.stack([vhT, vgT], -2), w)  # [B, i, heads, 2, H]
+        terms = 2 * heads
+        val_j = torch.cat([p_j.reshape(rows, size, terms, hidden), (hh + self.proj.bias).unsqueeze(-2)], -2)
+        coef_j = torch.cat([coef_j.permute(0, 3, 2, 1, 4).reshape(rows, size, size, terms),
+                            coef_j.new_ones(rows, size, size, 1)], -1)  # [B, j, i, 2 heads + 1]
+        x = (coef_i.permute(0, 2, 3, 1, 4).reshape(rows, size, size, terms) @ p_i.reshape(rows, size, terms, hidden)
+             + (coef_j @ val_j).transpose(1, 2))  # [B, i, j, H]: residual + projected attention
+        weights = (valid.squeeze(1) / count[:, None, None]).to(x.dtype)  # [B, i, j]
+        return pooled + (weights.unsqueeze(-2) @ self.norm(x)).squeeze(-2)
 
 
 class ObservationEncoder(nn.Module):

@@ -19,7 +19,7 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 
 from merge_rl.models.actor import ACTOR_IN_KEYS
-from merge_rl.models.attention import EntityAttention, ObservationEncoder, compact_slots, per_active
+from merge_rl.models.attention import EntityAttention, ObservationEncoder
 
 #: Input keys of :class:`POCACritic`: the actor's keys plus the actions.
 CRITIC_IN_KEYS = [*ACTOR_IN_KEYS, ("agents", "action")]
@@ -46,77 +46,102 @@ class POCACritic(nn.Module):
         self.agents = EntityAttention(hidden, hidden, heads)
         self.head = nn.Sequential(nn.Linear(hidden + 1, hidden), nn.ReLU(), nn.Linear(hidden, 1))
 
-    def _head(self, entities: torch.Tensor, mask: torch.Tensor, n_slots: int) -> torch.Tensor:
-        """``entities [..., n, H]``, ``mask [..., n]`` -> ``[..., 1]``."""
-        _, pooled = self.agents(entities, mask)
-        return self._pooled_head(pooled, mask, n_slots)
-
-    def _pooled_head(self, pooled: torch.Tensor, mask: torch.Tensor, n_slots: int) -> torch.Tensor:
-        frac = mask.sum(-1, keepdim=True).to(pooled.dtype) / n_slots  # active fraction n / N
+    def _pooled_head(self, pooled: torch.Tensor, count: torch.Tensor, n_slots: int) -> torch.Tensor:
+        """``f``: ``pooled [..., H]`` and the active-agent count ``[..., 1]`` -> ``[..., 1]``."""
+        frac = count.to(pooled.dtype) / n_slots  # active fraction n / N
         # no mask on the output: an empty zone has a learned value (AVs keep arriving), not an
         # absorbing zero (Cohen et al. 2021); its input is the all-masked pooling (zeros) and n/N = 0
         return self.head(torch.cat([pooled, frac], -1))
 
-    #: rows (steps) per set computation: the sets of a call are padded to its most crowded step, so
-    #: steps are sorted by their number of active agents and computed in buckets of this many
-    #: (same outputs); ``None`` computes every row in one call
-    bucket_rows: int | None = 32
+    #: Buckets of steps for the set computations: a bucket's sets are padded to its most crowded
+    #: step, so steps are sorted by their number ``n`` of active agents and cut into buckets of at
+    #: most ``bucket_rows`` steps and ``bucket_pairs`` (steps x n^2, the baselines' work) each; the
+    #: outputs do not depend on the cut. ``None``: no such limit (both: one bucket).
+    bucket_rows: int | None = None
+    bucket_pairs: int | None = 16384
 
-    def _bucketed(self, fn, mask: torch.Tensor, *xs: torch.Tensor):
-        """``fn(mask, *xs)`` on rows of similar agent counts; outputs ``[R, ...]`` back in row order."""
-        lead = mask.shape[:-1]
-        mask, xs = mask.reshape(-1, mask.shape[-1]), [x.reshape(-1, *x.shape[len(lead):]) for x in xs]
-        rows = mask.shape[0]
-        if self.bucket_rows is None or rows <= self.bucket_rows:
-            outs = fn(mask, *xs)
-        else:
-            order = torch.argsort(mask.sum(-1), stable=True)
-            parts = [fn(mask[idx], *(x[idx] for x in xs)) for idx in order.split(self.bucket_rows)]
-            inverse = torch.empty_like(order)
-            inverse[order] = torch.arange(rows, device=order.device)
-            outs = tuple(torch.cat(col)[inverse] for col in zip(*parts))
-        return tuple(o.reshape(*lead, *o.shape[1:]) for o in outs)
+    def _bucket_sizes(self, sorted_counts: torch.Tensor) -> list[int]:
+        sizes, rows, cap = [], 0, self.bucket_rows or len(sorted_counts)
+        budget = self.bucket_pairs or float("inf")
+        for c in sorted_counts.tolist():  # ascending: a new row sets the bucket's n
+            if rows and (rows == cap or (rows + 1) * max(c, 1) ** 2 > budget):
+                sizes.append(rows)
+                rows = 0
+            rows += 1
+        return sizes + [rows] if rows else sizes
 
     def value(self, ego, neighbours, neighbour_mask, mask) -> torch.Tensor:
         """``V(s)`` ``[*B, 1]``."""
-        return self._bucketed(lambda m, *x: (self._value(*x, m),), mask, ego, neighbours, neighbour_mask)[0]
+        return self._compute(ego, neighbours, neighbour_mask, mask, None)[0]
 
     def forward(self, ego, neighbours, neighbour_mask, mask, action) -> tuple[torch.Tensor, torch.Tensor]:
         """``(V [*B, 1], b [*B, N, 1])``."""
-        return self._bucketed(lambda m, *x: self._forward(*x[:3], m, x[3]), mask, ego, neighbours,
-                              neighbour_mask, action)
+        return self._compute(ego, neighbours, neighbour_mask, mask, action)
 
-    def _value(self, ego, neighbours, neighbour_mask, mask) -> torch.Tensor:
-        n_slots = mask.shape[-1]
-        mask, (ego, neighbours, neighbour_mask), _ = compact_slots(mask, ego, neighbours, neighbour_mask)
-        obs = per_active(self.obs_encoder, mask, ego, neighbours, neighbour_mask)
-        return self._head(obs, mask, n_slots)
+    def _entities(self, x: torch.Tensor, ids: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """The agent attention's entities ``x [M, H]`` projected row by row, then gathered into
+        the sets' layout ``ids [P]`` (one gather for all buckets): ``h [P, H]``, ``qkv [P, 3H]``."""
+        h = self.agents.embed(x)
+        if not len(x):  # no active agent: every slot is padding
+            return h.new_zeros(len(ids), h.shape[-1]), h.new_zeros(len(ids), 3 * h.shape[-1])
+        return h[ids], self.agents.qkv(h)[ids]
 
-    def _forward(self, ego, neighbours, neighbour_mask, mask, action) -> tuple[torch.Tensor, torch.Tensor]:
-        n_slots = mask.shape[-1]
-        # the critic is permutation invariant and ignores empty slots: work on the active ones
-        mask, (ego, neighbours, neighbour_mask, action), index = compact_slots(
-            mask, ego, neighbours, neighbour_mask, action)
-        obs = per_active(self.obs_encoder, mask, ego, neighbours, neighbour_mask)  # [*B, n, H]
-        onehot = nn.functional.one_hot(torch.where(mask, action, torch.zeros_like(action)), self.n_actions)
-        obs_act = per_active(self.obs_action_encoder, mask, torch.cat([ego, onehot.to(ego.dtype)], -1),
-                             neighbours, neighbour_mask)  # [*B, n, H]
-        # Agent i's set: entity j is g(o_i) if j == i else h(o_j, a_j). Entities are projected
-        # once per agent, then one set is assembled per *active* agent (rows ``[M, n, ...]``):
-        # the same maths as attending over every slot's set, at M / (B * N) of the cost.
-        own, other = self.agents.project(obs, mask), self.agents.project(obs_act, mask)
-        active = mask.nonzero(as_tuple=True)  # M active (sample, slot) pairs
-        sample, slot = active[:-1], active[-1]
-        rows = []
-        for a, b in zip(own, other):
-            r = b[sample]  # [M, n, ...]: the others' (obs, action) entities of that sample
-            r[torch.arange(len(slot)), slot] = a[active]  # ... with agent i's own obs entity
-            rows.append(r)
-        rows_mask = mask[sample]  # [M, n]
-        _, pooled = self.agents.attend(*rows, rows_mask)  # [M, H]
-        baseline = obs.new_zeros(*mask.shape[:-1], n_slots, 1)
-        baseline[(*sample, index[active])] = self._pooled_head(pooled, rows_mask, n_slots)
-        return self._head(obs, mask, n_slots), baseline
+    def _unpack(self, h: torch.Tensor, qkv: torch.Tensor, b: int, n: int) -> tuple[torch.Tensor, ...]:
+        """One bucket's ``(h, q, k, v)`` ``[b, n, ...]`` (as :meth:`EntityAttention.project`)."""
+        return (h.view(b, n, -1), *qkv.view(b, n, 3, self.agents.heads, -1).unbind(2))
+
+    def _compute(self, ego, neighbours, neighbour_mask, mask, action):
+        """``V`` and, with ``action``, ``b``. Everything per agent (the two encoders and the agent
+        attention's projections) runs once on the ``M`` active (step, slot) pairs of the call, then
+        one gather lays them out as sets: per bucket of steps (:attr:`bucket_pairs`), each step cut
+        to the bucket's ``n`` most active slots, active first (the critic is permutation invariant
+        and ignores empty slots). Padding slots hold some active row's entity (masked out, zero
+        gradient)."""
+        lead, n_slots = mask.shape[:-1], mask.shape[-1]
+        flat_mask = mask.reshape(-1, n_slots)
+        rows = flat_mask.shape[0]
+        if rows == 0:
+            empty = ego.new_zeros(*lead, 1)
+            return empty, (None if action is None else ego.new_zeros(*lead, n_slots, 1))
+        counts = flat_mask.sum(-1)
+        order = torch.argsort(counts, stable=True)
+        active_first = torch.argsort((~flat_mask).to(torch.int8), dim=-1, stable=True)  # [R, N]
+        flat_id = torch.zeros(flat_mask.shape, dtype=torch.long, device=mask.device)
+        flat_id[flat_mask] = torch.arange(int(counts.sum()), device=mask.device)
+        buckets = []  # (rows, n, slot index [b, n], mask [b, n])
+        for idx in order.split(self._bucket_sizes(counts[order])):
+            n = max(int(counts[idx[-1]]), 1)  # the bucket's most active step (sorted)
+            index = active_first[idx, :n]
+            buckets.append((idx, n, index, flat_mask[idx].gather(1, index)))
+        ids = torch.cat([flat_id[idx].gather(1, index).flatten() for idx, _, index, _ in buckets])
+
+        ego, neighbours, neighbour_mask = ego[mask], neighbours[mask], neighbour_mask[mask]  # [M, ...]
+        own = self._entities(self.obs_encoder(ego, neighbours, neighbour_mask), ids)
+        if action is not None:
+            onehot = nn.functional.one_hot(action[mask], self.n_actions).to(ego.dtype)
+            other = self._entities(self.obs_action_encoder(torch.cat([ego, onehot], -1), neighbours,
+                                                           neighbour_mask), ids)
+        sizes = [len(idx) * n for idx, n, _, _ in buckets]
+        own = [t.split(sizes) for t in own]
+        other = [t.split(sizes) for t in other] if action is not None else None
+        values, baselines = [], []
+        for k, (idx, n, index, m) in enumerate(buckets):
+            count = m.sum(-1, keepdim=True)
+            g = self._unpack(own[0][k], own[1][k], len(idx), n)
+            values.append(self._pooled_head(self.agents.attend(*g, m)[1], count, n_slots))
+            if action is not None:
+                # Agent i's set: entity j is g(o_i) if j == i else h(o_j, a_j), for every active i at once
+                o = self._unpack(other[0][k], other[1][k], len(idx), n)
+                pooled = self.agents.attend_counterfactual(g, o, m)  # [b, n, H]
+                b = self._pooled_head(pooled, count.unsqueeze(-1).expand(-1, n, 1), n_slots)
+                b = torch.where(m.unsqueeze(-1), b, torch.zeros_like(b))
+                baselines.append(b.new_zeros(len(idx), n_slots, 1).scatter(1, index.unsqueeze(-1), b))
+        inverse = torch.empty_like(order)
+        inverse[order] = torch.arange(rows, device=order.device)
+        value = torch.cat(values)[inverse].reshape(*lead, 1)
+        if action is None:
+            return value, None
+        return value, torch.cat(baselines)[inverse].reshape(*lead, n_slots, 1)
 
 
 class _ValueOnly(nn.Module):
