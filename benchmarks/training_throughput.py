@@ -14,7 +14,8 @@ In one run, each variant in its own fresh process, one after the other, per regi
 Reported: env steps (decisions) per wall second and the ratios ``collect / (workers x env)`` and
 ``train / (workers x env)``, the share of training time spent optimising, and the load average.
 Regimes: ``default`` (the default config) and ``many_agents`` (``env.av_share=1.0
-env.demand=high env.max_agents=64``: ~17 agents per step, the regime of cooperative merging).
+env.demand=high env.max_agents=64``: ~17 agents per step) and ``cooperative`` (``scenario=cooperative``:
+every AV acts, 60 % AVs at 1.2x the merge's capacity, 48 slots).
 CI runs the plumbing on a tiny budget (``tests/test_benchmarks.py``); the figures in the README
 come from a full run.
 """
@@ -34,6 +35,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # runnable without
 REGIMES = {
     "default": [],
     "many_agents": ["env.av_share=1.0", "env.demand=high", "env.max_agents=64"],
+    "cooperative": ["scenario=cooperative"],
 }
 
 

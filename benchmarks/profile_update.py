@@ -1,0 +1,179 @@
+"""Profile one optimisation phase (targets + epochs of minibatch updates) on a saved real batch.
+
+    python benchmarks/profile_update.py collect --regime cooperative --out outputs/batch_cooperative.pt
+    python benchmarks/profile_update.py time outputs/batch_cooperative.pt [--repeats 3]
+    python benchmarks/profile_update.py profile outputs/batch_cooperative.pt [--sort self_cpu_time_total]
+
+``collect`` runs training's collection (the regime's config, its workers, the freshly initialised
+actor of ``seed``) for one batch and saves it with the learner's initial weights, so that the
+offline phases see the same batch, weights and seed every time. ``time`` runs the phase of
+:func:`merge_rl.training.loop.learn` (``compute_targets``, buffer, ``optimise``) single-threaded
+and prints wall seconds per part; ``profile`` runs it under ``torch.profiler`` and prints the
+operator table plus a breakdown by ``record_function`` region (targets, critic, actor, loss,
+backward, optimiser step). Regimes as in ``benchmarks/training_throughput.py``.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from benchmarks.training_throughput import REGIMES  # noqa: E402
+
+
+def collect(regime: str, out: Path, overrides: list[str]) -> None:
+    import torch
+
+    from merge_rl.config import compose
+    from merge_rl.envs import MergeEnv
+    from merge_rl.objectives import build_learner
+    from merge_rl.training.collection import batches
+
+    torch.set_num_threads(1)
+    overrides = [*REGIMES[regime], *overrides]
+    probe = compose(overrides)
+    cfg = compose([*overrides, f"collector.total_frames={probe.collector.frames_per_batch}"])
+    torch.manual_seed(cfg.seed)
+    actor, loss = build_learner(cfg, MergeEnv(cfg.env))
+    state = {k: v.clone() for k, v in loss.state_dict().items()}
+    counters = {"iteration": 0, "frames": 0}
+    stream = batches(cfg, actor, counters)
+    try:
+        batch = next(iter(stream)).clone()
+    finally:
+        stream.close()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    torch.save({"batch": batch.cpu(), "state": state, "overrides": overrides}, out)
+    mask = batch["agents", "mask"]
+    print(f"saved {out}: batch {tuple(batch.shape)}, slots {mask.shape[-1]}, "
+          f"agents/step {mask.sum(-1).float().mean():.2f} (max {int(mask.sum(-1).max())})")
+
+
+def setup(path: Path):
+    import torch
+
+    from merge_rl.config import compose
+    from merge_rl.envs import MergeEnv
+    from merge_rl.objectives import build_learner
+    from merge_rl.training.loop import make_buffer, make_optimiser
+
+    saved = torch.load(path, weights_only=False)
+    cfg = compose(saved["overrides"])
+    torch.manual_seed(cfg.seed)
+    _, loss = build_learner(cfg, MergeEnv(cfg.env))
+    loss.load_state_dict(saved["state"])
+    optimiser, _ = make_optimiser(loss, cfg.algo, 1)
+    buffer = make_buffer(cfg.collector.frames_per_batch, cfg.algo.minibatch_size)
+    return cfg, saved["batch"], loss, optimiser, buffer
+
+
+REGIONS = ("targets", "buffer", "targets.next_value", "loss.forward", "loss.actor", "loss.critic",
+           "backward", "clip_grad_norm", "optimiser.step")
+
+
+def label(loss, optimiser) -> None:
+    """``record_function`` regions around the loss's parts (actor, critic, V of the next steps),
+    the sampling, the backward pass and the optimiser step, for the profile's breakdown."""
+    import torch
+    from torch.profiler import record_function
+
+    def wrap(obj, name, region):
+        fn = getattr(obj, name)
+
+        def wrapped(*args, **kwargs):
+            with record_function(region):
+                return fn(*args, **kwargs)
+        setattr(obj, name, wrapped)
+
+    wrap(loss.actor_network, "get_dist", "loss.actor")
+    wrap(loss, "_critic", "loss.critic")
+    wrap(loss.value_network, "forward", "targets.next_value")
+    wrap(loss, "forward", "loss.forward")
+    wrap(optimiser, "step", "optimiser.step")
+    backward = torch.Tensor.backward
+
+    def labelled_backward(self, *args, **kwargs):
+        with record_function("backward"):
+            return backward(self, *args, **kwargs)
+    torch.Tensor.backward = labelled_backward
+    clip = torch.nn.utils.clip_grad_norm_
+
+    def labelled_clip(*args, **kwargs):
+        with record_function("clip_grad_norm"):
+            return clip(*args, **kwargs)
+    torch.nn.utils.clip_grad_norm_ = labelled_clip
+
+
+def run_phase(cfg, batch, loss, optimiser, buffer, seed: int = 0) -> dict[str, float]:
+    """One phase as :func:`merge_rl.training.loop.learn` runs it; returns seconds per part."""
+    import torch
+
+    from merge_rl.training.loop import optimise
+
+    a = cfg.algo
+    batch = batch.clone()
+    torch.manual_seed(seed)
+    t0 = time.perf_counter()
+    with torch.profiler.record_function("targets"):
+        loss.compute_targets(batch)
+    t1 = time.perf_counter()
+    with torch.profiler.record_function("buffer"):
+        buffer.empty()
+        buffer.extend(batch.reshape(-1))
+    t2 = time.perf_counter()
+    record = optimise(loss, optimiser, buffer, epochs=a.epochs, minibatch_size=a.minibatch_size,
+                      max_grad_norm=a.max_grad_norm)
+    t3 = time.perf_counter()
+    return {"targets_s": t1 - t0, "buffer_s": t2 - t1, "optimise_s": t3 - t2, "total_s": t3 - t0,
+            "loss": record["loss"]}
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="cmd", required=True)
+    c = sub.add_parser("collect")
+    c.add_argument("--regime", default="cooperative", choices=list(REGIMES))
+    c.add_argument("--out", type=Path, required=True)
+    c.add_argument("--overrides", nargs="*", default=[])
+    t = sub.add_parser("time")
+    t.add_argument("batch", type=Path)
+    t.add_argument("--repeats", type=int, default=3)
+    f = sub.add_parser("profile")
+    f.add_argument("batch", type=Path)
+    f.add_argument("--sort", default="self_cpu_time_total")
+    f.add_argument("--rows", type=int, default=40)
+    a = p.parse_args(argv)
+    if a.cmd == "collect":
+        collect(a.regime, a.out, a.overrides)
+        return
+
+    import torch
+
+    torch.set_num_threads(1)
+    cfg, batch, loss, optimiser, buffer = setup(a.batch)
+    mask = batch["agents", "mask"]
+    print(f"batch {tuple(batch.shape)}, slots {mask.shape[-1]}, agents/step {mask.sum(-1).float().mean():.2f}, "
+          f"epochs {cfg.algo.epochs}, minibatch {cfg.algo.minibatch_size}")
+    if a.cmd == "time":
+        for _ in range(a.repeats):  # fresh weights each time: the same work
+            cfg, batch, loss, optimiser, buffer = setup(a.batch)
+            print({k: round(v, 4) for k, v in run_phase(cfg, batch, loss, optimiser, buffer).items()}, flush=True)
+        return
+    run_phase(cfg, batch, loss, optimiser, buffer)  # warm-up
+    cfg, batch, loss, optimiser, buffer = setup(a.batch)
+    label(loss, optimiser)
+    with torch.profiler.profile(activities=[torch.profiler.ProfilerActivity.CPU]) as prof:
+        wall = run_phase(cfg, batch, loss, optimiser, buffer)["total_s"]
+    events = prof.key_averages()
+    print(events.table(sort_by=a.sort, row_limit=a.rows))
+    regions = [e for e in events if e.key in REGIONS]
+    print(f"\nregions (inclusive CPU time, share of the phase's {wall:.2f} s wall):")
+    for e in sorted(regions, key=lambda e: -e.cpu_time_total):
+        print(f"  {e.key:20s} {e.cpu_time_total / 1e6:8.3f} s  {e.cpu_time_total / 1e6 / wall:6.1%}  x{e.count}")
+
+
+if __name__ == "__main__":
+    main()
