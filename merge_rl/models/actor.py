@@ -40,7 +40,7 @@ class PolicyNet(nn.Module):
         self.head = nn.Sequential(nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, n_actions))
 
     def forward(self, ego, neighbours, neighbour_mask, mask) -> torch.Tensor:
-        return per_active(lambda e, n, m: self.head(self.encoder(e, n, m)), mask, ego, neighbours, neighbour_mask)
+        return per_active(lambda e, n, m: self.head(self.encoder.rows(e, n, m)), mask, ego, neighbours, neighbour_mask)
 
 
 def make_actor(

@@ -187,6 +187,15 @@ class ObservationEncoder(nn.Module):
         _, pooled = self.neighbours(neighbours, neighbour_mask)
         return self.out(torch.cat([self.ego(ego), pooled], dim=-1))
 
+    def rows(self, ego: torch.Tensor, neighbours: torch.Tensor, neighbour_mask: torch.Tensor) -> torch.Tensor:
+        """:meth:`forward` on rows ``[M, ...]``, attending only for the agents that see a neighbour
+        (the others pool to zeros, as in :meth:`forward`). Data-dependent shapes: not under vmap."""
+        seen = neighbour_mask.any(-1)
+        if bool(seen.all()):
+            return self(ego, neighbours, neighbour_mask)
+        pooled = per_active(lambda n, m: self.neighbours(n, m)[1], seen, neighbours, neighbour_mask)
+        return self.out(torch.cat([self.ego(ego), pooled], dim=-1))
+
 
 def per_active(fn, mask: torch.Tensor, *xs: torch.Tensor) -> torch.Tensor:
     """``fn`` applied to the active rows only, scattered back with zeros elsewhere.

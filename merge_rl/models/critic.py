@@ -54,21 +54,46 @@ class POCACritic(nn.Module):
         return self.head(torch.cat([pooled, frac], -1))
 
     #: Buckets of steps for the set computations: a bucket's sets are padded to its most crowded
-    #: step, so steps are sorted by their number ``n`` of active agents and cut into buckets of at
-    #: most ``bucket_rows`` steps and ``bucket_pairs`` (steps x n^2, the baselines' work) each; the
-    #: outputs do not depend on the cut. ``None``: no such limit (both: one bucket).
+    #: step, so steps are sorted by their number ``n`` of active agents and cut into buckets of
+    #: similar ``n``, chosen to minimise padded work (steps x n^2 pairs) plus
+    #: ``bucket_overhead_pairs`` per bucket (the fixed cost of a bucket's ~100 small operations,
+    #: in pairs' worth of work); each bucket holds at most ``bucket_rows`` steps and
+    #: ``bucket_pairs`` pairs (``None``: no limit). The outputs do not depend on the cut.
     bucket_rows: int | None = None
     bucket_pairs: int | None = 16384
+    bucket_overhead_pairs: int = 1024
 
     def _bucket_sizes(self, sorted_counts: torch.Tensor) -> list[int]:
-        sizes, rows, cap = [], 0, self.bucket_rows or len(sorted_counts)
-        budget = self.bucket_pairs or float("inf")
-        for c in sorted_counts.tolist():  # ascending: a new row sets the bucket's n
-            if rows and (rows == cap or (rows + 1) * max(c, 1) ** 2 > budget):
-                sizes.append(rows)
-                rows = 0
-            rows += 1
-        return sizes + [rows] if rows else sizes
+        """Rows per bucket over the ascending ``sorted_counts``: the best cut at the changes of
+        ``n`` (dynamic programming over the distinct counts), each bucket split evenly if over a limit."""
+        values, mult = torch.unique_consecutive(sorted_counts, return_counts=True)
+        values, mult = [max(v, 1) for v in values.tolist()], mult.tolist()
+        prefix = [0]
+        for m in mult:
+            prefix.append(prefix[-1] + m)
+        cap_rows = self.bucket_rows or prefix[-1]
+        cap_pairs = self.bucket_pairs or float("inf")
+
+        def pieces(rows: int, n: int) -> int:
+            over_pairs = -(-rows * n * n // cap_pairs) if cap_pairs != float("inf") else 1
+            return min(rows, max(1, -(-rows // cap_rows), int(over_pairs)))  # a step is never cut
+
+        best, cut = [0.0] + [float("inf")] * len(values), [0] * (len(values) + 1)
+        for b in range(1, len(values) + 1):  # buckets end after distinct count b - 1
+            n = values[b - 1]
+            for a in range(b):
+                rows = prefix[b] - prefix[a]
+                cost = best[a] + pieces(rows, n) * self.bucket_overhead_pairs + rows * n * n
+                if cost < best[b]:
+                    best[b], cut[b] = cost, a
+        sizes, b = [], len(values)
+        while b:
+            a = cut[b]
+            rows = prefix[b] - prefix[a]
+            k = pieces(rows, values[b - 1])
+            sizes[:0] = [rows // k + (i < rows % k) for i in range(k)]
+            b = a
+        return sizes
 
     def value(self, ego, neighbours, neighbour_mask, mask) -> torch.Tensor:
         """``V(s)`` ``[*B, 1]``."""
@@ -116,10 +141,10 @@ class POCACritic(nn.Module):
         ids = torch.cat([flat_id[idx].gather(1, index).flatten() for idx, _, index, _ in buckets])
 
         ego, neighbours, neighbour_mask = ego[mask], neighbours[mask], neighbour_mask[mask]  # [M, ...]
-        own = self._entities(self.obs_encoder(ego, neighbours, neighbour_mask), ids)
+        own = self._entities(self.obs_encoder.rows(ego, neighbours, neighbour_mask), ids)
         if action is not None:
             onehot = nn.functional.one_hot(action[mask], self.n_actions).to(ego.dtype)
-            other = self._entities(self.obs_action_encoder(torch.cat([ego, onehot], -1), neighbours,
+            other = self._entities(self.obs_action_encoder.rows(torch.cat([ego, onehot], -1), neighbours,
                                                            neighbour_mask), ids)
         sizes = [len(idx) * n for idx, n, _, _ in buckets]
         own = [t.split(sizes) for t in own]

@@ -153,10 +153,14 @@ class POCALoss(LossModule):
         if group_reward not in GROUP_REWARDS:
             raise ValueError(f"group_reward must be one of {GROUP_REWARDS}, got {group_reward!r}")
         super().__init__()
+        value_is_critics = value_network is None
         if value_network is None:
             if not isinstance(getattr(critic, "module", None), POCACritic):
                 raise TypeError("pass value_network unless critic wraps a POCACritic")
             value_network = make_value_module(critic)
+        #: ``V(s_{t+1})`` is the critic's own ``V`` of step ``t+1`` where that step's observation is
+        #: ``td["next"]``'s: :meth:`compute_targets` then reuses it instead of recomputing it
+        self.value_is_critics = value_is_critics
         self.actor_network, self.critic_network, self.value_network = actor, critic, value_network
         for name, value in dict(
             clip_epsilon=clip_epsilon, entropy_coeff=entropy_coeff, critic_coeff=critic_coeff,
@@ -189,17 +193,40 @@ class POCALoss(LossModule):
         out = self.critic_network(td.select(*self.critic_network.in_keys, strict=False))
         return out.get(self.tensor_keys.value), out.get(self.tensor_keys.baseline)
 
-    #: steps per critic call in :meth:`compute_targets`: the critic pads every step of a call to
-    #: the most active agents in it, so one call over a whole batch is many times slower (measured
-    #: at ~17 agents per step, 39 at most: 8.4 s for 1,024 steps in one call, 2.2 s in chunks of 64)
-    TARGET_CHUNK = 64
+    #: steps per critic call in :meth:`compute_targets` (``None``: one call). The critic sorts the
+    #: steps of a call by their number of agents and pads only within buckets of similar steps, so
+    #: big calls cost no padding; the chunks only bound the memory of very large batches
+    TARGET_CHUNK: int | None = 4096
 
     def _chunked(self, fn, td: TensorDictBase, keys) -> list[torch.Tensor]:
         """``fn(piece) -> (tensor [n, ...], ...)`` over ``td`` flattened and cut into
         :attr:`TARGET_CHUNK`-step pieces; each output reassembled to ``td``'s batch shape."""
         flat = td.select(*keys, strict=False).reshape(-1)
-        parts = [fn(flat[i:i + self.TARGET_CHUNK]) for i in range(0, flat.shape[0], self.TARGET_CHUNK)]
+        step = self.TARGET_CHUNK or max(flat.shape[0], 1)
+        parts = [fn(flat[i:i + step]) for i in range(0, flat.shape[0], step)]
         return [torch.cat(col).reshape(*td.shape, *col[0].shape[1:]) for col in zip(*parts)]
+
+    def _next_value(self, td: TensorDictBase, value: torch.Tensor) -> torch.Tensor:
+        """``V(s_{t+1})`` ``[*B, T, 1]`` of ``td["next"]``. With the critic's own value network, a
+        step whose next observation is the following step's observation (every step but the
+        batch's last and those before a reset) takes that step's ``V`` from ``value``; the value
+        network runs on the others only."""
+        nxt, keys = td.get("next"), self.value_network.in_keys
+        value_key = self.value_network.out_keys[0]
+        reuse = torch.zeros(td.shape, dtype=torch.bool, device=td.device)
+        if self.value_is_critics and td.shape[-1] > 1:
+            following, nexts = td.select(*keys)[..., 1:], nxt.select(*keys)[..., :-1]
+            same = torch.ones(following.shape, dtype=torch.bool, device=td.device)
+            for key in keys:
+                same &= (nexts.get(key) == following.get(key)).reshape(*same.shape, -1).all(-1)
+            reuse[..., :-1] = same
+        next_value = torch.zeros_like(value)
+        next_value[..., :-1, :] = value[..., 1:, :]
+        fresh = ~reuse
+        if fresh.any():
+            (computed,) = self._chunked(lambda t: (self.value_network(t).get(value_key),), nxt[fresh], keys)
+            next_value[fresh] = computed
+        return next_value
 
     @torch.no_grad()
     def compute_targets(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -227,10 +254,7 @@ class POCALoss(LossModule):
             raise ValueError("compute_targets needs a time dimension (the last batch dim)")
         value, baseline = self._chunked(self._critic, td, self.critic_network.in_keys)
         nxt = td.get("next")
-        value_key = self.value_network.out_keys[0]
-        (next_value,) = self._chunked(lambda t: (self.value_network(t).get(value_key),), nxt,
-                                      self.value_network.in_keys)
-        next_value = next_value.squeeze(-1)  # [*B, T]
+        next_value = self._next_value(td, value).squeeze(-1)  # [*B, T]
 
         mask = td.get(k.mask)  # [*B, T, N]
         own = torch.where(mask, nxt.get(k.reward).squeeze(-1), 0) * self.reward_scale

@@ -350,3 +350,48 @@ def test_forward_computes_targets_when_missing():
         actor(td)
     out = loss(td)
     assert torch.isfinite(out["loss_objective"]) and ("agents", "advantage") not in td.keys(True)
+
+
+def chained_traj(batch=(2, 9), reset_at=4, seed=3):
+    """``traj`` whose next observations are the following steps' (as a collector writes them),
+    except before a reset at ``reset_at`` and after the last step."""
+    td = traj(batch=batch, seed=seed)
+    obs, nxt = td["agents"], td["next", "agents"]
+    for key in ("ego", "neighbours", "neighbour_mask", "mask", "action_mask"):
+        chained = nxt[key].clone()
+        chained[:, :-1] = obs[key][:, 1:]
+        chained[:, reset_at] = nxt[key][:, reset_at]  # the episode ended there: next is its last state
+        nxt[key] = chained
+    return td
+
+
+def test_targets_reuse_the_next_steps_value_and_match_a_fresh_value_pass():
+    """compute_targets takes V(s_{t+1}) from step t+1 where the observations agree; with a value
+    network of its own (no reuse), or in other chunk sizes, the targets are the same."""
+    from merge_rl.models.critic import make_value_module
+
+    torch.manual_seed(0)
+    actor, critic = make_actor(E, F, hidden=H, heads=4), make_critic(E, F, hidden=H, heads=4)
+    td = chained_traj()
+    with torch.no_grad():
+        actor(td)
+    reuse = POCALoss(actor, critic)
+    fresh = POCALoss(actor, critic, make_value_module(critic))
+    assert reuse.value_is_critics and not fresh.value_is_critics
+    calls = []
+    fresh_value = fresh.value_network.module
+    hook = fresh_value.register_forward_hook(lambda m, i, o: calls.append(i[-1].shape[:-1].numel()))
+    out_fresh = fresh.compute_targets(td.clone())
+    hook.remove()
+    hook = reuse.value_network.module.register_forward_hook(lambda m, i, o: calls.append(i[-1].shape[:-1].numel()))
+    out_reuse = reuse.compute_targets(td.clone())
+    hook.remove()
+    assert calls == [18, 4]  # fresh: every next step; reuse: the steps before a reset and the last ones
+    keys = [("agents", "value_target"), ("agents", "advantage"), "empty_value_target", "state_value",
+            ("agents", "baseline")]
+    for key in keys:
+        torch.testing.assert_close(out_reuse[key], out_fresh[key], rtol=1e-5, atol=1e-6)
+    reuse.TARGET_CHUNK = 5
+    chunked = reuse.compute_targets(td.clone())
+    for key in keys:
+        torch.testing.assert_close(chunked[key], out_fresh[key], rtol=1e-5, atol=1e-6)
