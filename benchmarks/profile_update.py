@@ -70,11 +70,11 @@ def setup(path: Path):
     return cfg, saved["batch"], loss, optimiser, buffer
 
 
-REGIONS = ("targets", "buffer", "targets.next_value", "loss.forward", "loss.actor", "loss.critic",
+REGIONS = ("targets", "buffer", "buffer.sample", "targets.next_value", "loss.forward", "loss.actor", "loss.critic",
            "backward", "clip_grad_norm", "optimiser.step")
 
 
-def label(loss, optimiser) -> None:
+def label(loss, optimiser, buffer) -> None:
     """``record_function`` regions around the loss's parts (actor, critic, V of the next steps),
     the sampling, the backward pass and the optimiser step, for the profile's breakdown."""
     import torch
@@ -93,6 +93,7 @@ def label(loss, optimiser) -> None:
     wrap(loss.value_network, "forward", "targets.next_value")
     wrap(loss, "forward", "loss.forward")
     wrap(optimiser, "step", "optimiser.step")
+    wrap(buffer, "sample", "buffer.sample")
     backward = torch.Tensor.backward
 
     def labelled_backward(self, *args, **kwargs):
@@ -164,7 +165,7 @@ def main(argv=None) -> None:
         return
     run_phase(cfg, batch, loss, optimiser, buffer)  # warm-up
     cfg, batch, loss, optimiser, buffer = setup(a.batch)
-    label(loss, optimiser)
+    label(loss, optimiser, buffer)
     with torch.profiler.profile(activities=[torch.profiler.ProfilerActivity.CPU]) as prof:
         wall = run_phase(cfg, batch, loss, optimiser, buffer)["total_s"]
     events = prof.key_averages()

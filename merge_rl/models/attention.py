@@ -32,6 +32,61 @@ def masked_mean(x: torch.Tensor, mask: torch.Tensor, dim: int = -2) -> torch.Ten
     return (x * m).sum(dim) / m.sum(dim).clamp_min(1.0)
 
 
+def _under_vmap(x: torch.Tensor) -> bool:
+    try:
+        return torch._C._functorch.is_batchedtensor(x)
+    except AttributeError:  # pragma: no cover - older or newer PyTorch without the check
+        return False
+
+
+def _einsum_attention(q, k, v, mask):
+    """The same attention as :func:`fused_attention` in plain operations (vmap-able)."""
+    logits = torch.einsum("...qhd,...khd->...hqk", q, k) * q.shape[-1] ** -0.5
+    key_mask = mask.unsqueeze(-2).unsqueeze(-2)  # [..., 1, 1, S]
+    logits = logits.masked_fill(~key_mask, torch.finfo(logits.dtype).min)
+    weights = logits.softmax(-1) * key_mask.to(logits.dtype)  # exact zeros at masked keys
+    return torch.einsum("...hqk,...khd->...qhd", weights, v)
+
+
+#: :func:`fused_attention` packs small sets into groups of at least this many entities
+GROUP_ENTITIES = 16
+
+
+def fused_attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """``softmax(q k^T / sqrt(d)) v`` per set and head, masked keys at weight 0 (PyTorch's fused
+    ``scaled_dot_product_attention``); ``q, k, v`` ``[..., S, heads, d]``, ``mask`` ``[..., S]``.
+
+    A set with no active entity attends to all of them instead (finite; callers zero it). Small
+    sets (the neighbours: S = 4 to 6) are packed ``g`` to one with a block-diagonal mask, so that
+    the kernel runs on ``g``-times fewer, larger sets: its cost is per set and head at these sizes
+    (measured 1.6x faster for 4,203 sets of 4, fwd + bwd), the outputs are the same.
+    """
+    if _under_vmap(q):  # the fused kernel has no vmap rule (TorchRL's GAE vmaps value networks)
+        return _einsum_attention(q, k, v, mask)
+    lead, size = mask.shape[:-1], mask.shape[-1]
+    key_ok = mask | ~mask.any(-1, keepdim=True)
+    rows = key_ok.numel() // max(size, 1)
+    group = -(-GROUP_ENTITIES // max(size, 1))
+    if group < 2 or rows < 2 * group:
+        att = nn.functional.scaled_dot_product_attention(
+            q.transpose(-3, -2), k.transpose(-3, -2), v.transpose(-3, -2),
+            attn_mask=key_ok.unsqueeze(-2).unsqueeze(-2))
+        return att.transpose(-3, -2)
+    heads, d = q.shape[-2:]
+    pad = -rows % group
+    q, k, v = (x.reshape(rows, size, heads, d) for x in (q, k, v))
+    key_ok = key_ok.reshape(rows, size)
+    if pad:
+        q, k, v = (torch.cat([x, x.new_zeros(pad, size, heads, d)]) for x in (q, k, v))
+        key_ok = torch.cat([key_ok, key_ok.new_ones(pad, size)])
+    packed = (rows + pad) // group
+    same_set = torch.arange(group, device=mask.device).repeat_interleave(size)
+    attn_mask = (same_set[:, None] == same_set) & key_ok.reshape(packed, 1, group * size)  # [P, L, L]
+    q, k, v = (x.reshape(packed, group * size, heads, d).transpose(1, 2) for x in (q, k, v))
+    att = nn.functional.scaled_dot_product_attention(q, k, v, attn_mask=attn_mask.unsqueeze(1))
+    return att.transpose(1, 2).reshape(rows + pad, size, heads, d)[:rows].reshape(*lead, size, heads, d)
+
+
 class EntityAttention(nn.Module):
     """Embed a set of entities, one residual masked multi-head self-attention, masked mean pool.
 
@@ -71,12 +126,7 @@ class EntityAttention(nn.Module):
     def attend(self, h, q, k, v, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Masked residual self-attention over the set, LayerNorm, masked mean pool."""
         keep = mask.unsqueeze(-1)
-        # PyTorch's fused attention (softmax(q k^T / sqrt(d)) v, masked keys at weight 0); a set
-        # with no active entity attends to all of them instead (finite, and zeroed below)
-        key_mask = (mask | ~mask.any(-1, keepdim=True)).unsqueeze(-2).unsqueeze(-2)  # [..., 1, 1, S]
-        att = nn.functional.scaled_dot_product_attention(
-            q.transpose(-3, -2), k.transpose(-3, -2), v.transpose(-3, -2), attn_mask=key_mask)
-        att = att.transpose(-3, -2).flatten(-2)  # [..., S, H]
+        att = fused_attention(q, k, v, mask).flatten(-2)  # [..., S, H]
         out = self.norm(h + self.proj(att))
         out = torch.where(keep, out, torch.zeros_like(out))
         return out, masked_mean(out, mask)

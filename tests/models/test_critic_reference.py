@@ -109,3 +109,25 @@ def test_counterfactual_attention_equals_one_attend_per_set():
         mixed = [torch.cat([o[:, :i], w[:, i:i + 1], o[:, i + 1:]], 1) for w, o in zip(own, other)]
         _, ref = att.attend(*mixed, mask)
         torch.testing.assert_close(pooled[:, i], ref, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("rows, size", [(37, 4), (5, 6), (3, 3), (20, 17)])
+def test_fused_attention_packs_small_sets_without_changing_results(rows, size):
+    """fused_attention (packed small sets, PyTorch's fused kernel) = the plain masked softmax, on
+    active queries, with gradients; empty sets stay finite."""
+    from merge_rl.models.attention import _einsum_attention, fused_attention
+
+    g = torch.Generator().manual_seed(rows)
+    q, k, v = (torch.randn(rows, size, HEADS, 8, generator=g, requires_grad=True) for _ in range(3))
+    mask = torch.rand(rows, size, generator=g) > 0.3
+    mask[0] = False
+    weights = torch.randn(rows, size, HEADS, 8, generator=g) * mask[..., None, None]
+    outs, grads = [], []
+    for fn in (fused_attention, _einsum_attention):
+        out = fn(q, k, v, mask)
+        assert torch.isfinite(out).all()
+        outs.append(torch.where(mask[..., None, None], out, 0))
+        grads.append(torch.autograd.grad((out * weights).sum(), (q, k, v)))
+    torch.testing.assert_close(outs[0], outs[1], rtol=1e-5, atol=1e-6)
+    for a, b in zip(*grads):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
