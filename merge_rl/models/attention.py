@@ -52,6 +52,11 @@ def _einsum_attention(q, k, v, mask):
 GROUP_ENTITIES = 16
 
 
+def _group(size: int) -> int:
+    """Sets of ``size`` entities per packed set in :func:`fused_attention`."""
+    return -(-GROUP_ENTITIES // max(size, 1))
+
+
 def fused_attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     """``softmax(q k^T / sqrt(d)) v`` per set and head, masked keys at weight 0 (PyTorch's fused
     ``scaled_dot_product_attention``); ``q, k, v`` ``[..., S, heads, d]``, ``mask`` ``[..., S]``.
@@ -66,7 +71,7 @@ def fused_attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask: tor
     lead, size = mask.shape[:-1], mask.shape[-1]
     key_ok = mask | ~mask.any(-1, keepdim=True)
     rows = key_ok.numel() // max(size, 1)
-    group = -(-GROUP_ENTITIES // max(size, 1))
+    group = _group(size)
     if group < 2 or rows < 2 * group:
         att = nn.functional.scaled_dot_product_attention(
             q.transpose(-3, -2), k.transpose(-3, -2), v.transpose(-3, -2),
@@ -110,6 +115,13 @@ class EntityAttention(nn.Module):
         self.norm = nn.LayerNorm(hidden)
 
     def forward(self, x: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        rows, size = x.shape[0], mask.shape[-1]
+        pad = -rows % _group(size) if x.ndim == 3 and rows and not _under_vmap(x) else 0
+        if pad:  # whole groups for fused_attention: pad the raw inputs here, not q, k and v there
+            x = torch.cat([x, x.new_zeros(pad, *x.shape[1:])])
+            mask = torch.cat([mask, mask.new_zeros(pad, size)])
+            out, pooled = self.attend(*self.project(x, mask), mask)
+            return out[:rows], pooled[:rows]
         return self.attend(*self.project(x, mask), mask)
 
     def project(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> tuple[torch.Tensor, ...]:

@@ -149,24 +149,26 @@ class POCACritic(nn.Module):
         sizes = [len(idx) * n for idx, n, _, _ in buckets]
         own = [t.split(sizes) for t in own]
         other = [t.split(sizes) for t in other] if action is not None else None
-        values, baselines = [], []
+        pooled_v, pooled_b = [], []  # per bucket: [b, H] and the active agents' [a, H]
         for k, (idx, n, index, m) in enumerate(buckets):
-            count = m.sum(-1, keepdim=True)
             g = self._unpack(own[0][k], own[1][k], len(idx), n)
-            values.append(self._pooled_head(self.agents.attend(*g, m)[1], count, n_slots))
+            pooled_v.append(self.agents.attend(*g, m)[1])
             if action is not None:
                 # Agent i's set: entity j is g(o_i) if j == i else h(o_j, a_j), for every active i at once
                 o = self._unpack(other[0][k], other[1][k], len(idx), n)
-                pooled = self.agents.attend_counterfactual(g, o, m)  # [b, n, H]
-                b = self._pooled_head(pooled, count.unsqueeze(-1).expand(-1, n, 1), n_slots)
-                b = torch.where(m.unsqueeze(-1), b, torch.zeros_like(b))
-                baselines.append(b.new_zeros(len(idx), n_slots, 1).scatter(1, index.unsqueeze(-1), b))
+                pooled_b.append(self.agents.attend_counterfactual(g, o, m)[m])  # [a, H]
+        # the head once over every bucket's outputs, back in row order
         inverse = torch.empty_like(order)
         inverse[order] = torch.arange(rows, device=order.device)
-        value = torch.cat(values)[inverse].reshape(*lead, 1)
+        value = self._pooled_head(torch.cat(pooled_v)[inverse], counts.unsqueeze(-1), n_slots).reshape(*lead, 1)
         if action is None:
             return value, None
-        return value, torch.cat(baselines)[inverse].reshape(*lead, n_slots, 1)
+        # the active agents' baselines, in the buckets' order, scattered to their (row, slot)
+        slot = torch.cat([index[m] for _, _, index, m in buckets])
+        row = torch.cat([idx.unsqueeze(-1).expand_as(m)[m] for idx, _, _, m in buckets])
+        b = self._pooled_head(torch.cat(pooled_b), counts[row].unsqueeze(-1), n_slots)
+        baseline = b.new_zeros(rows, n_slots, 1).index_put((row, slot), b)
+        return value, baseline.reshape(*lead, n_slots, 1)
 
 
 class _ValueOnly(nn.Module):
