@@ -61,7 +61,7 @@ class POCACritic(nn.Module):
     #: ``bucket_pairs`` pairs (``None``: no limit). The outputs do not depend on the cut.
     bucket_rows: int | None = None
     bucket_pairs: int | None = 16384
-    bucket_overhead_pairs: int = 1024
+    bucket_overhead_pairs: int = 512
 
     def _bucket_sizes(self, sorted_counts: torch.Tensor) -> list[int]:
         """Rows per bucket over the ascending ``sorted_counts``: the best cut at the changes of
