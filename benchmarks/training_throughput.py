@@ -13,9 +13,13 @@ In one run, each variant in its own fresh process, one after the other, per regi
 
 Reported: env steps (decisions) per wall second and the ratios ``collect / (workers x env)`` and
 ``train / (workers x env)``, the share of training time spent optimising, and the load average.
-Regimes: ``default`` (the default config) and ``many_agents`` (``env.av_share=1.0
+Regimes: ``default`` (the default config), ``many_agents`` (``env.av_share=1.0
 env.demand=high env.max_agents=64``: ~17 agents per step) and ``cooperative`` (``scenario=cooperative``:
 every AV acts, 60 % AVs at 1.2x the merge's capacity, 48 slots).
+
+``--baseline ROOT`` compares with another checkout of the code (e.g. ``git worktree add /tmp/base
+<commit>``): per regime, ``collect`` and ``train`` run once with ROOT's package and once with this
+one, alternately, against the same ``env`` measurement; the JSON gets ``baseline`` entries per regime.
 CI runs the plumbing on a tiny budget (``tests/test_benchmarks.py``); the figures in the README
 come from a full run.
 """
@@ -30,7 +34,10 @@ import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # runnable without installing the package
+ROOT = Path(__file__).resolve().parents[1]
+if "--code" in sys.argv:  # internal: a variant measured with another checkout's package (--baseline)
+    ROOT = Path(sys.argv[sys.argv.index("--code") + 1]).resolve()
+sys.path.insert(0, str(ROOT))  # runnable without installing the package
 
 REGIMES = {
     "default": [],
@@ -105,7 +112,7 @@ def measure_train(overrides: list[str], iterations: int) -> dict:
         run = Path(tmp) / "run"
         cmd = [sys.executable, "-m", "merge_rl.train", f"run_dir={run}", "logger.eval_every=0",
                f"collector.total_frames={(iterations + 1) * per_batch}", *overrides]
-        proc = subprocess.run(cmd, capture_output=True, text=True)
+        proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)  # ROOT's merge_rl
         if proc.returncode:
             raise RuntimeError(proc.stderr[-2000:])
 
@@ -127,8 +134,11 @@ def main(argv=None) -> None:
     p.add_argument("--iterations", type=int, default=6, help="timed training iterations")
     p.add_argument("--json", type=Path, default=None)
     p.add_argument("--overrides", nargs="*", default=[], help="applied to every variant")
+    p.add_argument("--baseline", type=Path, default=None,
+                   help="another checkout of the code: collect and train measured with it too, alternately")
     p.add_argument("--variant", help=argparse.SUPPRESS)  # internal: run one measurement, print JSON
     p.add_argument("--regime", help=argparse.SUPPRESS)
+    p.add_argument("--code", help=argparse.SUPPRESS)  # internal: read before parsing (ROOT)
     a = p.parse_args(argv)
     if a.variant:
         overrides = [*REGIMES[a.regime], *a.overrides]
@@ -137,22 +147,37 @@ def main(argv=None) -> None:
         print(json.dumps(fn()))
         return
 
+    def measure(regime: str, variant: str, code: Path | None = None) -> dict:
+        cmd = [sys.executable, __file__, "--variant", variant, "--regime", regime, "--steps", str(a.steps),
+               "--iterations", str(a.iterations), *(["--code", str(code)] if code else []),
+               "--overrides", *a.overrides]
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        if proc.returncode:
+            sys.exit(f"{regime}/{variant} failed:\n{proc.stderr[-3000:]}")
+        out = json.loads(proc.stdout.strip().splitlines()[-1])
+        print(f"{regime:12s} {variant:8s} {'baseline ' if code else ''}{out}", flush=True)
+        return out
+
+    def ratios(row: dict, env: dict) -> dict:
+        base = row["collect"]["workers"] * env["steps_per_s"]
+        return {**row, "collect_ratio": row["collect"]["steps_per_s"] / base,
+                "train_ratio": row["train"]["steps_per_s"] / base}
+
     results = {"load_average_start": os.getloadavg()[0]}
+    if a.baseline:
+        results["baseline_root"] = str(a.baseline)
+        results["baseline_commit"] = _commit(a.baseline)
+    results["commit"] = _commit(ROOT)
     for regime in a.regimes:
-        row = {}
-        for variant in ("env", "collect", "train"):
-            cmd = [sys.executable, __file__, "--variant", variant, "--regime", regime, "--steps", str(a.steps),
-                   "--iterations", str(a.iterations), "--overrides", *a.overrides]
-            proc = subprocess.run(cmd, capture_output=True, text=True)
-            if proc.returncode:
-                sys.exit(f"{regime}/{variant} failed:\n{proc.stderr[-3000:]}")
-            row[variant] = json.loads(proc.stdout.strip().splitlines()[-1])
-            print(f"{regime:12s} {variant:8s} {row[variant]}", flush=True)
-        workers = row["collect"]["workers"]
-        base = workers * row["env"]["steps_per_s"]
-        row["collect_ratio"] = row["collect"]["steps_per_s"] / base
-        row["train_ratio"] = row["train"]["steps_per_s"] / base
-        results[regime] = row
+        env = measure(regime, "env")
+        row, old = {"env": env}, {}
+        for variant in ("collect", "train"):
+            if a.baseline:  # alternately: the baseline first, then this code
+                old[variant] = measure(regime, variant, a.baseline)
+            row[variant] = measure(regime, variant)
+        results[regime] = ratios(row, env)
+        if a.baseline:
+            results[regime]["baseline"] = {k: v for k, v in ratios(old, env).items()}
     results["load_average_end"] = os.getloadavg()[0]
 
     print(f"\nload average {results['load_average_start']:.2f} -> {results['load_average_end']:.2f}")
@@ -160,12 +185,20 @@ def main(argv=None) -> None:
           "collect / (W x env) | train / (W x env) | optimise share |")
     print("|---|---|---|---|---|---|---|---|---|")
     for regime in a.regimes:
-        r = results[regime]
-        print(f"| {regime} | {r['env']['agents_per_step']:.1f} | {r['env']['steps_per_s']:.0f} | "
-              f"{r['collect']['workers']} | {r['collect']['steps_per_s']:.0f} | {r['train']['steps_per_s']:.0f} | "
-              f"{r['collect_ratio']:.2f} | {r['train_ratio']:.2f} | {r['train']['optimise_share']:.2f} |")
+        for label, r in ((regime, results[regime]), (f"{regime} (baseline)", results[regime].get("baseline"))):
+            if r is None:
+                continue
+            env = results[regime]["env"]
+            print(f"| {label} | {env['agents_per_step']:.1f} | {env['steps_per_s']:.0f} | "
+                  f"{r['collect']['workers']} | {r['collect']['steps_per_s']:.0f} | {r['train']['steps_per_s']:.0f} | "
+                  f"{r['collect_ratio']:.2f} | {r['train_ratio']:.2f} | {r['train']['optimise_share']:.2f} |")
     if a.json:
         a.json.write_text(json.dumps(results, indent=2))
+
+
+def _commit(root: Path) -> str | None:
+    proc = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True)
+    return proc.stdout.strip() or None if proc.returncode == 0 else None
 
 
 if __name__ == "__main__":
