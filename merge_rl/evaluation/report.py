@@ -80,11 +80,13 @@ def group_runs(runs: Sequence[dict]) -> dict[str, list[dict]]:
         key = tuple(sorted((k, v) for k, v in r["config"].items() if k not in IGNORED))
         keyed.setdefault(key, []).append(r)
     fields = sorted({k for key in keyed for k, _ in key})
-    varying = [f for f in fields if len({dict(key).get(f) for key in keyed}) > 1]
+    # a field varies if the runs that have it disagree (an algorithm's own field, e.g. POCA's
+    # algo.baseline_coeff, exists only in its runs: its absence elsewhere is not a difference)
+    varying = [f for f in fields if len({dict(key)[f] for key in keyed if f in dict(key)}) > 1]
     groups = {}
     for key, members in keyed.items():
         d = dict(key)
-        label = " ".join(f"{f}={d.get(f)}" for f in varying) or "all runs"
+        label = " ".join(f"{f}={d[f]}" for f in varying if f in d) or "all runs"
         groups[label] = members
     return groups
 
