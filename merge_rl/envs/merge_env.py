@@ -261,10 +261,11 @@ class MergeEnv(EnvBase):
 
     def _observe(self, ev: StepEvents) -> TensorDictBase:
         """The step output, as the data flows: SUMO read -> slots -> observation -> reward -> metrics."""
-        road = self._read_road(ev)
+        now = self.session.time  # one read per step: the ledger, the counts and the horizon
+        road = self._read_road(ev, now)
         merges, failures = self._count_merges(ev, road)
         acting, leaving, nxt, overflow = self._update_slots(road)
-        counts = self._count_step(ev)
+        counts = self._count_step(now)
         # one vectorised pass over the AVs that need an observation (next) or a reward (acting)
         rows = nxt + [(s, v) for s, v in leaving if v in road.index]
         view = self._view(road.x, road.speed, road.lane, road.av, [road.index[v] for _, v in rows],
@@ -275,7 +276,6 @@ class MergeEnv(EnvBase):
         agent_done[[s for s, _ in leaving]] = True
         agents["done"], agents["terminated"] = agent_done, agent_done.copy()
         metrics = self._metrics(ev, road, len(nxt), merges, failures, overflow, reward_sums, counts)
-        now = self.session.time
         done = self._true if now >= self.config.episode_s - 1e-6 else self._false
         # TensorDict._new_unsafe skips the per-leaf validation that TensorDict() performs: every
         # leaf here is built with its spec's shape and dtype, and validation costs ~15% of a step.
@@ -288,13 +288,13 @@ class MergeEnv(EnvBase):
             device=self.device,
         )
 
-    def _read_road(self, ev: StepEvents) -> "_Road":
+    def _read_road(self, ev: StepEvents, now: float) -> "_Road":
         """Every vehicle on the road, as arrays (teleporting vehicles report no road: skipped)."""
         veh = self.session.vehicles()
         ep = self.episode
         ep.depart_time.update(ev.depart_times)
         ledger = ep.delay
-        ledger.advance(self.session.time)
+        ledger.advance(now)
         for vid, t in ev.depart_times.items():  # read after the step in which SUMO inserted it, at t - dt
             ledger.insert(vid, t - self.config.step_length_s)
         for vid, r in veh.items():
@@ -408,11 +408,10 @@ class MergeEnv(EnvBase):
         self.episode.merge_legal = out["action_mask"][:, 1].copy()
         return out
 
-    def _count_step(self, ev: StepEvents) -> "_StepCounts":
+    def _count_step(self, now: float) -> "_StepCounts":
         """SUMO's safety counters and the delay ledger over the step (read once: reward and metrics)."""
         session, ep = self.session, self.episode
         collisions, brakes = session.statistic("safety.collisions"), session.statistic("safety.emergencyBraking")
-        now = session.time
         due = ep.delay.due
         counts = _StepCounts(now=now, collisions=collisions - ep.collisions, emergency_brakes=brakes - ep.emergency_brakes,
                              delay_s=ep.delay.step(now), due=due - ep.due, waiting=ep.delay.waiting)

@@ -61,7 +61,12 @@ def test_a_toy_algorithm_registered_here_composes_trains_one_smoke_iteration_and
     ckpt = resolve_checkpoint(tmp_path, "latest")
     assert type(checkpoint_config(ckpt).algo) is ToyConfig  # the checkpoint's config is read back as the toy's
     actor = load_policy(tmp_path)
-    assert actor is not None
+    env = merge_rl.make_env(["experiment=smoke"])
+    try:
+        action = actor(env.reset())["agents", "action"]
+    finally:
+        env.close()
+    assert action.shape == (env.n_slots,) and action.dtype == torch.long  # the toy's actor acts
     _, loss = build_learner(cfg, merge_rl.make_env(["experiment=smoke"]))
     assert isinstance(loss, MergeIPPOLoss) and float(loss.entropy_coeff) == pytest.approx(0.02)
 
