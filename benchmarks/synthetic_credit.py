@@ -33,7 +33,7 @@ BUDGET = dict(frames_per_batch=128, iterations=30, epochs=4, minibatch_size=64, 
 def overrides(algo: str, seed: int, model=MODEL, budget=BUDGET) -> list[str]:
     """The training app's config for one run (one worker, reward scale 1, no checkpoints to speak of)."""
     b = budget
-    return [f"algo={algo}", f"seed={seed}", "collector.workers=1", "algo.reward_scale=1.0",
+    return [f"algo={algo}", f"seed={seed}", "collector.workers=1", "algo.reward_scale=1.0", "learner_threads=1",
             "logger.checkpoint_every=1000", f"collector.frames_per_batch={b['frames_per_batch']}",
             f"collector.total_frames={b['iterations'] * b['frames_per_batch']}", f"algo.epochs={b['epochs']}",
             f"algo.minibatch_size={b['minibatch_size']}", f"algo.lr={b['lr']}", f"algo.max_grad_norm={b['max_grad_norm']}",

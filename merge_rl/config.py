@@ -368,8 +368,15 @@ class Config:
     logger: LoggerConfig = field(default_factory=LoggerConfig)
     run_dir: Optional[str] = None  # defaults to Hydra's run directory
     resume: Optional[str] = None  # run dir or checkpoint to continue from
+    # torch intra-op threads while optimising; None: every CPU this process may run on. The
+    # collector's workers wait while the learner optimises, so their cores are free then
+    # (measured: the cooperative update 1.4x faster with 2 threads than 1 on 2 cores). The float
+    # rounding of the update depends on it: 1 gives the same numbers on any machine
+    learner_threads: Optional[int] = None
 
     def __post_init__(self) -> None:
+        _check(self.learner_threads is None or (isinstance(self.learner_threads, int) and self.learner_threads > 0),
+               "learner_threads", "must be null or an integer > 0", self.learner_threads)
         check_training(self)  # batch vs minibatch vs run, and their memory on this machine
 
 

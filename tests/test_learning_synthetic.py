@@ -53,7 +53,8 @@ CREDIT_ENV = dict(num_envs=4, n_slots=32, horizon=32)
 CREDIT_BUDGET = ["collector.frames_per_batch=128", f"collector.total_frames={30 * 128}", "algo.epochs=4",
                  "algo.minibatch_size=64", "algo.lr=3e-3", "algo.max_grad_norm=1.0", "model.hidden=32",
                  "model.heads=2", "algo.gamma=0.5", "algo.lmbda=0.5", "algo.entropy_coeff=0.01"]
-LOOP = ["collector.workers=1", "algo.reward_scale=1.0", "logger.checkpoint_every=1000"]
+# one learner thread: the same float rounding, so the same outcome, on any number of CPUs
+LOOP = ["collector.workers=1", "algo.reward_scale=1.0", "logger.checkpoint_every=1000", "learner_threads=1"]
 
 
 def final(r: list[float]) -> float:

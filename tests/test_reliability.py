@@ -124,6 +124,7 @@ BAD_BOUNDS = [
     (["env.neighbour_range_m=1000"], "env.neighbour_range_m must be <= 800 m, the length of the road"),
     (["env.reward.merge_threshold_m=301"], "env.reward.merge_threshold_m must be <= env.approach_length_m=300"),
     (["env.stuck_distance_m=400"], "env.stuck_distance_m must be <= env.approach_length_m=300"),
+    (["learner_threads=0"], "learner_threads must be null or an integer > 0"),
     (["collector.workers=1000000"], "collector.workers must be <= "),
     (["collector.frames_per_batch=1000000000", "collector.total_frames=1000000000"],
      "collector.frames_per_batch is too large for this machine's "),

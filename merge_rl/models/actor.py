@@ -6,9 +6,10 @@ Weights are shared by all agents (slots). The policy is the MA-POCA actor pi(a_i
 from __future__ import annotations
 
 import torch
-from tensordict.nn import TensorDictModule
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from torch import nn
-from torchrl.envs.utils import ExplorationType
+from torchrl.envs.utils import ExplorationType, exploration_type
 from torchrl.modules import MaskedCategorical, ProbabilisticActor
 
 from merge_rl.models.attention import ObservationEncoder, per_active
@@ -22,6 +23,9 @@ ACTOR_IN_KEYS = [
 ]
 #: Legal actions ``[*B, N, n_actions]`` (bool), read by the action distribution.
 ACTION_MASK_KEY = ("agents", "action_mask")
+#: The sampled action index ``[*B, N]`` (int64) and its log-probability ``[*B, N]``.
+ACTION_KEY = ("agents", "action")
+LOG_PROB_KEY = ("agents", "action_log_prob")
 
 
 class PolicyNet(nn.Module):
@@ -64,10 +68,57 @@ def make_actor(
     return ProbabilisticActor(
         module,
         in_keys={"logits": ("agents", "logits"), "mask": ACTION_MASK_KEY},
-        out_keys=[("agents", "action")],
+        out_keys=[ACTION_KEY],
         spec=spec,
         distribution_class=MaskedCategorical,
         return_log_prob=True,
-        log_prob_key=("agents", "action_log_prob"),
+        log_prob_key=LOG_PROB_KEY,
         default_interaction_type=ExplorationType.RANDOM,
     )
+
+
+class SamplingPolicy(TensorDictModuleBase):
+    """:func:`make_actor`'s policy for rollouts: its ``PolicyNet`` (the same parameters, not a copy)
+    and the same masked categorical draw, in a few plain torch operations.
+
+    Why: at a handful of agents per step the TensorDict wrappers and the distribution object of
+    the ``ProbabilisticActor`` cost as much as the net itself (``benchmarks/policy_latency.py``).
+    The draw is TorchRL's ``MaskedCategorical`` operation for operation (illegal logits at -inf,
+    normalised, ``torch.multinomial`` on the softmax, the log-probability as a cross-entropy), so
+    a run samples the same actions from the same random stream. Writes :data:`ACTION_KEY` and
+    :data:`LOG_PROB_KEY` (the loss recomputes the logits); under
+    ``set_exploration_type(DETERMINISTIC | MODE)`` the argmax, with log-probability.
+    """
+
+    def __init__(self, net: PolicyNet) -> None:
+        super().__init__()
+        self.net = net
+        self.in_keys = [*ACTOR_IN_KEYS, ACTION_MASK_KEY]
+        self.out_keys = [ACTION_KEY, LOG_PROB_KEY]
+
+    @torch.no_grad()
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        agents = tensordict.get("agents")
+        logits = self.net(*(agents.get(key[1]) for key in ACTOR_IN_KEYS))
+        logits = logits.masked_fill(~agents.get(ACTION_MASK_KEY[1]), float("-inf"))
+        logits = logits - logits.logsumexp(-1, keepdim=True)
+        probs = logits.softmax(-1)
+        if exploration_type() in (ExplorationType.DETERMINISTIC, ExplorationType.MODE):
+            action = probs.argmax(-1)
+        else:
+            action = torch.multinomial(probs.reshape(-1, probs.shape[-1]), 1, True).T.reshape(probs.shape[:-1])
+        by_class = logits.permute(0, -1, *range(1, logits.ndim - 1)) if logits.ndim > 2 else logits
+        log_prob = -nn.functional.cross_entropy(by_class, action, reduction="none")
+        agents.set(ACTION_KEY[1], action)
+        agents.set(LOG_PROB_KEY[1], torch.where(log_prob.isfinite(), log_prob, float("-inf")))
+        return tensordict
+
+
+def rollout_policy(policy: TensorDictModuleBase) -> TensorDictModuleBase:
+    """The :class:`SamplingPolicy` of an actor built by :func:`make_actor`; any other policy (an
+    algorithm registered with its own actor) as it is."""
+    if (isinstance(policy, ProbabilisticActor) and isinstance(policy.module[0], TensorDictModule)
+            and isinstance(policy.module[0].module, PolicyNet)
+            and policy.module[1].distribution_class is MaskedCategorical):
+        return SamplingPolicy(policy.module[0].module)
+    return policy

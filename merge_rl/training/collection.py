@@ -30,6 +30,7 @@ from merge_rl.config import CollectorBackend, Config, ConfigError, WorkerFailure
 from merge_rl.envs import MergeEnv
 from merge_rl.envs.sumo_session import SumoError
 from merge_rl.limits import floor2
+from merge_rl.models import rollout_policy
 
 
 class _RemoteCollector(Collector):
@@ -72,8 +73,12 @@ def training_env_config(cfg: Config):
 def make_collector(cfg: Config, actor, total_frames: int, iteration: int = 0, restart: int = 0,
                    env_fn: Callable[[], EnvBase] | None = None):
     """The collector of ``cfg.collector`` running ``actor`` for ``total_frames`` env steps on
-    ``env_fn``'s envs (default: SUMO's ``MergeEnv`` of :func:`training_env_config`)."""
+    ``env_fn``'s envs (default: SUMO's ``MergeEnv`` of :func:`training_env_config`).
+
+    The collector runs the actor's lean rollout twin (:func:`merge_rl.models.rollout_policy`: the
+    same parameters, the same draws), so the weights it pushes are the learner's."""
     c = cfg.collector
+    actor = rollout_policy(actor)
     env_fn = env_fn or functools.partial(MergeEnv, training_env_config(cfg), seed=cfg.seed)
     if c.backend == CollectorBackend.ray:
         collector = _ray_collector(cfg, actor, env_fn, total_frames)

@@ -20,8 +20,10 @@ rotation, best-so-far by episode reward; fsynced by :mod:`merge_rl.training.chec
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
+import os
 import signal
 import sys
 import time
@@ -69,9 +71,10 @@ def train(cfg: Config, env_fn: Callable[[], EnvBase] | None = None) -> dict:
         _check_resumable(cfg)  # before anything is written into the run folder
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(OmegaConf.structured(cfg)))
-    # One thread: the tensors are small, and on 2 cores shared with the SUMO workers intra-op
-    # threads cost more than they give (measured: an optimisation epoch 6.5x slower with 2).
+    # One thread while the SUMO workers run (on 2 shared cores intra-op threads then cost more than
+    # they give); `learner_threads` while optimising, when the workers wait for the next batch.
     torch.set_num_threads(1)
+    learner_threads = cfg.learner_threads or len(os.sched_getaffinity(0))
     torch.manual_seed(cfg.seed)
     c, a = cfg.collector, cfg.algo
 
@@ -103,7 +106,8 @@ def train(cfg: Config, env_fn: Callable[[], EnvBase] | None = None) -> dict:
         for batch in stream:
             collect_s = time.perf_counter() - t_collect
             t0 = time.perf_counter()
-            record = learn(loss, optimiser, buffer, batch, actor, a)
+            with torch_threads(learner_threads):  # the workers wait meanwhile: their cores are free
+                record = learn(loss, optimiser, buffer, batch, actor, a)
             faulty = faulty + 1 if record["skipped_steps"] > 0 else 0
             if faulty >= a.max_faulty_iterations:  # repeated numerical faults: stop, keep the last good state
                 raise TrainingError(
@@ -145,6 +149,17 @@ def train(cfg: Config, env_fn: Callable[[], EnvBase] | None = None) -> dict:
         stream.close()  # shuts the collector down
     _save_learning_curve(run_dir)
     return {"run_dir": str(run_dir), "final": record, "history": dict(history)}
+
+
+@contextlib.contextmanager
+def torch_threads(n: int):
+    """torch's intra-op threads set to ``n`` inside the block, restored after it."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 # -- phases ------------------------------------------------------------------------------------

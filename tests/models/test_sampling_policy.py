@@ -1,0 +1,58 @@
+"""The lean rollout policy draws what the ProbabilisticActor draws, from the same parameters."""
+import pytest
+import torch
+from tensordict.nn import TensorDictModule
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from merge_rl.models import SamplingPolicy, make_actor, rollout_policy
+from tests.models.test_actor_critic import E, F, H, make_td
+
+
+def _draw(policy, td, seed):
+    torch.manual_seed(seed)
+    out = policy(td.clone())
+    return out["agents", "action"], out["agents", "action_log_prob"]
+
+
+@pytest.mark.parametrize("batch", [(), (3,), (2, 3)])
+@pytest.mark.parametrize("n_actions", [2, 4])
+def test_same_actions_and_log_probs_as_the_actor(batch, n_actions):
+    torch.manual_seed(0)
+    actor = make_actor(E, F, hidden=H, heads=4, n_actions=n_actions)
+    lean = rollout_policy(actor)
+    assert isinstance(lean, SamplingPolicy)
+    td = make_td(batch=batch, seed=3)
+    legal = torch.rand(*td["agents", "mask"].shape, n_actions, generator=torch.Generator().manual_seed(5)) < 0.6
+    legal[..., 0] = True  # keep-lane is always legal
+    td["agents", "action_mask"] = legal
+    for seed in range(5):
+        with torch.no_grad():
+            want_a, want_lp = _draw(actor, td, seed)
+        got_a, got_lp = _draw(lean, td, seed)
+        assert torch.equal(got_a, want_a)
+        assert torch.equal(got_lp, want_lp)
+        assert legal.gather(-1, got_a.unsqueeze(-1)).all()
+    with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
+        want_a, want_lp = _draw(actor, td, 0)
+        got_a, got_lp = _draw(lean, td, 0)
+    assert torch.equal(got_a, want_a) and torch.equal(got_lp, want_lp)
+
+
+def test_shares_the_actors_parameters():
+    actor = make_actor(E, F, hidden=H, heads=4)
+    lean = rollout_policy(actor)
+    ours = dict(lean.named_parameters())
+    assert len(ours) == len(list(actor.parameters()))
+    assert all(any(p is q for q in actor.parameters()) for p in ours.values())
+    with torch.no_grad():  # a learner step moves the rollout policy with it
+        actor.module[0].module.head[-1].bias.copy_(torch.tensor([-50.0, 50.0]))
+    td = make_td(seed=1)
+    _, _ = _draw(lean, td, 0)
+    got, _ = _draw(lean, td, 0)
+    legal = td["agents", "action_mask"][..., 1]
+    assert torch.equal(got.bool(), legal)  # merge wherever it is legal
+
+
+def test_other_policies_pass_through():
+    other = TensorDictModule(torch.nn.Linear(3, 2), in_keys=[("agents", "ego")], out_keys=[("agents", "logits")])
+    assert rollout_policy(other) is other
