@@ -1,0 +1,92 @@
+"""Policy latency per env step: the TorchRL ``ProbabilisticActor`` vs its lean rollout twin.
+
+    python benchmarks/policy_latency.py [--regimes default cooperative] [--states 400] [--repeats 5]
+                                        [--json PATH]
+
+Per regime, one ``MergeEnv`` drives ``--states`` steps with the actor and records every state;
+then both policies act on the same recorded states, alternately, ``--repeats`` rounds (one torch
+thread, no gradients, as in a collector worker). Reported: milliseconds per step for each (the
+median round), their ratio, and the bare net's time (``PolicyNet`` alone, no sampling) for the
+part of the cost that is the network. The lean twin
+(:class:`merge_rl.models.SamplingPolicy`) draws the same actions from the same random stream
+(``tests/models/test_sampling_policy.py``), so only the time differs.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # runnable without installing the package
+
+import torch  # noqa: E402
+
+from merge_rl.config import compose  # noqa: E402
+from merge_rl.envs import MergeEnv  # noqa: E402
+from merge_rl.models import ACTOR_IN_KEYS, rollout_policy  # noqa: E402
+from merge_rl.objectives import build_learner  # noqa: E402
+
+REGIMES = {"default": [], "cooperative": ["scenario=cooperative"]}
+
+
+def record_states(overrides: list[str], n: int):
+    cfg = compose(overrides)
+    env = MergeEnv(cfg.env)
+    env.set_seed(0)
+    actor, _ = build_learner(cfg, env)
+    td, states, agents = env.reset(), [], 0.0
+    with torch.no_grad():
+        for _ in range(n):
+            td = actor(td)
+            states.append(td.exclude(("agents", "logits"), ("agents", "action"), ("agents", "action_log_prob")).clone())
+            agents += float(td["agents", "mask"].sum())
+            _, td = env.step_and_maybe_reset(td)
+    env.close()
+    return actor, states, agents / n
+
+
+def per_step_ms(fn, states) -> float:
+    start = time.perf_counter()
+    for td in states:
+        fn(td)
+    return (time.perf_counter() - start) / len(states) * 1e3
+
+
+def measure(overrides: list[str], n: int, repeats: int) -> dict:
+    torch.set_num_threads(1)
+    actor, states, agents = record_states(overrides, n)
+    lean, net = rollout_policy(actor), actor.module[0].module
+    bare = lambda td: net(*(td.get(key) for key in ACTOR_IN_KEYS))  # noqa: E731
+    rounds = {"actor": [], "lean": [], "net": []}
+    with torch.no_grad():
+        for _ in range(repeats):
+            rounds["actor"].append(per_step_ms(actor, [s.clone() for s in states]))
+            rounds["lean"].append(per_step_ms(lean, [s.clone() for s in states]))
+            rounds["net"].append(per_step_ms(bare, states))
+    ms = {k: statistics.median(v) for k, v in rounds.items()}
+    return {"agents_per_step": agents, "actor_ms": ms["actor"], "lean_ms": ms["lean"], "net_ms": ms["net"],
+            "actor_over_lean": ms["actor"] / ms["lean"], "states": n, "repeats": repeats}
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--regimes", nargs="+", default=list(REGIMES), choices=list(REGIMES))
+    p.add_argument("--states", type=int, default=400)
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--json", type=Path, default=None)
+    a = p.parse_args(argv)
+    results = {regime: measure(REGIMES[regime], a.states, a.repeats) for regime in a.regimes}
+    print("| regime | agents/step | ProbabilisticActor [ms/step] | lean twin [ms/step] | net alone [ms/step] | actor / lean |")
+    print("|---|---|---|---|---|---|")
+    for regime, r in results.items():
+        print(f"| {regime} | {r['agents_per_step']:.1f} | {r['actor_ms']:.3f} | {r['lean_ms']:.3f} | "
+              f"{r['net_ms']:.3f} | {r['actor_over_lean']:.2f} |")
+    if a.json:
+        a.json.write_text(json.dumps(results, indent=2))
+
+
+if __name__ == "__main__":
+    main()
