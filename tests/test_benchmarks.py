@@ -66,3 +66,15 @@ def test_rule_sweep_scores_a_tiny_grid(tmp_path):
     assert zipper["default_criterion_delay_s"] is not None and "minus_default_s" in best
     md = (tmp_path / "rule_sweep.md").read_text()
     assert "### zipper" in md and "| zipper_m |" in md and "best: zipper_m=" in md
+
+
+def test_policy_latency_times_both_policies_on_the_same_states(tmp_path):
+    out = tmp_path / "latency.json"
+    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "policy_latency.py"), "--regimes", "default",
+                           "--states", "20", "--repeats", "1", "--json", str(out)],
+                          capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    r = json.loads(out.read_text())["default"]
+    assert r["states"] == 20 and r["actor_ms"] > 0 and r["lean_ms"] > 0 and r["net_ms"] > 0
+    assert abs(r["actor_over_lean"] - r["actor_ms"] / r["lean_ms"]) < 1e-9
+    assert "| default |" in proc.stdout
