@@ -413,15 +413,21 @@ def compose(overrides: list[str] | None = None, config_name: str = "config"):
     return OmegaConf.to_object(cfg)
 
 
-POLICIES = ("trained", "lc2013", "always_merge", "zipper", "gap_acceptance", "courtesy", "keep_lane", "random")
+POLICIES = ("trained", "trained_sampled", "lc2013", "always_merge", "zipper", "gap_acceptance", "courtesy",
+            "keep_lane", "random")
+# the checkpoint's actor, greedy (argmax) or sampling from its distribution (seeded by the job's seed)
+TRAINED_POLICIES = ("trained", "trained_sampled")
 COOPERATIVE_ONLY = ("courtesy",)  # rules that need env.actions=cooperative (they ease off)
 
 
 def default_policies(env: "EnvConfig") -> list[str]:
-    """Every policy of :data:`POLICIES` that ``env``'s action set supports."""
+    """Every policy of :data:`POLICIES` that ``env``'s action set supports; ``trained_sampled`` only
+    with ``env.actions=cooperative``, where a decision is taken every 1.5 s and its argmax is not the
+    policy's behaviour (a merge drawn with p = 0.25 per decision happens within seconds; the argmax
+    never merges)."""
     if ActionSet(env.actions) == ActionSet.cooperative:
         return list(POLICIES)
-    return [p for p in POLICIES if p not in COOPERATIVE_ONLY]
+    return [p for p in POLICIES if p not in (*COOPERATIVE_ONLY, "trained_sampled")]
 
 
 @dataclass

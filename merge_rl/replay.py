@@ -33,7 +33,7 @@ from pathlib import Path
 import torch
 
 from merge_rl.cli import app
-from merge_rl.config import Backend, EnvConfig, EvalConfig
+from merge_rl.config import TRAINED_POLICIES, Backend, EnvConfig, EvalConfig
 from merge_rl.envs import MergeEnv
 from merge_rl.envs.sumo_session import SumoError
 from merge_rl.evaluation.animation import merge_animation
@@ -96,7 +96,7 @@ def replay(cfg: EvalConfig) -> None:
         sys.exit(2)
     name = cfg.policies[0]
     ckpt = trained_env = None
-    if name == "trained":
+    if name in TRAINED_POLICIES:
         ckpt = checkpoint_path(cfg)
         trained_env = checkpoint_env(ckpt)
     with tempfile.TemporaryDirectory(prefix="merge_rl_replay_") as tmp:
@@ -128,7 +128,7 @@ def write_gif(cfg: EvalConfig) -> Path:
     """One episode of each of ``cfg.policies`` on the first demand and seed, as ``cfg.gif``."""
     demand, seed = cfg.demand[0], cfg.seeds[0]
     ckpt = trained_env = None
-    if "trained" in cfg.policies:
+    if set(TRAINED_POLICIES) & set(cfg.policies):
         ckpt = checkpoint_path(cfg)
         trained_env = checkpoint_env(ckpt)
     trajectories = {}

@@ -88,6 +88,21 @@ def test_trained_policy_is_scored_like_the_rules_serially_and_in_workers(checkpo
     assert (tmp_path / "b" / "timespace.png").stat().st_size > 5000  # of `trained`, the first policy
 
 
+def test_trained_sampled_is_seeded_by_the_job_and_parallel_safe(checkpoint, tmp_path):
+    args = ["policies=[trained_sampled]", f"checkpoint={checkpoint}", "seeds=[1,2]", *SHORT]
+    serial = evaluate([*args, f"out_dir={tmp_path / 'a'}"])
+    parallel = evaluate([*args, "workers=2", f"out_dir={tmp_path / 'b'}"])
+    assert [(r["policy"], r["seed"]) for r in serial] == [("trained_sampled", 1), ("trained_sampled", 2)]
+    assert serial == parallel  # the draws come from the job's seed, not from the process
+
+
+def test_trained_sampled_is_a_default_policy_only_for_the_cooperative_action_set():
+    from merge_rl.config import EnvConfig, default_policies
+
+    assert "trained_sampled" not in default_policies(EnvConfig())
+    assert "trained_sampled" in default_policies(EnvConfig(actions="cooperative"))
+
+
 def test_missing_checkpoint_is_a_one_line_error_naming_checkpoint(tmp_path):
     with pytest.raises(ConfigError) as info:
         evaluate(["policies=[trained,lc2013]", f"checkpoint={tmp_path / 'nothing'}", f"out_dir={tmp_path}"])

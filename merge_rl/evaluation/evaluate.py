@@ -13,7 +13,8 @@ processes (``ProcessPoolExecutor``, spawn: one libsumo per process).
 
 Policies: the rules of :mod:`merge_rl.policies.rules` (``lc2013`` runs with its
 ``RULE_ENV_OVERRIDES``, i.e. ``env.control=lc2013``; ``random`` draws from a generator seeded by
-the job's seed) and ``trained``, the greedy actor of ``checkpoint`` (:func:`merge_rl.load_policy`).
+the job's seed), ``trained``, the greedy actor of ``checkpoint`` (:func:`merge_rl.load_policy`), and
+``trained_sampled``, the same actor sampling (torch seeded by the job's seed).
 The trained policy runs in the env its checkpoint was trained with (road, traffic mix, step
 lengths, observation, control, reward), except for the fields in :data:`EVAL_ENV_FIELDS`, taken
 from this config so that every policy sees the same demand, horizon and metric definitions; other
@@ -42,7 +43,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import OmegaConf
 from tqdm.auto import tqdm
 
-from merge_rl.config import ActionSet, ConfigError, EnvConfig, EvalConfig, RuleConfig, compose
+from merge_rl.config import TRAINED_POLICIES, ActionSet, ConfigError, EnvConfig, EvalConfig, RuleConfig, compose
 from merge_rl.envs import MergeEnv
 from merge_rl.envs.sumo_session import VAR_LANE_INDEX, VAR_POSITION, VAR_ROAD_ID, VAR_SPEED
 from merge_rl.evaluation.plotting import comparison_chart, time_space_diagram
@@ -86,7 +87,7 @@ def checkpoint_env(path: Path) -> EnvConfig:
 
 def policy_env(policy: str, demand: str, env: EnvConfig, trained_env: EnvConfig | None = None) -> EnvConfig:
     """The env config a policy is scored in at ``demand`` (see the module docstring)."""
-    if policy == "trained":
+    if policy in TRAINED_POLICIES:
         base = dataclasses.replace(trained_env, **{f: getattr(env, f) for f in EVAL_ENV_FIELDS})
     else:
         base = env
@@ -152,8 +153,8 @@ def make_policy(name: str, seed: int, checkpoint: str | None = None, env: EnvCon
                 rules: RuleConfig | None = None):
     """The TensorDict module of policy ``name``; ``random`` is seeded by ``seed``; the rules read
     ``env``'s normalised observation with the parameters ``rules``."""
-    if name == "trained":
-        return load_policy(checkpoint, greedy=True)
+    if name in TRAINED_POLICIES:
+        return load_policy(checkpoint, greedy=name == "trained")
     env, rules = env or EnvConfig(), rules or RuleConfig()
     return make_rule_policy(name, seed=seed, headway_s=rules.gap_headway_s, zipper_m=rules.zipper_m,
                             courtesy_gap_m=rules.courtesy_gap_m, courtesy_distance_m=rules.courtesy_distance_m,
@@ -167,6 +168,7 @@ def run_job(job: Job) -> tuple[list[dict], dict | None]:
     rows, trajectory = [], None
     try:
         env.set_seed(job.seed)
+        torch.manual_seed(job.seed)  # trained_sampled's draws: a job's rows depend on its seed alone
         for episode in range(job.episodes):
             recorder = TrajectoryRecorder() if job.record and episode == 0 else None
             with torch.no_grad():
@@ -191,7 +193,7 @@ def make_jobs(cfg: EvalConfig, checkpoint: Path | None = None, trained_env: EnvC
     ts = (cfg.timespace_policy or cfg.policies[0], cfg.timespace_demand or cfg.demand[-1],
           cfg.timespace_seed if cfg.timespace_seed is not None else cfg.seeds[0])
     return [Job(policy, demand, seed, cfg.episodes, policy_env(policy, demand, cfg.env, trained_env),
-                str(checkpoint) if policy == "trained" else None, record=(policy, demand, seed) == ts, rules=cfg.rules)
+                str(checkpoint) if policy in TRAINED_POLICIES else None, record=(policy, demand, seed) == ts, rules=cfg.rules)
             for policy in cfg.policies for demand in cfg.demand for seed in cfg.seeds]
 
 
@@ -202,7 +204,7 @@ def evaluate(cfg: EvalConfig | Sequence[str] | None = None) -> list[dict]:
     ``results.csv`` (dicts with the keys of :data:`ROW_KEYS`)."""
     cfg = cfg if isinstance(cfg, EvalConfig) else compose_eval(cfg)
     checkpoint = trained_env = None
-    if "trained" in cfg.policies:
+    if set(TRAINED_POLICIES) & set(cfg.policies):
         checkpoint = checkpoint_path(cfg)
         trained_env = checkpoint_env(checkpoint)
         for note in _env_notes(cfg.env, trained_env):
