@@ -78,3 +78,22 @@ def test_policy_latency_times_both_policies_on_the_same_states(tmp_path):
     assert r["states"] == 20 and r["actor_ms"] > 0 and r["lean_ms"] > 0 and r["net_ms"] > 0
     assert abs(r["actor_over_lean"] - r["actor_ms"] / r["lean_ms"]) < 1e-9
     assert "| default |" in proc.stdout
+
+
+def test_delay_bound_queue_and_capacity_for_the_bar(tmp_path):
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from delay_bound import capacity_for, queue_delay
+
+    # three vehicles 1 s apart into a 1,800 veh/h (2 s) server, 10 s away: queued 0, 1 and 2 s
+    assert queue_delay([0.0, 1.0, 2.0], 1800.0, 10.0, 300.0) == 1.0
+    # at the horizon, delay so far: the third is still queued at t = 13.5 (arrived 12, served at 14)
+    assert queue_delay([0.0, 1.0, 2.0], 1800.0, 10.0, 13.5) == (0 + 1 + 1.5) / 3
+    need = capacity_for(0.5, [[0.0, 1.0, 2.0]], 10.0, 300.0, low=1800.0)
+    assert abs(queue_delay([0.0, 1.0, 2.0], need, 10.0, 300.0) - 0.5) < 1e-6
+    out = tmp_path / "bound.json"
+    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "delay_bound.py"), "--seeds", "1000", "1001",
+                           "--json", str(out)], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    levels = json.loads(out.read_text())["levels"]
+    high = levels["high"]["queue_delay_s"]
+    assert high["2400"] > high["2521"] > high["2800"] >= 0  # more capacity, less queue
