@@ -280,8 +280,14 @@ class AlgoConfig:
 class ModelConfig:
     hidden: int = 64  # width of every hidden layer (design.md starts from 128; 64 optimises 2.3x faster)
     heads: int = 4  # attention heads
+    # a prior policy to start from: the actor's initial logits per action (the env's action order),
+    # its output layer's weights scaled by 0.01 so that every state starts near softmax(prior);
+    # None: PyTorch's default initialisation (near uniform)
+    initial_action_logits: Optional[list[float]] = None
 
     def __post_init__(self) -> None:
+        _check(self.initial_action_logits is None or all(math.isfinite(float(v)) for v in self.initial_action_logits),
+               "model.initial_action_logits", "must be null or a list of finite numbers", self.initial_action_logits)
         _check(isinstance(self.hidden, int) and self.hidden > 0, "model.hidden", "must be an integer > 0", self.hidden)
         _check(isinstance(self.heads, int) and self.heads > 0 and self.hidden % self.heads == 0, "model.heads", f"must be an integer > 0 dividing model.hidden={self.hidden}", self.heads)
 

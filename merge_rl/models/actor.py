@@ -37,11 +37,15 @@ class PolicyNet(nn.Module):
 
     def __init__(
         self, ego_dim: int = 3, neighbour_dim: int = 4, hidden: int = 128, heads: int = 4,
-        n_actions: int = 2,
+        n_actions: int = 2, initial_logits: list[float] | None = None,
     ) -> None:
         super().__init__()
         self.encoder = ObservationEncoder(ego_dim, neighbour_dim, hidden, heads)
         self.head = nn.Sequential(nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, n_actions))
+        if initial_logits is not None:  # start near a prior policy: small output weights, the prior as bias
+            with torch.no_grad():
+                self.head[-1].weight.mul_(0.01)
+                self.head[-1].bias.copy_(torch.as_tensor(initial_logits, dtype=self.head[-1].bias.dtype))
 
     def forward(self, ego, neighbours, neighbour_mask, mask) -> torch.Tensor:
         return per_active(lambda e, n, m: self.head(self.encoder.rows(e, n, m)), mask, ego, neighbours, neighbour_mask)
@@ -49,7 +53,7 @@ class PolicyNet(nn.Module):
 
 def make_actor(
     ego_dim: int = 3, neighbour_dim: int = 4, hidden: int = 128, heads: int = 4,
-    n_actions: int = 2, spec=None,
+    n_actions: int = 2, spec=None, initial_logits: list[float] | None = None,
 ) -> ProbabilisticActor:
     """Build the stochastic policy as a TorchRL ``ProbabilisticActor``.
 
@@ -61,7 +65,7 @@ def make_actor(
     (the categorical's mode). ``spec``: optional action spec, passed to the actor.
     """
     module = TensorDictModule(
-        PolicyNet(ego_dim, neighbour_dim, hidden, heads, n_actions),
+        PolicyNet(ego_dim, neighbour_dim, hidden, heads, n_actions, initial_logits),
         in_keys=list(ACTOR_IN_KEYS),
         out_keys=[("agents", "logits")],
     )

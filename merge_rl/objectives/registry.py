@@ -92,5 +92,10 @@ def build_learner(cfg: Config, env: EnvBase) -> tuple[TensorDictModule, LossModu
     """``(actor, loss)`` of ``cfg.algo``, sized from ``env``'s specs (no SUMO starts)."""
     algo = algo_config(cfg.algo)
     dims = env_dims(env)
-    actor = make_actor(dims.ego_dim, dims.neighbour_dim, cfg.model.hidden, cfg.model.heads, dims.n_actions)
+    prior = cfg.model.initial_action_logits
+    if prior is not None and len(prior) != dims.n_actions:
+        raise ConfigError(f"model.initial_action_logits has {len(prior)} values, the env has {dims.n_actions} "
+                          "actions: give one logit per action")
+    actor = make_actor(dims.ego_dim, dims.neighbour_dim, cfg.model.hidden, cfg.model.heads, dims.n_actions,
+                       initial_logits=prior)
     return actor, algorithm(algo.name).build_loss(actor, algo, dims, cfg.model)

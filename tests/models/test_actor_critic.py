@@ -199,3 +199,17 @@ def test_bucketed_critic_equals_one_call(nets):
         torch.testing.assert_close(a, b)
     for a, b in zip(*grads):
         torch.testing.assert_close(a, b)
+
+
+def test_initial_action_logits_start_the_actor_near_the_prior():
+    torch.manual_seed(0)
+    prior = torch.tensor([0.0, 1.5, -2.5, -2.5])
+    actor = make_actor(E, F, hidden=H, heads=4, n_actions=4, initial_logits=prior.tolist())
+    td = make_td(batch=(8,), n_active=N)
+    td["agents", "action_mask"] = torch.ones(8, N, 4, dtype=torch.bool)
+    with torch.no_grad():
+        logits = actor(td)["agents", "logits"]
+    probs = logits.softmax(-1)
+    assert (probs - prior.softmax(-1)).abs().max() < 0.05  # every state near the prior's distribution
+    default = make_actor(E, F, hidden=H, heads=4, n_actions=4)
+    assert default.module[0].module.head[-1].bias.abs().max() < 1.0  # PyTorch's own init otherwise

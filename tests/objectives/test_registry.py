@@ -77,3 +77,11 @@ def test_poca_is_built_with_its_baseline_coefficient():
     _, loss = build_learner(compose(["algo.baseline_coeff=0.25", "model.hidden=16", "model.heads=2"]),
                             SyntheticMergeEnv(2, 4))
     assert isinstance(loss, POCALoss) and float(loss.baseline_coeff) == 0.25
+
+
+def test_initial_action_logits_must_match_the_env_actions():
+    from merge_rl.envs import MergeEnv
+
+    cfg = compose(["model.initial_action_logits=[0,1,2]"])
+    with pytest.raises(ConfigError, match="model.initial_action_logits has 3 values, the env has 2 actions"):
+        build_learner(cfg, MergeEnv(cfg.env))
