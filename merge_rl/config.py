@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import importlib.util
 import math
+import sys
 from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
@@ -426,6 +427,16 @@ TRAINED_POLICIES = ("trained", "trained_sampled")
 COOPERATIVE_ONLY = ("courtesy",)  # rules that need env.actions=cooperative (they ease off)
 
 
+#: The shipped policy per action set: what `trained` scores when no checkpoint is given.
+PRETRAINED = {"merge": Path(__file__).resolve().parents[1] / "pretrained" / "poca",
+              "cooperative": Path(__file__).resolve().parents[1] / "pretrained" / "cooperative"}
+
+
+def default_checkpoint(env: "EnvConfig") -> Path:
+    """The shipped policy of ``env``'s action set (:data:`PRETRAINED`)."""
+    return PRETRAINED[ActionSet(env.actions).value]
+
+
 def default_policies(env: "EnvConfig") -> list[str]:
     """Every policy of :data:`POLICIES` that ``env``'s action set supports; ``trained_sampled`` only
     with ``env.actions=cooperative``, where a decision is taken every 1.5 s and its argmax is not the
@@ -483,6 +494,11 @@ class EvalConfig:
     def validate(self) -> None:
         if self.policies is None:
             self.policies = default_policies(self.env)
+            shipped = default_checkpoint(self.env)
+            if self.checkpoint is None and not shipped.exists():  # rules only, rather than an error
+                self.policies = [p for p in self.policies if p not in TRAINED_POLICIES]
+                print(f"note: no shipped policy at {shipped} yet: scoring the rules only (pass checkpoint=PATH "
+                      "to score a trained one)", file=sys.stderr)
         _check(len(self.policies) > 0, "policies", "must name at least one policy", self.policies)
         for p in self.policies:
             _check(p in POLICIES, "policies", f"must be a subset of {list(POLICIES)}", p)

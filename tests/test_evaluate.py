@@ -135,3 +135,16 @@ def test_metrics_agree_with_sumo_outputs(case, tmp_path):
     assert row["emergency_brakes"] == int(safety.get("emergencyBraking"))
     assert row["teleports"] == int(stats.find("teleports").get("total"))
     assert row[case] > 0  # the case's count is not a trivial 0 == 0
+
+
+def test_default_policies_without_a_shipped_policy_are_the_rules_with_a_note(monkeypatch, tmp_path, capsys):
+    import merge_rl.config as config
+    from merge_rl.evaluation.evaluate import compose_eval
+
+    monkeypatch.setitem(config.PRETRAINED, "cooperative", tmp_path / "not_shipped")
+    cfg = compose_eval(["scenario=cooperative"])
+    assert cfg.policies == [p for p in config.POLICIES if p not in config.TRAINED_POLICIES]
+    assert "scoring the rules only" in capsys.readouterr().err
+    # named explicitly, a missing checkpoint stays an error
+    with pytest.raises(ConfigError, match="does not exist"):
+        evaluate(["scenario=cooperative", "policies=[trained,lc2013]", f"out_dir={tmp_path}"])

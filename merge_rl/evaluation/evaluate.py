@@ -43,7 +43,8 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import OmegaConf
 from tqdm.auto import tqdm
 
-from merge_rl.config import TRAINED_POLICIES, ActionSet, ConfigError, EnvConfig, EvalConfig, RuleConfig, compose
+from merge_rl.config import (TRAINED_POLICIES, ConfigError, EnvConfig, EvalConfig, RuleConfig, compose,
+                             default_checkpoint)
 from merge_rl.envs import MergeEnv
 from merge_rl.envs.sumo_session import VAR_LANE_INDEX, VAR_POSITION, VAR_ROAD_ID, VAR_SPEED
 from merge_rl.evaluation.plotting import comparison_chart, time_space_diagram
@@ -53,9 +54,6 @@ from merge_rl.scenario import APPROACH_EDGE, is_av
 from merge_rl.training.checkpoints import checkpoint_config, resolve_checkpoint
 from merge_rl.training.policy import load_policy
 
-REPO = Path(__file__).resolve().parents[2]
-DEFAULT_CHECKPOINT = REPO / "pretrained" / "poca"  # scenario=paper / default (env.actions=merge)
-DEFAULT_COOPERATIVE_CHECKPOINT = REPO / "pretrained" / "cooperative"  # env.actions=cooperative
 # env fields the trained policy takes from the evaluation config rather than from its checkpoint:
 # the demand, the horizon, the metric definitions and the tooling (SUMO backend and extra args)
 EVAL_ENV_FIELDS = ("demand", "demand_levels_vph", "episode_s", "merge_hold_share", "emergency_decel_mps2", "stuck_speed_mps",
@@ -70,9 +68,9 @@ def compose_eval(overrides: Sequence[str] | None = None) -> EvalConfig:
 
 
 def checkpoint_path(cfg: EvalConfig) -> Path:
-    """The checkpoint of ``trained`` (``checkpoint``, default ``<repo>/pretrained/poca``), resolved."""
-    default = DEFAULT_COOPERATIVE_CHECKPOINT if ActionSet(cfg.env.actions) == ActionSet.cooperative else DEFAULT_CHECKPOINT
-    path = Path(cfg.checkpoint) if cfg.checkpoint else default
+    """The checkpoint of ``trained`` (``checkpoint``, default the shipped policy of the action set:
+    ``<repo>/pretrained/poca`` or ``pretrained/cooperative``), resolved."""
+    path = Path(cfg.checkpoint) if cfg.checkpoint else default_checkpoint(cfg.env)
     if not path.exists():
         what = "the pretrained policy" if not cfg.checkpoint else "checkpoint"
         raise ConfigError(f"checkpoint: {what} {str(path)!r} does not exist; pass checkpoint=PATH (a checkpoint "
