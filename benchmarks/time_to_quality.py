@@ -5,7 +5,8 @@
 
 Trains in chunks of ``--chunk`` iterations (``python -m merge_rl.train ... resume=<run>``: the same
 run folder, counters, optimiser and RNG carried over), and after each chunk scores the latest
-checkpoint greedily on held-out seeds at each ``--demand`` level with the evaluation's own code
+checkpoint (``--policy``: sampled under ``env.actions=cooperative``, greedy otherwise) on held-out
+seeds at each ``--demand`` level with the evaluation's own code
 (``merge_rl.evaluation.evaluate``), next to the rules, which are scored once at the start on the
 same seeds. Records per chunk: training wall-clock (cumulative, evaluation time excluded), env
 steps, the trained policy's ``--metric`` (default ``mean_delay_s``) per level and the best rule's.
@@ -60,6 +61,9 @@ def main(argv=None) -> None:
     p.add_argument("--rules", nargs="+", default=list(RULES))
     p.add_argument("--metric", default="mean_delay_s", help="lower is better")
     p.add_argument("--ratio", type=float, default=0.9, help="bar: trained <= ratio x best rule at every level")
+    p.add_argument("--policy", default=None, choices=["trained", "trained_sampled"],
+                   help="how the checkpoint is scored; default: sampled with env.actions=cooperative (a merge "
+                        "hazard per decision, whose argmax never merges), greedy otherwise")
     p.add_argument("--out", type=Path, default=Path("runs/time_to_quality"))
     a = p.parse_args(argv)
     a.out.mkdir(parents=True, exist_ok=True)
@@ -68,6 +72,7 @@ def main(argv=None) -> None:
     eval_overrides = a.eval_overrides
     if cfg.env.actions.value != "cooperative":
         a.rules = [r for r in a.rules if r != "courtesy"]
+    policy = a.policy or ("trained_sampled" if cfg.env.actions.value == "cooperative" else "trained")
 
     rules = score(a.rules, None, eval_overrides, a.seeds, a.demand, a.metric)
     best = {d: min(rules[r, d] for r in a.rules) for d in a.demand}
@@ -85,10 +90,10 @@ def main(argv=None) -> None:
         subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
         train_s += time.perf_counter() - t0
         frames = target
-        trained = score(["trained"], resolve_checkpoint(run, "latest"), eval_overrides, a.seeds, a.demand, a.metric)
-        ok = all(trained["trained", d] <= a.ratio * best[d] for d in a.demand)
-        row = {"wall_s": round(train_s, 1), "frames": frames, "met": ok,
-               **{f"trained_{d}": trained["trained", d] for d in a.demand},
+        trained = score([policy], resolve_checkpoint(run, "latest"), eval_overrides, a.seeds, a.demand, a.metric)
+        ok = all(trained[policy, d] <= a.ratio * best[d] for d in a.demand)
+        row = {"wall_s": round(train_s, 1), "frames": frames, "met": ok, "policy": policy,
+               **{f"trained_{d}": trained[policy, d] for d in a.demand},
                **{f"best_rule_{d}": best[d] for d in a.demand}}
         rows.append(row)
         print(row, flush=True)

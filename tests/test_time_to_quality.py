@@ -21,5 +21,6 @@ def test_time_to_quality_trains_in_chunks_scores_each_and_writes_csv_and_plot(tm
     rows = list(csv.DictReader(open(tmp_path / "time_to_quality.csv")))
     assert [int(r["frames"]) for r in rows] == [240, 480]  # two chunks of one iteration, resumed
     assert all(float(r["trained_medium"]) > 0 and float(r["best_rule_medium"]) > 0 for r in rows)
+    assert all(r["policy"] == "trained" for r in rows)  # greedy: the smoke preset is the paper's binary task
     assert (tmp_path / "time_to_quality.png").is_file()
     assert "bar not met" in capsys.readouterr().out  # a ratio of 0.01 cannot be met
