@@ -97,3 +97,22 @@ def test_delay_bound_queue_and_capacity_for_the_bar(tmp_path):
     levels = json.loads(out.read_text())["levels"]
     high = levels["high"]["queue_delay_s"]
     assert high["2400"] > high["2521"] > high["2800"] >= 0  # more capacity, less queue
+
+
+def test_cooperative_bar_pairs_the_trained_policy_with_the_best_rule(tmp_path):
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from cooperative_bar import check
+
+    def row(policy, seed, delay, throughput=2000.0, brakes=0.0):
+        return {"policy": policy, "demand": "high", "seed": str(seed), "mean_delay_s": str(delay),
+                "throughput_vph": str(throughput), "collisions": "0", "emergency_brakes": str(brakes)}
+
+    rows = [row("lc2013", s, d) for s, d in [(1, 20.0), (2, 18.0), (3, 22.0)]]
+    rows += [row("zipper", s, d) for s, d in [(1, 21.0), (2, 19.0), (3, 23.0)]]
+    rows += [row("trained_sampled", s, d) for s, d in [(1, 16.0), (2, 15.0), (3, 18.0)]]
+    r = check(rows, "trained_sampled", "high", 0.9)
+    assert r["best_rule"] == "lc2013" and r["seeds"] == 3
+    assert abs(r["ratio"] - (49 / 3) / 20.0) < 1e-9 and abs(r["paired_diff_s"] - (-11 / 3)) < 1e-9
+    assert r["paired_diff_ci95"][1] < 0 and r["met"]
+    rows[-1] = row("trained_sampled", 3, 18.0, brakes=1.0)  # one more emergency brake than the best rule
+    assert not check(rows, "trained_sampled", "high", 0.9)["met"]
