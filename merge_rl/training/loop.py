@@ -59,6 +59,12 @@ from merge_rl.training.diagnostics import (
 )
 
 
+#: ``learner_threads=None``: this process's CPUs, at most torch's default at import (it honours
+#: OMP_NUM_THREADS, which launchers such as Ray set per job), so that parallel jobs on one machine
+#: do not oversubscribe it; read once, before any ``train`` call sets the threads to 1.
+DEFAULT_LEARNER_THREADS = min(len(os.sched_getaffinity(0)), torch.get_num_threads())
+
+
 def train(cfg: Config, env_fn: Callable[[], EnvBase] | None = None) -> dict:
     """Run the training of ``cfg``; returns ``{"run_dir", "final", "history"}`` (the last
     iteration's record and ``{key: [value per iteration]}`` of this call's iterations).
@@ -73,8 +79,8 @@ def train(cfg: Config, env_fn: Callable[[], EnvBase] | None = None) -> dict:
     (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(OmegaConf.structured(cfg)))
     # One thread while the SUMO workers run (on 2 shared cores intra-op threads then cost more than
     # they give); `learner_threads` while optimising, when the workers wait for the next batch.
+    learner_threads = cfg.learner_threads or DEFAULT_LEARNER_THREADS
     torch.set_num_threads(1)
-    learner_threads = cfg.learner_threads or len(os.sched_getaffinity(0))
     torch.manual_seed(cfg.seed)
     c, a = cfg.collector, cfg.algo
 
