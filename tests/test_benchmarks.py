@@ -116,3 +116,23 @@ def test_cooperative_bar_pairs_the_trained_policy_with_the_best_rule(tmp_path):
     assert r["paired_diff_ci95"][1] < 0 and r["met"]
     rows[-1] = row("trained_sampled", 3, 18.0, brakes=1.0)  # one more emergency brake than the best rule
     assert not check(rows, "trained_sampled", "high", 0.9)["met"]
+
+
+def test_cooperative_behaviour_reads_the_policy_by_lane_and_distance(tmp_path):
+    run = tmp_path / "run"
+    train = subprocess.run([sys.executable, "-m", "merge_rl.train", "experiment=smoke", "scenario=cooperative",
+                            "collector.merge_hold_share=0", "collector.workers=1", "collector.frames_per_batch=60",
+                            "collector.total_frames=60", "algo.minibatch_size=60", "env.episode_s=60",
+                            f"run_dir={run}"], capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert train.returncode == 0, train.stderr[-3000:]
+    out = tmp_path / "behaviour.md"
+    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "cooperative_behaviour.py"), str(run),
+                           "--seeds", "1000", "--demand", "low", "--out", str(out)],
+                          capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    rows = [line.split("|")[1:-1] for line in out.read_text().splitlines() if line.startswith("| ending")
+            or line.startswith("| continuing")]
+    assert {r[0].strip() for r in rows} == {"ending", "continuing"}
+    for lane, _, n, p_merge, p_ease, entropy in rows:
+        assert int(n) > 0 and 0 <= float(p_ease) <= 1 and 0 <= float(entropy) <= 1.39
+        assert (p_merge.strip() == "-") == (lane.strip() == "continuing")
