@@ -486,6 +486,9 @@ class EvalConfig:
     timespace_policy: Optional[str] = None  # policy of the time-space diagram; None = the first of `policies`
     timespace_demand: Optional[str] = None  # its demand; None = the last of `demand` (the busiest by default)
     timespace_seed: Optional[int] = None  # its seed; None = the first of `seeds`
+    # a second policy drawn on the same demand and seed, next to it (timespace_<policy>.png), e.g. the
+    # best rule next to `trained`; None: one diagram
+    timespace_compare: Optional[str] = None
     speed: float = 1.0  # replay: simulated seconds per wall-clock second in sumo-gui (1 = real time)
     gif: Optional[str] = None  # replay: write this GIF of one episode per policy instead (headless, no sumo-gui)
 
@@ -520,6 +523,8 @@ class EvalConfig:
         _check(self.gif is None or str(self.gif).endswith(".gif"), "gif", "must be a path ending in .gif or null", self.gif)
         _check(self.timespace_policy is None or self.timespace_policy in self.policies, "timespace_policy",
                f"must be one of policies={list(self.policies)}", self.timespace_policy)
+        _check(self.timespace_compare is None or self.timespace_compare in self.policies, "timespace_compare",
+               f"must be one of policies={list(self.policies)}", self.timespace_compare)
         _check(self.timespace_demand is None or self.timespace_demand in self.demand, "timespace_demand",
                f"must be one of demand={list(self.demand)}", self.timespace_demand)
         _check(self.timespace_seed is None or self.timespace_seed in self.seeds, "timespace_seed",

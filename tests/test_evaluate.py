@@ -29,7 +29,8 @@ def _key(row):
 @pytest.fixture(scope="module")
 def rules_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("rules")
-    rows = evaluate([f"policies=[{','.join(RULES)}]", "seeds=[1,2]", *SHORT, f"out_dir={out}"])
+    rows = evaluate([f"policies=[{','.join(RULES)}]", "seeds=[1,2]", *SHORT, f"out_dir={out}",
+                     f"timespace_compare={RULES[-1]}"])
     return out, rows
 
 
@@ -53,6 +54,10 @@ def test_rule_policies_write_well_formed_files(rules_run):
     traj = _read_csv(out / "timespace.csv")
     assert {"time", "vehicle", "x", "speed", "av"} <= set(traj[0]) and len({t["vehicle"] for t in traj}) > 10
     assert any(t["av"] == "True" for t in traj) and any(t["av"] == "False" for t in traj)
+    # the second diagram: another policy on the same demand and seed (the same traffic)
+    assert (out / f"timespace_{RULES[-1]}.png").stat().st_size > 5000
+    other = _read_csv(out / f"timespace_{RULES[-1]}.csv")
+    assert {t["vehicle"] for t in other} & {t["vehicle"] for t in traj}
 
 
 def test_same_seed_twice_gives_identical_rows(rules_run, tmp_path):

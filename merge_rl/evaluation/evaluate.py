@@ -23,7 +23,8 @@ differences from ``env`` are printed as notes.
 Writes to ``out_dir``: ``results.csv`` / ``results.json`` (one row per policy, demand, seed and
 episode), ``summary.csv`` / ``summary.md`` (mean and 95% t-interval per policy and demand),
 ``compare_<metric>.png`` per headline metric, and ``timespace.png`` / ``timespace.csv`` (one
-episode of ``timespace_policy`` at ``timespace_demand``, ``timespace_seed``).
+episode of ``timespace_policy`` at ``timespace_demand``, ``timespace_seed``), with
+``timespace_<policy>.png`` / ``.csv`` of ``timespace_compare`` on the same demand and seed.
 """
 from __future__ import annotations
 
@@ -188,10 +189,11 @@ def _run_job_in_worker(job: Job) -> tuple[list[dict], dict | None]:
 
 # -- the evaluation -------------------------------------------------------------------------
 def make_jobs(cfg: EvalConfig, checkpoint: Path | None = None, trained_env: EnvConfig | None = None) -> list[Job]:
-    ts = (cfg.timespace_policy or cfg.policies[0], cfg.timespace_demand or cfg.demand[-1],
-          cfg.timespace_seed if cfg.timespace_seed is not None else cfg.seeds[0])
+    where = (cfg.timespace_demand or cfg.demand[-1], cfg.timespace_seed if cfg.timespace_seed is not None else cfg.seeds[0])
+    drawn = {cfg.timespace_policy or cfg.policies[0], cfg.timespace_compare} - {None}
     return [Job(policy, demand, seed, cfg.episodes, policy_env(policy, demand, cfg.env, trained_env),
-                str(checkpoint) if policy in TRAINED_POLICIES else None, record=(policy, demand, seed) == ts, rules=cfg.rules)
+                str(checkpoint) if policy in TRAINED_POLICIES else None,
+                record=policy in drawn and (demand, seed) == where, rules=cfg.rules)
             for policy in cfg.policies for demand in cfg.demand for seed in cfg.seeds]
 
 
@@ -226,8 +228,11 @@ def evaluate(cfg: EvalConfig | Sequence[str] | None = None) -> list[dict]:
     finally:
         bar.close()
     rows = [row for rs, _ in results for row in rs]
-    recorded = next(((job, res[1]) for job, res in zip(jobs, results) if job.record), (None, None))
-    write_outputs(rows, out_dir, cfg, *recorded)
+    recorded = {job.policy: (job, res[1]) for job, res in zip(jobs, results) if job.record}
+    main = cfg.timespace_policy or cfg.policies[0]
+    write_outputs(rows, out_dir, cfg, *recorded.get(main, (None, None)))
+    if cfg.timespace_compare and cfg.timespace_compare != main:
+        write_time_space(out_dir / f"timespace_{cfg.timespace_compare}", *recorded[cfg.timespace_compare])
     return rows
 
 
@@ -268,6 +273,19 @@ def _write_csv(path: Path, rows: Sequence[dict], keys: Sequence[str]) -> None:
         writer.writerows(rows)
 
 
+def write_time_space(stem: Path, job: Job, trajectory: dict) -> None:
+    """``<stem>.csv`` and ``<stem>.png``: the recorded episode of ``job`` as a time-space diagram."""
+    keys = list(trajectory)
+    _write_csv(stem.with_suffix(".csv"), [dict(zip(keys, vals)) for vals in zip(*trajectory.values())], keys)
+    e = job.env
+    fig = time_space_diagram(
+        trajectory, merge_x=e.approach_length_m, speed_max=e.speed_limit_mps,
+        x_range=(0.0, e.approach_length_m + min(e.downstream_length_m, 200.0)),
+        title=f"{job.policy}, demand {job.demand}, seed {job.seed} (episode 0)")
+    fig.savefig(stem.with_suffix(".png"), dpi=120)
+    plt.close(fig)
+
+
 def write_outputs(rows: list[dict], out_dir: Path, cfg: EvalConfig, recorded_job: Job | None = None,
                   trajectory: dict | None = None) -> None:
     """results.csv/json, summary.csv/md, one comparison PNG per headline metric, the time-space diagram."""
@@ -286,15 +304,7 @@ def write_outputs(rows: list[dict], out_dir: Path, cfg: EvalConfig, recorded_job
         fig.savefig(out_dir / f"compare_{metric}.png", dpi=120)
         plt.close(fig)
     if recorded_job is not None and trajectory is not None:
-        keys = list(trajectory)
-        _write_csv(out_dir / "timespace.csv", [dict(zip(keys, vals)) for vals in zip(*trajectory.values())], keys)
-        e = recorded_job.env
-        fig = time_space_diagram(
-            trajectory, merge_x=e.approach_length_m, speed_max=e.speed_limit_mps,
-            x_range=(0.0, e.approach_length_m + min(e.downstream_length_m, 200.0)),
-            title=f"{recorded_job.policy}, demand {recorded_job.demand}, seed {recorded_job.seed} (episode 0)")
-        fig.savefig(out_dir / "timespace.png", dpi=120)
-        plt.close(fig)
+        write_time_space(out_dir / "timespace", recorded_job, trajectory)
     print(table)
     print(note)
     print(f"wrote {out_dir}/ (results.csv, summary.csv, summary.md, compare_*.png, timespace.png)")
