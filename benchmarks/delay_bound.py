@@ -24,27 +24,20 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import json
 import statistics
 import sys
 from pathlib import Path
 
-import numpy as np
-
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # runnable without installing the package
 
 from merge_rl.config import compose  # noqa: E402
-from merge_rl.scenario import DemandSpec  # noqa: E402
+from merge_rl.envs.merge_env import demand_spec, episode_seed  # noqa: E402
 from merge_rl.scenario.demand import sample_departures  # noqa: E402
 
 MEASURED_CAPACITY_VPH = 2521.0  # benchmarks/results/bottleneck_capacity.json, LC2013 downstream of a queue
-
-
-def episode_seed(seed: int, episode: int = 0) -> int:
-    """The env's episode seed after ``set_seed(seed)`` (``MergeEnv._next_episode_seed``)."""
-    state = np.random.SeedSequence([seed, episode]).generate_state(1)[0]
-    return int(state % (2**31 - 1))
 
 
 def queue_delay(departures: list[float], capacity_vph: float, free_flow_s: float, horizon_s: float) -> float:
@@ -106,11 +99,8 @@ def main(argv=None) -> None:
     print("|---" * (len(a.capacities) + 4) + "|")
     for level in a.demand:
         flow = env.demand_levels_vph[level]
-        spec = DemandSpec(flow_vph=flow, right_lane_share=env.right_lane_share, av_share=env.av_share,
-                          horizon_s=env.episode_s, episode_jitter=env.flow_episode_jitter,
-                          segment_jitter=env.flow_segment_jitter, segment_s=env.flow_segment_s,
-                          speed_limit_mps=env.speed_limit_mps)
-        departures = [[t for t, _, _ in sample_departures(spec, episode_seed(s))] for s in a.seeds]
+        spec = demand_spec(dataclasses.replace(env, demand=level))  # the env's own episodes: its spec and seeds
+        departures = [[t for t, _, _ in sample_departures(spec, episode_seed(s, 0))] for s in a.seeds]
         by_capacity = {c: statistics.fmean(queue_delay(d, c, free_flow_s, env.episode_s) for d in departures)
                        for c in a.capacities}
         row = {"flow_vph": flow, "queue_delay_s": {f"{c:g}": v for c, v in by_capacity.items()}}

@@ -94,6 +94,26 @@ def metrics_dict(metrics: torch.Tensor) -> dict[str, torch.Tensor]:
     return dict(zip(METRICS, metrics.unbind(-1)))
 
 
+def demand_spec(cfg: EnvConfig) -> DemandSpec:
+    """The demand of ``cfg`` (its level's flow, lane and AV shares, jitter, horizon) for the route files."""
+    return DemandSpec(
+        flow_vph=cfg.flow_vph,
+        right_lane_share=cfg.right_lane_share,
+        av_share=cfg.av_share,
+        horizon_s=cfg.episode_s,
+        episode_jitter=cfg.flow_episode_jitter,
+        segment_jitter=cfg.flow_segment_jitter,
+        segment_s=cfg.flow_segment_s,
+        speed_limit_mps=cfg.speed_limit_mps,
+    )
+
+
+def episode_seed(seed: int, episode: int) -> int:
+    """The route seed of the ``episode``-th episode (from 0) after ``set_seed(seed)``."""
+    state = np.random.SeedSequence([seed, episode]).generate_state(1)[0]
+    return int(state % (2**31 - 1))
+
+
 class MergeEnv(EnvBase):
     """SUMO highway merge with a varying number of AV agents (``max_agents`` padded slots)."""
 
@@ -111,16 +131,7 @@ class MergeEnv(EnvBase):
             speed_limit_mps=cfg.speed_limit_mps,
             approach_length_m=cfg.approach_length_m,
         )
-        self.demand = DemandSpec(
-            flow_vph=cfg.flow_vph,
-            right_lane_share=cfg.right_lane_share,
-            av_share=cfg.av_share,
-            horizon_s=cfg.episode_s,
-            episode_jitter=cfg.flow_episode_jitter,
-            segment_jitter=cfg.flow_segment_jitter,
-            segment_s=cfg.flow_segment_s,
-            speed_limit_mps=cfg.speed_limit_mps,
-        )
+        self.demand = demand_spec(cfg)
         self.cooperative = ActionSet(cfg.actions) == ActionSet.cooperative
         self.actions = COOPERATIVE_ACTIONS if self.cooperative else MERGE_ACTIONS
         self._view = leader_follower_view if self.cooperative else local_view
@@ -173,9 +184,8 @@ class MergeEnv(EnvBase):
         self._episode = 0
 
     def _next_episode_seed(self) -> int:
-        state = np.random.SeedSequence([self._seed, self._episode]).generate_state(1)[0]
         self._episode += 1
-        return int(state % (2**31 - 1))
+        return episode_seed(self._seed, self._episode - 1)
 
     def _ensure_session(self) -> SumoSession:
         if self.session is None:
