@@ -12,6 +12,7 @@ model:
   # start near always-merge (per decision: an ending-lane AV requests the merge with p ~ 0.79, any AV
   # eases off with p ~ 0.03-0.08) instead of uniform: a uniform start eases off half the time, jams the
   # road (the random rule's 33 s at high demand) and moved the wrong way in session 5 (66 s after 92k
-  # steps); from this prior seed 0 reached the rules' level (12.3 s against lc2013's 12.5 on seeds
-  # 1000-1002 at high) within 143k steps. Order: keep, merge, keep + ease off, merge + ease off.
+  # steps). From this prior seed 0 reached the rules' level within 143k steps and its best checkpoint
+  # (317k) is 3% under lc2013 at high (README); seed 1 stayed between always_merge and the rules in
+  # 290k steps. Order: keep, merge, keep + ease off, merge + ease off.
   initial_action_logits: [0.0, 1.5, -2.5, -2.5]

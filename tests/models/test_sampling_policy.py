@@ -47,7 +47,6 @@ def test_shares_the_actors_parameters():
     with torch.no_grad():  # a learner step moves the rollout policy with it
         actor.module[0].module.head[-1].bias.copy_(torch.tensor([-50.0, 50.0]))
     td = make_td(seed=1)
-    _, _ = _draw(lean, td, 0)
     got, _ = _draw(lean, td, 0)
     legal = td["agents", "action_mask"][..., 1]
     assert torch.equal(got.bool(), legal)  # merge wherever it is legal
