@@ -61,6 +61,15 @@ class LoggerBackend(str, Enum):
     wandb = "wandb"  # offline
 
 
+class BestBy(str, Enum):
+    """What ranks a run's checkpoints for ``best`` (``resolve_checkpoint``, ``evaluate``'s default)."""
+
+    episode_reward = "episode_reward"  # the team return of training's latest finished episodes
+    # the team return on logger.eval_seeds, scored at every checkpoint: the same traffic for every
+    # checkpoint, where training's episodes differ in demand by more than policies do
+    validation = "validation"
+
+
 class CollisionAction(str, Enum):
     remove = "remove"
     warn = "warn"
@@ -349,9 +358,13 @@ class LoggerConfig:
     keep_checkpoints: int = 3
     eval_every: int = 10  # iterations between greedy evaluations on eval_seeds (0 = never)
     eval_seeds: list[int] = field(default_factory=lambda: [900, 901])  # held out from training
+    best_by: BestBy = BestBy.episode_reward  # validation: checkpoints ranked on eval_seeds (see BestBy)
 
     def __post_init__(self) -> None:
         _one_of("logger.backend", self.backend, LoggerBackend)
+        _one_of("logger.best_by", self.best_by, BestBy)
+        _check(self.best_by != BestBy.validation or len(self.eval_seeds) > 0, "logger.eval_seeds",
+               "must name at least one seed with logger.best_by=validation", self.eval_seeds)
         # TensorBoard is a default dependency and W&B the [wandb] extra: say so before any SUMO starts
         package, install = {"tensorboard": ("tensorboard", "pip install tensorboard"),
                             "wandb": ("wandb", 'pip install -e ".[wandb]"')}.get(LoggerBackend(self.backend).value, (None, None))

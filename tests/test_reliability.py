@@ -103,6 +103,7 @@ BAD_COMPOSE = [
     ("logger.backend=mlflow", ["logger.backend", "csv", "tensorboard", "wandb"]),
     ("collector.backend=slurm", ["collector.backend", "local", "ray"]),
     ("collector.on_worker_failure=retry", ["collector.on_worker_failure", "stop", "restart"]),
+    ("logger.best_by=loss", ["logger.best_by", "episode_reward", "validation"]),
 ]
 
 
@@ -125,6 +126,7 @@ BAD_BOUNDS = [
     (["env.reward.merge_threshold_m=301"], "env.reward.merge_threshold_m must be <= env.approach_length_m=300"),
     (["env.stuck_distance_m=400"], "env.stuck_distance_m must be <= env.approach_length_m=300"),
     (["learner_threads=0"], "learner_threads must be null or an integer > 0"),
+    (["logger.best_by=validation", "logger.eval_seeds=[]"], "logger.eval_seeds must name at least one seed"),
     (["collector.workers=1000000"], "collector.workers must be <= "),
     (["collector.frames_per_batch=1000000000", "collector.total_frames=1000000000"],
      "collector.frames_per_batch is too large for this machine's "),

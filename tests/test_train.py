@@ -163,3 +163,65 @@ def test_a_logger_whose_package_is_missing_is_refused_with_the_pip_line(monkeypa
         compose([f"logger.backend={backend}"])
     msg = str(info.value)
     assert msg == f"logger.backend={backend} needs {backend}, which is not installed: {install}"
+
+
+TIMINGS = ("collect_s.csv", "optimise_s.csv", "validate_s.csv", "wall_s.csv")
+
+
+def _scalars(run_dir):
+    return {p.name: p.read_text() for p in (run_dir / "scalars").iterdir() if p.name not in TIMINGS}
+
+
+def test_validation_scores_every_checkpoint_without_changing_training(smoke_run, tmp_path):
+    run_dir = tmp_path / "run"
+    proc = subprocess.run([sys.executable, "-m", "merge_rl.train", "experiment=smoke", f"run_dir={run_dir}",
+                           "logger.best_by=validation"], capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    ours, plain = _scalars(run_dir), _scalars(smoke_run)
+    validation = {k for k in ours if k.startswith("validation_")}
+    assert validation == {"validation_return.csv", "validation_mean_delay_s.csv"}
+    assert {k: v for k, v in ours.items() if k not in validation} == plain  # the same training, bit for bit
+    scores = {int(x): float(y) for x, y in (r.split(",") for r in ours["validation_return.csv"].split())}
+    assert sorted(scores) == [240, 480, 720]  # every checkpoint (checkpoint_every=1) is scored
+    for ckpt in (run_dir / "checkpoints").iterdir():
+        meta = Checkpoint.manifest(ckpt)["metadata"]
+        assert meta["scored_by"] == "validation"
+        assert meta["episode_reward"] == pytest.approx(scores[meta["counters"]["frames"]])
+    best = max(scores, key=lambda step: (scores[step], step))
+    assert Checkpoint.manifest(resolve_checkpoint(run_dir))["metadata"]["counters"]["frames"] == best
+
+
+def test_validation_samples_the_cooperative_policy_on_the_eval_seeds_and_leaves_torch_rng_alone():
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from merge_rl.models import rollout_policy
+    from merge_rl.training.diagnostics import team_rewards
+    from merge_rl.training.loop import validate
+
+    cfg = compose(["scenario=cooperative", "env.episode_s=30", "logger.eval_seeds=[900]"])
+    actor, _ = build_learner(cfg, MergeEnv(cfg.env))
+    before = torch.random.get_rng_state()
+    first = validate(actor, cfg)
+    assert torch.equal(before, torch.random.get_rng_state())
+    assert validate(actor, cfg) == first  # the same traffic and draws every time
+    env = MergeEnv(cfg.env)  # by hand: the actor's own draws, torch seeded by the seed
+    try:
+        env.set_seed(900)
+        torch.manual_seed(900)
+        with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
+            rollout = env.rollout(10**7, rollout_policy(actor), break_when_any_done=True)
+    finally:
+        env.close()
+    assert first["validation_return"] == pytest.approx(float(team_rewards(rollout).sum()))
+    assert first["validation_mean_delay_s"] > 0
+
+
+def test_validation_needs_the_sumo_env(tmp_path):
+    from merge_rl.config import ConfigError
+    from merge_rl.envs.synthetic import SyntheticMergeEnv
+    from merge_rl.training.loop import train
+
+    cfg = compose(["logger.best_by=validation", f"run_dir={tmp_path / 'run'}"])
+    with pytest.raises(ConfigError, match="logger.best_by=validation"):
+        train(cfg, env_fn=SyntheticMergeEnv)
+    assert not (tmp_path / "run").exists()  # refused before anything is written

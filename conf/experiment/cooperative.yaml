@@ -8,6 +8,15 @@ defaults:
 
 collector:
   merge_hold_share: 0.0
+logger:
+  # the best checkpoint by the team return on 4 held-out seeds, scored at every checkpoint (~5 s per
+  # 5 iterations), the same traffic for each: training's episodes are random draws of a fluctuating
+  # demand, whose spread (lc2013 at high: 19.3 +- 7.5 s over 10 seeds) dwarfs the gaps between
+  # policies (0.6-5 s), so their latest return ranks traffic more than policies. No greedy
+  # evaluation: the cooperative policy samples (the evaluation's trained_sampled).
+  best_by: validation
+  eval_seeds: [900, 901, 902, 903]
+  eval_every: 0
 model:
   # start near always-merge (per decision: an ending-lane AV requests the merge with p ~ 0.79, any AV
   # eases off with p ~ 0.03-0.08) instead of uniform: a uniform start eases off half the time, jams the

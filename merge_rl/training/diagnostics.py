@@ -69,6 +69,14 @@ def traffic_stats(batch: TensorDictBase) -> dict[str, float]:
                 mean_speed=float(m["mean_speed"].mean()), **terms)  # reward_<term>: per agent-step
 
 
+def team_rewards(batch: TensorDictBase) -> torch.Tensor:
+    """``[*B, T]``: the mean reward of the active agents at each step (0 with none active): the
+    team reward whose sum over an episode is its return (:class:`EpisodeTracker`, validation)."""
+    mask = batch.get(("agents", "mask"))
+    reward = torch.where(mask, batch.get(("next", "agents", "reward")).squeeze(-1), 0.0)
+    return reward.sum(-1) / mask.sum(-1).clamp_min(1)
+
+
 class EpisodeTracker:
     """Sums the team reward of each worker's running episode across batches; returns finished ones."""
 
@@ -76,9 +84,7 @@ class EpisodeTracker:
         self.running: torch.Tensor | None = None
 
     def update(self, batch: TensorDictBase) -> list[float]:
-        mask = batch.get(("agents", "mask"))
-        reward = torch.where(mask, batch.get(("next", "agents", "reward")).squeeze(-1), 0.0)
-        team = reward.sum(-1) / mask.sum(-1).clamp_min(1)  # [*W, T] mean over active agents
+        team = team_rewards(batch)
         done = batch.get(("next", "done")).squeeze(-1)
         team, done = team.reshape(-1, team.shape[-1]), done.reshape(-1, done.shape[-1])
         if self.running is None:

@@ -15,8 +15,9 @@ contract (the synthetic games of :mod:`merge_rl.envs.synthetic`; no evaluation, 
 
 The run folder holds ``config.yaml`` (resolved), ``scalars/*.csv`` (TorchRL's CSV logger, one file
 per metric, x = environment steps), ``checkpoints/`` (``torchrl.checkpoint``: atomic writes,
-rotation, best-so-far by episode reward; fsynced by :mod:`merge_rl.training.checkpoints`) and
-``learning_curve.png``.
+rotation, best-so-far by training's episode reward or, with ``logger.best_by=validation``, by the
+team return on the held-out ``logger.eval_seeds`` scored at every checkpoint; fsynced by
+:mod:`merge_rl.training.checkpoints`) and ``learning_curve.png``.
 """
 from __future__ import annotations
 
@@ -44,18 +45,20 @@ from torchrl.objectives import LossModule
 from torchrl.record.loggers import get_logger
 from tqdm.auto import tqdm
 
-from merge_rl.config import AlgoConfig, Backend, Config, ConfigError, LoggerBackend, LRSchedule, TrainingError
+from merge_rl.config import (ActionSet, AlgoConfig, Backend, BestBy, Config, ConfigError, LoggerBackend, LRSchedule,
+                             TrainingError)
 from merge_rl.envs import MergeEnv
 from merge_rl.envs.sumo_session import SumoError
 from merge_rl.evaluation.plotting import learning_curve
 from merge_rl.evaluation.summary import episode_summary
+from merge_rl.models import rollout_policy
 from merge_rl.objectives import build_learner
 from merge_rl.training.checkpoints import (
     CHECKPOINTS, DurableCheckpoint, resolve_checkpoint, stored_config,
 )
 from merge_rl.training.collection import batches
 from merge_rl.training.diagnostics import (
-    EpisodeTracker, batch_stats, policy_kl, target_stats, traffic_stats,
+    EpisodeTracker, batch_stats, policy_kl, target_stats, team_rewards, traffic_stats,
 )
 
 
@@ -72,6 +75,10 @@ def train(cfg: Config, env_fn: Callable[[], EnvBase] | None = None) -> dict:
     ``env_fn``: a factory of the env to train on instead of SUMO's ``MergeEnv`` (see the module
     docstring); ``cfg.env`` is then unused.
     """
+    validating = cfg.logger.best_by == BestBy.validation
+    if validating and env_fn is not None:
+        raise ConfigError("logger.best_by=validation scores checkpoints on SUMO's MergeEnv; "
+                          "with another env (env_fn) use logger.best_by=episode_reward")
     run_dir = _run_dir(cfg)
     if cfg.resume:
         _check_resumable(cfg)  # before anything is written into the run folder
@@ -128,21 +135,30 @@ def train(cfg: Config, env_fn: Callable[[], EnvBase] | None = None) -> dict:
                           optimise_s=time.perf_counter() - t0, lr=scheduler.get_last_lr()[0])
             if finished:
                 record["episode_reward"] = sum(finished) / len(finished)
-            # best-checkpoint score: the latest finished episodes (an estimate before the first one)
-            score = record.get("episode_reward", score if score is not None
-                               else record["team_reward"] * steps_per_episode)
+            if not validating:  # best-checkpoint score: the latest finished episodes (an estimate before the first one)
+                score = record.get("episode_reward", score if score is not None
+                                   else record["team_reward"] * steps_per_episode)
             if env_fn is None and cfg.logger.eval_every and counters["iteration"] % cfg.logger.eval_every == 0:
                 record.update(evaluate_greedy(actor, cfg))
+            last = counters["frames"] + c.frames_per_batch > c.total_frames
+            save = counters["iteration"] % cfg.logger.checkpoint_every == 0 or last
+            if save and validating:  # the checkpoint about to be written, scored on the validation seeds
+                t0 = time.perf_counter()
+                record.update(validate(actor, cfg), validate_s=time.perf_counter() - t0)
+                score = record["validation_return"]
             record["wall_s"] = time.perf_counter() - start
             log_iteration(logger, bar, history, record, counters, batch.numel())
-            last = counters["frames"] + c.frames_per_batch > c.total_frames
-            if counters["iteration"] % cfg.logger.checkpoint_every == 0 or last:
+            if save:
                 rotation.save(checkpoint, step=counters["frames"],
-                              metadata={"counters": dict(counters), "episode_reward": score})
+                              metadata={"counters": dict(counters), "episode_reward": score,
+                                        "scored_by": BestBy(cfg.logger.best_by).value})
             t_collect = time.perf_counter()
     except KeyboardInterrupt:  # SIGINT / SIGTERM: keep what was trained, then stop
+        # not validated (a stop must be quick): never the best under best_by=validation, still the latest
         rotation.save(checkpoint, step=counters["frames"],
-                      metadata={"counters": dict(counters), "episode_reward": score or 0.0})
+                      metadata={"counters": dict(counters),
+                                "episode_reward": UNSCORED if validating else score or 0.0,
+                                "scored_by": BestBy(cfg.logger.best_by).value})
         print(f"interrupted: checkpoint written at {counters['frames']} frames; continue with resume={run_dir}")
         raise
     except SumoError as exc:  # SUMO failed, in this process or in a collector worker
@@ -155,6 +171,11 @@ def train(cfg: Config, env_fn: Callable[[], EnvBase] | None = None) -> dict:
         stream.close()  # shuts the collector down
     _save_learning_curve(run_dir)
     return {"run_dir": str(run_dir), "final": record, "history": dict(history)}
+
+
+#: the score of a checkpoint written on a stop under ``logger.best_by=validation`` (the lowest
+#: finite number: torchrl's rotation wants one, and it ranks below every validated checkpoint)
+UNSCORED = -sys.float_info.max
 
 
 @contextlib.contextmanager
@@ -268,25 +289,48 @@ def log_iteration(logger, bar, history: dict, record: dict, counters: dict, fram
     bar.set_postfix(**postfix)
 
 
-@torch.no_grad()
-def evaluate_greedy(actor, cfg: Config) -> dict[str, float]:
-    """Mean episode metrics of the greedy ``actor`` on ``cfg.logger.eval_seeds`` (held out).
+def _eval_episodes(policy, cfg: Config, seeded: bool) -> list[TensorDictBase]:
+    """One episode of ``policy`` per seed of ``cfg.logger.eval_seeds`` (held out from training),
+    without gradients; ``seeded``: torch seeded by each seed for the policy's draws, the caller's
+    random state restored after, so that training's own draws are untouched.
 
     TraCI when the collector runs in this process (it holds the one libsumo), libsumo otherwise.
     """
     in_process = cfg.collector.backend == "local" and cfg.collector.workers == 1
-    backend = Backend.traci if in_process else Backend.libsumo
-    env = MergeEnv(dataclasses.replace(cfg.env, backend=backend))
-    rows = []
+    env = MergeEnv(dataclasses.replace(cfg.env, backend=Backend.traci if in_process else Backend.libsumo))
+    episodes = []
     try:
-        with set_exploration_type(ExplorationType.DETERMINISTIC):
+        with torch.no_grad(), torch.random.fork_rng():
             for seed in cfg.logger.eval_seeds:
                 env.set_seed(seed)
-                r = env.rollout(10**7, actor, break_when_any_done=True)
-                rows.append(episode_summary(r.get(("next", "metrics")), cfg.env.episode_s))
+                if seeded:
+                    torch.manual_seed(seed)
+                episodes.append(env.rollout(10**7, policy, break_when_any_done=True))
     finally:
         env.close()
+    return episodes
+
+
+def evaluate_greedy(actor, cfg: Config) -> dict[str, float]:
+    """Mean episode metrics (``eval_*``) of the greedy ``actor`` on ``cfg.logger.eval_seeds``."""
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        rows = [episode_summary(r.get(("next", "metrics")), cfg.env.episode_s) for r in _eval_episodes(actor, cfg, False)]
     return {f"eval_{k}": sum(row[k] for row in rows) / len(rows) for k in rows[0]} if rows else {}
+
+
+def validate(actor, cfg: Config) -> dict[str, float]:
+    """The checkpoint score of ``logger.best_by=validation``: ``validation_return``, the mean team
+    return per episode on ``cfg.logger.eval_seeds`` (the quantity training maximises), plus
+    ``validation_mean_delay_s``. The policy acts as the evaluation's default trained policy does:
+    sampling under ``env.actions=cooperative`` (``trained_sampled``), greedy otherwise; the draws are
+    seeded by each seed, so every checkpoint meets the same traffic and random stream."""
+    sampled = cfg.env.actions == ActionSet.cooperative
+    mode = ExplorationType.RANDOM if sampled else ExplorationType.DETERMINISTIC
+    with set_exploration_type(mode):
+        episodes = _eval_episodes(rollout_policy(actor), cfg, seeded=True)
+    returns = [float(team_rewards(r).sum()) for r in episodes]
+    delays = [episode_summary(r.get(("next", "metrics")), cfg.env.episode_s)["mean_delay_s"] for r in episodes]
+    return {"validation_return": sum(returns) / len(returns), "validation_mean_delay_s": sum(delays) / len(delays)}
 
 
 # -- the run folder: where, resume, curve -------------------------------------------------------
