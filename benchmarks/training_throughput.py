@@ -6,13 +6,17 @@
 In one run, each variant in its own fresh process, one after the other, per regime:
 
 - ``env``: one ``MergeEnv``, random legal actions, TorchRL's ``step_and_maybe_reset`` loop;
+- ``env_parallel``: ``W`` such processes at once (``W`` = the config's workers), their rates summed:
+  what this machine gives ``W`` envs that do nothing else, the ceiling of any ``W``-worker collection;
 - ``collect``: training's collection alone (:func:`merge_rl.training.collection.batches`: the config's
   collector and workers, the attention actor in the loop, the weight push before every batch);
 - ``train``: the full loop (``python -m merge_rl.train``, no evaluation), timed by its own
   ``collect_s`` / ``optimise_s`` scalars, the first iteration (worker start) left out.
 
 Reported: env steps (decisions) per wall second and the ratios ``collect / (workers x env)`` and
-``train / (workers x env)``, the share of training time spent optimising, and the load average.
+``train / (workers x env)`` (issue 14's), ``parallel_ceiling = env_parallel / (workers x env)`` (how
+far ``W`` processes scale on this machine at all) and ``collect / env_parallel``, the share of
+training time spent optimising, and the load average.
 Regimes: ``default`` (the default config), ``many_agents`` (``env.av_share=1.0
 env.demand=high env.max_agents=64``: ~17 agents per step) and ``cooperative`` (``scenario=cooperative``:
 every AV acts, 60 % AVs at 1.2x the merge's capacity, 48 slots).
@@ -158,10 +162,25 @@ def main(argv=None) -> None:
         print(f"{regime:12s} {variant:8s} {'baseline ' if code else ''}{out}", flush=True)
         return out
 
-    def ratios(row: dict, env: dict) -> dict:
+    def measure_parallel(regime: str, workers: int) -> dict:
+        """``workers`` env variants started together; their summed rate."""
+        cmd = [sys.executable, __file__, "--variant", "env", "--regime", regime, "--steps", str(a.steps),
+               "--overrides", *a.overrides]
+        procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for _ in range(workers)]
+        outs = [p.communicate() for p in procs]
+        for p, (_, err) in zip(procs, outs):
+            if p.returncode:
+                sys.exit(f"{regime}/env_parallel failed:\n{err[-3000:]}")
+        rates = [json.loads(out.strip().splitlines()[-1])["steps_per_s"] for out, _ in outs]
+        out = {"steps_per_s": sum(rates), "processes": workers, "per_process": rates}
+        print(f"{regime:12s} env_parallel {out}", flush=True)
+        return out
+
+    def ratios(row: dict, env: dict, parallel: dict) -> dict:
         base = row["collect"]["workers"] * env["steps_per_s"]
         return {**row, "collect_ratio": row["collect"]["steps_per_s"] / base,
-                "train_ratio": row["train"]["steps_per_s"] / base}
+                "train_ratio": row["train"]["steps_per_s"] / base,
+                "collect_vs_parallel": row["collect"]["steps_per_s"] / parallel["steps_per_s"]}
 
     results = {"load_average_start": os.getloadavg()[0]}
     if a.baseline:
@@ -170,30 +189,42 @@ def main(argv=None) -> None:
     results["commit"] = _commit(ROOT)
     for regime in a.regimes:
         env = measure(regime, "env")
-        row, old = {"env": env}, {}
+        workers = compose_workers(regime, a.overrides)
+        parallel = measure_parallel(regime, workers)
+        row, old = {"env": env, "env_parallel": parallel,
+                    "parallel_ceiling": parallel["steps_per_s"] / (workers * env["steps_per_s"])}, {}
         for variant in ("collect", "train"):
             if a.baseline:  # alternately: the baseline first, then this code
                 old[variant] = measure(regime, variant, a.baseline)
             row[variant] = measure(regime, variant)
-        results[regime] = ratios(row, env)
+        results[regime] = ratios(row, env, parallel)
         if a.baseline:
-            results[regime]["baseline"] = {k: v for k, v in ratios(old, env).items()}
+            results[regime]["baseline"] = {k: v for k, v in ratios(old, env, parallel).items()}
     results["load_average_end"] = os.getloadavg()[0]
 
     print(f"\nload average {results['load_average_start']:.2f} -> {results['load_average_end']:.2f}")
-    print("| regime | agents/step | env steps/s (1 env) | workers | collect steps/s | train steps/s | "
-          "collect / (W x env) | train / (W x env) | optimise share |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("| regime | agents/step | env steps/s (1 env) | W envs at once / (W x env) | workers | collect steps/s | "
+          "train steps/s | collect / (W x env) | train / (W x env) | collect / (W envs at once) | optimise share |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for regime in a.regimes:
         for label, r in ((regime, results[regime]), (f"{regime} (baseline)", results[regime].get("baseline"))):
             if r is None:
                 continue
             env = results[regime]["env"]
             print(f"| {label} | {env['agents_per_step']:.1f} | {env['steps_per_s']:.0f} | "
+                  f"{results[regime]['parallel_ceiling']:.2f} | "
                   f"{r['collect']['workers']} | {r['collect']['steps_per_s']:.0f} | {r['train']['steps_per_s']:.0f} | "
-                  f"{r['collect_ratio']:.2f} | {r['train_ratio']:.2f} | {r['train']['optimise_share']:.2f} |")
+                  f"{r['collect_ratio']:.2f} | {r['train_ratio']:.2f} | {r['collect_vs_parallel']:.2f} | "
+                  f"{r['train']['optimise_share']:.2f} |")
     if a.json:
         a.json.write_text(json.dumps(results, indent=2))
+
+
+def compose_workers(regime: str, overrides: list[str]) -> int:
+    """The collector workers of the regime's config (the ``W`` of the ratios)."""
+    from merge_rl.config import compose
+
+    return compose([*REGIMES[regime], *overrides]).collector.workers
 
 
 def _commit(root: Path) -> str | None:

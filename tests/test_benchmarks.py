@@ -23,6 +23,10 @@ def test_training_throughput_measures_all_three_variants(tmp_path):
     assert 0 < result["train"]["optimise_share"] < 1
     # the ratios are the measured rates' quotients, nothing else
     assert abs(result["train_ratio"] - result["train"]["steps_per_s"] / result["env"]["steps_per_s"]) < 1e-9
+    # W = 1 here: the parallel ceiling is one more env process measured alone
+    assert result["env_parallel"]["processes"] == 1 and len(result["env_parallel"]["per_process"]) == 1
+    assert abs(result["parallel_ceiling"] - result["env_parallel"]["steps_per_s"] / result["env"]["steps_per_s"]) < 1e-9
+    assert abs(result["collect_vs_parallel"] - result["collect"]["steps_per_s"] / result["env_parallel"]["steps_per_s"]) < 1e-9
     assert "| default |" in proc.stdout
 
 
