@@ -153,3 +153,19 @@ def test_default_policies_without_a_shipped_policy_are_the_rules_with_a_note(mon
     # named explicitly, a missing checkpoint stays an error
     with pytest.raises(ConfigError, match="does not exist"):
         evaluate(["scenario=cooperative", "policies=[trained,lc2013]", f"out_dir={tmp_path}"])
+
+
+def test_the_trained_policy_meets_the_evaluations_traffic_and_keeps_its_own_observation():
+    # `evaluate env.av_share=0.3` once ran the trained policy at its checkpoint's share (0.6) next
+    # to rules at 0.3: the same table, different traffic. The share is traffic, like the demand.
+    from merge_rl.config import compose
+    from merge_rl.evaluation.evaluate import policy_env
+
+    trained = compose(["scenario=cooperative"]).env  # what a checkpoint holds
+    asked = compose(["scenario=cooperative", "env.av_share=0.3", "env.max_agents=64", "env.neighbour_range_m=50",
+                     "env.episode_s=120"]).env
+    env = policy_env("trained_sampled", "medium", asked, trained)
+    assert (env.av_share, env.demand, env.episode_s) == (0.3, "medium", 120.0)  # the evaluation's traffic and horizon
+    assert (env.max_agents, env.neighbour_range_m) == (trained.max_agents, trained.neighbour_range_m)  # its own
+    rule = policy_env("zipper", "medium", asked, trained)
+    assert (rule.av_share, rule.demand, rule.max_agents) == (0.3, "medium", 64)

@@ -15,10 +15,10 @@ Policies: the rules of :mod:`merge_rl.policies.rules` (``lc2013`` runs with its
 ``RULE_ENV_OVERRIDES``, i.e. ``env.control=lc2013``; ``random`` draws from a generator seeded by
 the job's seed), ``trained``, the greedy actor of ``checkpoint`` (:func:`merge_rl.load_policy`), and
 ``trained_sampled``, the same actor sampling (torch seeded by the job's seed).
-The trained policy runs in the env its checkpoint was trained with (road, traffic mix, step
-lengths, observation, control, reward), except for the fields in :data:`EVAL_ENV_FIELDS`, taken
-from this config so that every policy sees the same demand, horizon and metric definitions; other
-differences from ``env`` are printed as notes.
+The trained policy runs in the env its checkpoint was trained with (road, step lengths,
+observation, slots, control, reward), except for the fields in :data:`EVAL_ENV_FIELDS`, taken from
+this config so that every policy meets the same traffic (demand, AV share), horizon and metric
+definitions; other differences from ``env`` are printed as notes.
 
 Writes to ``out_dir``: ``results.csv`` / ``results.json`` (one row per policy, demand, seed and
 episode), ``summary.csv`` / ``summary.md`` (mean and 95% t-interval per policy and demand),
@@ -56,9 +56,11 @@ from merge_rl.training.checkpoints import checkpoint_config, resolve_checkpoint
 from merge_rl.training.policy import load_policy
 
 # env fields the trained policy takes from the evaluation config rather than from its checkpoint:
-# the demand, the horizon, the metric definitions and the tooling (SUMO backend and extra args)
-EVAL_ENV_FIELDS = ("demand", "demand_levels_vph", "episode_s", "merge_hold_share", "emergency_decel_mps2", "stuck_speed_mps",
-                   "stuck_distance_m", "backend", "sumo_extra_args")
+# the traffic (demand and the AV share: every policy meets the same vehicles; each AV acts on its
+# own observation, so a policy trained at one share runs at any), the horizon, the metric
+# definitions and the tooling (SUMO backend and extra args)
+EVAL_ENV_FIELDS = ("demand", "demand_levels_vph", "av_share", "episode_s", "merge_hold_share", "emergency_decel_mps2",
+                   "stuck_speed_mps", "stuck_distance_m", "backend", "sumo_extra_args")
 ROW_KEYS = ("policy", "demand", "seed", "episode", "episode_seed", *SUMMARY_KEYS)
 
 
