@@ -9,7 +9,7 @@ defaults:
 collector:
   merge_hold_share: 0.0
 logger:
-  # the best checkpoint by the team return on 4 held-out seeds, scored at every checkpoint (~5 s per
+  # the best checkpoint by the team return on 4 held-out seeds, scored at every checkpoint (~3 s per
   # 5 iterations), the same traffic for each: training's episodes are random draws of a fluctuating
   # demand, whose spread (lc2013 at high: 19.3 +- 7.5 s over 10 seeds) dwarfs the gaps between
   # policies (0.6-5 s), so their latest return ranks traffic more than policies. No greedy
