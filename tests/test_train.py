@@ -168,8 +168,11 @@ def test_a_logger_whose_package_is_missing_is_refused_with_the_pip_line(monkeypa
 TIMINGS = ("collect_s.csv", "optimise_s.csv", "validate_s.csv", "wall_s.csv")
 
 
-def _scalars(run_dir):
-    return {p.name: p.read_text() for p in (run_dir / "scalars").iterdir() if p.name not in TIMINGS}
+def _scalars(run_dir, up_to: int = 720):
+    """The run's scalar CSVs without timings, rows up to step ``up_to`` (another test of this module
+    resumes the shared smoke run for one more iteration)."""
+    return {p.name: "".join(f"{row}\n" for row in p.read_text().split() if int(row.split(",")[0]) <= up_to)
+            for p in (run_dir / "scalars").iterdir() if p.name not in TIMINGS}
 
 
 def test_validation_scores_every_checkpoint_without_changing_training(smoke_run, tmp_path):
