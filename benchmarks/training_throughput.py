@@ -151,10 +151,14 @@ def main(argv=None) -> None:
         print(json.dumps(fn()))
         return
 
+    def variant_cmd(regime: str, variant: str, code: Path | None = None) -> list[str]:
+        """This script measuring one variant in a fresh process (with ``code``'s package if given)."""
+        return [sys.executable, __file__, "--variant", variant, "--regime", regime, "--steps", str(a.steps),
+                "--iterations", str(a.iterations), *(["--code", str(code)] if code else []),
+                "--overrides", *a.overrides]
+
     def measure(regime: str, variant: str, code: Path | None = None) -> dict:
-        cmd = [sys.executable, __file__, "--variant", variant, "--regime", regime, "--steps", str(a.steps),
-               "--iterations", str(a.iterations), *(["--code", str(code)] if code else []),
-               "--overrides", *a.overrides]
+        cmd = variant_cmd(regime, variant, code)
         proc = subprocess.run(cmd, capture_output=True, text=True)
         if proc.returncode:
             sys.exit(f"{regime}/{variant} failed:\n{proc.stderr[-3000:]}")
@@ -164,8 +168,7 @@ def main(argv=None) -> None:
 
     def measure_parallel(regime: str, workers: int) -> dict:
         """``workers`` env variants started together; their summed rate."""
-        cmd = [sys.executable, __file__, "--variant", "env", "--regime", regime, "--steps", str(a.steps),
-               "--overrides", *a.overrides]
+        cmd = variant_cmd(regime, "env")
         procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for _ in range(workers)]
         outs = [p.communicate() for p in procs]
         for p, (_, err) in zip(procs, outs):
