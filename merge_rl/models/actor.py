@@ -89,7 +89,9 @@ class SamplingPolicy(TensorDictModuleBase):
     the ``ProbabilisticActor`` cost as much as the net itself (``benchmarks/policy_latency.py``).
     The draw is TorchRL's ``MaskedCategorical`` operation for operation (illegal logits at -inf,
     normalised, ``torch.multinomial`` on the softmax, the log-probability as a cross-entropy), so
-    a run samples the same actions from the same random stream. Writes :data:`ACTION_KEY` and
+    a run samples the same actions from the same random stream, except that a step where no agent
+    has a choice (an empty road, no AV near the merge: two thirds of the default scenario's steps)
+    skips the net and the draw and takes the only legal action with log-probability 0. Writes :data:`ACTION_KEY` and
     :data:`LOG_PROB_KEY` (the loss recomputes the logits); under
     ``set_exploration_type(DETERMINISTIC | MODE)`` the argmax, with log-probability.
     """
@@ -103,8 +105,14 @@ class SamplingPolicy(TensorDictModuleBase):
     @torch.no_grad()
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         agents = tensordict.get("agents")
+        legal = agents.get(ACTION_MASK_KEY[1])
+        if not (legal.sum(-1) > 1).any():  # nobody has a choice: the only legal action, for sure
+            action = legal.long().argmax(-1)
+            agents.set(ACTION_KEY[1], action)
+            agents.set(LOG_PROB_KEY[1], torch.zeros(action.shape))
+            return tensordict
         logits = self.net(*(agents.get(key[1]) for key in ACTOR_IN_KEYS))
-        logits = logits.masked_fill(~agents.get(ACTION_MASK_KEY[1]), float("-inf"))
+        logits = logits.masked_fill(~legal, float("-inf"))
         logits = logits - logits.logsumexp(-1, keepdim=True)
         probs = logits.softmax(-1)
         if exploration_type() in (ExplorationType.DETERMINISTIC, ExplorationType.MODE):

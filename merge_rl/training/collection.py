@@ -84,15 +84,20 @@ def make_collector(cfg: Config, actor, total_frames: int, iteration: int = 0, re
         collector = _ray_collector(cfg, actor, env_fn, total_frames)
     elif c.workers == 1:
         collector = Collector(env_fn(), actor, frames_per_batch=c.frames_per_batch, total_frames=total_frames,
-                              auto_register_policy_transforms=False)
+                              device=COLLECTOR_DEVICE, auto_register_policy_transforms=False)
     else:
         _use_a_start_method_torchrl_knows()
         collector = MultiSyncCollector([env_fn] * c.workers, actor, frames_per_batch=c.frames_per_batch,
-                                       total_frames=total_frames, cat_results="stack",
+                                       total_frames=total_frames, cat_results="stack", device=COLLECTOR_DEVICE,
                                        weight_sync_schemes={"policy": _LivenessCheckedSharedMem()})
     collector.set_seed(episode_seed(cfg, iteration, restart))
     return collector
 
+
+#: Where collectors keep env, policy and batch. Named, not left to TorchRL to infer: a policy without
+#: a device leaves the collector's carrier deviceless, and every step's snapshot is then copied
+#: tensor by tensor by ``.to(storing_device)`` (~10% of a collection step at the default config).
+COLLECTOR_DEVICE = "cpu"
 
 REMOTE_MEMORY = 1024**3  # bytes of memory Ray reserves for each remote collector (one SUMO + the actor)
 

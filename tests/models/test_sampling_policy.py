@@ -55,3 +55,27 @@ def test_shares_the_actors_parameters():
 def test_other_policies_pass_through():
     other = TensorDictModule(torch.nn.Linear(3, 2), in_keys=[("agents", "ego")], out_keys=[("agents", "logits")])
     assert rollout_policy(other) is other
+
+
+def test_a_step_without_choices_skips_the_net():
+    """Where no agent has two legal actions the only legal action is taken, log-probability 0,
+    as the actor's draw gives, without running the net or drawing from torch's random stream."""
+    actor = make_actor(E, F, hidden=H, heads=4, n_actions=4)
+    lean = rollout_policy(actor)
+    td = make_td(batch=(3,), seed=2)
+    legal = torch.zeros(*td["agents", "mask"].shape, 4, dtype=torch.bool)
+    legal[..., 0] = True
+    td["agents", "action_mask"] = legal
+    with torch.no_grad():
+        want_a, want_lp = _draw(actor, td, 0)
+    calls = []
+    lean.net.register_forward_hook(lambda *_: calls.append(1))
+    torch.manual_seed(0)
+    state = torch.get_rng_state()
+    out = lean(td.clone())
+    assert not calls and torch.equal(torch.get_rng_state(), state)
+    assert torch.equal(out["agents", "action"], want_a) and torch.equal(out["agents", "action_log_prob"], want_lp)
+    assert out["agents", "action_log_prob"].dtype == want_lp.dtype
+    td["agents", "action_mask"][1, 0, 2] = True  # one agent with a choice: the net runs
+    lean(td.clone())
+    assert calls
