@@ -290,6 +290,9 @@ class AlgoConfig:
 class ModelConfig:
     hidden: int = 64  # width of every hidden layer (design.md starts from 128; 64 optimises 2.3x faster)
     heads: int = 4  # attention heads
+    # width of the neighbour attention in every observation encoder (a neighbour has 4 features);
+    # None: hidden. At hidden=64 the neighbours' projections are most of a cooperative update's cost
+    neighbour_hidden: Optional[int] = None
     # a prior policy to start from: the actor's initial logits per action (the env's action order),
     # its output layer's weights scaled by 0.01 so that every state starts near softmax(prior);
     # None: PyTorch's default initialisation (near uniform)
@@ -300,6 +303,9 @@ class ModelConfig:
                "model.initial_action_logits", "must be null or a list of finite numbers", self.initial_action_logits)
         _check(isinstance(self.hidden, int) and self.hidden > 0, "model.hidden", "must be an integer > 0", self.hidden)
         _check(isinstance(self.heads, int) and self.heads > 0 and self.hidden % self.heads == 0, "model.heads", f"must be an integer > 0 dividing model.hidden={self.hidden}", self.heads)
+        _check(self.neighbour_hidden is None or (isinstance(self.neighbour_hidden, int) and not isinstance(self.neighbour_hidden, bool)
+                                                 and self.neighbour_hidden > 0 and self.neighbour_hidden % self.heads == 0),
+               "model.neighbour_hidden", f"must be null or an integer > 0 divisible by model.heads={self.heads}", self.neighbour_hidden)
 
 
 @dataclass

@@ -189,7 +189,8 @@ def check_training(cfg) -> None:
     frame = frame_bytes(env.max_agents, env.max_neighbours)
     batch = BATCH_COPIES * c.frames_per_batch * frame
     model = model_bytes(cfg.model.hidden)
-    activations = activation_bytes(cfg.model.hidden, a.minibatch_size, env.max_agents, env.max_neighbours)
+    activations = activation_bytes(min(cfg.model.hidden, cfg.model.neighbour_hidden or cfg.model.hidden),
+                                   a.minibatch_size, env.max_agents, env.max_neighbours)
     processes = ((c.workers if c.backend == "local" or c.address is None else 0) + 1) * WORKER_BYTES
     have = machine_memory()
     if batch + model + activations + processes > have:

@@ -87,6 +87,8 @@ BAD_RANGE = [
     ("collector.total_frames=0", "collector.total_frames must be an integer > 0"),
     ("model.heads=3", "model.heads must be an integer > 0 dividing model.hidden=64"),
     ("model.hidden=0", "model.hidden must be an integer > 0"),
+    ("model.neighbour_hidden=6", "model.neighbour_hidden must be null or an integer > 0 divisible by model.heads=4"),
+    ("model.neighbour_hidden=0", "model.neighbour_hidden must be null or an integer > 0"),
     ("logger.checkpoint_every=0", "logger.checkpoint_every must be an integer > 0"),
     ("logger.eval_every=-1", "logger.eval_every must be an integer >= 0"),
     ("env.right_lane_share=-0.1", "env.right_lane_share must be in [0, 1]"),

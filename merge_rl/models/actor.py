@@ -37,10 +37,10 @@ class PolicyNet(nn.Module):
 
     def __init__(
         self, ego_dim: int = 3, neighbour_dim: int = 4, hidden: int = 128, heads: int = 4,
-        n_actions: int = 2, initial_logits: list[float] | None = None,
+        n_actions: int = 2, initial_logits: list[float] | None = None, neighbour_hidden: int | None = None,
     ) -> None:
         super().__init__()
-        self.encoder = ObservationEncoder(ego_dim, neighbour_dim, hidden, heads)
+        self.encoder = ObservationEncoder(ego_dim, neighbour_dim, hidden, heads, neighbour_hidden)
         self.head = nn.Sequential(nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, n_actions))
         if initial_logits is not None:  # start near a prior policy: small output weights, the prior as bias
             with torch.no_grad():
@@ -54,6 +54,7 @@ class PolicyNet(nn.Module):
 def make_actor(
     ego_dim: int = 3, neighbour_dim: int = 4, hidden: int = 128, heads: int = 4,
     n_actions: int = 2, spec=None, initial_logits: list[float] | None = None,
+    neighbour_hidden: int | None = None,
 ) -> ProbabilisticActor:
     """Build the stochastic policy as a TorchRL ``ProbabilisticActor``.
 
@@ -63,9 +64,10 @@ def make_actor(
     action has log-probability 0 and entropy 0) and ``("agents","action_log_prob")`` ``[*B, N]``. Samples by default (``RANDOM``);
     under ``set_exploration_type(ExplorationType.DETERMINISTIC)`` it takes the argmax
     (the categorical's mode). ``spec``: optional action spec, passed to the actor.
+    ``neighbour_hidden``: width of the neighbour attention (:class:`ObservationEncoder`).
     """
     module = TensorDictModule(
-        PolicyNet(ego_dim, neighbour_dim, hidden, heads, n_actions, initial_logits),
+        PolicyNet(ego_dim, neighbour_dim, hidden, heads, n_actions, initial_logits, neighbour_hidden),
         in_keys=list(ACTOR_IN_KEYS),
         out_keys=[("agents", "logits")],
     )

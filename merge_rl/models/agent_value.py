@@ -19,10 +19,10 @@ class AgentValueNet(nn.Module):
 
     def __init__(
         self, ego_dim: int = 3, neighbour_dim: int = 4, hidden: int = 128, heads: int = 4,
-        centralised: bool = True,
+        centralised: bool = True, neighbour_hidden: int | None = None,
     ) -> None:
         super().__init__()
-        self.encoder = ObservationEncoder(ego_dim, neighbour_dim, hidden, heads)
+        self.encoder = ObservationEncoder(ego_dim, neighbour_dim, hidden, heads, neighbour_hidden)
         self.agents = EntityAttention(hidden, hidden, heads) if centralised else None
         width = hidden + 1 if centralised else hidden
         self.head = nn.Sequential(nn.Linear(width, hidden), nn.ReLU(), nn.Linear(hidden, 1))
@@ -38,11 +38,11 @@ class AgentValueNet(nn.Module):
 
 def make_agent_value_network(
     ego_dim: int = 3, neighbour_dim: int = 4, hidden: int = 128, heads: int = 4,
-    centralised: bool = True,
+    centralised: bool = True, neighbour_hidden: int | None = None,
 ) -> TensorDictModule:
     """``TensorDictModule`` over the actor's keys writing ``("agents","state_value")`` ``[*B, N, 1]``."""
     return TensorDictModule(
-        AgentValueNet(ego_dim, neighbour_dim, hidden, heads, centralised),
+        AgentValueNet(ego_dim, neighbour_dim, hidden, heads, centralised, neighbour_hidden),
         in_keys=list(ACTOR_IN_KEYS),
         out_keys=[("agents", "state_value")],
     )

@@ -233,15 +233,20 @@ class ObservationEncoder(nn.Module):
         neighbour_dim: features per neighbour ``F``.
         hidden: output width ``H``.
         heads: attention heads over neighbours.
+        neighbour_hidden: width of the neighbour attention (``None``: ``hidden``). A neighbour
+            has 4 features; at ``hidden`` its per-entity projections are most of the critic's
+            cost (``benchmarks/profile_update.py``), so a narrower one makes the update cheaper.
 
     ``forward(ego [..., E], neighbours [..., K, F], neighbour_mask [..., K])`` -> ``[..., H]``.
     """
 
-    def __init__(self, ego_dim: int, neighbour_dim: int, hidden: int = 128, heads: int = 4) -> None:
+    def __init__(self, ego_dim: int, neighbour_dim: int, hidden: int = 128, heads: int = 4,
+                 neighbour_hidden: int | None = None) -> None:
         super().__init__()
+        width = neighbour_hidden or hidden
         self.ego = nn.Sequential(nn.Linear(ego_dim, hidden), nn.ReLU())
-        self.neighbours = EntityAttention(neighbour_dim, hidden, heads)
-        self.out = nn.Sequential(nn.Linear(2 * hidden, hidden), nn.ReLU())
+        self.neighbours = EntityAttention(neighbour_dim, width, heads)
+        self.out = nn.Sequential(nn.Linear(hidden + width, hidden), nn.ReLU())
 
     def forward(
         self, ego: torch.Tensor, neighbours: torch.Tensor, neighbour_mask: torch.Tensor

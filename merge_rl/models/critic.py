@@ -37,12 +37,13 @@ class POCACritic(nn.Module):
 
     def __init__(
         self, ego_dim: int = 3, neighbour_dim: int = 4, hidden: int = 128, heads: int = 4,
-        n_actions: int = 2,
+        n_actions: int = 2, neighbour_hidden: int | None = None,
     ) -> None:
         super().__init__()
         self.n_actions = n_actions
-        self.obs_encoder = ObservationEncoder(ego_dim, neighbour_dim, hidden, heads)
-        self.obs_action_encoder = ObservationEncoder(ego_dim + n_actions, neighbour_dim, hidden, heads)
+        self.obs_encoder = ObservationEncoder(ego_dim, neighbour_dim, hidden, heads, neighbour_hidden)
+        self.obs_action_encoder = ObservationEncoder(ego_dim + n_actions, neighbour_dim, hidden, heads,
+                                                     neighbour_hidden)
         self.agents = EntityAttention(hidden, hidden, heads)
         self.head = nn.Sequential(nn.Linear(hidden + 1, hidden), nn.ReLU(), nn.Linear(hidden, 1))
 
@@ -184,13 +185,13 @@ class _ValueOnly(nn.Module):
 
 def make_critic(
     ego_dim: int = 3, neighbour_dim: int = 4, hidden: int = 128, heads: int = 4,
-    n_actions: int = 2,
+    n_actions: int = 2, neighbour_hidden: int | None = None,
 ) -> TensorDictModule:
     """``TensorDictModule`` over :data:`CRITIC_IN_KEYS` writing root ``"state_value"``
     ``[*B, 1]`` and ``("agents","baseline")`` ``[*B, N, 1]``; ``.module`` is the
     :class:`POCACritic`."""
     return TensorDictModule(
-        POCACritic(ego_dim, neighbour_dim, hidden, heads, n_actions),
+        POCACritic(ego_dim, neighbour_dim, hidden, heads, n_actions, neighbour_hidden),
         in_keys=list(CRITIC_IN_KEYS),
         out_keys=["state_value", ("agents", "baseline")],
     )

@@ -386,7 +386,8 @@ class POCAConfig(AlgoConfig):
 
 def build_poca_loss(actor: TensorDictModule, algo: POCAConfig, dims: EnvDims, model: ModelConfig) -> POCALoss:
     """POCA's loss: a fresh attention critic (V and the counterfactual baseline) around ``actor``."""
-    critic = make_critic(dims.ego_dim, dims.neighbour_dim, model.hidden, model.heads, dims.n_actions)
+    critic = make_critic(dims.ego_dim, dims.neighbour_dim, model.hidden, model.heads, dims.n_actions,
+                         model.neighbour_hidden)
     return POCALoss(actor, critic, baseline_coeff=algo.baseline_coeff, **ppo_loss_kwargs(algo))
 
 

@@ -126,18 +126,22 @@ class MergeIPPOLoss(_MergeTargets, IPPOLoss):
 
 
 def make_mappo_loss(
-    actor, ego_dim: int = 3, neighbour_dim: int = 4, hidden: int = 128, heads: int = 4, **kwargs
+    actor, ego_dim: int = 3, neighbour_dim: int = 4, hidden: int = 128, heads: int = 4,
+    neighbour_hidden: int | None = None, **kwargs
 ) -> MergeMAPPOLoss:
     """MAPPO with a centralised attention value; ``kwargs`` go to :class:`MergeMAPPOLoss`."""
-    critic = make_agent_value_network(ego_dim, neighbour_dim, hidden, heads, centralised=True)
+    critic = make_agent_value_network(ego_dim, neighbour_dim, hidden, heads, centralised=True,
+                                      neighbour_hidden=neighbour_hidden)
     return MergeMAPPOLoss(actor, critic, **kwargs)
 
 
 def make_ippo_loss(
-    actor, ego_dim: int = 3, neighbour_dim: int = 4, hidden: int = 128, heads: int = 4, **kwargs
+    actor, ego_dim: int = 3, neighbour_dim: int = 4, hidden: int = 128, heads: int = 4,
+    neighbour_hidden: int | None = None, **kwargs
 ) -> MergeIPPOLoss:
     """IPPO with an independent (own-observation) value; ``kwargs`` go to :class:`MergeIPPOLoss`."""
-    critic = make_agent_value_network(ego_dim, neighbour_dim, hidden, heads, centralised=False)
+    critic = make_agent_value_network(ego_dim, neighbour_dim, hidden, heads, centralised=False,
+                                      neighbour_hidden=neighbour_hidden)
     return MergeIPPOLoss(actor, critic, **kwargs)
 
 
@@ -156,11 +160,13 @@ class IPPOConfig(AlgoConfig):
 
 
 def build_mappo_loss(actor: TensorDictModule, algo: MAPPOConfig, dims: EnvDims, model: ModelConfig):
-    return make_mappo_loss(actor, dims.ego_dim, dims.neighbour_dim, model.hidden, model.heads, **ppo_loss_kwargs(algo))
+    return make_mappo_loss(actor, dims.ego_dim, dims.neighbour_dim, model.hidden, model.heads, model.neighbour_hidden,
+                           **ppo_loss_kwargs(algo))
 
 
 def build_ippo_loss(actor: TensorDictModule, algo: IPPOConfig, dims: EnvDims, model: ModelConfig):
-    return make_ippo_loss(actor, dims.ego_dim, dims.neighbour_dim, model.hidden, model.heads, **ppo_loss_kwargs(algo))
+    return make_ippo_loss(actor, dims.ego_dim, dims.neighbour_dim, model.hidden, model.heads, model.neighbour_hidden,
+                          **ppo_loss_kwargs(algo))
 
 
 register(MAPPOConfig, build_mappo_loss)

@@ -97,5 +97,5 @@ def build_learner(cfg: Config, env: EnvBase) -> tuple[TensorDictModule, LossModu
         raise ConfigError(f"model.initial_action_logits has {len(prior)} values, the env has {dims.n_actions} "
                           "actions: give one logit per action")
     actor = make_actor(dims.ego_dim, dims.neighbour_dim, cfg.model.hidden, cfg.model.heads, dims.n_actions,
-                       initial_logits=prior)
+                       initial_logits=prior, neighbour_hidden=cfg.model.neighbour_hidden)
     return actor, algorithm(algo.name).build_loss(actor, algo, dims, cfg.model)

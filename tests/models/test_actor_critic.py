@@ -47,10 +47,28 @@ def scramble_inactive(td, seed=1):
     return td
 
 
-@pytest.fixture(scope="module")
-def nets():
+@pytest.fixture(scope="module", params=[None, 8], ids=["neighbours_at_hidden", "narrow_neighbours"])
+def nets(request):
+    """Every property below holds with the neighbour attention as wide as the rest or narrower."""
     torch.manual_seed(0)
-    return make_actor(E, F, hidden=H, heads=4), make_critic(E, F, hidden=H, heads=4)
+    return (make_actor(E, F, hidden=H, heads=4, neighbour_hidden=request.param),
+            make_critic(E, F, hidden=H, heads=4, neighbour_hidden=request.param))
+
+
+def test_neighbour_hidden_sets_the_width_of_every_neighbour_attention():
+    from merge_rl.config import compose
+    from merge_rl.envs import MergeEnv
+    from merge_rl.objectives import build_learner
+
+    for algo in ("poca", "mappo", "ippo"):
+        cfg = compose([f"algo={algo}", "model.hidden=32", "model.neighbour_hidden=8"])
+        actor, loss = build_learner(cfg, MergeEnv(cfg.env))
+        nets = [actor, loss.critic_network]
+        encoders = [m for net in nets for m in net.modules() if type(m).__name__ == "ObservationEncoder"]
+        assert len(encoders) == (3 if algo == "poca" else 2)  # the actor's and the critic's
+        for enc in encoders:
+            assert enc.neighbours.qkv.weight.shape == (3 * 8, 8)
+            assert enc.out[0].weight.shape == (32, 32 + 8)
 
 
 def test_actor_writes_keys_and_greedy_is_argmax(nets):
