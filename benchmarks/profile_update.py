@@ -1,16 +1,18 @@
 """Profile one optimisation phase (targets + epochs of minibatch updates) on a saved real batch.
 
     python benchmarks/profile_update.py collect --regime cooperative --out outputs/batch_cooperative.pt
-    python benchmarks/profile_update.py time outputs/batch_cooperative.pt [--repeats 3]
+    python benchmarks/profile_update.py time outputs/batch_cooperative.pt [--repeats 3] [--overrides model.neighbour_hidden=32]
     python benchmarks/profile_update.py profile outputs/batch_cooperative.pt [--sort self_cpu_time_total]
 
 ``collect`` runs training's collection (the regime's config, its workers, the freshly initialised
 actor of ``seed``) for one batch and saves it with the learner's initial weights, so that the
 offline phases see the same batch, weights and seed every time. ``time`` runs the phase of
 :func:`merge_rl.training.loop.learn` (``compute_targets``, buffer, ``optimise``) single-threaded
-and prints wall seconds per part; ``profile`` runs it under ``torch.profiler`` and prints the
+and prints wall seconds per part and the CPU seconds of the whole (steadier on a shared machine); ``profile`` runs it under ``torch.profiler`` and prints the
 operator table plus a breakdown by ``record_function`` region (targets, critic, actor, loss,
-backward, optimiser step). Regimes as in ``benchmarks/training_throughput.py``.
+backward, optimiser step). Regimes as in ``benchmarks/training_throughput.py``. ``--overrides`` on
+``time``/``profile`` change the learner on the same batch (e.g. ``model.neighbour_hidden=32``); a
+model the saved weights do not fit starts from the seed's fresh weights instead (same work).
 """
 from __future__ import annotations
 
@@ -52,7 +54,7 @@ def collect(regime: str, out: Path, overrides: list[str]) -> None:
           f"agents/step {mask.sum(-1).float().mean():.2f} (max {int(mask.sum(-1).max())})")
 
 
-def setup(path: Path):
+def setup(path: Path, overrides: list[str] = ()):
     import torch
 
     from merge_rl.config import compose
@@ -61,10 +63,13 @@ def setup(path: Path):
     from merge_rl.training.loop import make_buffer, make_optimiser
 
     saved = torch.load(path, weights_only=False)
-    cfg = compose(saved["overrides"])
+    cfg = compose([*saved["overrides"], *overrides])
     torch.manual_seed(cfg.seed)
     _, loss = build_learner(cfg, MergeEnv(cfg.env))
-    loss.load_state_dict(saved["state"])
+    fits = all(saved["state"].get(k) is not None and saved["state"][k].shape == v.shape
+               for k, v in loss.state_dict().items())
+    if fits:
+        loss.load_state_dict(saved["state"])
     optimiser, _ = make_optimiser(loss, cfg.algo, 1)
     buffer = make_buffer(cfg.collector.frames_per_batch, cfg.algo.minibatch_size)
     return cfg, saved["batch"], loss, optimiser, buffer
@@ -117,7 +122,7 @@ def run_phase(cfg, batch, loss, optimiser, buffer, seed: int = 0) -> dict[str, f
     a = cfg.algo
     batch = batch.clone()
     torch.manual_seed(seed)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     with torch.profiler.record_function("targets"):
         loss.compute_targets(batch)
     t1 = time.perf_counter()
@@ -129,7 +134,7 @@ def run_phase(cfg, batch, loss, optimiser, buffer, seed: int = 0) -> dict[str, f
                       max_grad_norm=a.max_grad_norm)
     t3 = time.perf_counter()
     return {"targets_s": t1 - t0, "buffer_s": t2 - t1, "optimise_s": t3 - t2, "total_s": t3 - t0,
-            "loss": record["loss"]}
+            "cpu_s": time.process_time() - c0, "loss": record["loss"]}
 
 
 def main(argv=None) -> None:
@@ -142,10 +147,12 @@ def main(argv=None) -> None:
     t = sub.add_parser("time")
     t.add_argument("batch", type=Path)
     t.add_argument("--repeats", type=int, default=3)
+    t.add_argument("--overrides", nargs="*", default=[])
     f = sub.add_parser("profile")
     f.add_argument("batch", type=Path)
     f.add_argument("--sort", default="self_cpu_time_total")
     f.add_argument("--rows", type=int, default=40)
+    f.add_argument("--overrides", nargs="*", default=[])
     a = p.parse_args(argv)
     if a.cmd == "collect":
         collect(a.regime, a.out, a.overrides)
@@ -154,17 +161,17 @@ def main(argv=None) -> None:
     import torch
 
     torch.set_num_threads(1)
-    cfg, batch, loss, optimiser, buffer = setup(a.batch)
+    cfg, batch, loss, optimiser, buffer = setup(a.batch, a.overrides)
     mask = batch["agents", "mask"]
     print(f"batch {tuple(batch.shape)}, slots {mask.shape[-1]}, agents/step {mask.sum(-1).float().mean():.2f}, "
           f"epochs {cfg.algo.epochs}, minibatch {cfg.algo.minibatch_size}")
     if a.cmd == "time":
         for _ in range(a.repeats):  # fresh weights each time: the same work
-            cfg, batch, loss, optimiser, buffer = setup(a.batch)
+            cfg, batch, loss, optimiser, buffer = setup(a.batch, a.overrides)
             print({k: round(v, 4) for k, v in run_phase(cfg, batch, loss, optimiser, buffer).items()}, flush=True)
         return
     run_phase(cfg, batch, loss, optimiser, buffer)  # warm-up
-    cfg, batch, loss, optimiser, buffer = setup(a.batch)
+    cfg, batch, loss, optimiser, buffer = setup(a.batch, a.overrides)
     label(loss, optimiser, buffer)
     with torch.profiler.profile(activities=[torch.profiler.ProfilerActivity.CPU]) as prof:
         wall = run_phase(cfg, batch, loss, optimiser, buffer)["total_s"]

@@ -140,3 +140,18 @@ def test_cooperative_behaviour_reads_the_policy_by_lane_and_distance(tmp_path):
     for lane, _, n, p_merge, p_ease, entropy in rows:
         assert int(n) > 0 and 0 <= float(p_ease) <= 1 and 0 <= float(entropy) <= 1.39
         assert (p_merge.strip() == "-") == (lane.strip() == "continuing")
+
+
+def test_profile_update_times_a_saved_batch_with_and_without_a_model_override(tmp_path):
+    batch = tmp_path / "batch.pt"
+    script = str(ROOT / "benchmarks" / "profile_update.py")
+    proc = subprocess.run([sys.executable, script, "collect", "--regime", "default", "--out", str(batch),
+                           "--overrides", *TINY], capture_output=True, text=True, timeout=600, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "saved" in proc.stdout and batch.exists()
+    for extra in ([], ["--overrides", "model.neighbour_hidden=4"]):
+        proc = subprocess.run([sys.executable, script, "time", str(batch), "--repeats", "1", *extra],
+                              capture_output=True, text=True, timeout=600, cwd=ROOT)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        timed = [line for line in proc.stdout.splitlines() if line.startswith("{")]
+        assert len(timed) == 1 and "'cpu_s'" in timed[0] and "'optimise_s'" in timed[0]
