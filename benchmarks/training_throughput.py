@@ -19,7 +19,8 @@ far ``W`` processes scale on this machine at all) and ``collect / env_parallel``
 training time spent optimising, and the load average.
 Regimes: ``default`` (the default config), ``many_agents`` (``env.av_share=1.0
 env.demand=high env.max_agents=64``: ~17 agents per step) and ``cooperative`` (``scenario=cooperative``:
-every AV acts, 60 % AVs at 1.2x the merge's capacity, 48 slots).
+every AV acts, 60 % AVs at 1.2x the merge's capacity, 48 slots) and ``cooperative_experiment``
+(``experiment=cooperative``: that scenario as it is trained, its model and validation included).
 
 ``--baseline ROOT`` compares with another checkout of the code (e.g. ``git worktree add /tmp/base
 <commit>``): per regime, ``collect`` and ``train`` run once with ROOT's package and once with this
@@ -47,6 +48,7 @@ REGIMES = {
     "default": [],
     "many_agents": ["env.av_share=1.0", "env.demand=high", "env.max_agents=64"],
     "cooperative": ["scenario=cooperative"],
+    "cooperative_experiment": ["experiment=cooperative"],
 }
 
 
