@@ -291,7 +291,7 @@ class ModelConfig:
     hidden: int = 64  # width of every hidden layer (design.md starts from 128; 64 optimises 2.3x faster)
     heads: int = 4  # attention heads
     # width of the neighbour attention in every observation encoder (a neighbour has 4 features);
-    # None: hidden. At hidden=64 the neighbours' projections are most of a cooperative update's cost
+    # None: hidden. Narrower makes a cooperative update cheaper (experiment=cooperative: 32)
     neighbour_hidden: Optional[int] = None
     # a prior policy to start from: the actor's initial logits per action (the env's action order),
     # its output layer's weights scaled by 0.01 so that every state starts near softmax(prior);

@@ -25,8 +25,8 @@ model:
   # (317k) is 3% under lc2013 at high (README); seed 1 stayed between always_merge and the rules in
   # 290k steps. Order: keep, merge, keep + ease off, merge + ease off.
   initial_action_logits: [0.0, 1.5, -2.5, -2.5]
-  # a narrower neighbour attention (4 features per neighbour): the update costs ~1/3 less CPU
-  # (benchmarks/profile_update.py) and seed 1 trained at 184 steps/s instead of ~150, with the
+  # a narrower neighbour attention (4 features per neighbour): the update costs 4-35% less CPU
+  # (benchmarks/profile_update.py, noisy) and seed 1 trained at 184 steps/s instead of ~150, with the
   # same held-out delays (session 8: 11.0 / 19.4 s at medium / high vs 11.1 / 20.6 and 11.4 / 19.4
   # at 64) and reached the rules' level on the validation seeds at 102k steps instead of 266k
   neighbour_hidden: 32

@@ -234,8 +234,8 @@ class ObservationEncoder(nn.Module):
         hidden: output width ``H``.
         heads: attention heads over neighbours.
         neighbour_hidden: width of the neighbour attention (``None``: ``hidden``). A neighbour
-            has 4 features; at ``hidden`` its per-entity projections are most of the critic's
-            cost (``benchmarks/profile_update.py``), so a narrower one makes the update cheaper.
+            has 4 features; at ``hidden`` its per-entity projections are a large part of the
+            critic's cost, so a narrower one makes the update cheaper (``benchmarks/profile_update.py``).
 
     ``forward(ego [..., E], neighbours [..., K, F], neighbour_mask [..., K])`` -> ``[..., H]``.
     """
