@@ -28,5 +28,6 @@ model:
   # a narrower neighbour attention (4 features per neighbour): the update costs 4-35% less CPU
   # (benchmarks/profile_update.py, noisy) and seed 1 trained at 184 steps/s instead of ~150, with the
   # same held-out delays (session 8: 11.0 / 19.4 s at medium / high vs 11.1 / 20.6 and 11.4 / 19.4
-  # at 64) and reached the rules' level on the validation seeds at 102k steps instead of 266k
+  # at 64) and fell below zipper on the validation seeds at 102k steps instead of 266k; seed 2 at
+  # 32: 11.3 / 19.5 s (at 64: 12.0-13.7 / 20.8-22.9)
   neighbour_hidden: 32
