@@ -5,7 +5,13 @@
 
 In one run, each variant in its own fresh process, one after the other, per regime:
 
-- ``env``: one ``MergeEnv``, random legal actions, TorchRL's ``step_and_maybe_reset`` loop;
+- ``env``: one ``MergeEnv`` as the workers build it (:func:`merge_rl.training.collection.training_env_config`:
+  the config's env with the collector's exploring holds), random legal actions, TorchRL's
+  ``step_and_maybe_reset`` loop. The workers' env, not the evaluation's, so that the ratios measure
+  what training adds to the env it steps (issue 14: "the workers' random-action env rate"; the
+  default scenario's holds keep more AVs on the road, and each of them costs observation work);
+- ``env_eval``: the same without the holds (the evaluation's env, this benchmark's reference until
+  session 8), reported alongside as ``collect_ratio_eval_env`` / ``train_ratio_eval_env``;
 - ``env_parallel``: ``W`` such processes at once (``W`` = the config's workers), their rates summed:
   what this machine gives ``W`` envs that do nothing else, the ceiling of any ``W``-worker collection;
 - ``collect``: training's collection alone (:func:`merge_rl.training.collection.batches`: the config's
@@ -14,7 +20,7 @@ In one run, each variant in its own fresh process, one after the other, per regi
   ``collect_s`` / ``optimise_s`` scalars, the first iteration (worker start) left out.
 
 Reported: env steps (decisions) per wall second and the ratios ``collect / (workers x env)`` and
-``train / (workers x env)`` (issue 14's), ``parallel_ceiling = env_parallel / (workers x env)`` (how
+``train / (workers x env)`` (issue 14's; also against ``env_eval``), ``parallel_ceiling = env_parallel / (workers x env)`` (how
 far ``W`` processes scale on this machine at all) and ``collect / env_parallel``, the share of
 training time spent optimising, and the load average.
 Regimes: ``default`` (the default config), ``many_agents`` (``env.av_share=1.0
@@ -52,14 +58,16 @@ REGIMES = {
 }
 
 
-def measure_env(overrides: list[str], steps: int) -> dict:
+def measure_env(overrides: list[str], steps: int, workers_env: bool = True) -> dict:
     import torch
 
     from merge_rl.config import compose
     from merge_rl.envs import MergeEnv
+    from merge_rl.training.collection import training_env_config
 
     torch.set_num_threads(1)
-    env = MergeEnv(compose(overrides).env)
+    cfg = compose(overrides)
+    env = MergeEnv(training_env_config(cfg) if workers_env else cfg.env)
     env.set_seed(0)
     td = env.reset()
     agents = 0.0
@@ -77,7 +85,8 @@ def measure_env(overrides: list[str], steps: int) -> dict:
         _, td = env.step_and_maybe_reset(random_legal(td))
     wall = time.perf_counter() - start
     env.close()
-    return {"steps_per_s": steps / wall, "agents_per_step": agents / steps}
+    return {"steps_per_s": steps / wall, "agents_per_step": agents / steps,
+            "merge_hold_share": env.config.merge_hold_share}
 
 
 def measure_collect(overrides: list[str], steps: int) -> dict:
@@ -148,7 +157,8 @@ def main(argv=None) -> None:
     a = p.parse_args(argv)
     if a.variant:
         overrides = [*REGIMES[a.regime], *a.overrides]
-        fn = {"env": lambda: measure_env(overrides, a.steps), "collect": lambda: measure_collect(overrides, a.steps),
+        fn = {"env": lambda: measure_env(overrides, a.steps),
+              "env_eval": lambda: measure_env(overrides, a.steps, workers_env=False), "collect": lambda: measure_collect(overrides, a.steps),
               "train": lambda: measure_train(overrides, a.iterations)}[a.variant]
         print(json.dumps(fn()))
         return
@@ -181,10 +191,13 @@ def main(argv=None) -> None:
         print(f"{regime:12s} env_parallel {out}", flush=True)
         return out
 
-    def ratios(row: dict, env: dict, parallel: dict) -> dict:
+    def ratios(row: dict, env: dict, parallel: dict, env_eval: dict) -> dict:
         base = row["collect"]["workers"] * env["steps_per_s"]
+        base_eval = row["collect"]["workers"] * env_eval["steps_per_s"]
         return {**row, "collect_ratio": row["collect"]["steps_per_s"] / base,
                 "train_ratio": row["train"]["steps_per_s"] / base,
+                "collect_ratio_eval_env": row["collect"]["steps_per_s"] / base_eval,
+                "train_ratio_eval_env": row["train"]["steps_per_s"] / base_eval,
                 "collect_vs_parallel": row["collect"]["steps_per_s"] / parallel["steps_per_s"]}
 
     results = {"load_average_start": os.getloadavg()[0]}
@@ -194,32 +207,35 @@ def main(argv=None) -> None:
     results["commit"] = _commit(ROOT)
     for regime in a.regimes:
         env = measure(regime, "env")
+        env_eval = measure(regime, "env_eval")
         workers = compose_workers(regime, a.overrides)
         parallel = measure_parallel(regime, workers)
-        row, old = {"env": env, "env_parallel": parallel,
+        row, old = {"env": env, "env_eval": env_eval, "env_parallel": parallel,
                     "parallel_ceiling": parallel["steps_per_s"] / (workers * env["steps_per_s"])}, {}
         for variant in ("collect", "train"):
             if a.baseline:  # alternately: the baseline first, then this code
                 old[variant] = measure(regime, variant, a.baseline)
             row[variant] = measure(regime, variant)
-        results[regime] = ratios(row, env, parallel)
+        results[regime] = ratios(row, env, parallel, env_eval)
         if a.baseline:
-            results[regime]["baseline"] = {k: v for k, v in ratios(old, env, parallel).items()}
+            results[regime]["baseline"] = {k: v for k, v in ratios(old, env, parallel, env_eval).items()}
     results["load_average_end"] = os.getloadavg()[0]
 
     print(f"\nload average {results['load_average_start']:.2f} -> {results['load_average_end']:.2f}")
-    print("| regime | agents/step | env steps/s (1 env) | W envs at once / (W x env) | workers | collect steps/s | "
-          "train steps/s | collect / (W x env) | train / (W x env) | collect / (W envs at once) | optimise share |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print("| regime | agents/step | env steps/s (1 env) | eval env steps/s | W envs at once / (W x env) | workers | "
+          "collect steps/s | train steps/s | collect / (W x env) | train / (W x env) | collect / (W x eval env) | "
+          "train / (W x eval env) | collect / (W envs at once) | optimise share |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for regime in a.regimes:
         for label, r in ((regime, results[regime]), (f"{regime} (baseline)", results[regime].get("baseline"))):
             if r is None:
                 continue
             env = results[regime]["env"]
             print(f"| {label} | {env['agents_per_step']:.1f} | {env['steps_per_s']:.0f} | "
-                  f"{results[regime]['parallel_ceiling']:.2f} | "
+                  f"{results[regime]['env_eval']['steps_per_s']:.0f} | {results[regime]['parallel_ceiling']:.2f} | "
                   f"{r['collect']['workers']} | {r['collect']['steps_per_s']:.0f} | {r['train']['steps_per_s']:.0f} | "
-                  f"{r['collect_ratio']:.2f} | {r['train_ratio']:.2f} | {r['collect_vs_parallel']:.2f} | "
+                  f"{r['collect_ratio']:.2f} | {r['train_ratio']:.2f} | {r['collect_ratio_eval_env']:.2f} | "
+                  f"{r['train_ratio_eval_env']:.2f} | {r['collect_vs_parallel']:.2f} | "
                   f"{r['train']['optimise_share']:.2f} |")
     if a.json:
         a.json.write_text(json.dumps(results, indent=2))

@@ -4,6 +4,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from merge_rl.config import compose
+
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ["collector.workers=1", "collector.frames_per_batch=64", "algo.minibatch_size=32", "env.episode_s=30",
         "model.hidden=16", "model.heads=2"]
@@ -17,9 +19,13 @@ def test_training_throughput_measures_all_three_variants(tmp_path):
                           capture_output=True, text=True, timeout=600, cwd=ROOT)
     assert proc.returncode == 0, proc.stderr[-3000:]
     result = json.loads(out.read_text())["default"]
-    for variant in ("env", "collect", "train"):
+    for variant in ("env", "env_eval", "collect", "train"):
         assert result[variant]["steps_per_s"] > 0
     assert result["collect"]["workers"] == 1
+    # the reference is the workers' env (with the collector's exploring holds), env_eval the evaluation's
+    assert result["env"]["merge_hold_share"] == compose(TINY).collector.merge_hold_share > 0
+    assert result["env_eval"]["merge_hold_share"] == 0
+    assert abs(result["train_ratio_eval_env"] - result["train"]["steps_per_s"] / result["env_eval"]["steps_per_s"]) < 1e-9
     assert 0 < result["train"]["optimise_share"] < 1
     # the ratios are the measured rates' quotients, nothing else
     assert abs(result["train_ratio"] - result["train"]["steps_per_s"] / result["env"]["steps_per_s"]) < 1e-9
