@@ -60,7 +60,9 @@ class _MergeTargets:
             value_target=("agents", "value_target"), reward=("agents", "gae_reward"),
             done=("agents", "gae_done"), terminated=("agents", "gae_terminated"),
         )
-        self.make_value_estimator(ValueEstimators.MAGAE, gamma=gamma, lmbda=lmbda)
+        # deactivate_vmap: TorchRL then calls the value net on the steps and their next steps one after
+        # the other instead of under vmap, so it can skip the padding slots (AgentValueNet)
+        self.make_value_estimator(ValueEstimators.MAGAE, gamma=gamma, lmbda=lmbda, deactivate_vmap=True)
 
     @torch.no_grad()
     def compute_targets(self, tensordict: TensorDictBase) -> TensorDictBase:

@@ -115,3 +115,44 @@ def test_compute_targets_then_minibatch_loss(factory):
     out2 = loss(dirty)
     for key in ("loss_objective", "loss_critic", "loss_entropy", "explained_variance"):
         torch.testing.assert_close(out2[key], out[key])
+
+
+@pytest.mark.parametrize("centralised", [True, False])
+def test_value_net_on_the_active_slots_equals_every_slot(centralised):
+    """Outside vmap the per-agent value skips the padding slots: same values and gradients as the
+    every-slot path it takes under TorchRL's vmap, an empty step included."""
+    from merge_rl.models.agent_value import AgentValueNet
+
+    torch.manual_seed(0)
+    net = AgentValueNet(E, F, H, 4, centralised, neighbour_hidden=8)
+    ego, neighbours = torch.randn(3, 5, 12, E), torch.randn(3, 5, 12, K, F)
+    neighbour_mask, mask = torch.rand(3, 5, 12, K) < 0.5, torch.rand(3, 5, 12) < 0.3
+    mask[0, 0] = False
+    every = net._values(ego, neighbours, neighbour_mask, mask, 12, net.encoder)
+    active = net(ego, neighbours, neighbour_mask, mask)
+    torch.testing.assert_close(active, every, atol=1e-6, rtol=1e-5)
+    assert torch.all(active[~mask] == 0)
+    for a, b in zip(torch.autograd.grad(active.sum(), list(net.parameters()), allow_unused=True),
+                    torch.autograd.grad(every.sum(), list(net.parameters()), allow_unused=True)):
+        if a is not None:
+            torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-4)
+    vmapped = torch.vmap(net)(*(x.unsqueeze(0) for x in (ego, neighbours, neighbour_mask, mask)))[0]
+    torch.testing.assert_close(vmapped, every, atol=1e-6, rtol=1e-5)
+
+
+@pytest.mark.parametrize("factory", [make_mappo_loss, make_ippo_loss])
+def test_targets_without_vmap_equal_torchrls_vmapped_ones(factory):
+    """compute_targets calls the value net outside vmap (``deactivate_vmap``): TorchRL's vmapped
+    call gives the same targets."""
+    torch.manual_seed(0)
+    actor = make_actor(E, F, hidden=H, heads=4)
+    loss = factory(actor, E, F, hidden=H, heads=4)
+    td = traj()
+    with torch.no_grad():
+        actor(td)
+    assert loss.value_estimator.deactivate_vmap
+    ours = loss.compute_targets(td.clone())
+    loss.value_estimator.deactivate_vmap = False
+    theirs = loss.compute_targets(td.clone())
+    for key in ("state_value", "value_target", "advantage"):
+        torch.testing.assert_close(ours["agents", key], theirs["agents", key], atol=1e-5, rtol=1e-4)
