@@ -161,3 +161,41 @@ def test_profile_update_times_a_saved_batch_with_and_without_a_model_override(tm
         assert proc.returncode == 0, proc.stderr[-3000:]
         timed = [line for line in proc.stdout.splitlines() if line.startswith("{")]
         assert len(timed) == 1 and "'cpu_s'" in timed[0] and "'optimise_s'" in timed[0]
+
+
+def test_algorithm_comparison_reads_runs_and_heldout_results(tmp_path):
+    """Per run: first validation checkpoint below a rule, best checkpoint, held-out ratio to the best rule."""
+    fields = "policy,demand,seed,mean_delay_s,throughput_vph,collisions,emergency_brakes"
+
+    def results(path, policy_delays):
+        lines = [fields] + [f"{p},{d},{s},{delay + s % 2},2000,0,0" for p, per_demand in policy_delays.items()
+                            for d, delay in per_demand.items() for s in (1000, 1001)]
+        path.write_text("\n".join(lines) + "\n")
+
+    rules = tmp_path / "rules.csv"
+    results(rules, {"lc2013": {"medium": 10.0, "high": 20.0}, "zipper": {"medium": 11.0, "high": 19.0}})
+    args = []
+    for algo, seed, delays in (("poca", 1, [40, 30, 28, 29]), ("mappo", 1, [40, 35, 33, 31])):
+        run = tmp_path / f"{algo}_s{seed}"
+        (run / "scalars").mkdir(parents=True)
+        steps = [2048 * (i + 1) for i in range(4)]
+        for name, values in (("validation_mean_delay_s", delays), ("wall_s", [60, 120, 180, 240]),
+                             ("entropy", [0.3, 0.2, 0.2, 0.1]), ("explained_variance", [0.5] * 4),
+                             ("optimise_s", [9, 5, 5, 5]), ("collect_s", [9, 3, 3, 3])):
+            (run / "scalars" / f"{name}.csv").write_text("".join(f"{s},{v}\n" for s, v in zip(steps, values)))
+        heldout = tmp_path / f"{algo}.csv"
+        results(heldout, {"trained_sampled": {"medium": 9.0 if algo == "poca" else 12.0, "high": 19.0}})
+        args += ["--run", algo, str(seed), str(run), str(heldout)]
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "algorithm_comparison.py"), *args,
+                           "--rules", str(rules), "--validation-rules", "lc2013=30.9", "zipper=29.0", "--out", str(out)],
+                          capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    table = (out / "comparison.md").read_text()
+    poca, mappo = (next(line for line in table.splitlines() if line.startswith(f"| {a} | 1 |")) for a in ("poca", "mappo"))
+    assert "| 4,096 (2 min) | 6,144 (3 min) | 28.0 (6,144) |" in poca  # first below 30.9 at 4,096, below 29 at 6,144
+    assert "never | never | 31.0 (8,192) |" in mappo
+    assert "5.00 / 3.00" in poca  # medians without the first (worker start) iteration
+    assert "9.5 (0.90;" in poca and "12.5 (1.19;" in mappo  # medium: best rule lc2013 10.5
+    assert "19.5 (1.00;" in poca  # high: best rule zipper 19.5
+    assert (out / "validation_curves.png").stat().st_size > 0
