@@ -84,14 +84,20 @@ def traj(batch=(2, 5), seed=0):
                                            "terminated": z, "truncated": z}, batch)}, batch)
 
 
-@pytest.mark.parametrize("factory", [make_mappo_loss, make_ippo_loss])
-def test_compute_targets_then_minibatch_loss(factory):
+def loss_and_rollout(factory):
+    """A fresh actor, ``factory``'s loss around it and :func:`traj` with the actor's actions."""
     torch.manual_seed(0)
     actor = make_actor(E, F, hidden=H, heads=4)
     loss = factory(actor, E, F, hidden=H, heads=4)
     td = traj()
     with torch.no_grad():
         actor(td)
+    return actor, loss, td
+
+
+@pytest.mark.parametrize("factory", [make_mappo_loss, make_ippo_loss])
+def test_compute_targets_then_minibatch_loss(factory):
+    actor, loss, td = loss_and_rollout(factory)
     loss.compute_targets(td)
     adv, m = td["agents", "advantage"].squeeze(-1), td["agents", "mask"]
     torch.testing.assert_close(adv[m].mean(), torch.tensor(0.0), atol=1e-5, rtol=0)
@@ -144,12 +150,7 @@ def test_value_net_on_the_active_slots_equals_every_slot(centralised):
 def test_targets_without_vmap_equal_torchrls_vmapped_ones(factory):
     """compute_targets calls the value net outside vmap (``deactivate_vmap``): TorchRL's vmapped
     call gives the same targets."""
-    torch.manual_seed(0)
-    actor = make_actor(E, F, hidden=H, heads=4)
-    loss = factory(actor, E, F, hidden=H, heads=4)
-    td = traj()
-    with torch.no_grad():
-        actor(td)
+    _, loss, td = loss_and_rollout(factory)
     assert loss.value_estimator.deactivate_vmap
     ours = loss.compute_targets(td.clone())
     loss.value_estimator.deactivate_vmap = False
