@@ -18,7 +18,7 @@ class AgentValueNet(nn.Module):
     masked attention over all active agents); ``False``: ``V_i = f(g(o_i))``.
     Inputs as :class:`~merge_rl.models.actor.PolicyNet`.
 
-    Most slots are padding (cooperative scenario: ~8 of 48 agents active), so outside ``vmap``
+    Most slots are padding (experiment=cooperative: 8-11 of 48 active), so outside ``vmap``
     (TorchRL's GAE) the encoder runs on the active rows only and the agent attention on each
     step's slots compacted to the most crowded step's count, active first: the same outputs (the
     attention is permutation invariant and ignores masked entities), a fraction of the work.
