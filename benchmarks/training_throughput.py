@@ -9,7 +9,8 @@ In one run, each variant in its own fresh process, one after the other, per regi
   the config's env with the collector's exploring holds), random legal actions, TorchRL's
   ``step_and_maybe_reset`` loop. The workers' env, not the evaluation's, so that the ratios measure
   what training adds to the env it steps (issue 14: "the workers' random-action env rate"; the
-  default scenario's holds keep more AVs on the road, and each of them costs observation work);
+  default scenario's holds keep more AVs on the road: 3.3 agents per step against 2.5 without, at
+  a rate within noise of the evaluation env's in session 9's run);
 - ``env_eval``: the same without the holds (the evaluation's env, this benchmark's reference until
   session 8), reported alongside as ``collect_ratio_eval_env`` / ``train_ratio_eval_env``;
 - ``env_parallel``: ``W`` such processes at once (``W`` = the config's workers), their rates summed:
