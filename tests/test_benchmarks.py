@@ -199,3 +199,20 @@ def test_algorithm_comparison_reads_runs_and_heldout_results(tmp_path):
     assert "9.5 (0.90;" in poca and "12.5 (1.19;" in mappo  # medium: best rule lc2013 10.5
     assert "19.5 (1.00;" in poca  # high: best rule zipper 19.5
     assert (out / "validation_curves.png").stat().st_size > 0
+
+
+def test_oracle_metering_never_triggered_is_zipper(tmp_path):
+    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "oracle_metering.py"), "--seeds", "2000",
+                           "--demand", "high", "--zipper-m", "150", "--lanes", "both", "--trigger-mps", "0", "30",
+                           "--from-m", "150", "--window-m", "100", "--overrides", "env.episode_s=60",
+                           "--out", str(tmp_path)], capture_output=True, text=True, timeout=180, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    r = json.loads((tmp_path / "oracle_metering.json").read_text())
+    assert set(r["rules"]) == {"lc2013", "zipper 150 m"} and len(r["settings"]) == 2
+    never, always = (s["levels"]["high"] for s in r["settings"])  # a trigger of 0 m/s never fires, 30 always
+    assert never == r["rules"]["zipper 150 m"]["high"]  # so it is the zipper rule, episode for episode
+    assert always["mean_delay_s"] != never["mean_delay_s"]  # easing off upstream changes the traffic
+    best = min(s["levels"]["high"]["mean_delay_s"] for s in r["settings"])
+    best_rule = min(v["high"]["mean_delay_s"] for v in r["rules"].values())
+    assert abs(r["best_ratio"]["high"] - best / best_rule) < 1e-12
+    assert "| 150 | both | 0 | 150 | 100 |" in (tmp_path / "oracle_metering.md").read_text()
