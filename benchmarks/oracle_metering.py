@@ -3,7 +3,7 @@
     python benchmarks/oracle_metering.py [--seeds 2000 ... 2009] [--demand medium high]
                                          [--zipper-m 100 150] [--lanes both ending]
                                          [--trigger-mps 10 12 14 16] [--from-m 100 200 250]
-                                         [--window-m 60 150] [--overrides env.episode_s=60 ...]
+                                         [--window-m 60 150] [--hold-mps 0] [--overrides env.episode_s=60 ...]
                                          [--out benchmarks/results]
 
 Why: ``benchmarks/delay_bound.py`` shows that the cooperative issue's bar (0.9x the best rule's
@@ -16,11 +16,13 @@ SUMO's global state (libsumo, the env's own simulation in this process) every de
 The rule (:class:`OracleMeter`): ending-lane AVs request the merge within ``zipper_m`` of the merge
 point (zipper); while the mean speed of the vehicles in the last ``window_m`` of the approach (both
 lanes) and the first 50 m downstream is below ``trigger_mps``, every AV at least ``from_m`` from
-the merge point eases off (``lanes=both``), or only those in the ending lane (``lanes=ending``).
+the merge point eases off (``lanes=both``), or only those in the ending lane (``lanes=ending``);
+with ``hold_mps`` > 0 only while faster than that (a variable speed limit held by the AVs upstream)
+instead of slowing further at every decision.
 Scored through the evaluation's env and metrics (``run_job``'s rollout) on the rule sweep's tuning
 seeds, next to ``zipper`` at the same ``zipper_m`` values and ``lc2013`` on the same seeds.
 
-Writes ``<out>/oracle_metering.json`` and ``<out>/oracle_metering.md`` (every setting's mean delay
+Writes ``<out>/oracle_metering<suffix>.json`` and ``.md`` (every setting's mean delay
 and throughput per level, and the best setting's ratio to the best rule per level).
 """
 from __future__ import annotations
@@ -55,12 +57,13 @@ class OracleMeter(nn.Module):
     """Zipper merges plus easing off upstream while the merge area is slow (global SUMO state)."""
 
     def __init__(self, zipper_m: float, from_m: float, trigger_mps: float, lanes: str, window_m: float,
-                 approach_length_m: float) -> None:
+                 approach_length_m: float, hold_mps: float = 0.0, speed_limit_mps: float = 25.0) -> None:
         super().__init__()
         if lanes not in ("both", "ending"):
             raise ValueError(f"lanes must be 'both' or 'ending', got {lanes!r}")
         self.zipper, self.upstream = zipper_m / approach_length_m, from_m / approach_length_m
         self.trigger_mps, self.lanes, self.window_m, self.length = trigger_mps, lanes, window_m, approach_length_m
+        self.hold = hold_mps / speed_limit_mps  # ego feature 0: speed / speed limit
 
     def merge_area_speed(self) -> float | None:
         """Mean speed [m/s] of the vehicles near the merge point; ``None`` when there are none."""
@@ -77,6 +80,7 @@ class OracleMeter(nn.Module):
         ending = ego[..., 2] < 0.5  # ego feature 2: in the continuing lane (merged)
         merge = ending & (ego[..., 1] <= self.zipper)  # ego feature 1: distance to the merge / approach length
         ease = (ego[..., 1] >= self.upstream) & (ending if self.lanes == "ending" else torch.ones_like(ending)) & slow
+        ease &= ego[..., 0] > self.hold
         return merge.long() + 2 * ease.long()  # 0 keep, 1 merge, 2 keep + ease off, 3 merge + ease off
 
 
@@ -118,8 +122,11 @@ def main(argv=None) -> None:
     p.add_argument("--trigger-mps", type=float, nargs="+", default=[10.0, 12.0, 14.0, 16.0])
     p.add_argument("--from-m", type=float, nargs="+", default=[100.0, 200.0, 250.0])
     p.add_argument("--window-m", type=float, nargs="+", default=[60.0, 150.0])
+    p.add_argument("--hold-mps", type=float, nargs="+", default=[0.0],
+                   help="ease off only while faster than this (0: at every triggered decision)")
     p.add_argument("--overrides", nargs="*", default=[], help="further evaluation overrides")
     p.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results")
+    p.add_argument("--suffix", default="", help="appended to the output files' stem (oracle_metering<suffix>.md)")
     a = p.parse_args(argv)
 
     def cfg(policy: str, *extra: str):
@@ -132,10 +139,12 @@ def main(argv=None) -> None:
     for z in a.zipper_m:
         rules[f"zipper {z:g} m"] = summarise(_rows(cfg("zipper", f"rules.zipper_m={z}"), None), a.demand)
     settings = []
-    for z, lanes, trigger, from_m, window in itertools.product(a.zipper_m, a.lanes, a.trigger_mps, a.from_m, a.window_m):
-        module = TensorDictModule(OracleMeter(z, from_m, trigger, lanes, window, env.approach_length_m),
+    grid = itertools.product(a.zipper_m, a.lanes, a.trigger_mps, a.from_m, a.window_m, a.hold_mps)
+    for z, lanes, trigger, from_m, window, hold in grid:
+        module = TensorDictModule(OracleMeter(z, from_m, trigger, lanes, window, env.approach_length_m, hold,
+                                              env.speed_limit_mps),
                                   in_keys=[("agents", "ego")], out_keys=[("agents", "action")])
-        params = dict(zipper_m=z, lanes=lanes, trigger_mps=trigger, from_m=from_m, window_m=window)
+        params = dict(zipper_m=z, lanes=lanes, trigger_mps=trigger, from_m=from_m, window_m=window, hold_mps=hold)
         settings.append({"params": params, "levels": summarise(_rows(cfg("zipper"), module), a.demand)})
         print(params, {lv: round(v["mean_delay_s"], 2) for lv, v in settings[-1]["levels"].items()}, flush=True)
     best_rule = {lv: min(rules, key=lambda r: rules[r][lv]["mean_delay_s"]) for lv in a.demand}
@@ -160,9 +169,11 @@ def main(argv=None) -> None:
           f"seed); means over seeds. Generated by `benchmarks/oracle_metering.py` in {result['wall_s']:.0f} s.", "",
           "| rule " + head, "|---" * (1 + len(a.demand)) + "|"]
     md += [f"| {name} | {cells(levels)} |" for name, levels in rules.items()]
-    md += ["", "| zipper_m | lanes | trigger [m/s] | from [m] | window [m] " + head, "|---" * (5 + len(a.demand)) + "|"]
+    md += ["", "| zipper_m | lanes | trigger [m/s] | from [m] | window [m] | hold [m/s] " + head,
+           "|---" * (6 + len(a.demand)) + "|"]
     md += [f"| {s['params']['zipper_m']:g} | {s['params']['lanes']} | {s['params']['trigger_mps']:g} | "
-           f"{s['params']['from_m']:g} | {s['params']['window_m']:g} | {cells(s['levels'])} |" for s in settings]
+           f"{s['params']['from_m']:g} | {s['params']['window_m']:g} | {s['params']['hold_mps']:g} | "
+           f"{cells(s['levels'])} |" for s in settings]
     if best:
         md += ["", "Best setting (mean delay over the levels): " + ", ".join(f"{k}={v}" for k, v in best["params"].items())
                + "; ratio to the best rule: " + ", ".join(f"{lv} {result['best_ratio'][lv]:.3f} ({best_rule[lv]})"
@@ -170,8 +181,9 @@ def main(argv=None) -> None:
     text = "\n".join(md) + "\n"
     print("\n" + text)
     a.out.mkdir(parents=True, exist_ok=True)
-    (a.out / "oracle_metering.json").write_text(json.dumps(result, indent=2) + "\n")
-    (a.out / "oracle_metering.md").write_text(text)
+    stem = a.out / f"oracle_metering{a.suffix}"
+    stem.with_suffix(".json").write_text(json.dumps(result, indent=2) + "\n")
+    stem.with_suffix(".md").write_text(text)
 
 
 if __name__ == "__main__":

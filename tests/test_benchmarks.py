@@ -215,4 +215,4 @@ def test_oracle_metering_never_triggered_is_zipper(tmp_path):
     best = min(s["levels"]["high"]["mean_delay_s"] for s in r["settings"])
     best_rule = min(v["high"]["mean_delay_s"] for v in r["rules"].values())
     assert abs(r["best_ratio"]["high"] - best / best_rule) < 1e-12
-    assert "| 150 | both | 0 | 150 | 100 |" in (tmp_path / "oracle_metering.md").read_text()
+    assert "| 150 | both | 0 | 150 | 100 | 0 |" in (tmp_path / "oracle_metering.md").read_text()
