@@ -136,6 +136,10 @@ class EnvConfig:
     max_agents: int = 16  # padded agent slots
     max_neighbours: int = 6  # padded neighbour set per agent
     neighbour_range_m: float = 8.0  # longitudinal range of the local observation [m] (paper: 8 m)
+    # > 0: every AV's ego observation gets a 4th feature, the mean speed / speed limit of the vehicles
+    # in the last merge_broadcast_m of the approach and the first 50 m downstream (1 when none): the
+    # merge area's state broadcast to all AVs (V2I), which an AV far upstream cannot see. 0: off
+    merge_broadcast_m: float = 0.0
     step_length_s: float = 0.25  # SUMO step [s]
     action_interval_s: float = 1.5  # decision period [s]; a multiple of step_length_s (6 SUMO steps: see README, Speed)
     episode_s: float = 300.0  # episode horizon in simulated seconds (truncation)
@@ -191,6 +195,9 @@ class EnvConfig:
         for name in ("right_lane_share", "av_share", "flow_episode_jitter", "flow_segment_jitter", "merge_hold_share"):
             _fraction(f"{prefix}.{name}", getattr(self, name))
         _finite(f"{prefix}.time_to_teleport_s", self.time_to_teleport_s)
+        _finite(f"{prefix}.merge_broadcast_m", self.merge_broadcast_m)
+        _check(0 <= self.merge_broadcast_m <= self.approach_length_m, f"{prefix}.merge_broadcast_m",
+               f"must be 0 (off) or a length within the approach (0, {self.approach_length_m:g}] m", self.merge_broadcast_m)
         _one_of(f"{prefix}.actions", self.actions, ActionSet)
         if ActionSet(self.actions) == ActionSet.cooperative:
             _check(self.max_neighbours >= 4, f"{prefix}.max_neighbours", "must be >= 4 with env.actions=cooperative "

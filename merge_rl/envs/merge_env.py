@@ -13,7 +13,7 @@ controlled zone) holds a slot of ``("agents", ...)``. Its action (``env.actions`
 
 Keys:
 
-- ``("agents","ego")`` [N,3], ``("agents","neighbours")`` [N,K,4], ``("agents","neighbour_mask")``
+- ``("agents","ego")`` [N,3] ([N,4] with ``env.merge_broadcast_m`` > 0), ``("agents","neighbours")`` [N,K,4], ``("agents","neighbour_mask")``
   [N,K], ``("agents","mask")`` [N] (slot holds an acting AV), ``("agents","target_gaps")`` [N,2]
   (lead/lag time headways in the continuing lane, for the gap-acceptance rule only),
   ``("agents","action_mask")`` [N,A] (A = 2 or 4 actions; legal actions, TorchRL's ``MaskedCategorical`` convention:
@@ -46,7 +46,7 @@ from merge_rl.config import ActionSet, Backend, CollisionAction, Control, EnvCon
 from merge_rl.envs import reward as rewards
 from merge_rl.envs.delay import DelayLedger, scheduled_departures
 from merge_rl.envs.observation import (
-    EGO_DIM, NEIGHBOUR_DIM, LocalView, ObservationParams, leader_follower_view, local_view,
+    EGO_DIM, NEIGHBOUR_DIM, LocalView, ObservationParams, leader_follower_view, local_view, merge_area_speed,
 )
 from merge_rl.envs.slots import SlotTable
 from merge_rl.envs.sumo_session import (
@@ -134,6 +134,7 @@ class MergeEnv(EnvBase):
         self.demand = demand_spec(cfg)
         self.cooperative = ActionSet(cfg.actions) == ActionSet.cooperative
         self.actions = COOPERATIVE_ACTIONS if self.cooperative else MERGE_ACTIONS
+        self.ego_dim = EGO_DIM + (cfg.merge_broadcast_m > 0)  # + the merge area's speed, broadcast
         self._view = leader_follower_view if self.cooperative else local_view
         self._make_specs(N, K)
         self.session: SumoSession | None = None
@@ -152,7 +153,7 @@ class MergeEnv(EnvBase):
         flag = dict(n=2, dtype=torch.bool)
         self.observation_spec = Composite(
             agents=Composite(
-                ego=Unbounded((N, EGO_DIM)),
+                ego=Unbounded((N, self.ego_dim)),
                 neighbours=Unbounded((N, K, NEIGHBOUR_DIM)),
                 neighbour_mask=Categorical(shape=(N, K), **flag),
                 mask=Categorical(shape=(N,), **flag),
@@ -280,7 +281,7 @@ class MergeEnv(EnvBase):
         rows = nxt + [(s, v) for s, v in leaving if v in road.index]
         view = self._view(road.x, road.speed, road.lane, road.av, [road.index[v] for _, v in rows],
                           self.obs_params, with_gaps=True)
-        agents = self._observation(view, nxt)
+        agents = self._observation(view, nxt, road)
         agents["reward"], reward_sums = self._reward(view, rows, acting, ev, counts)
         agent_done = np.zeros((self.n_slots, 1), bool)
         agent_done[[s for s, _ in leaving]] = True
@@ -387,11 +388,11 @@ class MergeEnv(EnvBase):
             return np.inf
         return float(rng.uniform(0.0, self.config.reward.merge_threshold_m))
 
-    def _observation(self, view: LocalView, nxt) -> dict[str, np.ndarray]:
+    def _observation(self, view: LocalView, nxt, road: "_Road") -> dict[str, np.ndarray]:
         """The ``("agents", ...)`` observation arrays of the AVs acting next (``view``'s first rows)."""
-        N, K = self.n_slots, self.config.max_neighbours
+        N, K, cfg = self.n_slots, self.config.max_neighbours, self.config
         out = {
-            "ego": np.zeros((N, EGO_DIM), np.float32),
+            "ego": np.zeros((N, self.ego_dim), np.float32),
             "neighbours": np.zeros((N, K, NEIGHBOUR_DIM), np.float32),
             "neighbour_mask": np.zeros((N, K), bool),
             "mask": np.zeros(N, bool),
@@ -402,7 +403,10 @@ class MergeEnv(EnvBase):
         n = len(nxt)
         if n:
             sl = [s for s, _ in nxt]
-            out["ego"][sl] = view.ego[:n]
+            out["ego"][sl, :EGO_DIM] = view.ego[:n]
+            if cfg.merge_broadcast_m > 0:
+                out["ego"][sl, EGO_DIM] = merge_area_speed(road.x, road.speed, cfg.approach_length_m,
+                                                           cfg.merge_broadcast_m, cfg.speed_limit_mps)
             out["neighbours"][sl] = view.neighbours[:n]
             out["neighbour_mask"][sl] = view.neighbour_mask[:n]
             out["mask"][sl] = True

@@ -11,6 +11,9 @@ Observation (normalised):
 - neighbours ``[A, K, 4]`` for the K nearest vehicles with |dx| <= range: dx / range,
   (v_j - v_i) / v_max, lane_j - lane_i (-1, 0, 1), is_av; padded, with mask ``[A, K]``.
 
+With ``env.merge_broadcast_m`` > 0 the env appends to ego the merge area's mean speed / v_max
+(:func:`merge_area_speed`), the same for every AV: what an AV far upstream cannot see itself.
+
 Also per agent, for the reward (:mod:`merge_rl.envs.reward`): ``local_speed``, the mean speed /
 v_max of the ego and every vehicle within range, its distance to the merge point and merged flag.
 """
@@ -87,6 +90,18 @@ def local_view(x, speed, lane, is_av, agents, p: ObservationParams, with_gaps: b
 
     gaps = _gaps(dx, lane == 1, agents, speed, va) if with_gaps else None
     return LocalView(ego, nb, nmask, local_speed, dist, merged, gaps)
+
+
+#: the first metres of the downstream lane that count as the merge area
+MERGE_AREA_DOWNSTREAM_M = 50.0
+
+
+def merge_area_speed(x, speed, approach_length_m: float, window_m: float, speed_limit_mps: float) -> float:
+    """Mean speed / v_max of the vehicles whose front is within ``window_m`` before the merge point
+    or :data:`MERGE_AREA_DOWNSTREAM_M` after it (both lanes); 1.0 when there are none (free road)."""
+    x, speed = np.asarray(x, dtype=np.float64), np.asarray(speed, dtype=np.float64)
+    near = (x >= approach_length_m - window_m) & (x <= approach_length_m + MERGE_AREA_DOWNSTREAM_M)
+    return float(speed[near].mean() / speed_limit_mps) if near.any() else 1.0
 
 
 def target_lane_gaps(x, speed, lane, agents, vehicle_length_m: float = 5.0, cap_s: float = 10.0) -> np.ndarray:

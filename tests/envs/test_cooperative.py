@@ -8,7 +8,7 @@ import torch
 from merge_rl.config import ConfigError, compose
 from merge_rl.envs import metrics_dict, reward
 from merge_rl.envs.merge_env import COOPERATIVE_ACTIONS
-from merge_rl.envs.observation import ObservationParams, leader_follower_view
+from merge_rl.envs.observation import EGO_DIM, ObservationParams, leader_follower_view, merge_area_speed
 from merge_rl.evaluation.evaluate import make_policy
 
 COOP = ["scenario=cooperative", "env.episode_s=120"]
@@ -132,3 +132,45 @@ def test_rules_zipper_and_courtesy_act_as_documented():
     assert zipper.tolist() == [0, 1, 1, 1]  # only within 100 m of the merge point (merged AVs: masked anyway)
     courtesy = make_policy("courtesy", 0, env=env_cfg)(td.clone())["agents", "action"]
     assert courtesy.tolist() == [1, 1, 2, 0]  # merge at once; ease off for the vehicle alongside
+
+
+def test_merge_area_speed_on_a_hand_built_road():
+    # approach 300 m, window 100 m: the area is x in [200, 350] (50 m downstream count too)
+    x = np.array([150.0, 210.0, 290.0, 340.0, 400.0])
+    speed = np.array([25.0, 10.0, 5.0, 15.0, 25.0])
+    assert merge_area_speed(x, speed, 300.0, 100.0, 25.0) == pytest.approx((10 + 5 + 15) / 3 / 25)
+    assert merge_area_speed(x[[0, 4]], speed[[0, 4]], 300.0, 100.0, 25.0) == 1.0  # nobody there: free road
+    assert merge_area_speed([], [], 300.0, 100.0, 25.0) == 1.0
+
+
+def test_merge_broadcast_appends_the_merge_area_speed_to_every_ego(make_env):
+    import libsumo
+
+    env = make_env([*COOP, "env.merge_broadcast_m=150", "env.demand=high"])
+    assert env.observation_spec["agents", "ego"].shape[-1] == EGO_DIM + 1
+    env.set_seed(3)
+    td = env.reset()
+    seen = []
+    for _ in range(40):
+        td = env.step(_constant(1)(td))["next"]
+        mask = td["agents", "mask"]
+        if not mask.any():
+            continue
+        xs, vs = [], []
+        for v in libsumo.vehicle.getIDList():  # SUMO's own state, read independently of the env
+            if libsumo.vehicle.getRoadID(v):
+                xs.append(libsumo.vehicle.getPosition(v)[0])
+                vs.append(libsumo.vehicle.getSpeed(v))
+        want = merge_area_speed(xs, vs, env.config.approach_length_m, 150.0, env.config.speed_limit_mps)
+        got = td["agents", "ego"][..., EGO_DIM]
+        assert torch.allclose(got[mask], torch.full((int(mask.sum()),), want), atol=1e-5)  # the same for all
+        assert (got[~mask] == 0).all()
+        seen.append(want)
+    assert min(seen) < 0.9  # the merge area slows down at high demand: the feature moves
+    plain = make_env(COOP)
+    assert plain.observation_spec["agents", "ego"].shape[-1] == EGO_DIM  # off by default
+
+
+def test_merge_broadcast_must_lie_within_the_approach():
+    with pytest.raises(ConfigError, match="env.merge_broadcast_m must be 0"):
+        compose(["scenario=cooperative", "env.merge_broadcast_m=400"])
