@@ -9,7 +9,9 @@ The policy drives its own sampled rollouts on held-out seeds (``env.actions=coop
 reads the actor's probabilities (``actor.get_dist``) and the AV's lane (merge legal = the ending
 lane) and distance to the merge point (``("agents","ego")[..., 1]`` x approach length). Reported
 per lane and distance band: decisions, mean P(merge request) (actions 1 + 3; ending lane only),
-mean P(ease off) (actions 2 + 3), and the mean entropy over the legal actions.
+mean P(ease off) (actions 2 + 3), and the mean entropy over the legal actions. For a policy trained
+with ``env.merge_broadcast_m`` (a 4th ego feature: the merge area's mean speed), a second table:
+P(ease off) per lane at least 150 m upstream, by the broadcast speed: whether the policy reads it.
 """
 from __future__ import annotations
 
@@ -20,6 +22,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # runnable without installing the package
 
 BANDS_M = (0.0, 50.0, 100.0, 150.0, 200.0, 300.01)
+BROADCAST_BANDS_MPS = (0.0, 10.0, 15.0, 20.0, 25.01)  # the merge area's mean speed
+UPSTREAM_M = 150.0
 
 
 def probe(actor, env, seeds):
@@ -27,7 +31,7 @@ def probe(actor, env, seeds):
     import torch
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-    out = {k: [] for k in ("ending", "distance", "p_merge", "p_ease", "entropy")}
+    out = {k: [] for k in ("ending", "distance", "p_merge", "p_ease", "entropy", "broadcast")}
     for seed in seeds:
         env.set_seed(seed)
         torch.manual_seed(seed)
@@ -41,7 +45,23 @@ def probe(actor, env, seeds):
         out["p_merge"].append((probs[..., 1] + probs[..., 3])[active])
         out["p_ease"].append((probs[..., 2] + probs[..., 3])[active])
         out["entropy"].append(dist.entropy()[active])
-    return {k: torch.cat(v) for k, v in out.items()}
+        if r["agents", "ego"].shape[-1] > 3:  # env.merge_broadcast_m: the merge area's speed / limit
+            out["broadcast"].append(r["agents", "ego"][..., 3][active] * env.config.speed_limit_mps)
+    return {k: torch.cat(v) if v else None for k, v in out.items()}
+
+
+def broadcast_table(data) -> str:
+    """P(ease off) of the AVs at least :data:`UPSTREAM_M` upstream, per lane and broadcast speed band."""
+    lines = [f"| lane (>= {UPSTREAM_M:.0f} m upstream) | merge area's mean speed [m/s] | decisions | P(ease off) |",
+             "|---|---|---|---|"]
+    for ending, lane in ((True, "ending"), (False, "continuing")):
+        for lo, hi in zip(BROADCAST_BANDS_MPS[:-1], BROADCAST_BANDS_MPS[1:]):
+            sel = ((data["ending"] == ending) & (data["distance"] >= UPSTREAM_M) & (data["broadcast"] >= lo)
+                   & (data["broadcast"] < hi))
+            if int(sel.sum()):
+                lines.append(f"| {lane} | {lo:.0f}-{min(hi, 25):.0f} | {int(sel.sum())} | "
+                             f"{float(data['p_ease'][sel].mean()):.3f} |")
+    return "\n".join(lines)
 
 
 def table(data) -> str:
@@ -80,7 +100,8 @@ def main(argv=None) -> None:
     env_cfg = dataclasses.replace(checkpoint_config(path).env, demand=a.demand, merge_hold_share=0.0)
     env = MergeEnv(env_cfg)
     try:
-        text = table(probe(load_policy(path, greedy=False, which=a.which), env, a.seeds))
+        data = probe(load_policy(path, greedy=False, which=a.which), env, a.seeds)
+        text = table(data) + ("" if data["broadcast"] is None else "\n\n" + broadcast_table(data))
     finally:
         env.close()
     head = f"{path}, demand {a.demand}, held-out seeds {a.seeds}, the policy's own sampled rollouts\n\n"

@@ -133,14 +133,21 @@ def test_cooperative_behaviour_reads_the_policy_by_lane_and_distance(tmp_path):
     train = subprocess.run([sys.executable, "-m", "merge_rl.train", "experiment=smoke", "scenario=cooperative",
                             "collector.merge_hold_share=0", "collector.workers=1", "collector.frames_per_batch=60",
                             "collector.total_frames=60", "algo.minibatch_size=60", "env.episode_s=60",
-                            f"run_dir={run}"], capture_output=True, text=True, timeout=300, cwd=ROOT)
+                            "env.merge_broadcast_m=150", f"run_dir={run}"], capture_output=True, text=True,
+                           timeout=300, cwd=ROOT)  # trains with the broadcast feature, too
     assert train.returncode == 0, train.stderr[-3000:]
     out = tmp_path / "behaviour.md"
     proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "cooperative_behaviour.py"), str(run),
                            "--seeds", "1000", "--demand", "low", "--out", str(out)],
                           capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    rows = [line.split("|")[1:-1] for line in out.read_text().splitlines() if line.startswith("| ending")
+    text = out.read_text()
+    main_table, broadcast = text.split("\n\n")[1:3]  # after the header line
+    assert "merge area's mean speed" in broadcast
+    for row in broadcast.splitlines()[2:]:
+        _, band, n, p_ease = (c.strip() for c in row.split("|")[1:-1])
+        assert int(n) > 0 and 0 <= float(p_ease) <= 1
+    rows = [line.split("|")[1:-1] for line in main_table.splitlines() if line.startswith("| ending")
             or line.startswith("| continuing")]
     assert {r[0].strip() for r in rows} == {"ending", "continuing"}
     for lane, _, n, p_merge, p_ease, entropy in rows:
