@@ -45,12 +45,12 @@ from tensordict.nn import TensorDictModule  # noqa: E402
 from torch import nn  # noqa: E402
 
 from merge_rl.envs import MergeEnv  # noqa: E402
+from merge_rl.envs.observation import MERGE_AREA_DOWNSTREAM_M  # noqa: E402
 from merge_rl.evaluation.evaluate import compose_eval, make_jobs, run_job  # noqa: E402
 from merge_rl.evaluation.summary import episode_summary  # noqa: E402
 from merge_rl.scenario.network import APPROACH_EDGE, DOWNSTREAM_EDGE  # noqa: E402
 
 SCENARIO = "cooperative"
-DOWNSTREAM_WINDOW_M = 50.0
 
 
 class OracleMeter(nn.Module):
@@ -71,7 +71,7 @@ class OracleMeter(nn.Module):
                   for v in libsumo.lane.getLastStepVehicleIDs(lane)
                   if libsumo.vehicle.getLanePosition(v) >= self.length - self.window_m]
         speeds += [libsumo.vehicle.getSpeed(v) for v in libsumo.lane.getLastStepVehicleIDs(f"{DOWNSTREAM_EDGE}_0")
-                   if libsumo.vehicle.getLanePosition(v) <= DOWNSTREAM_WINDOW_M]
+                   if libsumo.vehicle.getLanePosition(v) <= MERGE_AREA_DOWNSTREAM_M]
         return statistics.fmean(speeds) if speeds else None
 
     def forward(self, ego: torch.Tensor) -> torch.Tensor:

@@ -143,7 +143,7 @@ def test_cooperative_behaviour_reads_the_policy_by_lane_and_distance(tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     text = out.read_text()
     main_table, broadcast = text.split("\n\n")[1:3]  # after the header line
-    assert "merge area's mean speed" in broadcast
+    assert "merge area's mean speed" in broadcast and len(broadcast.splitlines()) > 2  # every AV enters 300 m up
     for row in broadcast.splitlines()[2:]:
         _, band, n, p_ease = (c.strip() for c in row.split("|")[1:-1])
         assert int(n) > 0 and 0 <= float(p_ease) <= 1
