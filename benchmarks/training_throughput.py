@@ -29,6 +29,11 @@ env.demand=high env.max_agents=64``: ~17 agents per step) and ``cooperative`` (`
 every AV acts, 60 % AVs at 1.2x the merge's capacity, 48 slots) and ``cooperative_experiment``
 (``experiment=cooperative``: that scenario as it is trained, its model and validation included).
 
+``--candidate OVERRIDE ...`` weighs a lever that is a config value: per regime, ``collect`` and ``train``
+run with and without those overrides, alternately, against the same ``env`` measurement (the JSON gets
+``candidate`` entries). ``train``'s steps per second are over its wall-clock (``wall_s``, the first
+iteration left out), what the loop does between the phases included; ``steps_per_s_phases`` counts
+only the ``collect_s`` and ``optimise_s`` phases (the measure until session 10).
 ``--baseline ROOT`` compares with another checkout of the code (e.g. ``git worktree add /tmp/base
 <commit>``): per regime, ``collect`` and ``train`` run once with ROOT's package and once with this
 one, alternately, against the same ``env`` measurement; the JSON gets ``baseline`` entries per regime.
@@ -137,8 +142,12 @@ def measure_train(overrides: list[str], iterations: int) -> dict:
             return [float(r.split(",")[1]) for r in rows][1:]  # the first iteration starts the workers
 
         collect, optimise = column("collect_s"), column("optimise_s")
-    wall = sum(collect) + sum(optimise)
-    return {"steps_per_s": len(collect) * per_batch / wall, "optimise_share": sum(optimise) / wall,
+        wall_s = [float(r.split(",")[1]) for r in (run / "scalars" / "wall_s.csv").read_text().split()]
+    phases = sum(collect) + sum(optimise)
+    # wall-clock from the end of the first iteration to the end of the last: what a user waits for,
+    # including what the loop does between the phases (with collector.overlap the workers go on then)
+    return {"steps_per_s": len(collect) * per_batch / (wall_s[-1] - wall_s[0]),
+            "steps_per_s_phases": len(collect) * per_batch / phases, "optimise_share": sum(optimise) / phases,
             "collect_s_per_iteration": sum(collect) / len(collect),
             "optimise_s_per_iteration": sum(optimise) / len(optimise)}
 
@@ -152,31 +161,35 @@ def main(argv=None) -> None:
     p.add_argument("--overrides", nargs="*", default=[], help="applied to every variant")
     p.add_argument("--baseline", type=Path, default=None,
                    help="another checkout of the code: collect and train measured with it too, alternately")
+    p.add_argument("--candidate", nargs="+", default=None, metavar="OVERRIDE",
+                   help="more overrides to weigh: collect and train measured with them too, alternately")
+    p.add_argument("--with", dest="extra", nargs="*", default=[], help=argparse.SUPPRESS)  # internal: a candidate's
     p.add_argument("--variant", help=argparse.SUPPRESS)  # internal: run one measurement, print JSON
     p.add_argument("--regime", help=argparse.SUPPRESS)
     p.add_argument("--code", help=argparse.SUPPRESS)  # internal: read before parsing (ROOT)
     a = p.parse_args(argv)
     if a.variant:
-        overrides = [*REGIMES[a.regime], *a.overrides]
+        overrides = [*REGIMES[a.regime], *a.overrides, *a.extra]
         fn = {"env": lambda: measure_env(overrides, a.steps),
               "env_eval": lambda: measure_env(overrides, a.steps, workers_env=False), "collect": lambda: measure_collect(overrides, a.steps),
               "train": lambda: measure_train(overrides, a.iterations)}[a.variant]
         print(json.dumps(fn()))
         return
 
-    def variant_cmd(regime: str, variant: str, code: Path | None = None) -> list[str]:
+    def variant_cmd(regime: str, variant: str, code: Path | None = None, extra: list[str] = ()) -> list[str]:
         """This script measuring one variant in a fresh process (with ``code``'s package if given)."""
         return [sys.executable, __file__, "--variant", variant, "--regime", regime, "--steps", str(a.steps),
                 "--iterations", str(a.iterations), *(["--code", str(code)] if code else []),
-                "--overrides", *a.overrides]
+                "--overrides", *a.overrides, "--with", *extra]
 
-    def measure(regime: str, variant: str, code: Path | None = None) -> dict:
-        cmd = variant_cmd(regime, variant, code)
+    def measure(regime: str, variant: str, code: Path | None = None, extra: list[str] = ()) -> dict:
+        cmd = variant_cmd(regime, variant, code, extra)
         proc = subprocess.run(cmd, capture_output=True, text=True)
         if proc.returncode:
             sys.exit(f"{regime}/{variant} failed:\n{proc.stderr[-3000:]}")
         out = json.loads(proc.stdout.strip().splitlines()[-1])
-        print(f"{regime:12s} {variant:8s} {'baseline ' if code else ''}{out}", flush=True)
+        label = "baseline " if code else " ".join(extra) + " " if extra else ""
+        print(f"{regime:12s} {variant:8s} {label}{out}", flush=True)
         return out
 
     def measure_parallel(regime: str, workers: int) -> dict:
@@ -211,15 +224,19 @@ def main(argv=None) -> None:
         env_eval = measure(regime, "env_eval")
         workers = compose_workers(regime, a.overrides)
         parallel = measure_parallel(regime, workers)
-        row, old = {"env": env, "env_eval": env_eval, "env_parallel": parallel,
-                    "parallel_ceiling": parallel["steps_per_s"] / (workers * env["steps_per_s"])}, {}
+        row, old, cand = {"env": env, "env_eval": env_eval, "env_parallel": parallel,
+                          "parallel_ceiling": parallel["steps_per_s"] / (workers * env["steps_per_s"])}, {}, {}
         for variant in ("collect", "train"):
             if a.baseline:  # alternately: the baseline first, then this code
                 old[variant] = measure(regime, variant, a.baseline)
             row[variant] = measure(regime, variant)
+            if a.candidate:
+                cand[variant] = measure(regime, variant, extra=a.candidate)
         results[regime] = ratios(row, env, parallel, env_eval)
         if a.baseline:
             results[regime]["baseline"] = {k: v for k, v in ratios(old, env, parallel, env_eval).items()}
+        if a.candidate:
+            results[regime]["candidate"] = {"overrides": a.candidate, **ratios(cand, env, parallel, env_eval)}
     results["load_average_end"] = os.getloadavg()[0]
 
     print(f"\nload average {results['load_average_start']:.2f} -> {results['load_average_end']:.2f}")
@@ -228,7 +245,8 @@ def main(argv=None) -> None:
           "train / (W x eval env) | collect / (W envs at once) | optimise share |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for regime in a.regimes:
-        for label, r in ((regime, results[regime]), (f"{regime} (baseline)", results[regime].get("baseline"))):
+        for label, r in ((regime, results[regime]), (f"{regime} (baseline)", results[regime].get("baseline")),
+                         (f"{regime}, {' '.join(a.candidate or [])}", results[regime].get("candidate"))):
             if r is None:
                 continue
             env = results[regime]["env"]
