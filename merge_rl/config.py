@@ -339,10 +339,6 @@ class CollectorConfig:
     # decisions that matter most (within d of the merge point) are sampled although a policy that
     # merges early never drives there itself; evaluation always runs the paper's task (no holds)
     merge_hold_share: float = 0.5
-    # local workers collect the next batch while the learner optimises (TorchRL's MultiAsyncCollector)
-    # instead of waiting for it: the batch a worker delivers was collected under the weights of one
-    # update before (PPO's ratio uses the log-probabilities recorded with the actions)
-    overlap: bool = False
 
     def __post_init__(self) -> None:
         _one_of("collector.backend", self.backend, CollectorBackend)
@@ -356,13 +352,6 @@ class CollectorConfig:
         _fraction("collector.merge_hold_share", self.merge_hold_share)
         _check(self.ray_num_cpus is None or (isinstance(self.ray_num_cpus, int) and self.ray_num_cpus > 0),
                "collector.ray_num_cpus", "must be null or an integer > 0", self.ray_num_cpus)
-        _check(isinstance(self.overlap, bool), "collector.overlap", "must be true or false", self.overlap)
-        if self.overlap:
-            _check(self.backend == CollectorBackend.local, "collector.overlap",
-                   "needs collector=local (Ray's remote collectors run in sync mode)", self.overlap)
-            _check(self.frames_per_batch % self.workers == 0, "collector.frames_per_batch",
-                   f"must be a multiple of collector.workers={self.workers} with collector.overlap=true",
-                   self.frames_per_batch)
         if self.backend == "ray":
             _check(self.frames_per_batch % self.workers == 0, "collector.frames_per_batch",
                    f"must be a multiple of collector.workers={self.workers} with collector=ray", self.frames_per_batch)

@@ -69,7 +69,6 @@ def test_collector_ray_without_ray_says_how_to_install(monkeypatch):
     (["collector.frames_per_batch=241"], "collector.frames_per_batch must be a multiple of collector.workers=2"),
     (["collector.ray_num_cpus=1"], "collector.ray_num_cpus must be >= collector.workers x collector.cpus_per_worker = 2"),
     (["collector.cpus_per_worker=0"], "collector.cpus_per_worker must be > 0"),
-    (["collector.overlap=true"], "collector.overlap needs collector=local"),
 ])
 def test_bad_ray_collector_values_are_refused(override, expected):
     with pytest.raises(ConfigError, match=re.escape(expected)):

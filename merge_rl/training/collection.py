@@ -2,8 +2,7 @@
 
 Either way the loop gets ``[W, T]`` batches (one row per SUMO, ``[T]`` for a single local worker)
 from a TorchRL collector: ``Collector`` in this process, ``MultiSyncCollector`` over local worker
-processes (``MultiAsyncCollector`` with ``collector.overlap``: the workers collect the next batch
-while the learner optimises), or ``torchrl.collectors.distributed.RayCollector`` in sync mode over remote collectors
+processes, or ``torchrl.collectors.distributed.RayCollector`` in sync mode over remote collectors
 (each a ``Collector`` with one SUMO) on a Ray cluster that it starts or joins (``collector.address``);
 ``workers x cpus_per_worker`` is checked against the cluster's CPUs before any remote collector
 starts (:func:`check_ray_fit`), since Ray would otherwise wait for them for ever.
@@ -15,7 +14,6 @@ builds a fresh collector (new episode seeds) up to ``collector.max_restarts`` ti
 """
 from __future__ import annotations
 
-import collections
 import dataclasses
 import functools
 import multiprocessing
@@ -23,9 +21,8 @@ import queue
 import sys
 from typing import Callable, Iterator
 
-import torch
 from tensordict import TensorDictBase
-from torchrl.collectors import Collector, MultiAsyncCollector, MultiSyncCollector
+from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.envs import EnvBase
 from torchrl.weight_update import SharedMemWeightSyncScheme
 
@@ -85,11 +82,6 @@ def make_collector(cfg: Config, actor, total_frames: int, iteration: int = 0, re
     env_fn = env_fn or functools.partial(MergeEnv, training_env_config(cfg), seed=cfg.seed)
     if c.backend == CollectorBackend.ray:
         collector = _ray_collector(cfg, actor, env_fn, total_frames)
-    elif c.overlap:
-        _use_a_start_method_torchrl_knows()
-        collector = _OverlappedCollector([env_fn] * c.workers, actor, frames_per_batch=c.frames_per_batch // c.workers,
-                                         total_frames=total_frames, device=COLLECTOR_DEVICE, update_at_each_batch=True,
-                                         weight_sync_schemes={"policy": _LivenessCheckedSharedMem()})
     elif c.workers == 1:
         collector = Collector(env_fn(), actor, frames_per_batch=c.frames_per_batch, total_frames=total_frames,
                               device=COLLECTOR_DEVICE, auto_register_policy_transforms=False)
@@ -100,33 +92,6 @@ def make_collector(cfg: Config, actor, total_frames: int, iteration: int = 0, re
                                        weight_sync_schemes={"policy": _LivenessCheckedSharedMem()})
     collector.set_seed(episode_seed(cfg, iteration, restart))
     return collector
-
-
-class _OverlappedCollector(MultiAsyncCollector):
-    """TorchRL's asynchronous multi-process collector, which tells a worker to go on collecting as soon
-    as its batch is taken, so that the workers collect while the learner optimises; it pushes the
-    learner's weights to each worker just before (``update_at_each_batch``). Remembers which worker
-    delivered the batch it yields last (``last_worker``), which TorchRL does not expose, so that
-    :func:`_one_row_per_worker` can keep each worker's trajectories in its own row."""
-
-    last_worker: int | None = None
-
-    def _get_from_queue(self, timeout=None):
-        idx, j, out = super()._get_from_queue(timeout=timeout)
-        self.last_worker = idx
-        return idx, j, out
-
-
-def _one_row_per_worker(collector: _OverlappedCollector, workers: int) -> Iterator[TensorDictBase]:
-    """``[W, T]`` batches (``[T]`` for one worker), row ``w`` from worker ``w``, as the sync collector
-    gives them: the training loop follows each worker's running episode across batches by its row.
-    A worker that delivers again before the others have is queued for the next batch."""
-    pending: dict[int, collections.deque] = {w: collections.deque() for w in range(workers)}
-    for part in collector:
-        pending[collector.last_worker].append(part)
-        if all(pending.values()):
-            rows = [pending[w].popleft() for w in range(workers)]
-            yield rows[0] if workers == 1 else torch.stack(rows, 0)
 
 
 #: Where collectors keep env, policy and batch. Named, not left to TorchRL to infer: a policy without
@@ -224,10 +189,6 @@ def batches(cfg: Config, actor, counters: dict, on_restart: Callable[[str], None
         collector = make_collector(cfg, actor, c.total_frames - counters["frames"], counters["iteration"], restarts,
                                    env_fn)
         try:
-            if isinstance(collector, _OverlappedCollector):  # pushes the weights itself, worker by worker
-                for batch in _one_row_per_worker(collector, c.workers):
-                    yield batch
-                return
             for batch in collector:
                 yield batch
                 _push_weights(collector)  # the learner optimised while we were suspended

@@ -119,7 +119,7 @@ def train(cfg: Config, env_fn: Callable[[], EnvBase] | None = None) -> dict:
         for batch in stream:
             collect_s = time.perf_counter() - t_collect
             t0 = time.perf_counter()
-            with torch_threads(learner_threads):  # the workers wait meanwhile (collect, with collector.overlap)
+            with torch_threads(learner_threads):  # the workers wait meanwhile: their cores are free
                 record = learn(loss, optimiser, buffer, batch, actor, a)
             faulty = faulty + 1 if record["skipped_steps"] > 0 else 0
             if faulty >= a.max_faulty_iterations:  # repeated numerical faults: stop, keep the last good state
