@@ -145,7 +145,7 @@ def measure_train(overrides: list[str], iterations: int) -> dict:
         wall_s = [float(r.split(",")[1]) for r in (run / "scalars" / "wall_s.csv").read_text().split()]
     phases = sum(collect) + sum(optimise)
     # wall-clock from the end of the first iteration to the end of the last: what a user waits for,
-    # including what the loop does between the phases (with collector.overlap the workers go on then)
+    # including what the loop does between the phases (checkpoints, validation, logging)
     return {"steps_per_s": len(collect) * per_batch / (wall_s[-1] - wall_s[0]),
             "steps_per_s_phases": len(collect) * per_batch / phases, "optimise_share": sum(optimise) / phases,
             "collect_s_per_iteration": sum(collect) / len(collect),

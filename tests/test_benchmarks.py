@@ -15,12 +15,12 @@ def test_training_throughput_measures_all_three_variants(tmp_path):
     out = tmp_path / "throughput.json"
     proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "training_throughput.py"),
                            "--regimes", "default", "--steps", "64", "--iterations", "1",
-                           "--json", str(out), "--candidate", "collector.overlap=true", "--overrides", *TINY],
+                           "--json", str(out), "--candidate", "learner_threads=1", "--overrides", *TINY],
                           capture_output=True, text=True, timeout=600, cwd=ROOT)
     assert proc.returncode == 0, proc.stderr[-3000:]
     result = json.loads(out.read_text())["default"]
     candidate = result["candidate"]  # the same measurements with the lever's overrides
-    assert candidate["overrides"] == ["collector.overlap=true"]
+    assert candidate["overrides"] == ["learner_threads=1"]
     assert candidate["collect"]["steps_per_s"] > 0 and candidate["train"]["steps_per_s"] > 0
     assert abs(candidate["train_ratio"] - candidate["train"]["steps_per_s"] / result["env"]["steps_per_s"]) < 1e-9
     for variant in ("env", "env_eval", "collect", "train"):
