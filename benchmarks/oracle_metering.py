@@ -4,7 +4,7 @@
                                          [--zipper-m 100 150] [--lanes both ending]
                                          [--trigger-mps 10 12 14 16] [--from-m 100 200 250]
                                          [--window-m 60 150] [--hold-mps 0] [--overrides env.episode_s=60 ...]
-                                         [--out benchmarks/results]
+                                         [--out benchmarks/results] [--csv PATH]
 
 Why: ``benchmarks/delay_bound.py`` shows that the cooperative issue's bar (0.9x the best rule's
 delay) needs the merge to discharge ~2.3% more than its measured queue discharge, i.e. a merge
@@ -23,11 +23,15 @@ Scored through the evaluation's env and metrics (``run_job``'s rollout) on the r
 seeds, next to ``zipper`` at the same ``zipper_m`` values and ``lc2013`` on the same seeds.
 
 Writes ``<out>/oracle_metering<suffix>.json`` and ``.md`` (every setting's mean delay
-and throughput per level, and the best setting's ratio to the best rule per level).
+and throughput per level, and the best setting's ratio to the best rule per level); ``--csv PATH``
+also every episode of each setting in the evaluation's ``results.csv`` columns, so that
+``benchmarks/cooperative_bar.py PATH RULES.csv --trained oracle_metering`` checks the oracle against
+the issue's whole bar (the paired per-seed interval included) on the same seeds.
 """
 from __future__ import annotations
 
 import argparse
+import csv
 import dataclasses
 import itertools
 import json
@@ -127,6 +131,10 @@ def main(argv=None) -> None:
     p.add_argument("--overrides", nargs="*", default=[], help="further evaluation overrides")
     p.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results")
     p.add_argument("--suffix", default="", help="appended to the output files' stem (oracle_metering<suffix>.md)")
+    p.add_argument("--csv", type=Path, default=None,
+                   help="every setting's episode rows, in the evaluation's results.csv columns (policy "
+                        "oracle_metering, or oracle_metering_<k> for the k-th of several settings), for "
+                        "benchmarks/cooperative_bar.py --trained oracle_metering")
     a = p.parse_args(argv)
 
     def cfg(policy: str, *extra: str):
@@ -138,14 +146,16 @@ def main(argv=None) -> None:
     rules = {"lc2013": summarise(_rows(cfg("lc2013"), None), a.demand)}
     for z in a.zipper_m:
         rules[f"zipper {z:g} m"] = summarise(_rows(cfg("zipper", f"rules.zipper_m={z}"), None), a.demand)
-    settings = []
+    settings, episodes = [], []
     grid = itertools.product(a.zipper_m, a.lanes, a.trigger_mps, a.from_m, a.window_m, a.hold_mps)
     for z, lanes, trigger, from_m, window, hold in grid:
         module = TensorDictModule(OracleMeter(z, from_m, trigger, lanes, window, env.approach_length_m, hold,
                                               env.speed_limit_mps),
                                   in_keys=[("agents", "ego")], out_keys=[("agents", "action")])
         params = dict(zipper_m=z, lanes=lanes, trigger_mps=trigger, from_m=from_m, window_m=window, hold_mps=hold)
-        settings.append({"params": params, "levels": summarise(_rows(cfg("zipper"), module), a.demand)})
+        rows = _rows(cfg("zipper"), module)
+        episodes.append(rows)
+        settings.append({"params": params, "levels": summarise(rows, a.demand)})
         print(params, {lv: round(v["mean_delay_s"], 2) for lv, v in settings[-1]["levels"].items()}, flush=True)
     best_rule = {lv: min(rules, key=lambda r: rules[r][lv]["mean_delay_s"]) for lv in a.demand}
 
@@ -184,6 +194,13 @@ def main(argv=None) -> None:
     stem = a.out / f"oracle_metering{a.suffix}"
     stem.with_suffix(".json").write_text(json.dumps(result, indent=2) + "\n")
     stem.with_suffix(".md").write_text(text)
+    if a.csv and episodes:
+        names = ["oracle_metering"] if len(episodes) == 1 else [f"oracle_metering_{k}" for k in range(len(episodes))]
+        table = [{"policy": name, **row} for name, rows in zip(names, episodes) for row in rows]
+        with a.csv.open("w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=list(table[0]))
+            writer.writeheader()
+            writer.writerows(table)
 
 
 if __name__ == "__main__":

@@ -1,4 +1,5 @@
 """The benchmarks' plumbing on a tiny budget (CI runs these, not the benchmarks themselves)."""
+import csv
 import json
 import subprocess
 import sys
@@ -216,9 +217,15 @@ def test_oracle_metering_never_triggered_is_zipper(tmp_path):
     proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "oracle_metering.py"), "--seeds", "2000",
                            "--demand", "high", "--zipper-m", "150", "--lanes", "both", "--trigger-mps", "0", "30",
                            "--from-m", "150", "--window-m", "100", "--overrides", "env.episode_s=60",
-                           "--out", str(tmp_path)], capture_output=True, text=True, timeout=180, cwd=ROOT)
+                           "--out", str(tmp_path), "--csv", str(tmp_path / "oracle.csv")],
+                          capture_output=True, text=True, timeout=180, cwd=ROOT)
     assert proc.returncode == 0, proc.stderr[-3000:]
     r = json.loads((tmp_path / "oracle_metering.json").read_text())
+    with (tmp_path / "oracle.csv").open() as f:  # the episodes, one per setting here, as the evaluation writes them
+        episodes = list(csv.DictReader(f))
+    assert [(e["policy"], e["demand"], e["seed"]) for e in episodes] == [
+        ("oracle_metering_0", "high", "2000"), ("oracle_metering_1", "high", "2000")]
+    assert float(episodes[0]["mean_delay_s"]) == r["settings"][0]["levels"]["high"]["mean_delay_s"]
     assert set(r["rules"]) == {"lc2013", "zipper 150 m"} and len(r["settings"]) == 2
     never, always = (s["levels"]["high"] for s in r["settings"])  # a trigger of 0 m/s never fires, 30 always
     assert never == r["rules"]["zipper 150 m"]["high"]  # so it is the zipper rule, episode for episode
