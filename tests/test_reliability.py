@@ -226,6 +226,24 @@ def test_checkpoint_of_another_config_loads_by_its_own_config(small_run, make_en
     assert r["agents", "action"].shape == (5, env.n_slots)
 
 
+@pytest.mark.parametrize("group,lenient", [("collector", True), ("logger", True), ("env", False), ("model", False)])
+def test_a_stored_field_this_code_lacks_is_dropped_where_it_cannot_matter(small_run, monkeypatch, group, lenient):
+    """A collector or logger option removed since the checkpoint was written is dropped; an env or
+    model field is refused (the policy may depend on it)."""
+    from merge_rl.training import checkpoints
+
+    path = resolve_checkpoint(small_run, "latest")
+    as_written = checkpoints.checkpoint_config(path)
+    stored = checkpoints.stored_config(path)
+    stored[group] = {**stored[group], "option_since_removed": True}
+    monkeypatch.setattr(checkpoints, "stored_config", lambda _: stored)
+    if lenient:
+        assert checkpoints.checkpoint_config(path) == as_written  # the extra field dropped, the rest as stored
+    else:
+        with pytest.raises(ConfigError, match="incompatible config: .*option_since_removed"):
+            checkpoints.checkpoint_config(path)
+
+
 def _cli(*overrides):
     return subprocess.run([sys.executable, "-m", "merge_rl.train", *overrides], capture_output=True,
                           text=True, timeout=180)

@@ -16,7 +16,7 @@ from pathlib import Path
 from omegaconf import OmegaConf
 from torchrl.checkpoint import Checkpoint, CheckpointRotation
 
-from merge_rl.config import Config, ConfigError, to_config
+from merge_rl.config import CollectorConfig, Config, ConfigError, LoggerConfig, to_config
 from merge_rl.objectives.registry import ALGORITHMS, algorithm
 
 CHECKPOINTS = "checkpoints"  # the checkpoint folder of a run
@@ -81,13 +81,24 @@ def stored_config(path: Path) -> dict:
     return stored
 
 
+#: Config groups whose fields a checkpoint's policy does not depend on (where and how it was collected,
+#: logged): one that this code no longer has is dropped when the checkpoint's config is read back,
+#: so that removing a collector or logger option does not orphan the checkpoints written before.
+LENIENT_GROUPS = {"collector": CollectorConfig, "logger": LoggerConfig}
+
+
 def checkpoint_config(path: Path) -> Config:
     """The :class:`Config` a checkpoint was trained with, its ``algo`` as its algorithm's class.
 
     Fields that the schema no longer has (``algo`` fields of another algorithm, written when every
-    algorithm shared one flat schema; the removed top-level ``policy``) are dropped.
+    algorithm shared one flat schema; the removed top-level ``policy``; options of the groups that
+    shape neither the weights nor what the policy sees, :data:`LENIENT_GROUPS`) are dropped; an
+    unknown ``env`` or ``model`` field is refused.
     """
     stored = {k: v for k, v in stored_config(path).items() if k in {f.name for f in dataclasses.fields(Config)}}
+    for group, cls in LENIENT_GROUPS.items():
+        if isinstance(stored.get(group), dict):
+            stored[group] = {k: v for k, v in stored[group].items() if k in {f.name for f in dataclasses.fields(cls)}}
     algo = dict(stored.get("algo") or {})
     name = algo.get("name", "poca")
     if name not in ALGORITHMS:
