@@ -87,6 +87,12 @@ def stored_config(path: Path) -> dict:
 LENIENT_GROUPS = {"collector": CollectorConfig, "logger": LoggerConfig}
 
 
+def _known_fields(stored: dict, cls) -> dict:
+    """The entries of ``stored`` that are fields of the dataclass ``cls``."""
+    known = {f.name for f in dataclasses.fields(cls)}
+    return {k: v for k, v in stored.items() if k in known}
+
+
 def checkpoint_config(path: Path) -> Config:
     """The :class:`Config` a checkpoint was trained with, its ``algo`` as its algorithm's class.
 
@@ -95,18 +101,17 @@ def checkpoint_config(path: Path) -> Config:
     shape neither the weights nor what the policy sees, :data:`LENIENT_GROUPS`) are dropped; an
     unknown ``env`` or ``model`` field is refused.
     """
-    stored = {k: v for k, v in stored_config(path).items() if k in {f.name for f in dataclasses.fields(Config)}}
+    stored = _known_fields(stored_config(path), Config)
     for group, cls in LENIENT_GROUPS.items():
         if isinstance(stored.get(group), dict):
-            stored[group] = {k: v for k, v in stored[group].items() if k in {f.name for f in dataclasses.fields(cls)}}
+            stored[group] = _known_fields(stored[group], cls)
     algo = dict(stored.get("algo") or {})
     name = algo.get("name", "poca")
     if name not in ALGORITHMS:
         raise ConfigError(f"checkpoint {str(path)!r} was trained with algo.name={name!r}, "
                           f"not a registered algorithm ({sorted(ALGORITHMS)})")
     cls = algorithm(name).config
-    known = {f.name for f in dataclasses.fields(cls)}
-    stored = {**stored, "algo": {k: v for k, v in algo.items() if k in known}}
+    stored = {**stored, "algo": _known_fields(algo, cls)}
     try:
         schema = OmegaConf.merge(OmegaConf.structured(Config), {"algo": OmegaConf.structured(cls)})
         return to_config(OmegaConf.merge(schema, stored))
