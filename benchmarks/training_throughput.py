@@ -17,6 +17,10 @@ In one run, each variant in its own fresh process, one after the other, per regi
   what this machine gives ``W`` envs that do nothing else, the ceiling of any ``W``-worker collection;
 - ``collect``: training's collection alone (:func:`merge_rl.training.collection.batches`: the config's
   collector and workers, the attention actor in the loop, the weight push before every batch);
+- ``collect_free``: the same collection with the ``env`` variant's random draw as the policy
+  (:class:`RandomLegalPolicy`: no network, no weights to push): what TorchRL's collector and its
+  worker processes cost by themselves, the ceiling of ``collect`` for any policy
+  (``collect_free_ratio = collect_free / (workers x env)``);
 - ``train``: the full loop (``python -m merge_rl.train``, no evaluation), timed by its own
   ``collect_s`` / ``optimise_s`` scalars, the first iteration (worker start) left out.
 
@@ -51,6 +55,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from tensordict.nn import TensorDictModuleBase
+
 ROOT = Path(__file__).resolve().parents[1]
 if "--code" in sys.argv:  # internal: a variant measured with another checkout's package (--baseline)
     ROOT = Path(sys.argv[sys.argv.index("--code") + 1]).resolve()
@@ -78,11 +84,6 @@ def measure_env(overrides: list[str], steps: int, workers_env: bool = True) -> d
     td = env.reset()
     agents = 0.0
 
-    def random_legal(td):
-        legal = td["agents", "action_mask"]
-        td["agents", "action"] = ((torch.rand(legal.shape[:-1]) < 0.5) & legal[..., 1]).long()
-        return td
-
     for _ in range(50):  # warm-up: SUMO start, first vehicles
         _, td = env.step_and_maybe_reset(random_legal(td))
     start = time.perf_counter()
@@ -95,7 +96,28 @@ def measure_env(overrides: list[str], steps: int, workers_env: bool = True) -> d
             "merge_hold_share": env.config.merge_hold_share}
 
 
-def measure_collect(overrides: list[str], steps: int) -> dict:
+class RandomLegalPolicy(TensorDictModuleBase):
+    """:func:`random_legal` as a collector's policy: ``collect_free`` measures TorchRL's collection
+    machinery with the ``env`` variant's draw in place of the network (no weights, no log-probs)."""
+
+    in_keys = [("agents", "action_mask")]
+    out_keys = [("agents", "action")]
+
+    def forward(self, td):
+        return random_legal(td)
+
+
+def random_legal(td):
+    """Merge with probability 1/2 where legal, else keep: the reference's random actions."""
+    import torch
+
+    legal = td["agents", "action_mask"]
+    td["agents", "action"] = ((torch.rand(legal.shape[:-1]) < 0.5) & legal[..., 1]).long()
+    return td
+
+
+def measure_collect(overrides: list[str], steps: int, free: bool = False) -> dict:
+    """Training's collection; ``free``: with :class:`RandomLegalPolicy` instead of the actor."""
     import torch
 
     from merge_rl.training.collection import batches
@@ -108,7 +130,7 @@ def measure_collect(overrides: list[str], steps: int) -> dict:
     per_batch = probe.collector.frames_per_batch
     n = max(2, steps // per_batch) + 1
     cfg = compose([*overrides, f"collector.total_frames={n * per_batch}"])
-    actor, _ = build_learner(cfg, MergeEnv(cfg.env))
+    actor = RandomLegalPolicy() if free else build_learner(cfg, MergeEnv(cfg.env))[0]
     counters = {"iteration": 0, "frames": 0}
     stream = batches(cfg, actor, counters)
     frames, start = 0, None
@@ -172,6 +194,7 @@ def main(argv=None) -> None:
         overrides = [*REGIMES[a.regime], *a.overrides, *a.extra]
         fn = {"env": lambda: measure_env(overrides, a.steps),
               "env_eval": lambda: measure_env(overrides, a.steps, workers_env=False), "collect": lambda: measure_collect(overrides, a.steps),
+              "collect_free": lambda: measure_collect(overrides, a.steps, free=True),
               "train": lambda: measure_train(overrides, a.iterations)}[a.variant]
         print(json.dumps(fn()))
         return
@@ -208,6 +231,8 @@ def main(argv=None) -> None:
     def ratios(row: dict, env: dict, parallel: dict, env_eval: dict) -> dict:
         base = row["collect"]["workers"] * env["steps_per_s"]
         base_eval = row["collect"]["workers"] * env_eval["steps_per_s"]
+        if "collect_free" in row:
+            row = {**row, "collect_free_ratio": row["collect_free"]["steps_per_s"] / base}
         return {**row, "collect_ratio": row["collect"]["steps_per_s"] / base,
                 "train_ratio": row["train"]["steps_per_s"] / base,
                 "collect_ratio_eval_env": row["collect"]["steps_per_s"] / base_eval,
@@ -226,6 +251,7 @@ def main(argv=None) -> None:
         parallel = measure_parallel(regime, workers)
         row, old, cand = {"env": env, "env_eval": env_eval, "env_parallel": parallel,
                           "parallel_ceiling": parallel["steps_per_s"] / (workers * env["steps_per_s"])}, {}, {}
+        row["collect_free"] = measure(regime, "collect_free")  # the collector alone: the ceiling of collect
         for variant in ("collect", "train"):
             if a.baseline:  # alternately: the baseline first, then this code
                 old[variant] = measure(regime, variant, a.baseline)
@@ -242,8 +268,8 @@ def main(argv=None) -> None:
     print(f"\nload average {results['load_average_start']:.2f} -> {results['load_average_end']:.2f}")
     print("| regime | agents/step | env steps/s (1 env) | eval env steps/s | W envs at once / (W x env) | workers | "
           "collect steps/s | train steps/s | collect / (W x env) | train / (W x env) | collect / (W x eval env) | "
-          "train / (W x eval env) | collect / (W envs at once) | optimise share |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+          "train / (W x eval env) | collect / (W envs at once) | optimise share | free collect / (W x env) |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for regime in a.regimes:
         for label, r in ((regime, results[regime]), (f"{regime} (baseline)", results[regime].get("baseline")),
                          (f"{regime}, {' '.join(a.candidate or [])}", results[regime].get("candidate"))):
@@ -255,7 +281,7 @@ def main(argv=None) -> None:
                   f"{r['collect']['workers']} | {r['collect']['steps_per_s']:.0f} | {r['train']['steps_per_s']:.0f} | "
                   f"{r['collect_ratio']:.2f} | {r['train_ratio']:.2f} | {r['collect_ratio_eval_env']:.2f} | "
                   f"{r['train_ratio_eval_env']:.2f} | {r['collect_vs_parallel']:.2f} | "
-                  f"{r['train']['optimise_share']:.2f} |")
+                  f"{r['train']['optimise_share']:.2f} | {results[regime]['collect_free_ratio']:.2f} |")
     if a.json:
         a.json.write_text(json.dumps(results, indent=2))
 

@@ -24,8 +24,10 @@ def test_training_throughput_measures_all_three_variants(tmp_path):
     assert candidate["overrides"] == ["learner_threads=1"]
     assert candidate["collect"]["steps_per_s"] > 0 and candidate["train"]["steps_per_s"] > 0
     assert abs(candidate["train_ratio"] - candidate["train"]["steps_per_s"] / result["env"]["steps_per_s"]) < 1e-9
-    for variant in ("env", "env_eval", "collect", "train"):
+    for variant in ("env", "env_eval", "collect", "collect_free", "train"):
         assert result[variant]["steps_per_s"] > 0
+    # the collector with the reference's random draw instead of the actor: the ceiling of collect
+    assert abs(result["collect_free_ratio"] - result["collect_free"]["steps_per_s"] / result["env"]["steps_per_s"]) < 1e-9
     assert result["collect"]["workers"] == 1
     # the reference is the workers' env (with the collector's exploring holds), env_eval the evaluation's
     assert result["env"]["merge_hold_share"] == compose(TINY).collector.merge_hold_share > 0
