@@ -12,7 +12,7 @@ from torch import nn
 from torchrl.envs.utils import ExplorationType, exploration_type
 from torchrl.modules import MaskedCategorical, ProbabilisticActor
 
-from merge_rl.models.attention import ObservationEncoder, per_active
+from merge_rl.models.attention import ObservationEncoder, per_active, run_layers
 
 #: Input keys of the actor, in the order ``PolicyNet.forward`` takes them.
 ACTOR_IN_KEYS = [
@@ -48,7 +48,16 @@ class PolicyNet(nn.Module):
                 self.head[-1].bias.copy_(torch.as_tensor(initial_logits, dtype=self.head[-1].bias.dtype))
 
     def forward(self, ego, neighbours, neighbour_mask, mask) -> torch.Tensor:
-        return per_active(lambda e, n, m: self.head(self.encoder.rows(e, n, m)), mask, ego, neighbours, neighbour_mask)
+        return per_active(lambda e, n, m: run_layers(self.head, self.encoder.rows(e, n, m)), mask, ego, neighbours,
+                          neighbour_mask)
+
+    def rollout_logits(self, ego, neighbours, neighbour_mask, mask) -> torch.Tensor:
+        """:meth:`forward`'s logits (to float rounding) in fewer operations, for one rollout step's
+        few agents: every active agent attends (one that sees no neighbour pools to zeros, as in
+        :meth:`ObservationEncoder.rows`) and the neighbour sets are not packed. Both save work
+        only over thousands of rows with gradients, where :meth:`forward` runs (the loss)."""
+        return per_active(lambda e, n, m: run_layers(self.head, self.encoder(e, n, m, pack=False)), mask, ego,
+                          neighbours, neighbour_mask)
 
 
 def make_actor(
@@ -113,7 +122,7 @@ class SamplingPolicy(TensorDictModuleBase):
             agents.set(ACTION_KEY[1], action)
             agents.set(LOG_PROB_KEY[1], torch.zeros(action.shape))
             return tensordict
-        logits = self.net(*(agents.get(key[1]) for key in ACTOR_IN_KEYS))
+        logits = self.net.rollout_logits(*(agents.get(key[1]) for key in ACTOR_IN_KEYS))
         logits = logits.masked_fill(~legal, float("-inf"))
         logits = logits - logits.logsumexp(-1, keepdim=True)
         probs = logits.softmax(-1)

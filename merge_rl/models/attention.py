@@ -32,6 +32,28 @@ def masked_mean(x: torch.Tensor, mask: torch.Tensor, dim: int = -2) -> torch.Ten
     return (x * m).sum(dim) / m.sum(dim).clamp_min(1.0)
 
 
+def run_layers(module: nn.Module, x: torch.Tensor) -> torch.Tensor:
+    """``module(x)`` for the layers these models are made of (``Linear``, ``ReLU``, ``LayerNorm``
+    and ``Sequential`` chains of them) as plain functional calls, the same operations.
+
+    Why: a rollout step runs each layer on a handful of rows, where ``nn.Module.__call__``'s own
+    cost (hook checks, dispatch) is as large as the layer's; with the ~15 module calls of a
+    forward, the actor's net took about twice the time of the same operations called directly
+    (measured on live rollout steps). Other modules are called as usual.
+    """
+    if isinstance(module, nn.Linear):
+        return nn.functional.linear(x, module.weight, module.bias)
+    if isinstance(module, nn.ReLU):
+        return nn.functional.relu(x)
+    if isinstance(module, nn.LayerNorm):
+        return nn.functional.layer_norm(x, module.normalized_shape, module.weight, module.bias, module.eps)
+    if isinstance(module, nn.Sequential):
+        for layer in module:
+            x = run_layers(layer, x)
+        return x
+    return module(x)
+
+
 def _under_vmap(x: torch.Tensor) -> bool:
     try:
         return torch._C._functorch.is_batchedtensor(x)
@@ -57,14 +79,16 @@ def _group(size: int) -> int:
     return -(-GROUP_ENTITIES // max(size, 1))
 
 
-def fused_attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+def fused_attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask: torch.Tensor,
+                    pack: bool = True) -> torch.Tensor:
     """``softmax(q k^T / sqrt(d)) v`` per set and head, masked keys at weight 0 (PyTorch's fused
     ``scaled_dot_product_attention``); ``q, k, v`` ``[..., S, heads, d]``, ``mask`` ``[..., S]``.
 
     A set with no active entity attends to all of them instead (finite; callers zero it). Small
     sets (the neighbours: S = 4 to 6) are packed ``g`` to one with a block-diagonal mask, so that
     the kernel runs on ``g``-times fewer, larger sets: its cost is per set and head at these sizes
-    (measured 1.6x faster for 4,203 sets of 4, fwd + bwd), the outputs are the same.
+    (measured 1.6x faster for 4,203 sets of 4, fwd + bwd), the outputs are the same. ``pack=False``
+    skips that: for the few sets of a rollout step, the packing's own operations cost more.
     """
     if _under_vmap(q):  # the fused kernel has no vmap rule (TorchRL's GAE vmaps value networks)
         return _einsum_attention(q, k, v, mask)
@@ -72,7 +96,7 @@ def fused_attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask: tor
     key_ok = mask | ~mask.any(-1, keepdim=True)
     rows = key_ok.numel() // max(size, 1)
     group = _group(size)
-    if group < 2 or rows < 2 * group:
+    if not pack or group < 2 or rows < 2 * group:
         att = nn.functional.scaled_dot_product_attention(
             q.transpose(-3, -2), k.transpose(-3, -2), v.transpose(-3, -2),
             attn_mask=key_ok.unsqueeze(-2).unsqueeze(-2))
@@ -114,15 +138,16 @@ class EntityAttention(nn.Module):
         self.proj = nn.Linear(hidden, hidden)
         self.norm = nn.LayerNorm(hidden)
 
-    def forward(self, x: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(self, x: torch.Tensor, mask: torch.Tensor, pack: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
+        """``pack=False``: no packing of small sets in :func:`fused_attention` (rollouts: few sets)."""
         rows, size = x.shape[0], mask.shape[-1]
-        pad = -rows % _group(size) if x.ndim == 3 and rows and not _under_vmap(x) else 0
+        pad = -rows % _group(size) if pack and x.ndim == 3 and rows and not _under_vmap(x) else 0
         if pad:  # whole groups for fused_attention: pad the raw inputs here, not q, k and v there
             x = torch.cat([x, x.new_zeros(pad, *x.shape[1:])])
             mask = torch.cat([mask, mask.new_zeros(pad, size)])
             out, pooled = self.attend(*self.project(x, mask), mask)
             return out[:rows], pooled[:rows]
-        return self.attend(*self.project(x, mask), mask)
+        return self.attend(*self.project(x, mask), mask, pack)
 
     def project(self, x: torch.Tensor, mask: torch.Tensor | None = None) -> tuple[torch.Tensor, ...]:
         """Per-entity embedding ``h [..., S, H]`` and ``q, k, v [..., S, heads, H/heads]``.
@@ -131,15 +156,15 @@ class EntityAttention(nn.Module):
         baselines) projects each entity once and gathers, instead of once per set. ``mask``
         zeroes the inputs of masked entities first; ``None``: every row is an active entity.
         """
-        h = self.embed(x if mask is None else torch.where(mask.unsqueeze(-1), x, torch.zeros_like(x)))
-        q, k, v = self.qkv(h).unflatten(-1, (3, self.heads, -1)).unbind(-3)
+        h = run_layers(self.embed, x if mask is None else torch.where(mask.unsqueeze(-1), x, torch.zeros_like(x)))
+        q, k, v = run_layers(self.qkv, h).unflatten(-1, (3, self.heads, -1)).unbind(-3)
         return h, q, k, v
 
-    def attend(self, h, q, k, v, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def attend(self, h, q, k, v, mask: torch.Tensor, pack: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
         """Masked residual self-attention over the set, LayerNorm, masked mean pool."""
         keep = mask.unsqueeze(-1)
-        att = fused_attention(q, k, v, mask).flatten(-2)  # [..., S, H]
-        out = self.norm(h + self.proj(att))
+        att = fused_attention(q, k, v, mask, pack).flatten(-2)  # [..., S, H]
+        out = run_layers(self.norm, h + run_layers(self.proj, att))
         out = torch.where(keep, out, torch.zeros_like(out))
         return out, masked_mean(out, mask)
 
@@ -183,8 +208,8 @@ class EntityAttention(nn.Module):
         l_gg = (qg * kg).sum(-1).transpose(1, 2) * scale  # [B, heads, i]
         wq = torch.where(eye, l_gg.unsqueeze(-1), lq).masked_fill(~key_ok, low).softmax(-1)  # [B, heads, i, l]
         att_own = wq @ vhT + torch.diagonal(wq, dim1=-2, dim2=-1).unsqueeze(-1) * (vgT - vhT)
-        x_own = hg + self.proj(att_own.transpose(1, 2).flatten(-2))  # [B, i, H]
-        pooled = self.norm(x_own) * (mask / count[:, None]).unsqueeze(-1).to(hg.dtype)
+        x_own = hg + run_layers(self.proj, att_own.transpose(1, 2).flatten(-2))  # [B, i, H]
+        pooled = run_layers(self.norm, x_own) * (mask / count[:, None]).unsqueeze(-1).to(hg.dtype)
         if size == 1:
             return pooled
 
@@ -220,7 +245,7 @@ class EntityAttention(nn.Module):
         x = (coef_i.permute(0, 2, 3, 1, 4).reshape(rows, size, size, terms) @ p_i.reshape(rows, size, terms, hidden)
              + (coef_j @ val_j).transpose(1, 2))  # [B, i, j, H]: residual + projected attention
         weights = (valid.squeeze(1) / count[:, None, None]).to(x.dtype)  # [B, i, j]
-        return pooled + (weights.unsqueeze(-2) @ self.norm(x)).squeeze(-2)
+        return pooled + (weights.unsqueeze(-2) @ run_layers(self.norm, x)).squeeze(-2)
 
 
 class ObservationEncoder(nn.Module):
@@ -249,10 +274,11 @@ class ObservationEncoder(nn.Module):
         self.out = nn.Sequential(nn.Linear(hidden + width, hidden), nn.ReLU())
 
     def forward(
-        self, ego: torch.Tensor, neighbours: torch.Tensor, neighbour_mask: torch.Tensor
+        self, ego: torch.Tensor, neighbours: torch.Tensor, neighbour_mask: torch.Tensor, pack: bool = True
     ) -> torch.Tensor:
-        _, pooled = self.neighbours(neighbours, neighbour_mask)
-        return self.out(torch.cat([self.ego(ego), pooled], dim=-1))
+        """``pack=False``: the rollout path (:meth:`EntityAttention.forward`)."""
+        _, pooled = self.neighbours(neighbours, neighbour_mask, pack)
+        return run_layers(self.out, torch.cat([run_layers(self.ego, ego), pooled], dim=-1))
 
     def rows(self, ego: torch.Tensor, neighbours: torch.Tensor, neighbour_mask: torch.Tensor) -> torch.Tensor:
         """:meth:`forward` on rows ``[M, ...]``, attending only for the agents that see a neighbour
@@ -261,7 +287,7 @@ class ObservationEncoder(nn.Module):
         if bool(seen.all()):
             return self(ego, neighbours, neighbour_mask)
         pooled = per_active(lambda n, m: self.neighbours(n, m)[1], seen, neighbours, neighbour_mask)
-        return self.out(torch.cat([self.ego(ego), pooled], dim=-1))
+        return run_layers(self.out, torch.cat([run_layers(self.ego, ego), pooled], dim=-1))
 
 
 def per_active(fn, mask: torch.Tensor, *xs: torch.Tensor) -> torch.Tensor:

@@ -19,7 +19,7 @@ from tensordict.nn import TensorDictModule
 from torch import nn
 
 from merge_rl.models.actor import ACTOR_IN_KEYS
-from merge_rl.models.attention import EntityAttention, ObservationEncoder
+from merge_rl.models.attention import EntityAttention, ObservationEncoder, run_layers
 
 #: Input keys of :class:`POCACritic`: the actor's keys plus the actions.
 CRITIC_IN_KEYS = [*ACTOR_IN_KEYS, ("agents", "action")]
@@ -52,7 +52,7 @@ class POCACritic(nn.Module):
         frac = count.to(pooled.dtype) / n_slots  # active fraction n / N
         # no mask on the output: an empty zone has a learned value (AVs keep arriving), not an
         # absorbing zero (Cohen et al. 2021); its input is the all-masked pooling (zeros) and n/N = 0
-        return self.head(torch.cat([pooled, frac], -1))
+        return run_layers(self.head, torch.cat([pooled, frac], -1))
 
     #: Buckets of steps for the set computations: a bucket's sets are padded to its most crowded
     #: step, so steps are sorted by their number ``n`` of active agents and cut into buckets of
@@ -107,10 +107,10 @@ class POCACritic(nn.Module):
     def _entities(self, x: torch.Tensor, ids: torch.Tensor) -> tuple[torch.Tensor, ...]:
         """The agent attention's entities ``x [M, H]`` projected row by row, then gathered into
         the sets' layout ``ids [P]`` (one gather for all buckets): ``h [P, H]``, ``qkv [P, 3H]``."""
-        h = self.agents.embed(x)
+        h = run_layers(self.agents.embed, x)
         if not len(x):  # no active agent: every slot is padding
             return h.new_zeros(len(ids), h.shape[-1]), h.new_zeros(len(ids), 3 * h.shape[-1])
-        return h[ids], self.agents.qkv(h)[ids]
+        return h[ids], run_layers(self.agents.qkv, h)[ids]
 
     def _unpack(self, h: torch.Tensor, qkv: torch.Tensor, b: int, n: int) -> tuple[torch.Tensor, ...]:
         """One bucket's ``(h, q, k, v)`` ``[b, n, ...]`` (as :meth:`EntityAttention.project`)."""

@@ -231,3 +231,15 @@ def test_initial_action_logits_start_the_actor_near_the_prior():
     assert (probs - prior.softmax(-1)).abs().max() < 0.05  # every state near the prior's distribution
     default = make_actor(E, F, hidden=H, heads=4, n_actions=4)
     assert default.module[0].module.head[-1].bias.abs().max() < 1.0  # PyTorch's own init otherwise
+
+
+@pytest.mark.parametrize("batch", [(), (40,)])
+def test_rollout_logits_equal_the_forward(nets, batch):
+    """The collectors' path (every active agent attends, no packing) gives the loss's logits,
+    agents that see no neighbour included."""
+    net = nets[0].module[0].module
+    a = make_td(batch=batch, seed=6)["agents"]
+    a["neighbour_mask"][..., 1, :] = False  # one agent sees nobody
+    args = [a[k] for k in ("ego", "neighbours", "neighbour_mask", "mask")]
+    with torch.no_grad():
+        torch.testing.assert_close(net.rollout_logits(*args), net(*args), rtol=0, atol=1e-6)

@@ -1,7 +1,7 @@
 """Masked entity attention: masking, permutation, all-masked sets."""
 import torch
 
-from merge_rl.models.attention import EntityAttention, ObservationEncoder, masked_mean
+from merge_rl.models.attention import EntityAttention, ObservationEncoder, masked_mean, run_layers
 
 
 def test_masked_mean_matches_hand_computation():
@@ -57,3 +57,23 @@ def test_observation_encoder_shapes_and_no_neighbours():
     assert h.shape == (2, 5, 16) and torch.isfinite(h).all()
     # without neighbours the output depends on ego only
     torch.testing.assert_close(enc(ego, torch.randn_like(nb), nmask), h)
+
+
+def test_run_layers_is_the_modules_call_bit_for_bit():
+    torch.manual_seed(4)
+    layers = torch.nn.Sequential(torch.nn.Linear(4, 8), torch.nn.ReLU(), torch.nn.LayerNorm(8), torch.nn.Linear(8, 3))
+    x = torch.randn(7, 4)
+    assert torch.equal(run_layers(layers, x), layers(x))
+    other = torch.nn.Tanh()  # not one of the layers it knows: called as usual
+    assert torch.equal(run_layers(other, x), other(x))
+
+
+def test_unpacked_attention_equals_the_packed_one():
+    """``pack=False`` (rollouts) computes the same sets as the packed default, to float rounding."""
+    torch.manual_seed(5)
+    att = EntityAttention(4, hidden=16, heads=4)
+    x, mask = torch.randn(40, 4, 4), torch.rand(40, 4) > 0.3  # 40 sets of 4: packed by default
+    out, pooled = att(x, mask)
+    out_u, pooled_u = att(x, mask, pack=False)
+    torch.testing.assert_close(out_u, out, rtol=0, atol=1e-6)
+    torch.testing.assert_close(pooled_u, pooled, rtol=0, atol=1e-6)

@@ -30,12 +30,14 @@ def test_same_actions_and_log_probs_as_the_actor(batch, n_actions):
             want_a, want_lp = _draw(actor, td, seed)
         got_a, got_lp = _draw(lean, td, seed)
         assert torch.equal(got_a, want_a)
-        assert torch.equal(got_lp, want_lp)
+        # the rollout net's logits equal the actor's to float rounding (no packing of small sets)
+        torch.testing.assert_close(got_lp, want_lp, rtol=0, atol=1e-6)
         assert legal.gather(-1, got_a.unsqueeze(-1)).all()
     with set_exploration_type(ExplorationType.DETERMINISTIC), torch.no_grad():
         want_a, want_lp = _draw(actor, td, 0)
         got_a, got_lp = _draw(lean, td, 0)
-    assert torch.equal(got_a, want_a) and torch.equal(got_lp, want_lp)
+    assert torch.equal(got_a, want_a)
+    torch.testing.assert_close(got_lp, want_lp, rtol=0, atol=1e-6)
 
 
 def test_shares_the_actors_parameters():
@@ -68,8 +70,8 @@ def test_a_step_without_choices_skips_the_net():
     td["agents", "action_mask"] = legal
     with torch.no_grad():
         want_a, want_lp = _draw(actor, td, 0)
-    calls = []
-    lean.net.register_forward_hook(lambda *_: calls.append(1))
+    calls, rollout_logits = [], lean.net.rollout_logits
+    lean.net.rollout_logits = lambda *args: calls.append(1) or rollout_logits(*args)
     torch.manual_seed(0)
     state = torch.get_rng_state()
     out = lean(td.clone())
