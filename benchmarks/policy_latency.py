@@ -7,7 +7,8 @@ Per regime, one ``MergeEnv`` drives ``--states`` steps with the actor and record
 then both policies act on the same recorded states, alternately, ``--repeats`` rounds (one torch
 thread, no gradients, as in a collector worker). Reported: milliseconds per step for each (the
 median round), their ratio, and the bare net's time (``PolicyNet`` alone, no sampling) for the
-part of the cost that is the network. The lean twin
+part of the cost that is the network, through its ``forward`` (the loss's path) and through
+``rollout_logits`` (the lean twin's: no packing of small sets, layers called functionally). The lean twin
 (:class:`merge_rl.models.SamplingPolicy`) draws the same actions from the same random stream
 (``tests/models/test_sampling_policy.py``), so only the time differs.
 """
@@ -60,15 +61,18 @@ def measure(overrides: list[str], n: int, repeats: int) -> dict:
     actor, states, agents = record_states(overrides, n)
     lean, net = rollout_policy(actor), actor.module[0].module
     bare = lambda td: net(*(td.get(key) for key in ACTOR_IN_KEYS))  # noqa: E731
-    rounds = {"actor": [], "lean": [], "net": []}
+    rollout = lambda td: net.rollout_logits(*(td.get(key) for key in ACTOR_IN_KEYS))  # noqa: E731
+    rounds = {"actor": [], "lean": [], "net": [], "rollout_net": []}
     with torch.no_grad():
         for _ in range(repeats):
             rounds["actor"].append(per_step_ms(actor, [s.clone() for s in states]))
             rounds["lean"].append(per_step_ms(lean, [s.clone() for s in states]))
             rounds["net"].append(per_step_ms(bare, states))
+            rounds["rollout_net"].append(per_step_ms(rollout, states))
     ms = {k: statistics.median(v) for k, v in rounds.items()}
     return {"agents_per_step": agents, "actor_ms": ms["actor"], "lean_ms": ms["lean"], "net_ms": ms["net"],
-            "actor_over_lean": ms["actor"] / ms["lean"], "states": n, "repeats": repeats}
+            "rollout_net_ms": ms["rollout_net"], "actor_over_lean": ms["actor"] / ms["lean"],
+            "net_over_rollout_net": ms["net"] / ms["rollout_net"], "states": n, "repeats": repeats}
 
 
 def main(argv=None) -> None:
@@ -79,11 +83,13 @@ def main(argv=None) -> None:
     p.add_argument("--json", type=Path, default=None)
     a = p.parse_args(argv)
     results = {regime: measure(REGIMES[regime], a.states, a.repeats) for regime in a.regimes}
-    print("| regime | agents/step | ProbabilisticActor [ms/step] | lean twin [ms/step] | net alone [ms/step] | actor / lean |")
-    print("|---|---|---|---|---|---|")
+    print("| regime | agents/step | ProbabilisticActor [ms/step] | lean twin [ms/step] | net alone [ms/step] | "
+          "its rollout path [ms/step] | actor / lean | net / rollout path |")
+    print("|---|---|---|---|---|---|---|---|")
     for regime, r in results.items():
         print(f"| {regime} | {r['agents_per_step']:.1f} | {r['actor_ms']:.3f} | {r['lean_ms']:.3f} | "
-              f"{r['net_ms']:.3f} | {r['actor_over_lean']:.2f} |")
+              f"{r['net_ms']:.3f} | {r['rollout_net_ms']:.3f} | {r['actor_over_lean']:.2f} | "
+              f"{r['net_over_rollout_net']:.2f} |")
     if a.json:
         a.json.write_text(json.dumps(results, indent=2))
 

@@ -94,6 +94,7 @@ def test_policy_latency_times_both_policies_on_the_same_states(tmp_path):
     r = json.loads(out.read_text())["default"]
     assert r["states"] == 20 and r["actor_ms"] > 0 and r["lean_ms"] > 0 and r["net_ms"] > 0
     assert abs(r["actor_over_lean"] - r["actor_ms"] / r["lean_ms"]) < 1e-9
+    assert r["rollout_net_ms"] > 0 and abs(r["net_over_rollout_net"] - r["net_ms"] / r["rollout_net_ms"]) < 1e-9
     assert "| default |" in proc.stdout
 
 
