@@ -1,7 +1,7 @@
 """Training throughput side by side: one env with random actions, training's collection alone, the full training loop.
 
     python benchmarks/training_throughput.py [--regimes default many_agents] [--steps 4096] [--iterations 6]
-                                             [--json PATH] [--overrides ...]
+                                             [--rounds 1] [--json PATH] [--overrides ...]
 
 In one run, each variant in its own fresh process, one after the other, per regime:
 
@@ -41,6 +41,10 @@ only the ``collect_s`` and ``optimise_s`` phases (the measure until session 10).
 ``--baseline ROOT`` compares with another checkout of the code (e.g. ``git worktree add /tmp/base
 <commit>``): per regime, ``collect`` and ``train`` run once with ROOT's package and once with this
 one, alternately, against the same ``env`` measurement; the JSON gets ``baseline`` entries per regime.
+``--rounds R`` repeats every variant of a regime R times, one round after the other (this
+machine's rate for the same variant moves by 15-40% within minutes): the JSON keeps each round
+under ``rounds`` and reports every number as its median over the rounds (the ratios: the median of
+each round's ratio, measured side by side within the round).
 CI runs the plumbing on a tiny budget (``tests/test_benchmarks.py``); the figures in the README
 come from a full run.
 """
@@ -49,6 +53,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -179,6 +184,8 @@ def main(argv=None) -> None:
     p.add_argument("--regimes", nargs="+", default=list(REGIMES), choices=list(REGIMES))
     p.add_argument("--steps", type=int, default=4096, help="env steps measured for env and collect")
     p.add_argument("--iterations", type=int, default=6, help="timed training iterations")
+    p.add_argument("--rounds", type=int, default=1,
+                   help="repeat every variant this many times, interleaved; report each number's median")
     p.add_argument("--json", type=Path, default=None)
     p.add_argument("--overrides", nargs="*", default=[], help="applied to every variant")
     p.add_argument("--baseline", type=Path, default=None,
@@ -190,6 +197,8 @@ def main(argv=None) -> None:
     p.add_argument("--regime", help=argparse.SUPPRESS)
     p.add_argument("--code", help=argparse.SUPPRESS)  # internal: read before parsing (ROOT)
     a = p.parse_args(argv)
+    if a.rounds < 1:
+        p.error(f"--rounds must be >= 1, got {a.rounds}")
     if a.variant:
         overrides = [*REGIMES[a.regime], *a.overrides, *a.extra]
         fn = {"env": lambda: measure_env(overrides, a.steps),
@@ -244,7 +253,9 @@ def main(argv=None) -> None:
         results["baseline_root"] = str(a.baseline)
         results["baseline_commit"] = _commit(a.baseline)
     results["commit"] = _commit(ROOT)
-    for regime in a.regimes:
+
+    def one_round(regime: str) -> dict:
+        """Every variant of ``regime`` once, in order; the ratios within the round."""
         env = measure(regime, "env")
         env_eval = measure(regime, "env_eval")
         workers = compose_workers(regime, a.overrides)
@@ -258,11 +269,16 @@ def main(argv=None) -> None:
             row[variant] = measure(regime, variant)
             if a.candidate:
                 cand[variant] = measure(regime, variant, extra=a.candidate)
-        results[regime] = ratios(row, env, parallel, env_eval)
+        result = ratios(row, env, parallel, env_eval)
         if a.baseline:
-            results[regime]["baseline"] = {k: v for k, v in ratios(old, env, parallel, env_eval).items()}
+            result["baseline"] = {k: v for k, v in ratios(old, env, parallel, env_eval).items()}
         if a.candidate:
-            results[regime]["candidate"] = {"overrides": a.candidate, **ratios(cand, env, parallel, env_eval)}
+            result["candidate"] = {"overrides": a.candidate, **ratios(cand, env, parallel, env_eval)}
+        return result
+
+    for regime in a.regimes:
+        per_round = [one_round(regime) for _ in range(a.rounds)]
+        results[regime] = {**median_of(per_round), "rounds": per_round} if a.rounds > 1 else per_round[0]
     results["load_average_end"] = os.getloadavg()[0]
 
     print(f"\nload average {results['load_average_start']:.2f} -> {results['load_average_end']:.2f}")
@@ -284,6 +300,21 @@ def main(argv=None) -> None:
                   f"{r['train']['optimise_share']:.2f} | {results[regime]['collect_free_ratio']:.2f} |")
     if a.json:
         a.json.write_text(json.dumps(results, indent=2))
+
+
+def median_of(rounds: list[dict]) -> dict:
+    """Each number of the rounds' results (same structure) replaced by its median over the rounds;
+    anything else as in the first round. The ratios are the medians of each round's ratio."""
+    first = rounds[0]
+    out = {}
+    for key, value in first.items():
+        if isinstance(value, dict):
+            out[key] = median_of([r[key] for r in rounds])
+        elif isinstance(value, (int, float)) and not isinstance(value, bool):
+            out[key] = statistics.median(r[key] for r in rounds)
+        else:
+            out[key] = value
+    return out
 
 
 def compose_workers(regime: str, overrides: list[str]) -> int:

@@ -43,6 +43,28 @@ def test_training_throughput_measures_all_three_variants(tmp_path):
     assert "| default |" in proc.stdout
 
 
+def test_training_throughput_rounds_report_medians(tmp_path):
+    """``--rounds``: every variant measured in each round, each number the median over the rounds."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from training_throughput import median_of
+
+    rounds = [{"env": {"steps_per_s": v, "processes": 2, "per_process": [v]}, "train_ratio": v / 10, "note": "x"}
+              for v in (3.0, 1.0, 2.0)]
+    m = median_of(rounds)
+    assert m["env"]["steps_per_s"] == 2.0 and m["env"]["processes"] == 2 and m["train_ratio"] == 0.2
+    assert m["env"]["per_process"] == [3.0] and m["note"] == "x"  # not numbers: the first round's
+    out = tmp_path / "throughput.json"
+    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "training_throughput.py"),
+                           "--regimes", "default", "--steps", "32", "--iterations", "1", "--rounds", "2",
+                           "--json", str(out), "--overrides", *TINY, "collector.frames_per_batch=32"],
+                          capture_output=True, text=True, timeout=600, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads(out.read_text())["default"]
+    assert len(result["rounds"]) == 2
+    ratios = sorted(r["collect_ratio"] for r in result["rounds"])
+    assert abs(result["collect_ratio"] - (ratios[0] + ratios[1]) / 2) < 1e-9  # the median of two
+
+
 def test_bottleneck_capacity_measures_a_positive_capacity(tmp_path):
     out = tmp_path / "capacity.json"
     proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "bottleneck_capacity.py"),
