@@ -37,9 +37,9 @@ def run_layers(module: nn.Module, x: torch.Tensor) -> torch.Tensor:
     and ``Sequential`` chains of them) as plain functional calls, the same operations.
 
     Why: a rollout step runs each layer on a handful of rows, where ``nn.Module.__call__``'s own
-    cost (hook checks, dispatch) is as large as the layer's; with the ~15 module calls of a
-    forward, the actor's net took about twice the time of the same operations called directly
-    (measured on live rollout steps). Other modules are called as usual.
+    cost (hook checks, dispatch) is of the order of the layer's. With the unpacked attention, the
+    actor's rollout path is 1.16x faster than its forward at the cooperative scenario
+    (``benchmarks/policy_latency.py``). Other modules are called as usual.
     """
     if isinstance(module, nn.Linear):
         return nn.functional.linear(x, module.weight, module.bias)
