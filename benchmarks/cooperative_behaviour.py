@@ -6,9 +6,10 @@
 Why: a score equal to a rule's can hide a policy that is that rule; this looks at the behaviour.
 The policy drives its own sampled rollouts on held-out seeds (``env.actions=cooperative``: 0 keep,
 1 merge, 2 keep and ease off, 3 merge and ease off); at every decision of every AV the script
-reads the actor's probabilities (``actor.get_dist``) and the AV's lane (merge legal = the ending
-lane) and distance to the merge point (``("agents","ego")[..., 1]`` x approach length). Reported
-per lane and distance band: decisions, mean P(merge request) (actions 1 + 3; ending lane only),
+reads the actor's probabilities (``actor.get_dist``) and the AV's lane (ending = a lane that must
+merge: ego's merged flag 0) and distance to its merge point (``("agents","ego")[..., 1]`` x the
+road's approach length). Reported per lane and distance band (the last ending at the road's
+approach length): decisions, mean P(merge request) (actions 1 + 3; ending lane only),
 mean P(ease off) (actions 2 + 3), and the mean entropy over the legal actions. For a policy trained
 with ``env.merge_broadcast_m`` (a 4th ego feature: the merge area's mean speed), a second table:
 P(ease off) per lane at least 150 m upstream, by the broadcast speed: whether the policy reads it.
@@ -21,17 +22,19 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # runnable without installing the package
 
-BANDS_M = (0.0, 50.0, 100.0, 150.0, 200.0, 300.01)
+BANDS_M = (0.0, 50.0, 100.0, 150.0, 200.0)  # band edges; the last band ends at the road's approach length
 BROADCAST_BANDS_MPS = (0.0, 10.0, 15.0, 20.0, 25.01)  # the merge area's mean speed
 UPSTREAM_M = 150.0
 
 
 def probe(actor, env, seeds):
-    """Per decision: ``(ending_lane, distance_m, p_merge, p_ease, entropy)`` tensors over ``seeds``."""
+    """Per decision: ``(ending_lane, distance_m, p_merge, p_ease, entropy)`` tensors over ``seeds``, and the
+    road's approach length (``length_m``: the distance normaliser)."""
     import torch
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
     out = {k: [] for k in ("ending", "distance", "p_merge", "p_ease", "entropy", "broadcast")}
+    length = env.config.road_model.approach_length_m
     for seed in seeds:
         env.set_seed(seed)
         torch.manual_seed(seed)
@@ -40,14 +43,15 @@ def probe(actor, env, seeds):
             dist = actor.get_dist(r)
         active = r["agents", "mask"]
         probs = dist.probs
-        out["ending"].append(r["agents", "action_mask"][..., 1][active])
-        out["distance"].append(r["agents", "ego"][..., 1][active] * env.config.approach_length_m)
+        # on a lane that must merge (ego feature 2, the merged flag: a move over is legal on continuing lanes too)
+        out["ending"].append(r["agents", "ego"][..., 2][active] < 0.5)
+        out["distance"].append(r["agents", "ego"][..., 1][active] * length)
         out["p_merge"].append((probs[..., 1] + probs[..., 3])[active])
         out["p_ease"].append((probs[..., 2] + probs[..., 3])[active])
         out["entropy"].append(dist.entropy()[active])
         if r["agents", "ego"].shape[-1] > 3:  # env.merge_broadcast_m: the merge area's speed / limit
             out["broadcast"].append(r["agents", "ego"][..., 3][active] * env.config.speed_limit_mps)
-    return {k: torch.cat(v) if v else None for k, v in out.items()}
+    return {**{k: torch.cat(v) if v else None for k, v in out.items()}, "length_m": length}
 
 
 def broadcast_table(data) -> str:
@@ -67,14 +71,16 @@ def broadcast_table(data) -> str:
 def table(data) -> str:
     lines = ["| lane | distance to the merge point [m] | decisions | P(merge request) | P(ease off) | entropy [nats] |",
              "|---|---|---|---|---|---|"]
+    length = data["length_m"]
+    edges = [*(b for b in BANDS_M if b < length), length + 0.01]
     for ending, lane in ((True, "ending"), (False, "continuing")):
-        for lo, hi in zip(BANDS_M[:-1], BANDS_M[1:]):
+        for lo, hi in zip(edges[:-1], edges[1:]):
             sel = (data["ending"] == ending) & (data["distance"] >= lo) & (data["distance"] < hi)
             n = int(sel.sum())
             if n == 0:
                 continue
             p_merge = f"{float(data['p_merge'][sel].mean()):.3f}" if ending else "-"
-            lines.append(f"| {lane} | {lo:.0f}-{min(hi, 300):.0f} | {n} | {p_merge} | "
+            lines.append(f"| {lane} | {lo:.0f}-{min(hi, length):.0f} | {n} | {p_merge} | "
                          f"{float(data['p_ease'][sel].mean()):.3f} | {float(data['entropy'][sel].mean()):.3f} |")
     return "\n".join(lines)
 

@@ -9,10 +9,10 @@ overloaded bottleneck the delay is set by how fast the merge discharges; no timi
 yields can beat the queue that the discharge rate implies. This script replays the exact
 departures of the evaluation's episodes (the env's episode seeds, ``merge_rl.scenario.demand``)
 through a FIFO point queue at the merge: each vehicle reaches it a free-flow time after its
-departure (the approach at the speed limit) and is served at ``3600 / capacity`` s headways; its
-queueing delay is counted as the env's metric counts delay: every vehicle due by the horizon,
-delay so far for those still queued at it. Reported per demand level and capacity: the mean
-queueing delay over the seeds, and what that implies for the bar.
+departure (the road's first merge point, from its furthest entry, at the speed limit) and is
+served at ``3600 / capacity`` s headways; its queueing delay is counted as the env's metric counts
+delay: every vehicle due by the horizon, delay so far for those still queued at it. Reported per
+demand level and capacity: the mean queueing delay over the seeds, and what that implies for the bar.
 
 Reading: with the merge's measured queue discharge (``benchmarks/bottleneck_capacity.py``,
 2,521 veh/h), the queue alone gives a floor; the best rule's measured delay minus that floor is
@@ -35,7 +35,7 @@ sys.path.insert(0, str(ROOT))  # runnable without installing the package
 
 from merge_rl.config import compose  # noqa: E402
 from merge_rl.envs.merge_env import demand_spec, episode_seed  # noqa: E402
-from merge_rl.scenario.demand import sample_departures  # noqa: E402
+from merge_rl.scenario.demand import entry_shares, sample_departures  # noqa: E402
 
 MEASURED_CAPACITY_VPH = 2521.0  # benchmarks/results/bottleneck_capacity.json, LC2013 downstream of a queue
 
@@ -89,7 +89,8 @@ def main(argv=None) -> None:
     a = p.parse_args(argv)
 
     env = compose(a.overrides).env
-    free_flow_s = env.approach_length_m / env.speed_limit_mps
+    road = env.road_model
+    free_flow_s = road.merge_points[0] / env.speed_limit_mps
     best = best_rules(a.rules_summary) if a.rules_summary.exists() else {}
     results = {"free_flow_s": free_flow_s, "horizon_s": env.episode_s, "seeds": a.seeds, "levels": {}}
     print(f"free-flow time to the merge {free_flow_s:.1f} s, horizon {env.episode_s:g} s, seeds {a.seeds[0]}.."
@@ -100,7 +101,8 @@ def main(argv=None) -> None:
     for level in a.demand:
         flow = env.demand_levels_vph[level]
         spec = demand_spec(dataclasses.replace(env, demand=level))  # the env's own episodes: its spec and seeds
-        departures = [[t for t, _, _ in sample_departures(spec, episode_seed(s, 0))] for s in a.seeds]
+        shares = entry_shares(road.entry_lanes, road.route_shares, spec.merging_lane_share)  # as write_routes
+        departures = [[t for t, _, _ in sample_departures(spec, episode_seed(s, 0), shares)] for s in a.seeds]
         by_capacity = {c: statistics.fmean(queue_delay(d, c, free_flow_s, env.episode_s) for d in departures)
                        for c in a.capacities}
         row = {"flow_vph": flow, "queue_delay_s": {f"{c:g}": v for c, v in by_capacity.items()}}

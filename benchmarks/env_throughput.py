@@ -71,14 +71,13 @@ def run_raw(overrides, warmup, seconds):
     from merge_rl.envs import MergeEnv
     from merge_rl.envs.sumo_session import (_ARRIVED_IDS, _COLLIDING_IDS, _DEPARTED_IDS, _TELEPORT_START_IDS,
                                             VEHICLE_VARS, SumoOptions, sumo_command)
-    from merge_rl.scenario import RoadGeometry, build_network, write_routes
+    from merge_rl.scenario import write_routes
 
     cfg = compose(overrides)
     ec = cfg.env
-    env = MergeEnv(ec, seed=cfg.seed)  # SUMO not started: only for env.demand and its episode seeds
-    net = build_network(RoadGeometry(ec.approach_length_m, ec.downstream_length_m, ec.speed_limit_mps))
+    env = MergeEnv(ec, seed=cfg.seed)  # SUMO not started: only for env.demand, env.road and its episode seeds
     cmd = sumo_command(SumoOptions(
-        net_file=str(net), step_length_s=ec.step_length_s, time_to_teleport_s=ec.time_to_teleport_s,
+        net_file=env.road.net_file, step_length_s=ec.step_length_s, time_to_teleport_s=ec.time_to_teleport_s,
         collision_action=getattr(ec.collision_action, "value", ec.collision_action),
         emergency_decel_mps2=ec.emergency_decel_mps2, extra_args=tuple(ec.sumo_extra_args)))
     workdir = Path(tempfile.mkdtemp(prefix="merge_rl_bench_"))
@@ -86,7 +85,7 @@ def run_raw(overrides, warmup, seconds):
 
     def new_episode(first):
         seed = env._next_episode_seed()
-        route = write_routes(env.demand, seed, workdir / f"routes_{seed}.rou.xml")
+        route = write_routes(env.demand, seed, workdir / f"routes_{seed}.rou.xml", env.road)
         args = [*cmd[1:], "--route-files", str(route), "--seed", str(seed)]
         libsumo.start([cmd[0], *args]) if first else libsumo.load(args)
         libsumo.simulation.subscribe([_DEPARTED_IDS, _ARRIVED_IDS, _TELEPORT_START_IDS, _COLLIDING_IDS])

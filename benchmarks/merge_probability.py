@@ -4,9 +4,9 @@
         [--states own keep_lane] [--which latest|best] [--out table.md]
 
 The action does nothing once an AV is in the continuing lane (its only legal action is keep), so
-this script looks at right-lane decisions only, on held-out seeds, read off the env's own
-TensorDicts (``("agents","ego")`` = [speed, distance / approach length, merged flag], the actor's
-``("agents","logits")``). Two sources of states:
+this script looks at right-lane decisions only (a legal merge request on a lane that must merge),
+on held-out seeds, read off the env's own TensorDicts (``("agents","ego")`` = [speed, distance /
+the road's approach length, merged flag], the actor's ``("agents","logits")``). Two sources of states:
 
 * ``own``: the policy's own sampled rollouts (what training sees);
 * ``keep_lane``: states of a drive in which the AVs never merge (the ``keep_lane`` rule drives,
@@ -36,7 +36,7 @@ def probe(actor, env, seeds, states: str):
     from merge_rl.policies import make_rule_policy
 
     driver = actor if states == "own" else make_rule_policy("keep_lane")
-    length = env.config.approach_length_m
+    length = env.config.road_model.approach_length_m
     p_all, h_all, d_all = [], [], []
     for seed in seeds:
         env.set_seed(seed)
@@ -45,7 +45,7 @@ def probe(actor, env, seeds, states: str):
             r = env.rollout(10_000, driver, break_when_any_done=True)
             if states != "own":
                 r = actor(r.exclude(("agents", "action")))  # ask the policy on the rule's states
-        right = r["agents", "mask"] & r["agents", "action_mask"][..., 1]
+        right = r["agents", "mask"] & r["agents", "action_mask"][..., 1] & (r["agents", "ego"][..., 2] < 0.5)
         dist = actor.get_dist(r)
         p_all.append(dist.probs[..., 1][right])
         h_all.append(dist.entropy()[right])
@@ -56,8 +56,6 @@ def probe(actor, env, seeds, states: str):
 def p_merge_within_d(checkpoint, overrides=(), seeds=(1000, 1001), which: str = "latest") -> float:
     """Mean P(merge) of ``checkpoint``'s policy on the right-lane decisions within d of the merge
     point, on the states of a keep-lane drive (where the action clearly matters)."""
-    import torch
-
     from merge_rl.config import compose
     from merge_rl.envs import MergeEnv
     from merge_rl.training.policy import load_policy

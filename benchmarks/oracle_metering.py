@@ -14,9 +14,11 @@ script asks whether *any* use of it pays, with more information than a policy ha
 SUMO's global state (libsumo, the env's own simulation in this process) every decision.
 
 The rule (:class:`OracleMeter`): ending-lane AVs request the merge within ``zipper_m`` of the merge
-point (zipper); while the mean speed of the vehicles in the last ``window_m`` of the approach (both
-lanes) and the first 50 m downstream is below ``trigger_mps``, every AV at least ``from_m`` from
-the merge point eases off (``lanes=both``), or only those in the ending lane (``lanes=ending``);
+point (zipper); while the mean speed of the vehicles within ``window_m`` before the road's first
+merge point and 50 m after it (every lane of the routes, by route coordinate ``s``; on lane_drop the
+last ``window_m`` of both approach lanes and the first 50 m downstream) is below ``trigger_mps``,
+every AV at least ``from_m`` from the merge point eases off (``lanes=both``), or only those in the
+ending lane (``lanes=ending``);
 with ``hold_mps`` > 0 only while faster than that (a variable speed limit held by the AVs upstream)
 instead of slowing further at every decision.
 Scored through the evaluation's env and metrics (``run_job``'s rollout) on the rule sweep's tuning
@@ -52,7 +54,7 @@ from merge_rl.envs import MergeEnv  # noqa: E402
 from merge_rl.envs.observation import MERGE_AREA_DOWNSTREAM_M  # noqa: E402
 from merge_rl.evaluation.evaluate import compose_eval, make_jobs, run_job  # noqa: E402
 from merge_rl.evaluation.summary import episode_summary  # noqa: E402
-from merge_rl.scenario.network import APPROACH_EDGE, DOWNSTREAM_EDGE  # noqa: E402
+from merge_rl.scenario.road import Road  # noqa: E402
 
 SCENARIO = "cooperative"
 
@@ -61,21 +63,27 @@ class OracleMeter(nn.Module):
     """Zipper merges plus easing off upstream while the merge area is slow (global SUMO state)."""
 
     def __init__(self, zipper_m: float, from_m: float, trigger_mps: float, lanes: str, window_m: float,
-                 approach_length_m: float, hold_mps: float = 0.0, speed_limit_mps: float = 25.0) -> None:
+                 road: Road, hold_mps: float = 0.0, speed_limit_mps: float = 25.0) -> None:
         super().__init__()
         if lanes not in ("both", "ending"):
             raise ValueError(f"lanes must be 'both' or 'ending', got {lanes!r}")
-        self.zipper, self.upstream = zipper_m / approach_length_m, from_m / approach_length_m
-        self.trigger_mps, self.lanes, self.window_m, self.length = trigger_mps, lanes, window_m, approach_length_m
+        length = road.approach_length_m  # ego feature 1's normaliser
+        self.zipper, self.upstream = zipper_m / length, from_m / length
+        self.trigger_mps, self.lanes, self.window_m, self.road = trigger_mps, lanes, window_m, road
         self.hold = hold_mps / speed_limit_mps  # ego feature 0: speed / speed limit
+        merge = road.merge_points[0]
+        self.lo, self.hi = merge - window_m, merge + MERGE_AREA_DOWNSTREAM_M
+        # the lanes whose s range meets the merge area, upstream first; SUMO's 0.1 m stand-ins for
+        # zero-length connections (length 0 here) are left out: a front is on one for a step at most
+        self.area_lanes = [lane.id for lane in sorted(road.lanes.values(), key=lambda x: (x.s0, x.index))
+                           if lane.length > 0 and lane.s0 <= self.hi and lane.s0 + lane.length >= self.lo]
 
     def merge_area_speed(self) -> float | None:
         """Mean speed [m/s] of the vehicles near the merge point; ``None`` when there are none."""
-        speeds = [libsumo.vehicle.getSpeed(v) for lane in (f"{APPROACH_EDGE}_0", f"{APPROACH_EDGE}_1")
+        s = self.road.s
+        speeds = [libsumo.vehicle.getSpeed(v) for lane in self.area_lanes
                   for v in libsumo.lane.getLastStepVehicleIDs(lane)
-                  if libsumo.vehicle.getLanePosition(v) >= self.length - self.window_m]
-        speeds += [libsumo.vehicle.getSpeed(v) for v in libsumo.lane.getLastStepVehicleIDs(f"{DOWNSTREAM_EDGE}_0")
-                   if libsumo.vehicle.getLanePosition(v) <= MERGE_AREA_DOWNSTREAM_M]
+                  if self.lo <= s(lane, libsumo.vehicle.getLanePosition(v)) <= self.hi]
         return statistics.fmean(speeds) if speeds else None
 
     def forward(self, ego: torch.Tensor) -> torch.Tensor:
@@ -149,7 +157,7 @@ def main(argv=None) -> None:
     settings, episodes = [], []
     grid = itertools.product(a.zipper_m, a.lanes, a.trigger_mps, a.from_m, a.window_m, a.hold_mps)
     for z, lanes, trigger, from_m, window, hold in grid:
-        module = TensorDictModule(OracleMeter(z, from_m, trigger, lanes, window, env.approach_length_m, hold,
+        module = TensorDictModule(OracleMeter(z, from_m, trigger, lanes, window, env.road_model, hold,
                                               env.speed_limit_mps),
                                   in_keys=[("agents", "ego")], out_keys=[("agents", "action")])
         params = dict(zipper_m=z, lanes=lanes, trigger_mps=trigger, from_m=from_m, window_m=window, hold_mps=hold)

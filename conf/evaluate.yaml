@@ -2,8 +2,13 @@
 # merge_rl/config.py) type-checks every override, env.* included.
 defaults:
   - evaluate_schema
+  - road: lane_drop
   - scenario: default
   - _self_
+
+# the road group is the env's road
+env:
+  road: ${road}
 
 hydra:
   run:

@@ -11,6 +11,7 @@ and the machine (:mod:`merge_rl.limits`) and the checks of user-supplied SUMO fi
 """
 from __future__ import annotations
 
+import functools
 import importlib.util
 import math
 import sys
@@ -24,8 +25,9 @@ from omegaconf import DictConfig, OmegaConf
 
 from merge_rl.errors import ConfigError, TrainingError  # noqa: F401 - re-exported: merge_rl.config.ConfigError
 from merge_rl.limits import check_collector, check_env, check_local_workers, check_training
-from merge_rl.scenario.files import ScenarioFileError, check_network, check_routes
-from merge_rl.scenario.network import ROUTE_EDGES
+from merge_rl.scenario.files import ScenarioFileError, check_routes
+from merge_rl.scenario.network import PRESET_ROUTES, preset_network
+from merge_rl.scenario.road import Road, RoadError, build_road
 
 CONF_DIR = Path(__file__).resolve().parents[1] / "conf"
 
@@ -124,6 +126,68 @@ class RewardConfig:
 
 
 @dataclass
+class RoadConfig:
+    """The road (``road=<preset>``, ``conf/road/<name>.yaml``): a SUMO network and the routes through it.
+
+    A preset's network is generated from the lengths below (:mod:`merge_rl.scenario.network`);
+    ``net_file`` takes any ``.net.xml`` instead, with ``routes`` through it (default: the preset's).
+    :mod:`merge_rl.scenario.road` reads the merge from the network itself.
+    """
+
+    preset: str = "lane_drop"  # a generated road: lane_drop | lane_drop_3 | on_ramp (its network unless net_file)
+    net_file: Optional[str] = None  # any SUMO .net.xml instead of the preset's network
+    routes: Optional[list[list[str]]] = None  # edge ids from each entry to the exit (one exit); None: the preset's
+    route_shares: Optional[list[float]] = None  # share of the demand per route; None: by entry lanes
+    zone_downstream_m: float = 0.0  # AVs remain agents this far past the last merge point [m]
+    approach_length_m: float = 300.0  # preset: the section before the merge (lane_drop*: the ending lane's length) [m]
+    downstream_length_m: float = 500.0  # preset: the section after the merge point [m]
+    ramp_length_m: float = 200.0  # on_ramp: the ramp before it joins the motorway [m]
+    accel_length_m: float = 200.0  # on_ramp: the acceleration lane, from the join to its end [m]
+
+    def validate(self, speed_limit_mps: float, prefix: str = "road") -> Road:
+        """Check the fields, build (or reuse) the :class:`Road`; a bad road is one :class:`ConfigError`."""
+        _check(self.preset in PRESET_ROUTES, f"{prefix}.preset", f"must be one of {sorted(PRESET_ROUTES)}", self.preset)
+        for name in ("approach_length_m", "downstream_length_m", "ramp_length_m", "accel_length_m"):
+            _positive(f"{prefix}.{name}", getattr(self, name))
+        _finite(f"{prefix}.zone_downstream_m", self.zone_downstream_m)
+        _check(self.zone_downstream_m >= 0, f"{prefix}.zone_downstream_m", "must be >= 0", self.zone_downstream_m)
+        if self.net_file is not None:
+            _check(isinstance(self.net_file, str) and self.net_file.strip() != "", f"{prefix}.net_file",
+                   "must be a path or null", self.net_file)
+            self.net_file = str(Path(self.net_file).expanduser().absolute())  # workers may start elsewhere
+            net = self.net_file
+        else:
+            net = str(preset_network(self.preset, self.approach_length_m, self.downstream_length_m, speed_limit_mps,
+                                     self.ramp_length_m, self.accel_length_m))
+        routes = self.routes if self.routes is not None else PRESET_ROUTES[self.preset]
+        try:
+            return _cached_road(net, _mtime(net), tuple(tuple(r) for r in routes),
+                                None if self.route_shares is None else tuple(self.route_shares),
+                                float(self.zone_downstream_m))
+        except RoadError as e:
+            msg = str(e)
+            if msg.startswith("road."):
+                raise ConfigError(msg.replace("road.", f"{prefix}.", 1)) from None
+            where = f"{prefix}.net_file={net!r}" if self.net_file else f"{prefix}.preset={self.preset!r} ({net})"
+            raise ConfigError(f"{where} {msg}") from None
+
+
+_DEFAULT_ROAD = RoadConfig()
+
+
+def _mtime(path: str) -> float:
+    try:
+        return Path(path).stat().st_mtime
+    except OSError:
+        return -1.0
+
+
+@functools.lru_cache(maxsize=32)
+def _cached_road(net: str, mtime: float, routes, shares, zone_downstream_m: float) -> Road:
+    return build_road(net, routes, shares, zone_downstream_m)
+
+
+@dataclass
 class EnvConfig:
     """The merge scenario and its TorchRL environment (design.md sections 1-2)."""
 
@@ -143,14 +207,12 @@ class EnvConfig:
     step_length_s: float = 0.25  # SUMO step [s]
     action_interval_s: float = 1.5  # decision period [s]; a multiple of step_length_s (6 SUMO steps: see README, Speed)
     episode_s: float = 300.0  # episode horizon in simulated seconds (truncation)
-    approach_length_m: float = 300.0  # length of the two-lane section; the right lane ends here [m]
-    downstream_length_m: float = 500.0  # single-lane section after the merge point [m]
     speed_limit_mps: float = 25.0  # road speed limit; also the speed normaliser [m/s]
     demand: str = "medium"  # a key of demand_levels_vph
     demand_levels_vph: dict[str, float] = field(
         default_factory=lambda: {"low": 1000.0, "medium": 1800.0, "high": 2500.0}
     )  # total inflow over both lanes [veh/h]
-    right_lane_share: float = 0.5  # share of the inflow entering on the ending (right) lane
+    right_lane_share: float = 0.5  # share of a route's inflow entering on its lanes that must merge (the ending lane)
     av_share: float = 0.3  # probability that a spawned vehicle is an AV
     # share of AVs held: a merge request is legal only within U(0, d) of the merge point (training's
     # exploring starts, set from collector.merge_hold_share; 0 = the paper's task, as evaluated)
@@ -164,12 +226,24 @@ class EnvConfig:
     emergency_decel_mps2: float = 4.5  # braking harder than this counts as an emergency brake [m/s^2]
     collision_action: CollisionAction = CollisionAction.remove
     sumo_extra_args: list[str] = field(default_factory=list)  # appended to the SUMO command line
-    net_file: Optional[str] = None  # a .net.xml instead of the generated road (same edge ids; checked)
     route_file: Optional[str] = None  # a route file for every episode instead of the generated demand (AV ids 'av.*')
     reward: RewardConfig = field(default_factory=RewardConfig)
+    # the road: the top-level `road` group (conf/config.yaml sets env.road: ${road}); None: road=lane_drop
+    road: Any = None
 
     def __post_init__(self) -> None:
+        if self.road is None or isinstance(self.road, RoadConfig):
+            pass  # None: road=lane_drop (left None so that the schema's env.road stays untyped: ${road})
+        elif isinstance(self.road, dict):
+            self.road = RoadConfig(**self.road)
+        elif not isinstance(self.road, RoadConfig):
+            self.road = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(RoadConfig), self.road))
         self.validate()
+
+    @property
+    def road_model(self) -> Road:
+        """The :class:`~merge_rl.scenario.road.Road` of ``road`` (built once per network and routes)."""
+        return (self.road or _DEFAULT_ROAD).validate(self.speed_limit_mps)
 
     @property
     def flow_vph(self) -> float:
@@ -182,8 +256,7 @@ class EnvConfig:
     def validate(self, prefix: str = "env") -> None:
         _check(isinstance(self.max_agents, int) and self.max_agents > 0, f"{prefix}.max_agents", "must be an integer > 0", self.max_agents)
         _check(isinstance(self.max_neighbours, int) and self.max_neighbours > 0, f"{prefix}.max_neighbours", "must be an integer > 0", self.max_neighbours)
-        for name in ("neighbour_range_m", "step_length_s", "action_interval_s", "episode_s", "approach_length_m",
-                     "downstream_length_m", "speed_limit_mps", "flow_segment_s", "stuck_speed_mps",
+        for name in ("neighbour_range_m", "step_length_s", "action_interval_s", "episode_s", "speed_limit_mps", "flow_segment_s", "stuck_speed_mps",
                      "stuck_distance_m", "emergency_decel_mps2", "ease_off_decel_mps2"):
             _positive(f"{prefix}.{name}", getattr(self, name))
         ratio = self.action_interval_s / self.step_length_s
@@ -196,34 +269,30 @@ class EnvConfig:
             _fraction(f"{prefix}.{name}", getattr(self, name))
         _finite(f"{prefix}.time_to_teleport_s", self.time_to_teleport_s)
         _finite(f"{prefix}.merge_broadcast_m", self.merge_broadcast_m)
-        _check(0 <= self.merge_broadcast_m <= self.approach_length_m, f"{prefix}.merge_broadcast_m",
-               f"must be 0 (off) or a length within the approach (0, {self.approach_length_m:g}] m", self.merge_broadcast_m)
+        _positive(f"{prefix}.speed_limit_mps", self.speed_limit_mps)
+        road = self.road_model
+        L = road.approach_length_m
+        _check(0 <= self.merge_broadcast_m <= L, f"{prefix}.merge_broadcast_m",
+               f"must be 0 (off) or a length within the approach (0, {L:g}] m", self.merge_broadcast_m)
         _one_of(f"{prefix}.actions", self.actions, ActionSet)
         if ActionSet(self.actions) == ActionSet.cooperative:
             _check(self.max_neighbours >= 4, f"{prefix}.max_neighbours", "must be >= 4 with env.actions=cooperative "
                    "(leader and follower in the own and the adjacent lane)", self.max_neighbours)
         self.reward.validate(f"{prefix}.reward")
-        check_env(self, prefix)  # upper bounds from the road and the machine
-        if self.net_file is not None or self.route_file is not None:
-            self._check_sumo_files(prefix)
+        check_env(self, road, prefix)  # upper bounds from the road and the machine
+        if self.route_file is not None:
+            self._check_route_file(road, prefix)
 
-    def _check_sumo_files(self, prefix: str) -> None:
-        """Custom SUMO files: absolute paths (worker processes may start elsewhere), checked now."""
-        edges = set(ROUTE_EDGES)
-        for name in ("net_file", "route_file"):
-            path = getattr(self, name)
-            if path is None:
-                continue
-            _check(isinstance(path, str) and path.strip() != "", f"{prefix}.{name}", "must be a path or null", path)
-            path = str(Path(path).expanduser().absolute())
-            try:
-                if name == "net_file":
-                    edges = check_network(path, self.approach_length_m, self.downstream_length_m)
-                else:
-                    check_routes(path, edges)
-            except ScenarioFileError as e:
-                raise ConfigError(f"{prefix}.{name}={path!r} {e}") from None
-            setattr(self, name, path)
+    def _check_route_file(self, road: Road, prefix: str) -> None:
+        """A user's route file: an absolute path (worker processes may start elsewhere), checked now."""
+        path = self.route_file
+        _check(isinstance(path, str) and path.strip() != "", f"{prefix}.route_file", "must be a path or null", path)
+        path = str(Path(path).expanduser().absolute())
+        try:
+            check_routes(path, {lane.edge for lane in road.lanes.values() if lane.kind != "internal"})
+        except ScenarioFileError as e:
+            raise ConfigError(f"{prefix}.route_file={path!r} {e}") from None
+        self.route_file = path
 
 
 class GroupReward(str, Enum):
@@ -394,6 +463,9 @@ class Config:
     """Top-level config of the apps (``python -m merge_rl.train``)."""
 
     seed: int = 0
+    # the road group (road=lane_drop | lane_drop_3 | on_ramp, road.net_file=..., road.routes=...): the env's
+    # road (env.road); None: env.road as given
+    road: Optional[RoadConfig] = None
     env: EnvConfig = field(default_factory=EnvConfig)
     algo: AlgoConfig = field(default_factory=AlgoConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
@@ -409,9 +481,21 @@ class Config:
     learner_threads: Optional[int] = None
 
     def __post_init__(self) -> None:
+        sync_road(self)
         _check(self.learner_threads is None or (isinstance(self.learner_threads, int) and self.learner_threads > 0),
                "learner_threads", "must be null or an integer > 0", self.learner_threads)
         check_training(self)  # batch vs minibatch vs run, and their memory on this machine
+
+
+def sync_road(cfg) -> None:
+    """The top-level ``road`` group is the env's road: one object, validated with the env."""
+    if cfg.road is None:
+        cfg.road = cfg.env.road
+    elif cfg.road != cfg.env.road:
+        cfg.env.road = cfg.road
+        cfg.env.validate()
+    else:
+        cfg.env.road = cfg.road
 
 
 def register_configs() -> None:
@@ -497,6 +581,7 @@ class EvalConfig:
     and reward fields: see :mod:`merge_rl.evaluate`).
     """
 
+    road: Optional[RoadConfig] = None  # the road group, the env's road (see Config.road)
     env: EnvConfig = field(default_factory=EnvConfig)
     # names from POLICIES, in table order; None = every policy the scenario's action set supports
     policies: Optional[list[str]] = None
@@ -522,6 +607,7 @@ class EvalConfig:
         self.validate()
 
     def validate(self) -> None:
+        sync_road(self)
         if self.policies is None:
             self.policies = default_policies(self.env)
             shipped = default_checkpoint(self.env)

@@ -27,7 +27,6 @@ GiB = 1024**3
 VEHICLE_LENGTH_M = 5.0  # SUMO's default passenger car
 MIN_GAP_M = 2.5  # SUMO's default standstill gap
 TAU_S = 1.0  # SUMO's default Krauss reaction time (desired time headway)
-LANES = 2  # the approach: the ending right lane and the continuing lane
 SUMO_MIN_STEP_S = 0.001  # SUMO keeps time in milliseconds ("the minimum step-length is 0.001")
 WORKER_BYTES = 0.5 * GiB  # one process with torch, libsumo and the env (measured 470 MB resident)
 BATCH_COPIES = 3  # the collector's output, the stacked batch with its targets, the replay buffer's copy
@@ -57,21 +56,27 @@ def machine_memory() -> int:
     return total
 
 
-def road_slots(approach_length_m: float) -> int:
-    """AVs that can be on the approach at once: both lanes bumper to bumper (no gap at all)."""
-    return LANES * int(approach_length_m // VEHICLE_LENGTH_M)
+def road_slots(road) -> int:
+    """AVs that can be in the controlled zone at once: every zone lane bumper to bumper (no gap at all)."""
+    return sum(int(lane.length // VEHICLE_LENGTH_M) for lane in road.zone_lanes)
 
 
-def road_neighbours(neighbour_range_m: float) -> int:
-    """Other vehicles within +-range of an AV on both lanes, bumper to bumper (the ego excluded)."""
-    return LANES * (int(2 * neighbour_range_m // VEHICLE_LENGTH_M) + 1) - 1
+def parallel_lanes(road) -> int:
+    """The most zone lanes side by side at any point of the road."""
+    zone = road.zone_lanes
+    return max(sum(1 for o in zone if o.s0 <= lane.s0 + 1e-6 < o.s0 + o.length) for lane in zone)
 
 
-def entry_capacity_vph(speed_limit_mps: float) -> float:
-    """Vehicles per hour the two entry lanes can take at the speed limit: SUMO inserts each lane's
+def road_neighbours(neighbour_range_m: float, lanes: int = 2) -> int:
+    """Other vehicles within +-range of an AV on ``lanes`` lanes, bumper to bumper (the ego excluded)."""
+    return lanes * (int(2 * neighbour_range_m // VEHICLE_LENGTH_M) + 1) - 1
+
+
+def entry_capacity_vph(speed_limit_mps: float, lanes: int = 2) -> float:
+    """Vehicles per hour ``lanes`` entry lanes can take at the speed limit: SUMO inserts each lane's
     vehicles ``tau + (length + minGap) / v`` seconds apart (Krauss' safe headway)."""
     v = speed_limit_mps
-    return LANES * 3600.0 * v / (v * TAU_S + VEHICLE_LENGTH_M + MIN_GAP_M)
+    return lanes * 3600.0 * v / (v * TAU_S + VEHICLE_LENGTH_M + MIN_GAP_M)
 
 
 def frame_bytes(max_agents: int, max_neighbours: int) -> int:
@@ -106,44 +111,49 @@ def _refuse(name: str, msg: str, value) -> None:
     raise ConfigError(f"{name} {msg}, got {value!r}")
 
 
-def check_env(env, prefix: str = "env") -> None:
-    """Rates and sizes of :class:`~merge_rl.config.EnvConfig` against the road and the machine."""
-    L, v = env.approach_length_m, env.speed_limit_mps
+def check_env(env, road, prefix: str = "env") -> None:
+    """Rates and sizes of :class:`~merge_rl.config.EnvConfig` against its ``road`` and the machine."""
+    L, v = road.approach_length_m, env.speed_limit_mps
     if env.step_length_s < SUMO_MIN_STEP_S:
         _refuse(f"{prefix}.step_length_s", f"must be >= {SUMO_MIN_STEP_S} s (SUMO keeps time in milliseconds)",
                 env.step_length_s)
     if env.step_length_s > TAU_S:
         _refuse(f"{prefix}.step_length_s", f"must be <= the drivers' reaction time tau = {TAU_S:g} s (longer "
                 "SUMO steps make Krauss car-following collide)", env.step_length_s)
-    crossing = L / v
-    if env.action_interval_s > crossing:
-        _refuse(f"{prefix}.action_interval_s", f"must be <= {crossing:g} s, the time to cross the {L:g} m approach "
-                f"at {v:g} m/s (else an AV may pass the merge without one decision)", env.action_interval_s)
+    for lane_id, section in road.merge_sections.items():
+        crossing = section / v
+        if env.action_interval_s > crossing:
+            _refuse(f"{prefix}.action_interval_s", f"must be <= {crossing:g} s, the time to cross the {section:g} m "
+                    f"along which lane {lane_id!r} can merge at {v:g} m/s (else an AV may pass the merge without "
+                    "one decision): shorten the decision or lengthen that lane", env.action_interval_s)
     if env.episode_s < env.action_interval_s:
         _refuse(f"{prefix}.episode_s", f"must be >= env.action_interval_s={env.action_interval_s:g} (one decision)",
                 env.episode_s)
     if env.flow_segment_s < env.step_length_s:
         _refuse(f"{prefix}.flow_segment_s", f"must be >= env.step_length_s={env.step_length_s:g} (a demand rate "
                 "cannot change within a SUMO step)", env.flow_segment_s)
-    road = L + env.downstream_length_m
-    if env.neighbour_range_m > road:
-        _refuse(f"{prefix}.neighbour_range_m", f"must be <= {road:g} m, the length of the road", env.neighbour_range_m)
+    if env.neighbour_range_m > road.length_m:
+        _refuse(f"{prefix}.neighbour_range_m", f"must be <= {road.length_m:g} m, the length of the road",
+                env.neighbour_range_m)
     for name in ("stuck_distance_m", "reward.merge_threshold_m"):
         value = env.stuck_distance_m if name == "stuck_distance_m" else env.reward.merge_threshold_m
         if value > L:
-            _refuse(f"{prefix}.{name}", f"must be <= env.approach_length_m={L:g} (a distance to the merge point)", value)
+            _refuse(f"{prefix}.{name}", f"must be <= {L:g} m, the road's approach to its merge point (a distance "
+                    "to the merge point)", value)
     if env.route_file is None:  # the generated demand: SUMO's passenger cars
-        slots, seen = road_slots(L), road_neighbours(env.neighbour_range_m)
+        slots, lanes = road_slots(road), parallel_lanes(road)
+        seen = road_neighbours(env.neighbour_range_m, lanes)
         if env.max_agents > slots:
-            _refuse(f"{prefix}.max_agents", f"must be <= {slots}, the cars that fit bumper to bumper on the two "
-                    f"{L:g} m approach lanes ({VEHICLE_LENGTH_M:g} m each)", env.max_agents)
+            _refuse(f"{prefix}.max_agents", f"must be <= {slots}, the cars that fit bumper to bumper on the road's "
+                    f"zone lanes ({VEHICLE_LENGTH_M:g} m each)", env.max_agents)
         if env.max_neighbours > seen:
             _refuse(f"{prefix}.max_neighbours", f"must be <= {seen}, the other cars that fit bumper to bumper within "
-                    f"+-{env.neighbour_range_m:g} m on two lanes ({VEHICLE_LENGTH_M:g} m each)", env.max_neighbours)
-        cap = entry_capacity_vph(v)
+                    f"+-{env.neighbour_range_m:g} m on {lanes} lanes ({VEHICLE_LENGTH_M:g} m each)", env.max_neighbours)
+        entries = len(road.entry_lanes)
+        cap = entry_capacity_vph(v, entries)
         for level, vph in env.demand_levels_vph.items():
             if vph > cap:
-                _refuse(f"{prefix}.demand_levels_vph.{level}", f"must be <= {cap:.0f} veh/h, what the two entry "
+                _refuse(f"{prefix}.demand_levels_vph.{level}", f"must be <= {cap:.0f} veh/h, what the {entries} entry "
                         f"lanes take at {v:g} m/s (one car per {TAU_S:g} s + {VEHICLE_LENGTH_M + MIN_GAP_M:g} m / v "
                         "per lane)", vph)
     steps = math.ceil(env.episode_s / env.action_interval_s)

@@ -53,9 +53,10 @@ def has_display() -> bool:
 
 
 def view_range(env: EnvConfig) -> tuple[float, float]:
-    """The stretch of road around the merge point that the replay shows [m]."""
-    merge = env.approach_length_m
-    return max(0.0, merge - VIEW_BEFORE_M), min(merge + env.downstream_length_m, merge + VIEW_AFTER_M)
+    """The stretch of road around the (first) merge point that the replay shows, in the route coordinate [m]."""
+    road = env.road_model
+    merge = road.merge_points[0]
+    return max(0.0, merge - VIEW_BEFORE_M), min(road.length_m, merge + VIEW_AFTER_M)
 
 
 def gui_args(env: EnvConfig, speed: float, settings: Path) -> list[str]:
@@ -71,14 +72,16 @@ class _GuiView:
     vehicle by kind (also for a custom ``env.route_file`` whose types carry other colours)."""
 
     def __init__(self, env_cfg: EnvConfig) -> None:
-        self.lo, self.hi = view_range(env_cfg)
+        road = env_cfg.road_model
+        x, y = road.merge_xy  # the network's coordinates of the first merge point
+        self.box = (x - VIEW_BEFORE_M, y - 12.0, x + VIEW_AFTER_M, y + 12.0)
         self.coloured: set[str] = set()
         self.placed = False
 
     def __call__(self, env, tensordict=None) -> None:
         api = env.session.api
         if not self.placed:
-            api.gui.setBoundary("View #0", self.lo, -12.0, self.hi, 12.0)
+            api.gui.setBoundary("View #0", *self.box)
             self.placed = True
         for vid in set(env.session.vehicles()) - self.coloured:
             api.vehicle.setColor(vid, AV_RGBA if is_av(vid) else HDV_RGBA)
@@ -138,8 +141,10 @@ def write_gif(cfg: EvalConfig) -> Path:
                                        record=True, rules=cfg.rules))
         print(json.dumps({k: (round(v, 3) if isinstance(v, float) else v) for k, v in rows[0].items()}))
         trajectories[name] = trajectory
-    path = merge_animation(trajectories, cfg.gif, merge_x=cfg.env.approach_length_m, x_range=view_range(cfg.env),
-                           speed=cfg.speed, title=f"demand {demand}, seed {seed}")
+    road = cfg.env.road_model
+    lanes = [(lane.lateral, lane.s0, lane.s0 + lane.length) for lane in road.lanes.values() if lane.kind != "internal"]
+    path = merge_animation(trajectories, cfg.gif, merge_x=road.merge_points[0], x_range=view_range(cfg.env),
+                           speed=cfg.speed, title=f"demand {demand}, seed {seed}", lanes=lanes)
     print(f"wrote {path}")
     return path
 

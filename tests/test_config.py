@@ -53,7 +53,7 @@ def test_defaults_compose_and_presets_apply():
     cfg = compose()
     assert cfg.env.max_agents > 0 and cfg.env.backend.value == "libsumo" and cfg.seed == 0
     paper = compose(["scenario=paper"])
-    assert paper.env.neighbour_range_m == 8.0 and paper.env.approach_length_m == 300.0
+    assert paper.env.neighbour_range_m == 8.0 and paper.env.road_model.approach_length_m == 300.0
     assert paper.env.reward.collision_penalty == 0.0
     assert compose(["env.demand=high"]).env.flow_vph > compose(["env.demand=low"]).env.flow_vph
 

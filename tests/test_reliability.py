@@ -112,7 +112,7 @@ BAD_COMPOSE = [
 # sizes and rates beyond what the road or any machine can hold: (overrides, start of the one-line message)
 BAD_BOUNDS = [
     (["env.max_agents=121"], "env.max_agents must be <= 120, the cars that fit bumper to bumper on the two 300 m"),
-    (["env.approach_length_m=100", "env.max_agents=41"], "env.max_agents must be <= 40,"),
+    (["road.approach_length_m=100", "env.max_agents=41"], "env.max_agents must be <= 40,"),
     (["env.max_neighbours=8"], "env.max_neighbours must be <= 7, the other cars that fit bumper to bumper within +-8 m"),
     (["env.neighbour_range_m=20", "env.max_neighbours=18"], "env.max_neighbours must be <= 17,"),
     (["env.demand_levels_vph.high=6000"], "env.demand_levels_vph.high must be <= 5538 veh/h, what the two entry lanes"),
@@ -120,13 +120,13 @@ BAD_BOUNDS = [
      "env.demand_levels_vph.low must be <= 4114 veh/h, what the two entry lanes take at 10 m/s"),
     (["env.step_length_s=0.0005", "env.action_interval_s=0.002"], "env.step_length_s must be >= 0.001 s"),
     (["env.step_length_s=2", "env.action_interval_s=4"], "env.step_length_s must be <= the drivers' reaction time tau"),
-    (["env.action_interval_s=15"], "env.action_interval_s must be <= 12 s, the time to cross the 300 m approach"),
+    (["env.action_interval_s=15"], "env.action_interval_s must be <= 12 s, the time to cross the 300 m along which lane 'approach_0' can merge"),
     (["env.episode_s=1"], "env.episode_s must be >= env.action_interval_s=1.5"),
     (["env.episode_s=1e12"], "env.episode_s must be shorter: one episode of 666666666667 decisions is"),
     (["env.flow_segment_s=1e-9"], "env.flow_segment_s must be >= env.step_length_s=0.25"),
     (["env.neighbour_range_m=1000"], "env.neighbour_range_m must be <= 800 m, the length of the road"),
-    (["env.reward.merge_threshold_m=301"], "env.reward.merge_threshold_m must be <= env.approach_length_m=300"),
-    (["env.stuck_distance_m=400"], "env.stuck_distance_m must be <= env.approach_length_m=300"),
+    (["env.reward.merge_threshold_m=301"], "env.reward.merge_threshold_m must be <= 300 m, the road's approach"),
+    (["env.stuck_distance_m=400"], "env.stuck_distance_m must be <= 300 m, the road's approach"),
     (["learner_threads=0"], "learner_threads must be null or an integer > 0"),
     (["logger.best_by=validation", "logger.eval_seeds=[]"], "logger.eval_seeds must name at least one seed"),
     (["collector.workers=1000000"], "collector.workers must be <= "),
@@ -462,7 +462,9 @@ def test_vehicles_teleported_by_sumo_free_their_slots(make_env):
     their slots are released (agent done) and the masks keep matching SUMO's own vehicle list."""
     from merge_rl.envs import metrics_dict
     from merge_rl.policies import make_rule_policy
-    from merge_rl.scenario import APPROACH_EDGE, is_av
+    from merge_rl.scenario import is_av
+
+    APPROACH_EDGE = "approach"  # the lane-drop road's controlled edge
 
     env = make_env(["env.episode_s=120", "env.av_share=1.0", "env.right_lane_share=0.8",
                     "env.time_to_teleport_s=5", "env.demand=high"])

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from merge_rl.evaluation.animation import AV_COLOUR, HDV_COLOUR, _Tracks
-from merge_rl.config import Backend, ConfigError, compose
+from merge_rl.config import Backend, ConfigError, RoadConfig, compose
 from merge_rl.replay import AV_RGBA, HDV_RGBA, _GuiView, gui_args, view_range
 
 REPLAY = [sys.executable, "-m", "merge_rl.replay"]
@@ -44,7 +44,7 @@ def test_bad_replay_options_are_one_line_errors(override, expected):
 def test_the_view_is_the_merge_zone():
     env = compose([], config_name="evaluate").env
     assert view_range(env) == (100.0, 400.0)  # 200 m before the lane end at 300 m, 100 m after
-    short = dataclasses.replace(env, approach_length_m=150.0, downstream_length_m=50.0)
+    short = dataclasses.replace(env, road=RoadConfig(approach_length_m=150.0, downstream_length_m=50.0))
     assert view_range(short) == (0.0, 200.0)  # clipped to the road
 
 

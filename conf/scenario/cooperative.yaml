@@ -1,5 +1,5 @@
 # @package env
-# Cooperative merging (issue 13): every AV acts, a lane intent (keep / merge) times a longitudinal
+# Cooperative merging: every AV acts, a lane intent (keep / merge) times a longitudinal
 # intent (cruise / ease off), and sees the leader and follower in the own and the adjacent lane within
 # 100 m. Team reward: the delay of every due vehicle (HDVs and vehicles waiting to be inserted
 # included), emergency brakes and collisions; the paper's R_s and R_c are off.

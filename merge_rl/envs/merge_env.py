@@ -1,15 +1,20 @@
 """The highway-merge scenario as a TorchRL ``EnvBase`` with padded, masked agent slots.
 
-One decision step = ``env.steps_per_action`` SUMO steps. Each AV on the approach edge (the
-controlled zone) holds a slot of ``("agents", ...)``. Its action (``env.actions``):
+One decision step = ``env.steps_per_action`` SUMO steps. The road (``env.road``, a
+:class:`~merge_rl.scenario.road.Road`) says everything geometric: each AV in its controlled zone
+holds a slot of ``("agents", ...)``. Its action (``env.actions``):
 
-- ``merge`` (the paper's): 0 keep lane / 1 request a merge left, executed by SUMO's lane-change
-  model with safety gaps (lane-change mode 512); only right-lane AVs have a choice.
-- ``cooperative``: :data:`COOPERATIVE_ACTIONS`, a lane intent (keep / merge) times a longitudinal
+- ``merge`` (the paper's): 0 keep lane / 1 request a merge toward the lane that continues (left
+  or right, as the road says), executed by SUMO's lane-change model with safety gaps (lane-change
+  mode 512); only AVs on a lane that must merge, with a lane beside it to merge into, have a choice.
+- ``cooperative``: :data:`COOPERATIVE_ACTIONS`, a lane intent (keep / change) times a longitudinal
   intent (cruise: SUMO's car following / ease off: slow down at ``env.ease_off_decel_mps2`` over
   the decision, through SUMO's safe speed control, so SUMO still prevents collisions); every AV
-  has a choice, a merge only from the ending lane. The observation is the leader and follower in
-  the own and the adjacent lane (:func:`~merge_rl.envs.observation.leader_follower_view`).
+  has a choice. The lane change is the merge on a merging lane and, on a continuing lane beside
+  one that merges, the *move over* away from it (where the road has a lane there; SUMO changes
+  only when it is safe), the courtesy that LC2013's drivers show and mode 512 switches off. The
+  observation is the leader and follower in the own and the adjacent lane
+  (:func:`~merge_rl.envs.observation.leader_follower_view`).
 
 Keys:
 
@@ -17,9 +22,9 @@ Keys:
   [N,K], ``("agents","mask")`` [N] (slot holds an acting AV), ``("agents","target_gaps")`` [N,2]
   (lead/lag time headways in the continuing lane, for the gap-acceptance rule only),
   ``("agents","action_mask")`` [N,A] (A = 2 or 4 actions; legal actions, TorchRL's ``MaskedCategorical`` convention:
-  keep is always legal, a merge request only in the ending lane and, for an AV drawn to be held
+  keep is always legal, a merge request only on a merging lane and, for an AV drawn to be held
   (``env.merge_hold_share``), only once it is within its hold distance of the merge point),
-  ``("agents","action")`` [N] in {0..A-1},
+  ``("agents","action")`` [N] in {0..A-1} (with the cooperative set, a move over is legal where the road has one),
   ``("agents","reward")`` [N,1], ``("agents","done"|"terminated")`` [N,1]: the vehicle left the
   zone during this step (its slot is masked next step and reusable the step after).
 - root ``done``/``terminated``/``truncated`` [1]: the horizon ``env.episode_s`` (a truncation).
@@ -50,16 +55,18 @@ from merge_rl.envs.observation import (
 )
 from merge_rl.envs.slots import SlotTable
 from merge_rl.envs.sumo_session import (
-    VAR_LANE_INDEX,
-    VAR_POSITION,
-    VAR_ROAD_ID,
+    VAR_LANE_ID,
+    VAR_LANEPOSITION,
     VAR_SPEED,
     VAR_TIMELOSS,
     StepEvents,
     SumoOptions,
     SumoSession,
 )
-from merge_rl.scenario import APPROACH_EDGE, AV_PREFIX, DemandSpec, RoadGeometry, build_network, write_routes
+from merge_rl.scenario import AV_PREFIX, DemandSpec, write_routes
+from merge_rl.scenario.road import LANE_COLUMNS
+
+_COL = {name: i for i, name in enumerate(LANE_COLUMNS)}
 
 MERGE_ACTIONS = ("keep", "merge")
 COOPERATIVE_ACTIONS = ("keep", "merge", "keep_ease_off", "merge_ease_off")  # index = lane + 2 * ease
@@ -76,9 +83,9 @@ METRICS = (
     "collisions",  # SUMO's collision count (physical contact)
     "emergency_brakes",  # SUMO's emergency-braking count (decel > env.emergency_decel_mps2)
     "teleports",  # vehicles teleported by SUMO (jams)
-    "merges",  # right-lane vehicles that reached the continuing lane
-    "merge_failures",  # right-lane vehicles that vanished (teleport/collision) before merging
-    "stuck",  # right-lane vehicles currently halted at the lane end
+    "merges",  # vehicles inserted on a merging lane that reached a continuing one
+    "merge_failures",  # vehicles inserted on a merging lane that vanished (teleport/collision) before merging
+    "stuck",  # vehicles on a merging lane currently halted within env.stuck_distance_m of its merge point
     "overflow",  # AVs that found no free slot (left to SUMO's LC2013)
     "mean_speed",  # mean speed over the vehicles in the network [m/s]
     "av_collisions",  # AVs among the colliding vehicles
@@ -98,7 +105,7 @@ def demand_spec(cfg: EnvConfig) -> DemandSpec:
     """The demand of ``cfg`` (its level's flow, lane and AV shares, jitter, horizon) for the route files."""
     return DemandSpec(
         flow_vph=cfg.flow_vph,
-        right_lane_share=cfg.right_lane_share,
+        merging_lane_share=cfg.right_lane_share,
         av_share=cfg.av_share,
         horizon_s=cfg.episode_s,
         episode_jitter=cfg.flow_episode_jitter,
@@ -125,11 +132,12 @@ class MergeEnv(EnvBase):
         cfg.validate()
         self.n_slots = N = cfg.max_agents
         K = cfg.max_neighbours
+        self.road = cfg.road_model
         self.obs_params = ObservationParams(
             neighbour_range_m=cfg.neighbour_range_m,
             max_neighbours=K,
             speed_limit_mps=cfg.speed_limit_mps,
-            approach_length_m=cfg.approach_length_m,
+            approach_length_m=self.road.approach_length_m,
         )
         self.demand = demand_spec(cfg)
         self.cooperative = ActionSet(cfg.actions) == ActionSet.cooperative
@@ -191,10 +199,8 @@ class MergeEnv(EnvBase):
     def _ensure_session(self) -> SumoSession:
         if self.session is None:
             cfg = self.config
-            net = cfg.net_file or build_network(
-                RoadGeometry(cfg.approach_length_m, cfg.downstream_length_m, cfg.speed_limit_mps))
             opts = SumoOptions(
-                net_file=str(net),
+                net_file=self.road.net_file,
                 step_length_s=cfg.step_length_s,
                 time_to_teleport_s=cfg.time_to_teleport_s,
                 collision_action=CollisionAction(cfg.collision_action).value,
@@ -215,7 +221,7 @@ class MergeEnv(EnvBase):
         self._ensure_session()
         if self.config.route_file:
             return Path(self.config.route_file)
-        return write_routes(self.demand, seed, self._workdir / f"routes_{seed}.rou.xml")
+        return write_routes(self.demand, seed, self._workdir / f"routes_{seed}.rou.xml", self.road)
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         session = self._ensure_session()
@@ -244,11 +250,11 @@ class MergeEnv(EnvBase):
         if self._rl:
             action = tensordict.get(("agents", "action")).numpy()
             ep = self.episode
-            legal = ep.merge_legal
+            legal, change = ep.merge_legal, ep.change_dir
             for slot, vid in self.slots.occupied():
                 a = int(action[slot])
-                if a % 2 == 1 and legal[slot]:  # a merge request; an illegal one is ignored
-                    session.request_lane_change(vid, 1, cfg.action_interval_s)
+                if a % 2 == 1 and legal[slot]:  # a merge (or move-over) request; an illegal one is ignored
+                    session.request_lane_change(vid, int(change[slot]), cfg.action_interval_s)
                 if not self.cooperative:
                     continue
                 if a >= 2:  # ease off: slow down smoothly over the decision interval
@@ -274,13 +280,15 @@ class MergeEnv(EnvBase):
         """The step output, as the data flows: SUMO read -> slots -> observation -> reward -> metrics."""
         now = self.session.time  # one read per step: the ledger, the counts and the horizon
         road = self._read_road(ev, now)
+        self.episode.road = road  # the latest read, for callbacks (evaluation's trajectory recorder)
         merges, failures = self._count_merges(ev, road)
         acting, leaving, nxt, overflow = self._update_slots(road)
         counts = self._count_step(now)
         # one vectorised pass over the AVs that need an observation (next) or a reward (acting)
         rows = nxt + [(s, v) for s, v in leaving if v in road.index]
         view = self._view(road.x, road.speed, road.lane, road.av, [road.index[v] for _, v in rows],
-                          self.obs_params, with_gaps=True)
+                          self.obs_params, with_gaps=True, merged=~road.merging, merge_s=road.merge_s,
+                          adjacent=road.adjacent)
         agents = self._observation(view, nxt, road)
         agents["reward"], reward_sums = self._reward(view, rows, acting, ev, counts)
         agent_done = np.zeros((self.n_slots, 1), bool)
@@ -300,7 +308,7 @@ class MergeEnv(EnvBase):
         )
 
     def _read_road(self, ev: StepEvents, now: float) -> "_Road":
-        """Every vehicle on the road, as arrays (teleporting vehicles report no road: skipped)."""
+        """Every vehicle on the road's lanes, as arrays (teleporting vehicles report no lane: skipped)."""
         veh = self.session.vehicles()
         ep = self.episode
         ep.depart_time.update(ev.depart_times)
@@ -310,30 +318,39 @@ class MergeEnv(EnvBase):
             ledger.insert(vid, t - self.config.step_length_s)
         for vid, r in veh.items():
             ledger.read_time_loss(vid, r[VAR_TIMELOSS])
-        rows_v = [(vid, r) for vid, r in veh.items() if r[VAR_ROAD_ID]]
+        row_of = self.road.lane_row
+        rows_v = [(vid, r) for vid, r in veh.items() if r[VAR_LANE_ID] in row_of]
         ids = [vid for vid, _ in rows_v]
+        n = len(rows_v)
+        lanes = self.road.table[np.fromiter((row_of[r[VAR_LANE_ID]] for _, r in rows_v), np.int64, n)]
+        pos = np.fromiter((r[VAR_LANEPOSITION] for _, r in rows_v), np.float64, n)
+        s = lanes[:, _COL["s0"]] + np.minimum(pos * lanes[:, _COL["scale"]], lanes[:, _COL["length"]])
         return _Road(
             ids=ids,
-            index=dict(zip(ids, range(len(ids)))),
-            x=np.array([r[VAR_POSITION][0] for _, r in rows_v], dtype=np.float64),
-            speed=np.array([r[VAR_SPEED] for _, r in rows_v], dtype=np.float64),
-            on_approach=np.array([r[VAR_ROAD_ID] == APPROACH_EDGE for _, r in rows_v], dtype=bool),
-            # lane 0 = ending right lane, 1 = continuing lane (the downstream edge counts as 1)
-            lane=np.array([r[VAR_LANE_INDEX] if r[VAR_ROAD_ID] == APPROACH_EDGE else 1 for _, r in rows_v], np.int64),
+            index=dict(zip(ids, range(n))),
+            x=s,
+            speed=np.fromiter((r[VAR_SPEED] for _, r in rows_v), np.float64, n),
+            on_approach=(lanes[:, _COL["in_zone"]] > 0) & (s <= self.road.zone_end_s + 1e-9),
+            lane=lanes[:, _COL["lateral"]].astype(np.int64),
+            merging=lanes[:, _COL["merging"]] > 0,
+            merge_s=lanes[:, _COL["merge_s"]],
+            change=np.where(lanes[:, _COL["merging"]] > 0, lanes[:, _COL["merge_dir"]],
+                            lanes[:, _COL["move_dir"]]).astype(np.int64),
+            adjacent=lanes[:, _COL["adjacent"]].astype(np.int64),
             av=np.array([vid.startswith(AV_PREFIX) for vid in ids], dtype=bool),
         )
 
     def _count_merges(self, ev: StepEvents, road: "_Road") -> tuple[int, int]:
-        """Vehicles inserted on the ending lane must reach the continuing lane: merges and failures."""
+        """Vehicles inserted on a merging lane must reach a continuing one: merges and failures."""
         ep = self.episode
         for vid in ev.departed:
             i = road.index.get(vid)
-            if i is not None and road.lane[i] == 0:
+            if i is not None and road.merging[i]:
                 ep.right_unmerged.add(vid)
         merges = failures = 0
         for vid in list(ep.right_unmerged):
             i = road.index.get(vid)
-            if i is None or road.lane[i] == 1:
+            if i is None or not road.merging[i]:
                 ep.right_unmerged.discard(vid)
                 if i is None:
                     failures += 1
@@ -405,16 +422,21 @@ class MergeEnv(EnvBase):
             sl = [s for s, _ in nxt]
             out["ego"][sl, :EGO_DIM] = view.ego[:n]
             if cfg.merge_broadcast_m > 0:
-                out["ego"][sl, EGO_DIM] = merge_area_speed(road.x, road.speed, cfg.approach_length_m,
+                out["ego"][sl, EGO_DIM] = merge_area_speed(road.x, road.speed, self.road.merge_points,
                                                            cfg.merge_broadcast_m, cfg.speed_limit_mps)
             out["neighbours"][sl] = view.neighbours[:n]
             out["neighbour_mask"][sl] = view.neighbour_mask[:n]
             out["mask"][sl] = True
             out["target_gaps"][sl] = view.target_gaps[:n]
-            self.episode.lane[sl] = view.ego[:n, 2]  # merged flag == lane index
             self.episode.speed[sl] = view.ego[:n, 0] * self.config.speed_limit_mps
-            # a merge request only from the ending lane (and, for a held AV, within its hold distance)
-            legal = (view.ego[:n, 2] < 0.5) & (view.distance_m[:n] <= self.episode.hold_m[sl])
+            change = road.change[[road.index[v] for _, v in nxt]]
+            self.episode.change_dir[sl] = change
+            # a merge request only from a merging lane with a lane to merge into (and, for a held AV,
+            # within its hold distance); with the cooperative set, a move over where the road has one
+            merging = view.ego[:n, 2] < 0.5
+            legal = merging & (change != 0) & (view.distance_m[:n] <= self.episode.hold_m[sl])
+            if self.cooperative:
+                legal |= ~merging & (change != 0)
             out["action_mask"][sl, 1] = legal
             if self.cooperative:  # ease off: always legal; merge while easing off: as a merge
                 out["action_mask"][sl, 2] = True
@@ -465,8 +487,8 @@ class MergeEnv(EnvBase):
         """The packed ``metrics`` vector of the step (names in :data:`METRICS`)."""
         cfg, ep = self.config, self.episode
         travel = sum(ev.arrive_times[v] - ep.depart_time.pop(v, ev.arrive_times[v]) for v in ev.arrived)
-        x, speed, lane = road.x, road.speed, road.lane
-        stuck = (lane == 0) & (x >= cfg.approach_length_m - cfg.stuck_distance_m) & (speed < cfg.stuck_speed_mps)
+        x, speed = road.x, road.speed
+        stuck = road.merging & (x >= road.merge_s - cfg.stuck_distance_m) & (speed < cfg.stuck_speed_mps)
         V = len(road.ids)
         return np.array((
             counts.now, V, n_agents, len(ev.departed), len(ev.arrived), travel,
@@ -494,10 +516,14 @@ class _Road(NamedTuple):
 
     ids: list
     index: dict
-    x: np.ndarray  # front position along the road [m]
+    x: np.ndarray  # route coordinate s of the front [m] (merge_rl.scenario.road)
     speed: np.ndarray  # [m/s]
-    on_approach: np.ndarray  # bool: on the controlled approach edge
-    lane: np.ndarray  # 0 ending lane, 1 continuing lane (downstream counts as 1)
+    on_approach: np.ndarray  # bool: in the controlled zone
+    lane: np.ndarray  # lateral lane, 0 = the rightmost
+    merging: np.ndarray  # bool: on a lane that must merge
+    merge_s: np.ndarray  # the merge point its lane drives toward [m]
+    change: np.ndarray  # the lane change of a merge (merging lanes) or a move over (others); 0: none
+    adjacent: np.ndarray  # the lateral lane its leader / follower view calls adjacent
     av: np.ndarray  # bool
 
 
@@ -505,7 +531,7 @@ class _Episode:
     """Per-episode bookkeeping, kept out of ``EnvBase.__setattr__`` (costly on the hot path)."""
 
     def __init__(self, n_slots: int, seed: int = 0, delay: DelayLedger | None = None) -> None:
-        self.lane = np.zeros(n_slots, np.int64)  # lane of each slot's AV at the last step
+        self.change_dir = np.zeros(n_slots, np.int64)  # the lane change of each slot's action 1 (+1 left, -1 right)
         self.merge_legal = np.zeros(n_slots, bool)  # the last observation's action_mask[:, 1]
         self.speed = np.zeros(n_slots)  # speed of each slot's AV at the last step [m/s]
         self.easing: set[str] = set()  # AVs whose speed the env controls (cooperative: easing off)
@@ -515,6 +541,7 @@ class _Episode:
         self.right_unmerged: set[str] = set()  # vehicles on the ending lane, not merged yet
         self.depart_time: dict[str, float] = {}
         self.delay = delay or DelayLedger({})  # every due vehicle's delay (envs/delay.py)
+        self.road: _Road | None = None  # the latest read of every vehicle on the road
         self.due = 0  # vehicles due at the last step
         self.collisions = 0.0  # SUMO's cumulative counters at the last step
         self.emergency_brakes = 0.0

@@ -1,15 +1,18 @@
 """Local observation of each AV (paper, Sec. II), vectorised with numpy. No SUMO here.
 
-Inputs describe every vehicle in the network at one decision step (length-V arrays):
-``x`` front position along the road [m] (merge point at ``approach_length``), ``speed`` [m/s],
-``lane`` (0 = ending right lane, 1 = continuing lane; downstream counts as 1), ``is_av``;
-``agents`` indexes the controlled AVs (length A).
+Inputs describe every vehicle on the road at one decision step (length-V arrays):
+``x`` the route coordinate ``s`` of its front [m] (:mod:`merge_rl.scenario.road`), ``speed``
+[m/s], ``lane`` its lateral lane (0 = the rightmost), ``is_av``; ``agents`` indexes the
+controlled AVs (length A). What the road says of each vehicle's lane comes as keywords:
+``merged`` (on a lane that need not merge), ``merge_s`` (the merge point it drives toward),
+``adjacent`` (the lateral lane that its merge targets, or that mergers come from). Left out, they
+are the lane-drop road's: lane 0 ends at ``approach_length_m``, lane 1 continues.
 
 Observation (normalised):
 - ego ``[A, 3]``: speed / v_max, distance to the merge point / approach length (clipped to
-  [0, 1]), merged flag (1 once in the continuing lane).
+  [0, 1]), merged flag (1 once on a lane that need not merge).
 - neighbours ``[A, K, 4]`` for the K nearest vehicles with |dx| <= range: dx / range,
-  (v_j - v_i) / v_max, lane_j - lane_i (-1, 0, 1), is_av; padded, with mask ``[A, K]``.
+  (v_j - v_i) / v_max, lane_j - lane_i, is_av; padded, with mask ``[A, K]``.
 
 With ``env.merge_broadcast_m`` > 0 the env appends to ego the merge area's mean speed / v_max
 (:func:`merge_area_speed`), the same for every AV: what an AV far upstream cannot see itself.
@@ -47,11 +50,21 @@ class LocalView:
     target_gaps: np.ndarray | None = None  # [A, 2] lead/lag headways [s], see target_lane_gaps
 
 
-def local_view(x, speed, lane, is_av, agents, p: ObservationParams, with_gaps: bool = False) -> LocalView:
+def _road_keywords(lane, p: ObservationParams, merged, merge_s, adjacent):
+    """The road's per-vehicle arrays, defaulting to the lane-drop road's (module docstring)."""
+    merged = lane == 1 if merged is None else np.asarray(merged, dtype=bool)
+    merge_s = np.full(len(lane), p.approach_length_m) if merge_s is None else np.asarray(merge_s, np.float64)
+    adjacent = 1 - lane if adjacent is None else np.asarray(adjacent, dtype=np.int64)
+    return merged, merge_s, adjacent
+
+
+def local_view(x, speed, lane, is_av, agents, p: ObservationParams, with_gaps: bool = False, *,
+               merged=None, merge_s=None, adjacent=None) -> LocalView:
     x = np.asarray(x, dtype=np.float64)
     speed = np.asarray(speed, dtype=np.float64)
     lane = np.asarray(lane, dtype=np.int64)
     agents = np.asarray(agents, dtype=np.int64)
+    merged_v, merge_v, adjacent_v = _road_keywords(lane, p, merged, merge_s, adjacent)
     A, K = len(agents), p.max_neighbours
     ego = np.zeros((A, EGO_DIM), np.float32)
     nb = np.zeros((A, K, NEIGHBOUR_DIM), np.float32)
@@ -61,8 +74,8 @@ def local_view(x, speed, lane, is_av, agents, p: ObservationParams, with_gaps: b
         return LocalView(ego, nb, nmask, empty, empty, empty.astype(bool), np.zeros((0, 2), np.float32))
 
     xa, va, la = x[agents], speed[agents], lane[agents]
-    dist = np.maximum(p.approach_length_m - xa, 0.0)
-    merged = la == 1
+    dist = np.maximum(merge_v[agents] - xa, 0.0)
+    merged = merged_v[agents]
     ego[:, 0] = va / p.speed_limit_mps
     ego[:, 1] = np.minimum(dist / p.approach_length_m, 1.0)
     ego[:, 2] = merged
@@ -88,7 +101,11 @@ def local_view(x, speed, lane, is_av, agents, p: ObservationParams, with_gaps: b
     feats[..., 3] = np.asarray(is_av, bool)[order]
     feats[~valid] = 0.0
 
-    gaps = _gaps(dx, lane == 1, agents, speed, va) if with_gaps else None
+    if with_gaps:  # in the lane a merge targets (own lane once merged)
+        target = np.where(merged, la, adjacent_v[agents])
+        gaps = _gaps(dx, lane[None, :] == target[:, None], agents, speed, va)
+    else:
+        gaps = None
     return LocalView(ego, nb, nmask, local_speed, dist, merged, gaps)
 
 
@@ -96,11 +113,14 @@ def local_view(x, speed, lane, is_av, agents, p: ObservationParams, with_gaps: b
 MERGE_AREA_DOWNSTREAM_M = 50.0
 
 
-def merge_area_speed(x, speed, approach_length_m: float, window_m: float, speed_limit_mps: float) -> float:
-    """Mean speed / v_max of the vehicles whose front is within ``window_m`` before the merge point
-    or :data:`MERGE_AREA_DOWNSTREAM_M` after it (both lanes); 1.0 when there are none (free road)."""
+def merge_area_speed(x, speed, merge_points, window_m: float, speed_limit_mps: float) -> float:
+    """Mean speed / v_max of the vehicles whose front is within ``window_m`` before a merge point
+    (a number or several) or :data:`MERGE_AREA_DOWNSTREAM_M` after it (every lane); 1.0 when there
+    are none (free road)."""
     x, speed = np.asarray(x, dtype=np.float64), np.asarray(speed, dtype=np.float64)
-    near = (x >= approach_length_m - window_m) & (x <= approach_length_m + MERGE_AREA_DOWNSTREAM_M)
+    near = np.zeros(len(x), dtype=bool)
+    for m in np.atleast_1d(merge_points):
+        near |= (x >= m - window_m) & (x <= m + MERGE_AREA_DOWNSTREAM_M)
     return float(speed[near].mean() / speed_limit_mps) if near.any() else 1.0
 
 
@@ -137,14 +157,15 @@ LEADER_FOLLOWER = ("own_leader", "own_follower", "adjacent_leader", "adjacent_fo
 
 
 def leader_follower_view(x, speed, lane, is_av, agents, p: ObservationParams, with_gaps: bool = False,
-                         vehicle_length_m: float = 5.0) -> LocalView:
+                         vehicle_length_m: float = 5.0, *, merged=None, merge_s=None, adjacent=None) -> LocalView:
     """What cooperation needs (``env.actions=cooperative``): the ego and reward pieces of
     :func:`local_view`, with the neighbour set replaced by the leader and the follower in the own
     and in the adjacent lane (:data:`LEADER_FOLLOWER`, in that order, rows 0-3 of K >= 4), each
     within ``neighbour_range_m``: bumper gap / range (signed: + ahead, - behind),
-    (v_j - v_i) / v_max, lane_j - lane_i, is_av; a missing one is masked out.
+    (v_j - v_i) / v_max, lane_j - lane_i, is_av; a missing one is masked out. The adjacent lane
+    is the road's (``adjacent``): the one a merge targets, or the one mergers come from.
     """
-    view = local_view(x, speed, lane, is_av, agents, p, with_gaps)
+    view = local_view(x, speed, lane, is_av, agents, p, with_gaps, merged=merged, merge_s=merge_s, adjacent=adjacent)
     A, K = len(view.ego), p.max_neighbours
     nb = np.zeros((A, K, NEIGHBOUR_DIM), np.float32)
     nmask = np.zeros((A, K), bool)
@@ -160,7 +181,8 @@ def leader_follower_view(x, speed, lane, is_av, agents, p: ObservationParams, wi
     near = np.abs(dx) <= p.neighbour_range_m
     near[rows, agents] = False
     same = lane[None, :] == la[:, None]
-    for k, (in_lane, ahead) in enumerate(((same, True), (same, False), (~same, True), (~same, False))):
+    adj_lane = lane[None, :] == _road_keywords(lane, p, merged, merge_s, adjacent)[2][agents][:, None]
+    for k, (in_lane, ahead) in enumerate(((same, True), (same, False), (adj_lane, True), (adj_lane, False))):
         cand = near & in_lane & ((dx > 0) if ahead else (dx <= 0))
         key = np.where(cand, np.abs(dx), np.inf)
         j = key.argmin(1)

@@ -22,8 +22,11 @@ VAR_SPEED = 0x40
 VAR_POSITION = 0x42
 VAR_ROAD_ID = 0x50
 VAR_LANE_INDEX = 0x52
+VAR_LANE_ID = 0x51
+VAR_LANEPOSITION = 0x56
 VAR_TIMELOSS = 0x8C
-VEHICLE_VARS = (VAR_POSITION, VAR_SPEED, VAR_LANE_INDEX, VAR_ROAD_ID, VAR_TIMELOSS)
+# the lane and the position along it give the route coordinate (merge_rl.scenario.road); "" while teleporting
+VEHICLE_VARS = (VAR_LANE_ID, VAR_LANEPOSITION, VAR_SPEED, VAR_TIMELOSS)
 _DEPARTED_IDS = 0x74
 _ARRIVED_IDS = 0x7A
 _TELEPORT_START_IDS = 0x76
@@ -67,7 +70,7 @@ def sumo_command(opts: SumoOptions) -> list[str]:
         "--net-file", opts.net_file,
         "--step-length", str(opts.step_length_s),
         "--time-to-teleport", str(opts.time_to_teleport_s),
-        # physical contact only (design.md 1)
+        # physical contact only
         "--collision.mingap-factor", "0",
         "--collision.action", opts.collision_action,
         "--collision.check-junctions", "true",

@@ -6,7 +6,9 @@ takes after each decision step, so it needs no display and no sumo-gui; written 
 decision steps (``env.action_interval_s`` apart) each vehicle's position and lane are interpolated
 linearly, so frames come at any rate and a lane change is drawn as a sideways drift.
 
-The road: the two-lane approach up to ``merge_x`` (its right lane ends there), one lane after it.
+The road: its lanes as ``(lateral lane, start, end)`` stretches of the route coordinate
+(:mod:`merge_rl.scenario.road`); by default the lane-drop road, two lanes up to ``merge_x`` (the
+right one ends there), one after it.
 AVs are red and human-driven vehicles grey, each a ``vehicle_length_m`` x 1.8 m box behind its
 front position.
 """
@@ -25,7 +27,7 @@ CAR_WIDTH_M = 1.8
 
 
 class _Tracks:
-    """One panel's vehicles: per vehicle its sample times, front x [m], lane (0 / 1) and AV flag."""
+    """One panel's vehicles: per vehicle its sample times, front position [m], lateral lane and AV flag."""
 
     def __init__(self, columns: Mapping[str, Sequence]) -> None:
         t = np.asarray(columns["time"], float)
@@ -53,7 +55,8 @@ class _Tracks:
 
 def merge_animation(trajectories: Mapping[str, Mapping[str, Sequence]], path: str | Path, *, merge_x: float,
                     x_range: tuple[float, float], speed: float = 1.0, fps: int = 10,
-                    vehicle_length_m: float = 5.0, title: str | None = None) -> Path:
+                    vehicle_length_m: float = 5.0, title: str | None = None,
+                    lanes: Sequence[tuple[int, float, float]] | None = None) -> Path:
     """Write a GIF of ``trajectories`` (panel label -> recorder columns) to ``path``.
 
     ``speed``: simulated seconds per second of the GIF; ``fps``: frames per second of the GIF (a
@@ -69,17 +72,25 @@ def merge_animation(trajectories: Mapping[str, Mapping[str, Sequence]], path: st
     dt = speed / fps
     times = np.arange(0.0, t1 + 1e-9, dt)  # from the episode's start (sim time 0), the same for every panel
     lo, hi = x_range
+    road = list(lanes) if lanes is not None else [(0, lo, merge_x), (1, lo, hi)]
+    low, top = min(r[0] for r in road), max(r[0] for r in road)
 
     fig, axes = plt.subplots(len(panels), 1, figsize=(10, 0.2 + 1.0 * len(panels)), squeeze=False)
     artists = []
     for ax, label in zip(axes[:, 0], panels):
-        # road: the ending right lane (lane 0) up to the merge point, the continuing lane throughout
-        ax.add_patch(plt.Rectangle((lo, -LANE_WIDTH_M), min(merge_x, hi) - lo, LANE_WIDTH_M, color=ROAD_COLOUR))
-        ax.add_patch(plt.Rectangle((lo, 0.0), hi - lo, LANE_WIDTH_M, color=ROAD_COLOUR))
-        ax.plot([lo, min(merge_x, hi)], [0.0, 0.0], color="white", linestyle=(0, (4, 6)), linewidth=0.8)
+        # road: every lane over its stretch (lane centres at (lateral - 0.5) x lane width)
+        for lateral, a, b in road:
+            a, b = max(a, lo), min(b, hi)
+            if b > a:
+                ax.add_patch(plt.Rectangle((a, (lateral - 1) * LANE_WIDTH_M), b - a, LANE_WIDTH_M, color=ROAD_COLOUR,
+                                           linewidth=0))
+        for lateral, a, b in road:
+            if lateral > low and min(b, hi) > max(a, lo):  # lane markings between neighbours
+                ax.plot([max(a, lo), min(b, hi)], [(lateral - 1) * LANE_WIDTH_M] * 2, color="white",
+                        linestyle=(0, (4, 6)), linewidth=0.8)
         ax.axvline(merge_x, color="black", linestyle="--", linewidth=0.8)
         ax.set_xlim(lo, hi)
-        ax.set_ylim(-LANE_WIDTH_M - 0.6, LANE_WIDTH_M + 0.6)
+        ax.set_ylim((low - 1) * LANE_WIDTH_M - 0.6, top * LANE_WIDTH_M + 0.6)
         ax.set_yticks([])
         ax.set_ylabel(label, rotation=0, ha="right", va="center", fontsize=9)
         for side in ("top", "right", "left"):
@@ -101,7 +112,7 @@ def merge_animation(trajectories: Mapping[str, Mapping[str, Sequence]], path: st
             x, lane, av = tracks.at(when)
             keep = (x > lo) & (x - vehicle_length_m < hi)
             x, lane, av = x[keep], lane[keep], av[keep]
-            y = (lane - 0.5) * LANE_WIDTH_M  # lane centres at -1.6 m (ending) and +1.6 m (continuing)
+            y = (lane - 0.5) * LANE_WIDTH_M  # lane centres: -1.6 m (lane 0), +1.6 m (lane 1), ...
             w = CAR_WIDTH_M / 2
             cars.set_verts([[(xi - vehicle_length_m, yi - w), (xi, yi - w), (xi, yi + w), (xi - vehicle_length_m, yi + w)]
                             for xi, yi in zip(x, y)])

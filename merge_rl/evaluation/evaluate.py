@@ -47,19 +47,17 @@ from tqdm.auto import tqdm
 from merge_rl.config import (TRAINED_POLICIES, ConfigError, EnvConfig, EvalConfig, RuleConfig, compose,
                              default_checkpoint)
 from merge_rl.envs import MergeEnv
-from merge_rl.envs.sumo_session import VAR_LANE_INDEX, VAR_POSITION, VAR_ROAD_ID, VAR_SPEED
 from merge_rl.evaluation.plotting import comparison_chart, time_space_diagram
 from merge_rl.evaluation.summary import HEADLINE_KEYS, SUMMARY_KEYS, aggregate, episode_summary
 from merge_rl.policies import RULE_ENV_OVERRIDES, make_rule_policy
-from merge_rl.scenario import APPROACH_EDGE, is_av
 from merge_rl.training.checkpoints import checkpoint_config, resolve_checkpoint
 from merge_rl.training.policy import load_policy
 
 # env fields the trained policy takes from the evaluation config rather than from its checkpoint:
-# the traffic (demand and the AV share: every policy meets the same vehicles; each AV acts on its
+# the road and the traffic (demand and the AV share: every policy meets the same vehicles; each AV acts on its
 # own observation, so a policy trained at one share runs at any), the horizon, the metric
 # definitions and the tooling (SUMO backend and extra args)
-EVAL_ENV_FIELDS = ("demand", "demand_levels_vph", "av_share", "episode_s", "merge_hold_share", "emergency_decel_mps2",
+EVAL_ENV_FIELDS = ("road", "demand", "demand_levels_vph", "av_share", "episode_s", "merge_hold_share", "emergency_decel_mps2",
                    "stuck_speed_mps", "stuck_distance_m", "backend", "sumo_extra_args")
 ROW_KEYS = ("policy", "demand", "seed", "episode", "episode_seed", *SUMMARY_KEYS)
 
@@ -115,27 +113,26 @@ def _env_notes(env: EnvConfig, trained_env: EnvConfig) -> list[str]:
 class TrajectoryRecorder:
     """``env.rollout`` callback: every vehicle's position and speed after each decision step.
 
-    Reads the env's own subscription results (``env.session.vehicles()``), so it adds no SUMO
-    queries. Columns: ``time`` [s], ``vehicle``, ``x`` (along the road [m]), ``speed`` [m/s],
-    ``lane`` (0 = ending right lane, 1 = continuing lane, downstream counts as 1), ``av``.
+    Reads the env's own latest read of the road (``env.episode.road``), so it adds no SUMO
+    queries. Columns: ``time`` [s], ``vehicle``, ``x`` (the route coordinate ``s`` [m]),
+    ``speed`` [m/s], ``lane`` (the lateral lane, 0 = the rightmost), ``av``.
     """
 
     def __init__(self) -> None:
         self.columns: dict[str, list] = {k: [] for k in ("time", "vehicle", "x", "speed", "lane", "av")}
 
     def __call__(self, env, tensordict=None) -> None:
+        road = env.episode.road
+        if road is None:
+            return
         now = env.session.time
         c = self.columns
-        for vid, r in env.session.vehicles().items():
-            road = r[VAR_ROAD_ID]
-            if not road or road.startswith(":"):  # teleporting / on the junction: no lane of ours
-                continue
-            c["time"].append(now)
-            c["vehicle"].append(vid)
-            c["x"].append(float(r[VAR_POSITION][0]))
-            c["speed"].append(float(r[VAR_SPEED]))
-            c["lane"].append(int(r[VAR_LANE_INDEX]) if road == APPROACH_EDGE else 1)
-            c["av"].append(is_av(vid))
+        c["time"] += [now] * len(road.ids)
+        c["vehicle"] += list(road.ids)
+        c["x"] += road.x.tolist()
+        c["speed"] += road.speed.tolist()
+        c["lane"] += road.lane.tolist()
+        c["av"] += road.av.tolist()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -159,7 +156,8 @@ def make_policy(name: str, seed: int, checkpoint: str | None = None, env: EnvCon
     env, rules = env or EnvConfig(), rules or RuleConfig()
     return make_rule_policy(name, seed=seed, headway_s=rules.gap_headway_s, zipper_m=rules.zipper_m,
                             courtesy_gap_m=rules.courtesy_gap_m, courtesy_distance_m=rules.courtesy_distance_m,
-                            approach_length_m=env.approach_length_m, neighbour_range_m=env.neighbour_range_m)
+                            approach_length_m=env.road_model.approach_length_m,
+                            neighbour_range_m=env.neighbour_range_m)
 
 
 def run_job(job: Job) -> tuple[list[dict], dict | None]:
@@ -279,10 +277,11 @@ def write_time_space(stem: Path, job: Job, trajectory: dict) -> None:
     """``<stem>.csv`` and ``<stem>.png``: the recorded episode of ``job`` as a time-space diagram."""
     keys = list(trajectory)
     _write_csv(stem.with_suffix(".csv"), [dict(zip(keys, vals)) for vals in zip(*trajectory.values())], keys)
-    e = job.env
+    e, road = job.env, job.env.road_model
+    merge = road.merge_points[-1]
     fig = time_space_diagram(
-        trajectory, merge_x=e.approach_length_m, speed_max=e.speed_limit_mps,
-        x_range=(0.0, e.approach_length_m + min(e.downstream_length_m, 200.0)),
+        trajectory, merge_x=merge, speed_max=e.speed_limit_mps,
+        x_range=(0.0, merge + min(road.length_m - merge, 200.0)),
         title=f"{job.policy}, demand {job.demand}, seed {job.seed} (episode 0)")
     fig.savefig(stem.with_suffix(".png"), dpi=120)
     plt.close(fig)

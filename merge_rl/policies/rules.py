@@ -1,8 +1,10 @@
 """Rule policies as TensorDict modules that act through the same env as the learned policy.
 
-Each writes ``("agents","action")`` [*B, N] (0 keep lane, 1 request a merge left; with
-``env.actions=cooperative`` also 2 keep and ease off, 3 merge and ease off) from the env's
-TensorDict, so every baseline is scored by the same env and metrics code. ``lc2013`` is not a
+Each writes ``("agents","action")`` [*B, N] (0 keep lane, 1 request a merge toward the lane that
+continues; with ``env.actions=cooperative`` also 2 keep and ease off, 3 change lane and ease off,
+where the change is a move over on a continuing lane) from the env's TensorDict, so every
+baseline is scored by the same env and metrics code on any road. The merging rules act only on
+AVs that still have to merge (ego feature 2, the merged flag, is 0). ``lc2013`` is not a
 module-level rule: it hands the AVs back to SUMO's own lane-change model through the env option
 ``env.control=lc2013`` (see :data:`RULE_ENV_OVERRIDES`); its module only fills the action key.
 """
@@ -18,6 +20,7 @@ EGO = ("agents", "ego")
 NEIGHBOURS = ("agents", "neighbours")
 NEIGHBOUR_MASK = ("agents", "neighbour_mask")
 ACTION = ("agents", "action")
+ACTION_MASK = ("agents", "action_mask")
 ADJACENT_LEADER = 2  # row of the leader in the adjacent lane (observation.LEADER_FOLLOWER)
 
 
@@ -26,9 +29,13 @@ class KeepLane(nn.Module):
         return torch.zeros(mask.shape, dtype=torch.long)
 
 
+def _unmerged(ego: torch.Tensor) -> torch.Tensor:
+    return ego[..., 2] < 0.5
+
+
 class AlwaysMerge(nn.Module):
-    def forward(self, mask: torch.Tensor) -> torch.Tensor:
-        return torch.ones(mask.shape, dtype=torch.long)
+    def forward(self, ego: torch.Tensor) -> torch.Tensor:
+        return _unmerged(ego).long()
 
 
 class RandomLane(nn.Module):
@@ -49,8 +56,8 @@ class GapAcceptance(nn.Module):
         super().__init__()
         self.headway_s = headway_s
 
-    def forward(self, gaps: torch.Tensor) -> torch.Tensor:
-        return (gaps > self.headway_s).all(-1).long()
+    def forward(self, gaps: torch.Tensor, ego: torch.Tensor) -> torch.Tensor:
+        return ((gaps > self.headway_s).all(-1) & _unmerged(ego)).long()
 
 
 class Zipper(nn.Module):
@@ -61,13 +68,14 @@ class Zipper(nn.Module):
         self.threshold = zipper_m / approach_length_m  # ego[..., 1] is distance / approach length
 
     def forward(self, ego: torch.Tensor) -> torch.Tensor:
-        return (ego[..., 1] <= self.threshold).long()
+        return ((ego[..., 1] <= self.threshold) & _unmerged(ego)).long()
 
 
 class Courtesy(nn.Module):
-    """Cooperative rule (``env.actions=cooperative``): right-lane AVs request the merge at once;
-    a continuing-lane AV within ``distance_m`` of the merge point eases off while a right-lane
-    vehicle is ahead of it in the adjacent lane within ``gap_m`` (bumper gap), opening a gap."""
+    """Cooperative rule (``env.actions=cooperative``): AVs that must merge request the merge at once;
+    a merged AV within ``distance_m`` of the merge point, while a vehicle is ahead of it in the
+    adjacent lane (the side mergers come from) within ``gap_m`` (bumper gap), eases off to open a
+    gap, and moves over as well where the road lets it (the move over is legal)."""
 
     def __init__(self, gap_m: float = 10.0, distance_m: float = 150.0, approach_length_m: float = 300.0,
                  neighbour_range_m: float = 100.0) -> None:
@@ -75,12 +83,14 @@ class Courtesy(nn.Module):
         self.gap = gap_m / neighbour_range_m  # neighbour feature 0 is the gap / range
         self.distance = distance_m / approach_length_m
 
-    def forward(self, ego: torch.Tensor, neighbours: torch.Tensor, neighbour_mask: torch.Tensor) -> torch.Tensor:
+    def forward(self, ego: torch.Tensor, neighbours: torch.Tensor, neighbour_mask: torch.Tensor,
+                action_mask: torch.Tensor) -> torch.Tensor:
         merged = ego[..., 2] > 0.5
         lead = neighbours[..., ADJACENT_LEADER, :]
         alongside = neighbour_mask[..., ADJACENT_LEADER] & (lead[..., 0] >= 0) & (lead[..., 0] <= self.gap)
-        yield_ = merged & alongside & (lead[..., 2] < 0) & (ego[..., 1] <= self.distance)  # the leader is on the ending lane
-        return torch.where(merged, 2 * yield_.long(), torch.ones_like(ego[..., 0], dtype=torch.long))
+        yield_ = merged & alongside & (lead[..., 2] != 0) & (ego[..., 1] <= self.distance)
+        move_over = yield_ & action_mask[..., 1]  # 3: move over and ease off; 2: ease off
+        return torch.where(merged, 2 * yield_.long() + move_over.long(), torch.ones_like(ego[..., 0], dtype=torch.long))
 
 
 RULES = ("keep_lane", "always_merge", "zipper", "gap_acceptance", "courtesy", "random", "lc2013")
@@ -92,19 +102,20 @@ def make_rule_policy(name: str, *, headway_s: float = 1.0, p: float = 0.5, seed:
                      approach_length_m: float = 300.0, neighbour_range_m: float = 100.0) -> TensorDictModule:
     """The rule ``name`` (one of :data:`RULES`) as a TensorDictModule writing ``("agents","action")``.
 
-    The road lengths are the env's (``env.approach_length_m``, ``env.neighbour_range_m``): the
+    The lengths are the env's (its road's ``approach_length_m``, ``env.neighbour_range_m``): the
     rules read its normalised observation."""
     if name == "gap_acceptance":
-        return TensorDictModule(GapAcceptance(headway_s), in_keys=[GAPS], out_keys=[ACTION])
+        return TensorDictModule(GapAcceptance(headway_s), in_keys=[GAPS, EGO], out_keys=[ACTION])
+    if name == "always_merge":
+        return TensorDictModule(AlwaysMerge(), in_keys=[EGO], out_keys=[ACTION])
     if name == "zipper":
         return TensorDictModule(Zipper(zipper_m, approach_length_m), in_keys=[EGO], out_keys=[ACTION])
     if name == "courtesy":
         return TensorDictModule(Courtesy(courtesy_gap_m, courtesy_distance_m, approach_length_m, neighbour_range_m),
-                                in_keys=[EGO, NEIGHBOURS, NEIGHBOUR_MASK], out_keys=[ACTION])
+                                in_keys=[EGO, NEIGHBOURS, NEIGHBOUR_MASK, ACTION_MASK], out_keys=[ACTION])
     modules = {
         "keep_lane": KeepLane,
         "lc2013": KeepLane,  # actions are ignored under env.control=lc2013
-        "always_merge": AlwaysMerge,
         "random": lambda: RandomLane(p, torch.Generator().manual_seed(seed)),
     }
     if name not in modules:

@@ -1,35 +1,38 @@
-"""The merge road, built at run time with SUMO's own ``netconvert`` and cached by parameters.
+"""The preset roads, built at run time with SUMO's own ``netconvert`` and cached by their XML.
 
-Geometry (x along the road, metres): nodes ``entry`` (0), ``merge`` (approach_length) and
-``exit`` (approach_length + downstream_length). Edge ``approach`` has two lanes; its right lane
-(index 0) has no downstream connection, so a vehicle on it must change left before the merge
-point. Edge ``downstream`` has one lane. Junction radius 0 keeps the lane lengths exact.
+Each preset is plain node / edge / connection XML (junction radius 0 keeps lane lengths exact),
+turned into a ``.net.xml`` once per parameter set; :mod:`merge_rl.scenario.road` then reads any
+network, preset or not, with sumolib. The presets (``conf/road/<name>.yaml``):
+
+- ``lane_drop``: edge ``approach`` (two lanes, ``approach_length_m``) whose right lane (index 0)
+  has no downstream connection, then edge ``downstream`` (one lane). The paper's road.
+- ``lane_drop_3``: the same with three approach lanes and two downstream: the right lane drops.
+- ``on_ramp``: a two-lane ``motorway`` (``approach_length_m``) and a one-lane ``ramp``
+  (``ramp_length_m``) meet at node ``join``; the ramp continues as the right lane of ``accel``
+  (three lanes, ``accel_length_m``), an acceleration lane that ends at node ``accel_end``; then
+  ``downstream`` (two lanes).
 """
 from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import shutil
 import subprocess
 import tempfile
-from dataclasses import dataclass
 from pathlib import Path
 
-APPROACH_EDGE = "approach"
-DOWNSTREAM_EDGE = "downstream"
-ROUTE_EDGES = (APPROACH_EDGE, DOWNSTREAM_EDGE)
+#: the routes of each preset: lists of edge ids from an entry to the exit
+PRESET_ROUTES: dict[str, list[list[str]]] = {
+    "lane_drop": [["approach", "downstream"]],
+    "lane_drop_3": [["approach", "downstream"]],
+    "on_ramp": [["motorway", "accel", "downstream"], ["ramp", "accel", "downstream"]],
+}
 
 
 class SumoNotFoundError(RuntimeError):
     """The SUMO binaries (package ``eclipse-sumo``) are missing."""
-
-
-@dataclass(frozen=True)
-class RoadGeometry:
-    approach_length_m: float = 300.0
-    downstream_length_m: float = 500.0
-    speed_limit_mps: float = 25.0
 
 
 def sumo_binary(name: str = "sumo") -> str:
@@ -62,55 +65,70 @@ def cache_dir() -> Path:
     return path
 
 
-def _plain_xml(g: RoadGeometry) -> dict[str, str]:
-    end = g.approach_length_m + g.downstream_length_m
+def _nodes(*nodes: tuple) -> str:
+    lines = [f'  <node id="{i}" x="{x}" y="{y}" type="priority"{extra}/>' for i, x, y, extra in nodes]
+    return "<nodes>\n" + "\n".join(lines) + "\n</nodes>\n"
+
+
+def _edges(speed: float, *edges: tuple) -> str:
+    lines = [f'  <edge id="{i}" from="{a}" to="{b}" numLanes="{n}" speed="{speed}"/>' for i, a, b, n in edges]
+    return "<edges>\n" + "\n".join(lines) + "\n</edges>\n"
+
+
+def _connections(*conns: tuple) -> str:
+    lines = [f'  <connection from="{a}" to="{b}" fromLane="{i}" toLane="{j}"/>' for a, b, i, j in conns]
+    return "<connections>\n" + "\n".join(lines) + "\n</connections>\n"
+
+
+def lane_drop_xml(approach_length_m: float = 300.0, downstream_length_m: float = 500.0,
+                  speed_limit_mps: float = 25.0, lanes: int = 2) -> dict[str, str]:
+    """``lanes`` approach lanes whose right one ends; ``lanes - 1`` downstream."""
+    L, end, v = approach_length_m, approach_length_m + downstream_length_m, speed_limit_mps
     return {
-        "nod": (
-            "<nodes>\n"
-            '  <node id="entry" x="0" y="0" type="priority"/>\n'
-            f'  <node id="merge" x="{g.approach_length_m}" y="0" type="priority" radius="0"/>\n'
-            f'  <node id="exit" x="{end}" y="0" type="priority"/>\n'
-            "</nodes>\n"
-        ),
-        "edg": (
-            "<edges>\n"
-            f'  <edge id="{APPROACH_EDGE}" from="entry" to="merge" numLanes="2" speed="{g.speed_limit_mps}"/>\n'
-            f'  <edge id="{DOWNSTREAM_EDGE}" from="merge" to="exit" numLanes="1" speed="{g.speed_limit_mps}"/>\n'
-            "</edges>\n"
-        ),
-        "con": (
-            "<connections>\n"
-            f'  <connection from="{APPROACH_EDGE}" to="{DOWNSTREAM_EDGE}" fromLane="1" toLane="0"/>\n'
-            "</connections>\n"
-        ),
+        "nod": _nodes(("entry", 0, 0, ""), ("merge", L, 0, ' radius="0"'), ("exit", end, 0, "")),
+        "edg": _edges(v, ("approach", "entry", "merge", lanes), ("downstream", "merge", "exit", lanes - 1)),
+        "con": _connections(*(("approach", "downstream", i, i - 1) for i in range(1, lanes))),
     }
 
 
-def build_network(geometry: RoadGeometry) -> Path:
-    """Return the path of the ``.net.xml`` for ``geometry``, running netconvert on a cache miss.
+def on_ramp_xml(approach_length_m: float = 300.0, ramp_length_m: float = 200.0, accel_length_m: float = 200.0,
+                downstream_length_m: float = 500.0, speed_limit_mps: float = 25.0) -> dict[str, str]:
+    """A one-lane ramp joining a two-lane motorway through an acceleration lane that ends."""
+    L, A, v = approach_length_m, accel_length_m, speed_limit_mps
+    rise = min(30.0, ramp_length_m / 2)  # the ramp comes in from the right at a shallow angle
+    run = math.sqrt(ramp_length_m**2 - rise**2)
+    return {
+        "nod": _nodes(("entry", 0, 0, ""), ("ramp_entry", round(L - run, 3), -rise, ""),
+                      ("join", L, 0, ' radius="0"'), ("accel_end", L + A, 0, ' radius="0"'),
+                      ("exit", L + A + downstream_length_m, 0, "")),
+        "edg": _edges(v, ("motorway", "entry", "join", 2), ("ramp", "ramp_entry", "join", 1),
+                      ("accel", "join", "accel_end", 3), ("downstream", "accel_end", "exit", 2)),
+        "con": _connections(("motorway", "accel", 0, 1), ("motorway", "accel", 1, 2), ("ramp", "accel", 0, 0),
+                            ("accel", "downstream", 1, 0), ("accel", "downstream", 2, 1)),
+    }
 
-    The cache key hashes the plain XML inputs, so any parameter change gives a new file; writes go
-    to a temporary folder renamed into place, so concurrent workers never read a half-written net.
+
+def build_plain(xml: dict[str, str], stem: str = "merge") -> Path:
+    """The ``.net.xml`` of plain node / edge / connection XML, running netconvert on a cache miss.
+
+    The cache key hashes the XML, so any parameter change gives a new file; writes go to a
+    temporary folder renamed into place, so concurrent workers never read a half-written net.
     """
-    xml = _plain_xml(geometry)
     key = hashlib.sha256(json.dumps(xml, sort_keys=True).encode()).hexdigest()[:16]
-    target = cache_dir() / f"merge_{key}"
-    net = target / "merge.net.xml"
+    target = cache_dir() / f"{stem}_{key}"
+    net = target / f"{stem}.net.xml"
     if net.is_file():
         return net
-    tmp = Path(tempfile.mkdtemp(prefix=f".merge_{key}_", dir=cache_dir()))
+    tmp = Path(tempfile.mkdtemp(prefix=f".{stem}_{key}_", dir=cache_dir()))
     for ext, text in xml.items():
-        (tmp / f"merge.{ext}.xml").write_text(text)
-    cmd = [
-        sumo_binary("netconvert"),
-        "--node-files", str(tmp / "merge.nod.xml"),
-        "--edge-files", str(tmp / "merge.edg.xml"),
-        "--connection-files", str(tmp / "merge.con.xml"),
-        "--output-file", str(tmp / "merge.net.xml"),
-        "--no-turnarounds", "true",
-        "--default.junctions.radius", "0",
-        "--no-warnings", "true",
-    ]
+        (tmp / f"{stem}.{ext}.xml").write_text(text)
+    files = {"nod": "--node-files", "edg": "--edge-files", "con": "--connection-files"}
+    cmd = [sumo_binary("netconvert")]
+    for ext, flag in files.items():
+        if ext in xml:
+            cmd += [flag, str(tmp / f"{stem}.{ext}.xml")]
+    cmd += ["--output-file", str(tmp / f"{stem}.net.xml"), "--no-turnarounds", "true",
+            "--default.junctions.radius", "0", "--no-warnings", "true"]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -120,3 +138,18 @@ def build_network(geometry: RoadGeometry) -> Path:
     except OSError:  # another process won the race: use its copy
         shutil.rmtree(tmp, ignore_errors=True)
     return net
+
+
+def preset_network(preset: str, approach_length_m: float = 300.0, downstream_length_m: float = 500.0,
+                   speed_limit_mps: float = 25.0, ramp_length_m: float = 200.0,
+                   accel_length_m: float = 200.0) -> Path:
+    """The generated ``.net.xml`` of a preset road (:data:`PRESET_ROUTES`)."""
+    if preset == "lane_drop":
+        return build_plain(lane_drop_xml(approach_length_m, downstream_length_m, speed_limit_mps))
+    if preset == "lane_drop_3":
+        return build_plain(lane_drop_xml(approach_length_m, downstream_length_m, speed_limit_mps, lanes=3),
+                           "lane_drop_3")
+    if preset == "on_ramp":
+        return build_plain(on_ramp_xml(approach_length_m, ramp_length_m, accel_length_m, downstream_length_m,
+                                       speed_limit_mps), "on_ramp")
+    raise ValueError(f"no preset road {preset!r} (presets: {sorted(PRESET_ROUTES)})")

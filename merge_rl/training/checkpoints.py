@@ -93,6 +93,24 @@ def _known_fields(stored: dict, cls) -> dict:
     return {k: v for k, v in stored.items() if k in known}
 
 
+#: env fields that described the lane-drop road before the road became its own group (``road``)
+ROAD_FIELDS_IN_ENV = ("approach_length_m", "downstream_length_m", "net_file")
+
+
+def _road_from_env(stored: dict) -> dict:
+    """A stored config whose ``env`` holds the lane-drop road's lengths as its own fields: the same
+    road as a ``road`` group (``road=lane_drop`` with those lengths), so its checkpoint loads."""
+    env = stored.get("env")
+    if not isinstance(env, dict) or env.get("road") is not None or not any(k in env for k in ROAD_FIELDS_IN_ENV):
+        return stored
+    env = dict(env)
+    road = {"preset": "lane_drop", **{k: env.pop(k) for k in ROAD_FIELDS_IN_ENV if k in env}}
+    if road.get("net_file") is None:
+        road.pop("net_file", None)
+    env["road"] = road
+    return {**stored, "env": env, "road": dict(road)}
+
+
 def checkpoint_config(path: Path) -> Config:
     """The :class:`Config` a checkpoint was trained with, its ``algo`` as its algorithm's class.
 
@@ -101,7 +119,7 @@ def checkpoint_config(path: Path) -> Config:
     shape neither the weights nor what the policy sees, :data:`LENIENT_GROUPS`) are dropped; an
     unknown ``env`` or ``model`` field is refused.
     """
-    stored = _known_fields(stored_config(path), Config)
+    stored = _known_fields(_road_from_env(stored_config(path)), Config)
     for group, cls in LENIENT_GROUPS.items():
         if isinstance(stored.get(group), dict):
             stored[group] = _known_fields(stored[group], cls)

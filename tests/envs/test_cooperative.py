@@ -118,20 +118,26 @@ def test_cooperative_needs_room_for_the_four_neighbours():
 
 def test_rules_zipper_and_courtesy_act_as_documented():
     env_cfg = compose(["scenario=cooperative"]).env
-    L, R = env_cfg.approach_length_m, env_cfg.neighbour_range_m
+    L, R = env_cfg.road_model.approach_length_m, env_cfg.neighbour_range_m
     ego = torch.tensor([[0.5, 200 / L, 0.0], [0.5, 50 / L, 0.0], [0.5, 100 / L, 1.0], [0.5, 100 / L, 1.0]])
     nb = torch.zeros(4, 4, 4)
     nmask = torch.zeros(4, 4, dtype=torch.bool)
     nb[2, 2] = torch.tensor([5 / R, -0.2, -1.0, 0.0])  # a right-lane vehicle 5 m ahead, alongside
     nmask[2, 2] = True
-    td = {"agents": {"ego": ego, "neighbours": nb, "neighbour_mask": nmask, "mask": torch.ones(4, dtype=torch.bool)}}
+    legal = torch.tensor([[True, True, True, True], [True, True, True, True], [True, False, True, False],
+                          [True, False, True, False]])  # merged AVs: no lane to move over to (lane drop)
+    td = {"agents": {"ego": ego, "neighbours": nb, "neighbour_mask": nmask, "mask": torch.ones(4, dtype=torch.bool),
+                     "action_mask": legal}}
     from tensordict import TensorDict
 
     td = TensorDict(td, batch_size=[])
     zipper = make_policy("zipper", 0, env=env_cfg)(td.clone())["agents", "action"]
-    assert zipper.tolist() == [0, 1, 1, 1]  # only within 100 m of the merge point (merged AVs: masked anyway)
+    assert zipper.tolist() == [0, 1, 0, 0]  # only within 100 m of the merge point, only AVs that must merge
     courtesy = make_policy("courtesy", 0, env=env_cfg)(td.clone())["agents", "action"]
     assert courtesy.tolist() == [1, 1, 2, 0]  # merge at once; ease off for the vehicle alongside
+    td["agents", "action_mask"][2, 1] = td["agents", "action_mask"][2, 3] = True  # a lane to move over to
+    courtesy = make_policy("courtesy", 0, env=env_cfg)(td.clone())["agents", "action"]
+    assert courtesy.tolist() == [1, 1, 3, 0]  # move over and ease off
 
 
 def test_merge_area_speed_on_a_hand_built_road():
@@ -161,7 +167,7 @@ def test_merge_broadcast_appends_the_merge_area_speed_to_every_ego(make_env):
             if libsumo.vehicle.getRoadID(v):
                 xs.append(libsumo.vehicle.getPosition(v)[0])
                 vs.append(libsumo.vehicle.getSpeed(v))
-        want = merge_area_speed(xs, vs, env.config.approach_length_m, 150.0, env.config.speed_limit_mps)
+        want = merge_area_speed(xs, vs, env.road.merge_points, 150.0, env.config.speed_limit_mps)
         got = td["agents", "ego"][..., EGO_DIM]
         assert torch.allclose(got[mask], torch.full((int(mask.sum()),), want), atol=1e-5)  # the same for all
         assert (got[~mask] == 0).all()

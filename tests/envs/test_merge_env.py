@@ -14,7 +14,9 @@ import merge_rl
 from merge_rl.envs import metrics_dict, reward
 from merge_rl.envs.observation import local_view
 from merge_rl.policies import make_rule_policy
-from merge_rl.scenario import APPROACH_EDGE, is_av
+from merge_rl.scenario import is_av
+
+APPROACH_EDGE = "approach"  # the lane-drop road's controlled edge
 
 SHORT = ["env.episode_s=120"]
 
@@ -210,7 +212,7 @@ def test_held_avs_may_request_a_merge_only_within_their_hold_distance(make_env):
     env = make_env(["env.episode_s=150", "env.demand=high", "env.merge_hold_share=1.0"])
     env.set_seed(4)
     m, held = _episode_metrics(env, make_rule_policy("always_merge"))
-    d, L = env.config.reward.merge_threshold_m, env.config.approach_length_m
+    d, L = env.config.reward.merge_threshold_m, env.road.approach_length_m
     for r in (free, held):
         ego, legal = r["agents", "ego"], r["agents", "action_mask"][..., 1]
         assert not (legal & (ego[..., 2] > 0.5)).any()  # never from the continuing lane

@@ -13,7 +13,9 @@ import merge_rl
 from merge_rl.envs import metrics_dict
 from merge_rl.limits import road_neighbours
 from merge_rl.policies import make_rule_policy
-from merge_rl.scenario import APPROACH_EDGE, is_av
+from merge_rl.scenario import is_av
+
+APPROACH_EDGE = "approach"  # the lane-drop road's controlled edge
 
 # the demand level the env uses (env.demand=medium) gets a flow drawn from the whole valid range
 scenarios = st.fixed_dictionaries({

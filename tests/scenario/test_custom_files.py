@@ -1,4 +1,4 @@
-"""User-supplied SUMO files (env.net_file, env.route_file): broken ones are refused in one line
+"""User-supplied SUMO files (road.net_file, env.route_file): broken ones are refused in one line
 naming the field, the path and what to fix, before any SUMO starts; good ones run on real SUMO."""
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from merge_rl.config import ConfigError, compose
-from merge_rl.scenario import RoadGeometry, build_network
+from merge_rl.scenario import preset_network
 
 
 def _routes(vehicles: str, edges: str = "approach downstream") -> str:
@@ -33,7 +33,7 @@ AV_FLOW = '  <flow id="av.f" type="car" route="main" begin="0" end="20" period="
 @pytest.fixture
 def files(tmp_path):
     """A copy of the generated road, then variants of it and of a route file, by name."""
-    net = ET.parse(build_network(RoadGeometry()))
+    net = ET.parse(preset_network("lane_drop"))
     good_net = tmp_path / "road.net.xml"
     net.write(good_net)
 
@@ -54,8 +54,17 @@ def files(tmp_path):
         edge = next(e for e in root.findall("edge") if e.get("id") == "approach")
         edge.remove(next(lane for lane in edge.findall("lane") if lane.get("index") == "1"))
 
-    def connect_lane0(root):
-        ET.SubElement(root, "connection", {"from": "approach", "to": "downstream", "fromLane": "0", "toLane": "0"})
+    def straight(root):  # both approach lanes continue: nothing merges
+        edge = next(e for e in root.findall("edge") if e.get("id") == "downstream")
+        lane = edge.find("lane")
+        twin = ET.SubElement(edge, "lane", dict(lane.attrib, id="downstream_1", index="1"))
+        twin.set("shape", "300.00,1.60 800.00,1.60")
+        ET.SubElement(root, "connection", {"from": "approach", "to": "downstream", "fromLane": "0", "toLane": "0",
+                                           "dir": "s", "state": "M"})
+        for c in root.findall("connection"):
+            if c.get("from") == "approach" and c.get("fromLane") == "1":
+                c.set("toLane", "1")
+                c.attrib.pop("via", None)
 
     def bad_length(root):
         next(e for e in root.findall("edge") if e.get("id") == "downstream").find("lane").set("length", "long")
@@ -79,7 +88,7 @@ def files(tmp_path):
         "garbage": text("garbage.xml", "this is <not xml"),
         "renamed": variant("renamed", rename_approach),
         "one_lane": variant("one_lane", drop_lane1),
-        "lane0_continues": variant("lane0", connect_lane0),
+        "straight": variant("straight", straight),
         "no_through_lane": variant("cut", cut_lane1),
         "bad_length": variant("bad_length", bad_length),
         "bad_edge_routes": text("edge.rou.xml", _routes(MIXED, edges="approach exit")),
@@ -90,23 +99,25 @@ def files(tmp_path):
 
 # (overrides with {placeholders} from `files`, words the one-line ConfigError must contain)
 BAD_FILES = [
-    (["env.net_file={missing}"], ["env.net_file=", "nope.net.xml", "does not exist"]),
-    (["env.net_file={folder}"], ["env.net_file=", "is not a file"]),
-    (["env.net_file={garbage}"], ["env.net_file=", "is not valid XML"]),
-    (["env.net_file={routes}"], ["env.net_file=", "is not a SUMO network", "<routes>"]),
-    (["env.net_file={renamed}"], ["env.net_file=", "has no edge 'approach'", "'ramp'"]),
-    (["env.net_file={one_lane}"], ["env.net_file=", "has 1 lane(s) on edge 'approach', expected 2"]),
-    (["env.net_file={net}", "env.approach_length_m=250"],
-     ["env.net_file=", "'approach' 300 m long but env.approach_length_m=250", "set env.approach_length_m=300"]),
-    (["env.net_file={net}", "env.downstream_length_m=400"], ["env.net_file=", "set env.downstream_length_m=500"]),
-    (["env.net_file={lane0_continues}"], ["env.net_file=", "continues lane 0 of 'approach'", "must end"]),
-    (["env.net_file={no_through_lane}"], ["env.net_file=", "no connection from lane 1"]),
-    (["env.net_file={bad_length}"], ["env.net_file=", "lane of edge 'downstream' without a numeric length"]),
+    (["road.net_file={missing}"], ["road.net_file=", "nope.net.xml", "does not exist"]),
+    (["road.net_file={folder}"], ["road.net_file=", "is not a file"]),
+    (["road.net_file={garbage}"], ["road.net_file=", "is not valid XML"]),
+    (["road.net_file={routes}"], ["road.net_file=", "is not a SUMO network", "<routes>"]),
+    (["road.net_file={renamed}"], ["road.routes[0] names edge 'approach'", "not in the network", "ramp"]),
+    (["road.net_file={no_through_lane}"], ["road.routes[0] is not connected", "'approach'", "'downstream'"]),
+    (["road.net_file={bad_length}"], ["road.net_file=", "is not a readable SUMO network"]),
+    (["road.net_file={straight}"], ["road.net_file=", "no lane that ends or joins"]),
+    (["road.net_file={net}", "road.routes=[[approach,downstream],[approach]]"],
+     ["road.routes end on different edges", "same exit"]),
+    (["road.net_file={net}", "road.routes=[[downstream,approach]]"], ["road.routes[0] is not connected"]),
+    (["road.net_file={net}", "road.route_shares=[0.5,0.5]"], ["road.route_shares has 2 entries for 1 routes"]),
+    (["road.net_file={net}", "env.action_interval_s=12.5", "env.episode_s=30"],
+     ["env.action_interval_s must be <= 12 s", "lane 'approach_0' can merge"]),
     (["env.route_file={missing}"], ["env.route_file=", "does not exist"]),
     (["env.route_file={garbage}"], ["env.route_file=", "is not valid XML"]),
     (["env.route_file={net}"], ["env.route_file=", "is not a SUMO route file", "<net>"]),
     (["env.route_file={bad_edge_routes}"], ["env.route_file=", "route 'main' using edge 'exit'", "not in the network"]),
-    (["env.net_file={renamed}", "env.route_file={routes}"], ["env.net_file=", "has no edge 'approach'"]),
+    (["road.net_file={renamed}", "env.route_file={routes}"], ["road.routes[0] names edge 'approach'"]),
     (["env.route_file={empty_routes}"], ["env.route_file=", "has no <vehicle>, <trip> or <flow>"]),
     (["env.route_file={hdv_only_routes}"], ["env.route_file=", "has no AV", "'av.'"]),
     (["env.route_file="], ["env.route_file", "must be a path or null"]),
@@ -125,14 +136,15 @@ def test_a_broken_sumo_file_is_refused_in_one_line_naming_field_and_fix(files, o
 
 def test_good_files_pass_and_are_stored_as_absolute_paths(files, monkeypatch):
     monkeypatch.chdir(files["net"].parent)
-    cfg = compose(["env.net_file=road.net.xml", "env.route_file=flow.rou.xml"])  # relative to the cwd
-    assert cfg.env.net_file == str(files["net"]) and cfg.env.route_file == str(files["flow_routes"])
+    cfg = compose(["road.net_file=road.net.xml", "env.route_file=flow.rou.xml"])  # relative to the cwd
+    assert cfg.env.road.net_file == str(files["net"]) and cfg.env.route_file == str(files["flow_routes"])
+    assert cfg.road is cfg.env.road
 
 
 def test_env_runs_custom_net_and_routes_on_sumo_and_keeps_the_users_file(files, make_env):
     from merge_rl.envs.merge_env import metrics_dict
 
-    env = make_env([f"env.net_file={files['net']}", f"env.route_file={files['routes']}", "env.episode_s=30"])
+    env = make_env([f"road.net_file={files['net']}", f"env.route_file={files['routes']}", "env.episode_s=30"])
     env.set_seed(0)
     file_avs = {f"av.{n}" for n in range(1, 12, 2)}
     for episode in range(2):  # the second episode reads the same file again

@@ -6,14 +6,15 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import sumolib
 
-from merge_rl.scenario import DemandSpec, RoadGeometry, build_network, sample_departures, write_routes
+from merge_rl.config import EnvConfig
+from merge_rl.scenario import DemandSpec, preset_network, sample_departures, write_routes
 
 
 def test_network_has_exact_lengths_and_a_dead_end_right_lane(tmp_path, monkeypatch):
     monkeypatch.setenv("MERGE_RL_CACHE", str(tmp_path))
-    path = build_network(RoadGeometry(approach_length_m=300.0, downstream_length_m=500.0, speed_limit_mps=25.0))
-    assert build_network(RoadGeometry(300.0, 500.0, 25.0)) == path  # cached by parameters
-    assert build_network(RoadGeometry(250.0, 500.0, 25.0)) != path
+    path = preset_network("lane_drop", approach_length_m=300.0, downstream_length_m=500.0, speed_limit_mps=25.0)
+    assert preset_network("lane_drop", 300.0, 500.0, 25.0) == path  # cached by parameters
+    assert preset_network("lane_drop", 250.0, 500.0, 25.0) != path
     net = sumolib.net.readNet(str(path))
     approach, down = net.getEdge("approach"), net.getEdge("downstream")
     assert approach.getLaneNumber() == 2 and down.getLaneNumber() == 1
@@ -23,7 +24,7 @@ def test_network_has_exact_lengths_and_a_dead_end_right_lane(tmp_path, monkeypat
     assert [c.getToLane().getID() for c in approach.getLane(1).getOutgoing()] == ["downstream_0"]
 
 
-SPEC = DemandSpec(flow_vph=1800.0, right_lane_share=0.5, av_share=0.3, horizon_s=3600.0)
+SPEC = DemandSpec(flow_vph=1800.0, merging_lane_share=0.5, av_share=0.3, horizon_s=3600.0)
 
 
 def test_same_seed_same_demand_and_other_seeds_differ():
@@ -45,7 +46,7 @@ def test_flows_fluctuate_around_the_level_and_shares_hold():
 
 
 def test_route_file_is_valid_sumo_input(tmp_path):
-    path = write_routes(DemandSpec(1000.0, 0.5, 0.5, 120.0), 3, tmp_path / "r.rou.xml")
+    path = write_routes(DemandSpec(1000.0, 0.5, 0.5, 120.0), 3, tmp_path / "r.rou.xml", EnvConfig().road_model)
     root = ET.parse(path).getroot()
     vehicles = root.findall("vehicle")
     assert {v.get("type") for v in vehicles} == {"av", "hdv"}
