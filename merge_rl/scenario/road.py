@@ -304,6 +304,10 @@ class _Builder:
                     merge_dir[lid] = int(np.sign(min(cont, key=lambda j: (abs(j - i), j)) - i)) if cont else 0
                     continue
                 side = next((d for d in (-1, 1) if 0 <= i + d < len(lanes) and merging[lanes[i + d].getID()]), 0)
+                if side == 0:  # a joining lane feeds its successor (a junction merge): that side
+                    joined = [-join_side[x.getID()] for c in self._conns(lane, nxt)
+                              for x, _ in feeders.get(c.getToLane().getID(), []) if kind[x.getID()] == "joins"]
+                    side = joined[0] if joined else 0
                 if side == 0:  # beside a merging lane further on?
                     ahead = [beside.get(c.getToLane().getID(), 0) for c in self._conns(lane, nxt)]
                     side = next((d for d in ahead if d), 0)

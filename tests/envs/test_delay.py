@@ -27,9 +27,11 @@ def test_waiting_vehicles_accrue_delay_until_inserted_then_their_time_loss_count
     assert ledger.due == 3 and ledger.waiting == 1
 
 
-def test_the_ledger_matches_sumos_tripinfo_and_counts_every_due_vehicle(make_env, tmp_path):
+@pytest.mark.parametrize("road", ["lane_drop", "lane_drop_3", "on_ramp"])
+def test_the_ledger_matches_sumos_tripinfo_and_counts_every_due_vehicle(make_env, tmp_path, road):
     tripinfo = tmp_path / "tripinfo.xml"
-    env = make_env(["env.episode_s=240", "env.demand=high", f"env.sumo_extra_args=[--tripinfo-output,{tripinfo}]"])
+    env = make_env([f"road={road}", "env.episode_s=240", "env.demand=high",
+                    f"env.sumo_extra_args=[--tripinfo-output,{tripinfo}]"])
     env.set_seed(3)
     r = env.rollout(10**6, make_rule_policy("always_merge"), break_when_any_done=True)
     ledger, now = env.episode.delay, env.session.time
