@@ -90,8 +90,13 @@ class Road:
         return ahead[0] if ahead else self.merge_points[-1]
 
 
+def car_lanes(edge) -> list:
+    """The lanes of ``edge`` that cars may use (a real network's sidewalks and bike lanes are not the road's)."""
+    return [lane for lane in edge.getLanes() if lane.allows("passenger")]
+
+
 def _edge_length(edge) -> float:
-    return float(np.mean([lane.getLength() for lane in edge.getLanes()]))
+    return float(np.mean([lane.getLength() for lane in car_lanes(edge) or edge.getLanes()]))
 
 
 def _counted(length: float) -> float:
@@ -138,7 +143,7 @@ def build_road(net_file: str | Path, routes: Sequence[Sequence[str]], route_shar
     routes = tuple(tuple(str(e) for e in r) for r in routes)
     _check_routes(net, routes)
     if route_shares is None:
-        counts = [len(net.getEdge(r[0]).getLanes()) for r in routes]
+        counts = [len(car_lanes(net.getEdge(r[0]))) for r in routes]
         shares = tuple(c / sum(counts) for c in counts)
     else:
         if len(route_shares) != len(routes):
@@ -212,7 +217,7 @@ class _Builder:
                 s0[e] = 0.0
                 continue
             vias = [_counted(net.getLane(c.getViaLaneID()).getLength()) if c.getViaLaneID() else 0.0
-                    for lane in edge.getLanes() for c in self._conns(lane, nxt)]
+                    for lane in car_lanes(edge) for c in self._conns(lane, nxt)]
             gap = float(np.mean(vias)) if vias else 0.0
             s0[e] = s0[nxt] - gap - _edge_length(edge)
         shift = -min(s0.values())
@@ -220,13 +225,13 @@ class _Builder:
         # -- lane kinds: ends / joins / continues
         feeders: dict[str, list] = {}  # successor lane id -> lanes of route edges that connect into it
         for e in self.order:
-            for lane in net.getEdge(e).getLanes():
+            for lane in car_lanes(net.getEdge(e)):
                 for c in self._conns(lane, self.next_edge[e]):
                     feeders.setdefault(c.getToLane().getID(), []).append((lane, c))
         kind: dict[str, str] = {}
         join_side: dict[str, int] = {}
         for e in self.order:
-            for lane in net.getEdge(e).getLanes():
+            for lane in car_lanes(net.getEdge(e)):
                 if self.next_edge[e] is None:
                     kind[lane.getID()] = "continues"
                 elif not self._conns(lane, self.next_edge[e]):
@@ -236,7 +241,7 @@ class _Builder:
         for target, fed in feeders.items():
             if len(fed) < 2:
                 continue
-            main = max(fed, key=lambda lc: (lc[0].getEdge().getPriority(), len(lc[0].getEdge().getLanes()),
+            main = max(fed, key=lambda lc: (lc[0].getEdge().getPriority(), len(car_lanes(lc[0].getEdge())),
                                             lc[1].getDirection() == "s", lc[0].getIndex()))
             for lane, c in fed:
                 if lane is not main[0]:
@@ -252,7 +257,7 @@ class _Builder:
         merge_s: dict[str, float] = {}
         for e in self.order:
             edge, nxt = net.getEdge(e), self.next_edge[e]
-            for lane in edge.getLanes():
+            for lane in car_lanes(edge):
                 lid, conns = lane.getID(), self._conns(lane, nxt)
                 if kind[lid] == "ends":
                     merging[lid], merge_s[lid] = True, s0[e] + _edge_length(edge)
@@ -265,7 +270,7 @@ class _Builder:
                     merging[lid] = False
         points = sorted({round(v, 6) for lid, v in merge_s.items() if kind[lid] in ("ends", "joins")})
         for e in self.order:
-            for lane in net.getEdge(e).getLanes():
+            for lane in car_lanes(net.getEdge(e)):
                 if not merging[lane.getID()]:
                     ahead = [m for m in points if m >= s0[e] - 1e-6]
                     merge_s[lane.getID()] = ahead[0] if ahead else points[-1]
@@ -277,33 +282,34 @@ class _Builder:
                 base[e] = 0
                 continue
             lateral_of = {}
-            for lane in edge.getLanes():
+            for lane in car_lanes(edge):
                 for c in self._conns(lane, nxt):
                     t = c.getToLane()
                     lat = base[nxt] + t.getIndex()
                     if kind[lane.getID()] == "joins" and lane.getEdge() is not t.getEdge():
                         lat -= join_side[lane.getID()]
-                        if any(kind[x.getID()] == "continues" for x in edge.getLanes()):
+                        if any(kind[x.getID()] == "continues" for x in car_lanes(edge)):
                             continue  # an edge with a continuing lane is placed by it
                     lateral_of.setdefault(lat - lane.getIndex(), 0)
                     lateral_of[lat - lane.getIndex()] += 1
             base[e] = max(lateral_of, key=lateral_of.get)
-        low = min(base.values())
-        base = {e: b - low for e, b in base.items()}
+        low = min(base[e] + min(x.getIndex() for x in car_lanes(net.getEdge(e))) for e in base)
+        base = {e: b - low for e, b in base.items()}  # lateral 0: the rightmost car lane
         # -- merge and move-over directions
         merge_dir: dict[str, int] = {}
         move_dir: dict[str, int] = {}
         beside: dict[str, int] = {}  # continuing lane -> side (+1 left / -1 right) of a merging lane beside it
         for e in self.order:
             edge, nxt = net.getEdge(e), self.next_edge[e]
-            lanes = edge.getLanes()
+            lanes = car_lanes(edge)
+            at = {x.getIndex(): x for x in lanes}
             for lane in lanes:
                 lid, i = lane.getID(), lane.getIndex()
                 if merging[lid]:
                     cont = [x.getIndex() for x in lanes if not merging[x.getID()]]
                     merge_dir[lid] = int(np.sign(min(cont, key=lambda j: (abs(j - i), j)) - i)) if cont else 0
                     continue
-                side = next((d for d in (-1, 1) if 0 <= i + d < len(lanes) and merging[lanes[i + d].getID()]), 0)
+                side = next((d for d in (-1, 1) if i + d in at and merging[at[i + d].getID()]), 0)
                 if side == 0:  # a joining lane feeds its successor (a junction merge): that side
                     joined = [-join_side[x.getID()] for c in self._conns(lane, nxt)
                               for x, _ in feeders.get(c.getToLane().getID(), []) if kind[x.getID()] == "joins"]
@@ -313,7 +319,7 @@ class _Builder:
                     side = next((d for d in ahead if d), 0)
                 beside[lid] = side
                 away = i - side
-                ok = side != 0 and 0 <= away < len(lanes) and not merging[lanes[away].getID()]
+                ok = side != 0 and away in at and not merging[at[away].getID()]
                 move_dir[lid] = -side if ok else 0
         sides = [merge_dir[lid] for lid in merge_dir if kind[lid] == "ends" and merge_dir[lid]]
         sides += list(join_side.values())
@@ -324,7 +330,7 @@ class _Builder:
         for e in self.order:
             edge, nxt = net.getEdge(e), self.next_edge[e]
             length = _edge_length(edge)
-            for lane in edge.getLanes():
+            for lane in car_lanes(edge):
                 lid = lane.getID()
                 lat = base[e] + lane.getIndex()
                 if merging[lid]:
@@ -354,9 +360,8 @@ class _Builder:
                 sections[lid] = self._merge_section(lid, lanes_out)
         entries = []
         for k, r in enumerate(self.routes):
-            for lane in net.getEdge(r[0]).getLanes():
-                if lane.allows("passenger"):
-                    entries.append((k, lane.getIndex(), merging[lane.getID()]))
+            for lane in car_lanes(net.getEdge(r[0])):
+                entries.append((k, lane.getIndex(), merging[lane.getID()]))
         exit_edge = self.routes[0][-1]
         first = min((lane for lane in lanes_out.values() if lane.kind in ("ends", "joins")), key=lambda x: x.merge_s)
         merge_xy = tuple(float(c) for c in net.getEdge(first.edge).getToNode().getCoord()[:2])

@@ -171,3 +171,33 @@ def test_on_ramp_merges_and_move_overs_happen_in_sumo_where_the_masks_allow(make
     assert {"accel_0", "accel_1", "motorway_0"} <= seen_legal
     assert "motorway_1" not in seen_legal and "ramp_0" not in seen_legal
     assert merged > 0 and moved_over > 0
+
+
+def test_a_network_netconvert_drew_itself_with_sidewalks_runs_from_its_file_and_routes(tmp_path):
+    """No connection file (netconvert guesses them) and a sidewalk on every edge (lane 0 is not a car's)."""
+    import subprocess
+
+    from merge_rl.envs import MergeEnv
+    from merge_rl.envs.merge_env import metrics_dict
+    from merge_rl.policies import make_rule_policy
+    from merge_rl.scenario.network import on_ramp_xml, sumo_binary
+
+    xml = on_ramp_xml()
+    for ext in ("nod", "edg"):
+        (tmp_path / f"r.{ext}.xml").write_text(xml[ext])
+    net = tmp_path / "r.net.xml"
+    subprocess.run([sumo_binary("netconvert"), "--node-files", str(tmp_path / "r.nod.xml"), "--edge-files",
+                    str(tmp_path / "r.edg.xml"), "--sidewalks.guess", "true", "--sidewalks.guess.max-speed", "30",
+                    "--output-file", str(net), "--no-warnings", "true"], check=True, capture_output=True)
+    routes = "[[motorway,accel,downstream],[ramp,accel,downstream]]"
+    cfg = compose([f"road.net_file={net}", f"road.routes={routes}", "scenario=cooperative", "env.episode_s=60"])
+    road = cfg.env.road_model
+    assert road.lanes["accel_1"].kind == "ends" and road.lanes["accel_1"].lateral == 0  # lane 0 is the sidewalk
+    assert "accel_0" not in road.lanes and len(road.entry_lanes) == 3
+    env = MergeEnv(cfg.env)
+    try:
+        env.set_seed(0)
+        m = metrics_dict(env.rollout(40, make_rule_policy("always_merge"))["next", "metrics"])
+        assert m["departed"].sum() > 20 and m["merges"].sum() > 0 and m["agents"].max() > 0
+    finally:
+        env.close()
