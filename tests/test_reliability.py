@@ -111,13 +111,13 @@ BAD_COMPOSE = [
 
 # sizes and rates beyond what the road or any machine can hold: (overrides, start of the one-line message)
 BAD_BOUNDS = [
-    (["env.max_agents=121"], "env.max_agents must be <= 120, the cars that fit bumper to bumper on the two 300 m"),
+    (["env.max_agents=121"], "env.max_agents must be <= 120, the cars that fit bumper to bumper on the road's zone lanes"),
     (["road.approach_length_m=100", "env.max_agents=41"], "env.max_agents must be <= 40,"),
-    (["env.max_neighbours=8"], "env.max_neighbours must be <= 7, the other cars that fit bumper to bumper within +-8 m"),
+    (["env.max_neighbours=8"], "env.max_neighbours must be <= 7, the other cars that fit bumper to bumper within +-8 m on 2 lanes"),
     (["env.neighbour_range_m=20", "env.max_neighbours=18"], "env.max_neighbours must be <= 17,"),
-    (["env.demand_levels_vph.high=6000"], "env.demand_levels_vph.high must be <= 5538 veh/h, what the two entry lanes"),
+    (["env.demand_levels_vph.high=6000"], "env.demand_levels_vph.high must be <= 5538 veh/h, what the 2 entry lanes"),
     (["env.speed_limit_mps=10", "env.demand=low", "env.demand_levels_vph.low=4200"],
-     "env.demand_levels_vph.low must be <= 4114 veh/h, what the two entry lanes take at 10 m/s"),
+     "env.demand_levels_vph.low must be <= 4114 veh/h, what the 2 entry lanes take at 10 m/s"),
     (["env.step_length_s=0.0005", "env.action_interval_s=0.002"], "env.step_length_s must be >= 0.001 s"),
     (["env.step_length_s=2", "env.action_interval_s=4"], "env.step_length_s must be <= the drivers' reaction time tau"),
     (["env.action_interval_s=15"], "env.action_interval_s must be <= 12 s, the time to cross the 300 m along which lane 'approach_0' can merge"),
@@ -127,6 +127,8 @@ BAD_BOUNDS = [
     (["env.neighbour_range_m=1000"], "env.neighbour_range_m must be <= 800 m, the length of the road"),
     (["env.reward.merge_threshold_m=301"], "env.reward.merge_threshold_m must be <= 300 m, the road's approach"),
     (["env.stuck_distance_m=400"], "env.stuck_distance_m must be <= 300 m, the road's approach"),
+    (["road=on_ramp", "env.max_agents=300"], "env.max_agents must be <= 253, the cars that fit"),
+    (["road=lane_drop_3", "env.max_neighbours=12"], "env.max_neighbours must be <= 11, the other cars that fit bumper to bumper within +-8 m on 3 lanes"),
     (["learner_threads=0"], "learner_threads must be null or an integer > 0"),
     (["logger.best_by=validation", "logger.eval_seeds=[]"], "logger.eval_seeds must name at least one seed"),
     (["collector.workers=1000000"], "collector.workers must be <= "),
@@ -265,8 +267,8 @@ def cli_cases(small_run, tmp_path):
         "unknown_group_option": (["algo=sac"], ["algo/sac", "poca"], 1),
         "bad_enum": (["env.control=human"], ["env.control", "lc2013"], 1),
         "bad_range": (["model.heads=3"], ["model.heads must be an integer > 0 dividing model.hidden=64"], 2),
-        "missing_net_file": (["env.net_file=/nonexistent/road.net.xml"],
-                             ["env.net_file='/nonexistent/road.net.xml' does not exist"], 2),
+        "missing_net_file": (["road.net_file=/nonexistent/road.net.xml"],
+                             ["road.net_file='/nonexistent/road.net.xml' does not exist"], 2),
     }
 
 
@@ -473,7 +475,8 @@ def test_vehicles_teleported_by_sumo_free_their_slots(make_env):
     teleported_in_slot = 0
     for _ in range(80):
         held = dict(env.slots.occupied())
-        on_ending_lane = {slot for slot in held if env.episode.lane[slot] == 0}
+        lanes = env.session.api.vehicle
+        on_ending_lane = {slot for slot, vid in held.items() if lanes.getLaneID(vid) == "approach_0"}
         td = env.step(policy(td))
         nxt, api = td["next"], env.session.api
         events = metrics_dict(nxt["metrics"])

@@ -228,3 +228,28 @@ def test_validation_needs_the_sumo_env(tmp_path):
     with pytest.raises(ConfigError, match="logger.best_by=validation"):
         train(cfg, env_fn=SyntheticMergeEnv)
     assert not (tmp_path / "run").exists()  # refused before anything is written
+
+
+@pytest.mark.slow
+def test_training_on_the_on_ramp_stores_its_road_and_its_checkpoint_acts_there(tmp_path):
+    from merge_rl.training.checkpoints import checkpoint_config
+
+    run_dir = tmp_path / "on_ramp"
+    proc = subprocess.run([sys.executable, "-m", "merge_rl.train", "road=on_ramp", "experiment=smoke",
+                           "collector.total_frames=480", f"run_dir={run_dir}"], capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    cfg = checkpoint_config(resolve_checkpoint(run_dir, "latest"))
+    assert cfg.road.preset == cfg.env.road.preset == "on_ramp"
+    policy = merge_rl.load_policy(run_dir, which="latest")
+    env = MergeEnv(cfg.env)
+    try:
+        env.set_seed(7)
+        with torch.no_grad():
+            r = env.rollout(60, policy, break_when_any_done=True)
+        active = r["agents", "mask"]
+        assert active.sum() > 20  # AVs on the ramp and the motorway acted
+        lanes = {env.road.lanes[lid].edge for lid in env.road.lanes}
+        assert {"ramp", "motorway", "accel"} <= lanes
+    finally:
+        env.close()
