@@ -23,6 +23,7 @@ from typing import Any, Optional
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
+from merge_rl.envs.observation import OBSERVATIONS
 from merge_rl.errors import ConfigError, TrainingError  # noqa: F401 - re-exported: merge_rl.config.ConfigError
 from merge_rl.limits import check_collector, check_env, check_local_workers, check_training
 from merge_rl.scenario.files import ScenarioFileError, check_routes
@@ -115,11 +116,16 @@ class RewardConfig:
     w_delay: float = 0.0  # team: weight of the delay rate of every due vehicle (delay accrued / decision interval)
     w_discharge: float = 0.0  # team: weight of the vehicles that reached the end of the road in the step
     emergency_brake_penalty: float = 0.0  # team: per emergency brake (any vehicle) in the step
+    # the weight of each registered reward term without a field of its own (merge_rl.envs.reward.register_term;
+    # a term not named here weighs 0)
+    weights: dict[str, float] = field(default_factory=dict)
 
     def validate(self, prefix: str = "env.reward") -> None:
         _finite(f"{prefix}.w_speed", self.w_speed)
         _finite(f"{prefix}.w_merge", self.w_merge)
         _positive(f"{prefix}.merge_threshold_m", self.merge_threshold_m)
+        for name, w in self.weights.items():
+            _finite(f"{prefix}.weights.{name}", w)
         for name in ("collision_penalty", "w_delay", "w_discharge", "emergency_brake_penalty"):
             _finite(f"{prefix}.{name}", getattr(self, name))
             _check(getattr(self, name) >= 0, f"{prefix}.{name}", "must be >= 0", getattr(self, name))
@@ -196,6 +202,9 @@ class EnvConfig:
     # merge: the paper's binary action and local observation; cooperative: (keep | merge) x (cruise |
     # ease off), leader/follower observation in both lanes (envs/merge_env.py, envs/observation.py)
     actions: ActionSet = ActionSet.merge
+    # a registered observation (merge_rl.envs.observation.OBSERVATIONS): local, the paper's K nearest within
+    # range; leader_follower, the leader and follower in the own and the adjacent lane (scenario=cooperative)
+    observation: str = "local"
     ease_off_decel_mps2: float = 1.0  # cooperative "ease off": the AV slows down at this rate over the decision
     max_agents: int = 16  # padded agent slots
     max_neighbours: int = 6  # padded neighbour set per agent
@@ -275,9 +284,12 @@ class EnvConfig:
         _check(0 <= self.merge_broadcast_m <= L, f"{prefix}.merge_broadcast_m",
                f"must be 0 (off) or a length within the approach (0, {L:g}] m", self.merge_broadcast_m)
         _one_of(f"{prefix}.actions", self.actions, ActionSet)
-        if ActionSet(self.actions) == ActionSet.cooperative:
-            _check(self.max_neighbours >= 4, f"{prefix}.max_neighbours", "must be >= 4 with env.actions=cooperative "
-                   "(leader and follower in the own and the adjacent lane)", self.max_neighbours)
+        _check(self.observation in OBSERVATIONS, f"{prefix}.observation", f"must be one of {sorted(OBSERVATIONS)} "
+               "(registered observations)", self.observation)
+        need = OBSERVATIONS[self.observation]
+        _check(self.max_neighbours >= need.min_neighbours, f"{prefix}.max_neighbours",
+               f"must be >= {need.min_neighbours} with {prefix}.observation={self.observation} ({need.needs})",
+               self.max_neighbours)
         self.reward.validate(f"{prefix}.reward")
         check_env(self, road, prefix)  # upper bounds from the road and the machine
         if self.route_file is not None:
@@ -531,11 +543,19 @@ def compose(overrides: list[str] | None = None, config_name: str = "config"):
     return OmegaConf.to_object(cfg)
 
 
-POLICIES = ("trained", "trained_sampled", "lc2013", "always_merge", "zipper", "gap_acceptance", "courtesy",
-            "keep_lane", "random")
 # the checkpoint's actor, greedy (argmax) or sampling from its distribution (seeded by the job's seed)
 TRAINED_POLICIES = ("trained", "trained_sampled")
-COOPERATIVE_ONLY = ("courtesy",)  # rules that need env.actions=cooperative (they ease off)
+
+
+def _rules() -> dict:
+    from merge_rl.policies import RULES  # the registered rules (merge_rl/policies/registry.py)
+
+    return RULES
+
+
+def policy_names() -> tuple[str, ...]:
+    """Every policy the evaluation knows: the trained ones, then the registered rules in order."""
+    return (*TRAINED_POLICIES, *_rules())
 
 
 #: The shipped policy per action set: what `trained` scores when no checkpoint is given.
@@ -549,13 +569,13 @@ def default_checkpoint(env: "EnvConfig") -> Path:
 
 
 def default_policies(env: "EnvConfig") -> list[str]:
-    """Every policy of :data:`POLICIES` that ``env``'s action set supports; ``trained_sampled`` only
+    """Every policy of :func:`policy_names` that ``env``'s action set supports; ``trained_sampled`` only
     with ``env.actions=cooperative``, where a decision is taken every 1.5 s and its argmax is not the
     policy's behaviour (a merge drawn with p = 0.25 per decision happens within seconds; the argmax
     never merges)."""
-    if ActionSet(env.actions) == ActionSet.cooperative:
-        return list(POLICIES)
-    return [p for p in POLICIES if p not in (*COOPERATIVE_ONLY, "trained_sampled")]
+    actions, rules = ActionSet(env.actions).value, _rules()
+    trained = list(TRAINED_POLICIES) if actions == ActionSet.cooperative.value else ["trained"]
+    return trained + [name for name, r in rules.items() if actions in r.action_sets]
 
 
 @dataclass
@@ -583,7 +603,7 @@ class EvalConfig:
 
     road: Optional[RoadConfig] = None  # the road group, the env's road (see Config.road)
     env: EnvConfig = field(default_factory=EnvConfig)
-    # names from POLICIES, in table order; None = every policy the scenario's action set supports
+    # names from policy_names(), in table order; None = every policy the scenario's action set supports
     policies: Optional[list[str]] = None
     rules: RuleConfig = field(default_factory=RuleConfig)
     # for `trained`: checkpoint file or run folder; None = <repo>/pretrained/poca (pretrained/cooperative
@@ -616,10 +636,12 @@ class EvalConfig:
                 print(f"note: no shipped policy at {shipped} yet: scoring the rules only (pass checkpoint=PATH "
                       "to score a trained one)", file=sys.stderr)
         _check(len(self.policies) > 0, "policies", "must name at least one policy", self.policies)
+        names, rules, actions = policy_names(), _rules(), ActionSet(self.env.actions).value
         for p in self.policies:
-            _check(p in POLICIES, "policies", f"must be a subset of {list(POLICIES)}", p)
-            _check(p not in COOPERATIVE_ONLY or ActionSet(self.env.actions) == ActionSet.cooperative, "policies",
-                   "names a rule that needs env.actions=cooperative (scenario=cooperative)", p)
+            _check(p in names, "policies", f"must be a subset of {list(names)}", p)
+            if p in rules and actions not in rules[p].action_sets:
+                _check(False, "policies", f"names a rule that needs env.actions={'|'.join(rules[p].action_sets)} "
+                       "(scenario=cooperative)", p)
         _check(len(set(self.policies)) == len(self.policies), "policies", "must not repeat a name", self.policies)
         _check(len(self.seeds) > 0 and all(isinstance(s, int) for s in self.seeds), "seeds", "must be a non-empty list of integers", self.seeds)
         _check(len(set(self.seeds)) == len(self.seeds), "seeds", "must not repeat a seed", self.seeds)

@@ -148,7 +148,7 @@ def test_default_policies_without_a_shipped_policy_are_the_rules_with_a_note(mon
 
     monkeypatch.setitem(config.PRETRAINED, "cooperative", tmp_path / "not_shipped")
     cfg = compose_eval(["scenario=cooperative"])
-    assert cfg.policies == [p for p in config.POLICIES if p not in config.TRAINED_POLICIES]
+    assert cfg.policies == [p for p in config.policy_names() if p not in config.TRAINED_POLICIES]
     assert "scoring the rules only" in capsys.readouterr().err
     # named explicitly, a missing checkpoint stays an error
     with pytest.raises(ConfigError, match="does not exist"):

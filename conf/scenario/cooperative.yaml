@@ -6,6 +6,7 @@
 # Demand levels at 0.8x / 1.0x / 1.2x of the merge's discharge capacity, 2,521 +- 39 veh/h measured
 # downstream of a standing queue with LC2013 drivers (benchmarks/bottleneck_capacity.py).
 actions: cooperative
+observation: leader_follower
 neighbour_range_m: 100.0
 max_neighbours: 4
 av_share: 0.6

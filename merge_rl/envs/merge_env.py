@@ -50,9 +50,7 @@ from torchrl.envs import EnvBase
 from merge_rl.config import ActionSet, Backend, CollisionAction, Control, EnvConfig
 from merge_rl.envs import reward as rewards
 from merge_rl.envs.delay import DelayLedger, scheduled_departures
-from merge_rl.envs.observation import (
-    EGO_DIM, NEIGHBOUR_DIM, LocalView, ObservationParams, leader_follower_view, local_view, merge_area_speed,
-)
+from merge_rl.envs.observation import OBSERVATIONS, LocalView, ObservationParams, merge_area_speed
 from merge_rl.envs.slots import SlotTable
 from merge_rl.envs.sumo_session import (
     VAR_LANE_ID,
@@ -96,9 +94,14 @@ METRICS = (
 )
 
 
+def metric_names() -> tuple[str, ...]:
+    """:data:`METRICS`, then ``reward_<term>`` of every other registered reward term (merge_rl.envs.reward)."""
+    return METRICS + tuple(f"reward_{t}" for t in rewards.term_names() if t not in rewards.TERMS)
+
+
 def metrics_dict(metrics: torch.Tensor) -> dict[str, torch.Tensor]:
-    """``{name: tensor[...]}`` from a packed ``"metrics"`` tensor of shape ``[..., len(METRICS)]``."""
-    return dict(zip(METRICS, metrics.unbind(-1)))
+    """``{name: tensor[...]}`` from a packed ``"metrics"`` tensor of shape ``[..., len(metric_names())]``."""
+    return dict(zip(metric_names(), metrics.unbind(-1)))
 
 
 def demand_spec(cfg: EnvConfig) -> DemandSpec:
@@ -142,8 +145,12 @@ class MergeEnv(EnvBase):
         self.demand = demand_spec(cfg)
         self.cooperative = ActionSet(cfg.actions) == ActionSet.cooperative
         self.actions = COOPERATIVE_ACTIONS if self.cooperative else MERGE_ACTIONS
-        self.ego_dim = EGO_DIM + (cfg.merge_broadcast_m > 0)  # + the merge area's speed, broadcast
-        self._view = leader_follower_view if self.cooperative else local_view
+        obs = OBSERVATIONS[cfg.observation]  # env.observation: a registered one
+        self.base_ego_dim, self.neighbour_dim = obs.ego_dim, obs.neighbour_dim
+        self.ego_dim = obs.ego_dim + (cfg.merge_broadcast_m > 0)  # + the merge area's speed, broadcast
+        self._view = obs.view
+        self.terms = rewards.term_names()  # the reward terms registered now, in the order they are summed
+        self.metric_names = metric_names()
         self._make_specs(N, K)
         self.session: SumoSession | None = None
         self.slots = SlotTable(N)
@@ -162,14 +169,14 @@ class MergeEnv(EnvBase):
         self.observation_spec = Composite(
             agents=Composite(
                 ego=Unbounded((N, self.ego_dim)),
-                neighbours=Unbounded((N, K, NEIGHBOUR_DIM)),
+                neighbours=Unbounded((N, K, self.neighbour_dim)),
                 neighbour_mask=Categorical(shape=(N, K), **flag),
                 mask=Categorical(shape=(N,), **flag),
                 target_gaps=Unbounded((N, 2)),
                 action_mask=Categorical(shape=(N, len(self.actions)), **flag),
                 shape=(N,),
             ),
-            metrics=Unbounded((len(METRICS),)),
+            metrics=Unbounded((len(self.metric_names),)),
         )
         self.action_spec = Composite(agents=Composite(action=Categorical(len(self.actions), shape=(N,)), shape=(N,)))
         self.reward_spec = Composite(agents=Composite(reward=Unbounded((N, 1)), shape=(N,)))
@@ -410,7 +417,7 @@ class MergeEnv(EnvBase):
         N, K, cfg = self.n_slots, self.config.max_neighbours, self.config
         out = {
             "ego": np.zeros((N, self.ego_dim), np.float32),
-            "neighbours": np.zeros((N, K, NEIGHBOUR_DIM), np.float32),
+            "neighbours": np.zeros((N, K, self.neighbour_dim), np.float32),
             "neighbour_mask": np.zeros((N, K), bool),
             "mask": np.zeros(N, bool),
             "target_gaps": np.zeros((N, 2), np.float32),
@@ -420,9 +427,9 @@ class MergeEnv(EnvBase):
         n = len(nxt)
         if n:
             sl = [s for s, _ in nxt]
-            out["ego"][sl, :EGO_DIM] = view.ego[:n]
+            out["ego"][sl, :self.base_ego_dim] = view.ego[:n]
             if cfg.merge_broadcast_m > 0:
-                out["ego"][sl, EGO_DIM] = merge_area_speed(road.x, road.speed, self.road.merge_points,
+                out["ego"][sl, self.base_ego_dim] = merge_area_speed(road.x, road.speed, self.road.merge_points,
                                                            cfg.merge_broadcast_m, cfg.speed_limit_mps)
             out["neighbours"][sl] = view.neighbours[:n]
             out["neighbour_mask"][sl] = view.neighbour_mask[:n]
@@ -433,7 +440,7 @@ class MergeEnv(EnvBase):
             self.episode.change_dir[sl] = change
             # a merge request only from a merging lane with a lane to merge into (and, for a held AV,
             # within its hold distance); with the cooperative set, a move over where the road has one
-            merging = view.ego[:n, 2] < 0.5
+            merging = ~view.merged[:n]
             legal = merging & (change != 0) & (view.distance_m[:n] <= self.episode.hold_m[sl])
             if self.cooperative:
                 legal |= ~merging & (change != 0)
@@ -455,29 +462,29 @@ class MergeEnv(EnvBase):
         return counts
 
     def _reward(self, view: LocalView, rows, acting, ev: StepEvents, counts: "_StepCounts") -> tuple[np.ndarray, np.ndarray]:
-        """``(reward [N, 1], weighted term sums [len(TERMS)])`` of the agents that acted this step.
+        """``(reward [N, 1], weighted term sums [len(self.terms)])`` of the agents that acted this step.
 
         ``rows`` are ``view``'s ``(slot, vehicle)`` rows; a vehicle that vanished (teleport,
         removal) has no row and earns only its collision term.
         """
         cfg = self.config.reward
         collided = np.array([v in ev.colliding for _, v in rows], dtype=bool)
-        weighted = rewards.weighted_terms(rewards.agent_terms(view, collided, cfg), cfg)
-        team = rewards.weighted_terms(rewards.team_terms(counts.delay_s, self.config.action_interval_s,
-                                                         len(ev.arrived), counts.emergency_brakes), cfg)
-        team_terms = [team[name] for name in rewards.TEAM_TERMS]
+        ctx = rewards.StepContext(view, collided, counts.delay_s, self.config.action_interval_s, len(ev.arrived),
+                                  counts.emergency_brakes, cfg)
+        agent, team = rewards.step_terms(ctx)
+        w = rewards.weights(cfg)
+        weighted = {name: w[name] * value for name, value in agent.items()}
+        team_terms = {name: w[name] * value for name, value in team.items()}
         row_of = {s: j for j, (s, _) in enumerate(rows)}
         reward = np.zeros((self.n_slots, 1), np.float32)
-        sums = np.zeros(len(rewards.TERMS))
-        collision_weight = rewards.weights(cfg)["collision"]
+        sums = np.zeros(len(self.terms))
         for s, v in acting:
             j = row_of.get(s)
             if j is None:
-                terms = [collision_weight if (v in ev.colliding and name == "collision") else 0.0
-                         for name in rewards.AGENT_TERMS]
+                terms = [w["collision"] if (v in ev.colliding and name == "collision") else
+                         (team_terms[name] if name in team_terms else 0.0) for name in self.terms]
             else:
-                terms = [weighted[name][j] for name in rewards.AGENT_TERMS]
-            terms += team_terms
+                terms = [weighted[name][j] if name in weighted else team_terms[name] for name in self.terms]
             reward[s] = sum(terms)
             sums += terms
         return reward, sums

@@ -11,8 +11,8 @@ by :func:`~merge_rl.evaluation.summary.episode_summary`. A job depends only on i
 and the config, so the same job twice gives identical rows, in one process or in ``workers``
 processes (``ProcessPoolExecutor``, spawn: one libsumo per process).
 
-Policies: the rules of :mod:`merge_rl.policies.rules` (``lc2013`` runs with its
-``RULE_ENV_OVERRIDES``, i.e. ``env.control=lc2013``; ``random`` draws from a generator seeded by
+Policies: the registered rules of :mod:`merge_rl.policies` (``lc2013`` runs with its
+``env_overrides``, i.e. ``env.control=lc2013``; ``random`` draws from a generator seeded by
 the job's seed), ``trained``, the greedy actor of ``checkpoint`` (:func:`merge_rl.load_policy`), and
 ``trained_sampled``, the same actor sampling (torch seeded by the job's seed).
 The trained policy runs in the env its checkpoint was trained with (road, step lengths,
@@ -49,7 +49,7 @@ from merge_rl.config import (TRAINED_POLICIES, ConfigError, EnvConfig, EvalConfi
 from merge_rl.envs import MergeEnv
 from merge_rl.evaluation.plotting import comparison_chart, time_space_diagram
 from merge_rl.evaluation.summary import HEADLINE_KEYS, SUMMARY_KEYS, aggregate, episode_summary
-from merge_rl.policies import RULE_ENV_OVERRIDES, make_rule_policy
+from merge_rl.policies import make_rule_policy, rule
 from merge_rl.training.checkpoints import checkpoint_config, resolve_checkpoint
 from merge_rl.training.policy import load_policy
 
@@ -91,7 +91,7 @@ def policy_env(policy: str, demand: str, env: EnvConfig, trained_env: EnvConfig 
     else:
         base = env
     base = dataclasses.replace(base, demand=demand)
-    overrides = RULE_ENV_OVERRIDES.get(policy, [])
+    overrides = [] if policy in TRAINED_POLICIES else rule(policy).env_overrides
     if overrides:
         node = OmegaConf.structured(base)
         for item in overrides:
@@ -153,11 +153,7 @@ def make_policy(name: str, seed: int, checkpoint: str | None = None, env: EnvCon
     ``env``'s normalised observation with the parameters ``rules``."""
     if name in TRAINED_POLICIES:
         return load_policy(checkpoint, greedy=name == "trained")
-    env, rules = env or EnvConfig(), rules or RuleConfig()
-    return make_rule_policy(name, seed=seed, headway_s=rules.gap_headway_s, zipper_m=rules.zipper_m,
-                            courtesy_gap_m=rules.courtesy_gap_m, courtesy_distance_m=rules.courtesy_distance_m,
-                            approach_length_m=env.road_model.approach_length_m,
-                            neighbour_range_m=env.neighbour_range_m)
+    return make_rule_policy(name, rules or RuleConfig(), env=env or EnvConfig(), seed=seed)
 
 
 def run_job(job: Job) -> tuple[list[dict], dict | None]:

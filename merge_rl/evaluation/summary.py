@@ -32,7 +32,7 @@ HEADLINE_KEYS = SUMMARY_KEYS[:7]  # the metrics of design.md section 5 and the d
 
 def episode_summary(metrics: torch.Tensor, episode_s: float) -> dict[str, float]:
     """Summarise one episode; ``metrics`` is ``[T, len(METRICS)]`` (the ``("next","metrics")`` rows)."""
-    assert metrics.shape[-1] == len(METRICS), metrics.shape
+    assert metrics.shape[-1] >= len(METRICS), metrics.shape
     m = {k: v.double() for k, v in metrics_dict(metrics).items()}
     departed = m["departed"].sum().item()
     arrived = m["arrived"].sum().item()

@@ -1,4 +1,5 @@
-"""Rule-based baseline policies (TensorDict modules)."""
-from merge_rl.policies.rules import RULE_ENV_OVERRIDES, RULES, make_rule_policy
+"""Rule-based baseline policies (TensorDict modules), registered by name."""
+from merge_rl.policies import rules  # noqa: F401 - registers the built-in rules
+from merge_rl.policies.registry import RULES, Rule, make_rule_policy, register, rule
 
-__all__ = ["RULES", "RULE_ENV_OVERRIDES", "make_rule_policy"]
+__all__ = ["RULES", "Rule", "make_rule_policy", "register", "rule"]

@@ -6,13 +6,16 @@ where the change is a move over on a continuing lane) from the env's TensorDict,
 baseline is scored by the same env and metrics code on any road. The merging rules act only on
 AVs that still have to merge (ego feature 2, the merged flag, is 0). ``lc2013`` is not a
 module-level rule: it hands the AVs back to SUMO's own lane-change model through the env option
-``env.control=lc2013`` (see :data:`RULE_ENV_OVERRIDES`); its module only fills the action key.
+``env.control=lc2013`` (its registered ``env_overrides``); its module only fills the action key.
+Each rule is registered here (:mod:`merge_rl.policies.registry`), in the evaluation's table order.
 """
 from __future__ import annotations
 
 import torch
 from tensordict.nn import TensorDictModule
 from torch import nn
+
+from merge_rl.policies.registry import register
 
 MASK = ("agents", "mask")
 GAPS = ("agents", "target_gaps")
@@ -93,31 +96,21 @@ class Courtesy(nn.Module):
         return torch.where(merged, 2 * yield_.long() + move_over.long(), torch.ones_like(ego[..., 0], dtype=torch.long))
 
 
-RULES = ("keep_lane", "always_merge", "zipper", "gap_acceptance", "courtesy", "random", "lc2013")
-RULE_ENV_OVERRIDES: dict[str, list[str]] = {"lc2013": ["env.control=lc2013"]}
+def _module(net: nn.Module, *in_keys) -> TensorDictModule:
+    return TensorDictModule(net, in_keys=list(in_keys), out_keys=[ACTION])
 
 
-def make_rule_policy(name: str, *, headway_s: float = 1.0, p: float = 0.5, seed: int = 0, zipper_m: float = 100.0,
-                     courtesy_gap_m: float = 10.0, courtesy_distance_m: float = 150.0,
-                     approach_length_m: float = 300.0, neighbour_range_m: float = 100.0) -> TensorDictModule:
-    """The rule ``name`` (one of :data:`RULES`) as a TensorDictModule writing ``("agents","action")``.
+def _approach(env) -> float:
+    return env.road_model.approach_length_m
 
-    The lengths are the env's (its road's ``approach_length_m``, ``env.neighbour_range_m``): the
-    rules read its normalised observation."""
-    if name == "gap_acceptance":
-        return TensorDictModule(GapAcceptance(headway_s), in_keys=[GAPS, EGO], out_keys=[ACTION])
-    if name == "always_merge":
-        return TensorDictModule(AlwaysMerge(), in_keys=[EGO], out_keys=[ACTION])
-    if name == "zipper":
-        return TensorDictModule(Zipper(zipper_m, approach_length_m), in_keys=[EGO], out_keys=[ACTION])
-    if name == "courtesy":
-        return TensorDictModule(Courtesy(courtesy_gap_m, courtesy_distance_m, approach_length_m, neighbour_range_m),
-                                in_keys=[EGO, NEIGHBOURS, NEIGHBOUR_MASK, ACTION_MASK], out_keys=[ACTION])
-    modules = {
-        "keep_lane": KeepLane,
-        "lc2013": KeepLane,  # actions are ignored under env.control=lc2013
-        "random": lambda: RandomLane(p, torch.Generator().manual_seed(seed)),
-    }
-    if name not in modules:
-        raise ValueError(f"policy must be one of {list(RULES)}, got {name!r}")
-    return TensorDictModule(modules[name](), in_keys=[MASK], out_keys=[ACTION])
+
+register("lc2013", lambda params, env, seed: _module(KeepLane(), MASK),  # actions are ignored under lc2013
+         env_overrides=("env.control=lc2013",))
+register("always_merge", lambda params, env, seed: _module(AlwaysMerge(), EGO))
+register("zipper", lambda params, env, seed: _module(Zipper(params.zipper_m, _approach(env)), EGO))
+register("gap_acceptance", lambda params, env, seed: _module(GapAcceptance(params.gap_headway_s), GAPS, EGO))
+register("courtesy", lambda params, env, seed: _module(
+    Courtesy(params.courtesy_gap_m, params.courtesy_distance_m, _approach(env), env.neighbour_range_m),
+    EGO, NEIGHBOURS, NEIGHBOUR_MASK, ACTION_MASK), action_sets=("cooperative",))  # it eases off
+register("keep_lane", lambda params, env, seed: _module(KeepLane(), MASK))
+register("random", lambda params, env, seed: _module(RandomLane(0.5, torch.Generator().manual_seed(seed)), MASK))

@@ -111,6 +111,16 @@ def _road_from_env(stored: dict) -> dict:
     return {**stored, "env": env, "road": dict(road)}
 
 
+def _observation_from_actions(stored: dict) -> dict:
+    """A stored config without ``env.observation`` saw what its action set implied: the cooperative
+    set the leader / follower view, the merge set the local one."""
+    env = stored.get("env")
+    if not isinstance(env, dict) or "observation" in env:
+        return stored
+    implied = "leader_follower" if env.get("actions") == "cooperative" else "local"
+    return {**stored, "env": {**env, "observation": implied}}
+
+
 def checkpoint_config(path: Path) -> Config:
     """The :class:`Config` a checkpoint was trained with, its ``algo`` as its algorithm's class.
 
@@ -119,7 +129,7 @@ def checkpoint_config(path: Path) -> Config:
     shape neither the weights nor what the policy sees, :data:`LENIENT_GROUPS`) are dropped; an
     unknown ``env`` or ``model`` field is refused.
     """
-    stored = _known_fields(_road_from_env(stored_config(path)), Config)
+    stored = _known_fields(_observation_from_actions(_road_from_env(stored_config(path))), Config)
     for group, cls in LENIENT_GROUPS.items():
         if isinstance(stored.get(group), dict):
             stored[group] = _known_fields(stored[group], cls)

@@ -8,7 +8,6 @@ import torch
 from tensordict import TensorDictBase
 
 from merge_rl.envs import metrics_dict
-from merge_rl.envs import reward as reward_terms
 from merge_rl.objectives.poca import decision_mask
 
 
@@ -63,7 +62,7 @@ def traffic_stats(batch: TensorDictBase) -> dict[str, float]:
     m = metrics_dict(batch.get(("next", "metrics")))
     merges, failures = float(m["merges"].sum()), float(m["merge_failures"].sum())
     agent_steps = max(float(batch.get(("agents", "mask")).sum()), 1.0)
-    terms = {f"reward_{t}": float(m[f"reward_{t}"].sum()) / agent_steps for t in reward_terms.TERMS}
+    terms = {k: float(v.sum()) / agent_steps for k, v in m.items() if k.startswith("reward_")}
     return dict(merge_rate=merges / max(merges + failures, 1.0), collisions=float(m["collisions"].sum()),
                 emergency_brakes=float(m["emergency_brakes"].sum()), overflow=float(m["overflow"].sum()),
                 mean_speed=float(m["mean_speed"].mean()), **terms)  # reward_<term>: per agent-step

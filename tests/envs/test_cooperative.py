@@ -112,7 +112,7 @@ def test_every_agent_gets_the_team_delay_reward(make_env):
 
 
 def test_cooperative_needs_room_for_the_four_neighbours():
-    with pytest.raises(ConfigError, match="env.max_neighbours must be >= 4 with env.actions=cooperative"):
+    with pytest.raises(ConfigError, match="env.max_neighbours must be >= 4 with env.observation=leader_follower"):
         compose(["scenario=cooperative", "env.max_neighbours=3"])
 
 
