@@ -142,7 +142,9 @@ class RoadConfig:
 
     preset: str = "lane_drop"  # a generated road: lane_drop | lane_drop_3 | on_ramp (its network unless net_file)
     net_file: Optional[str] = None  # any SUMO .net.xml instead of the preset's network
-    routes: Optional[list[list[str]]] = None  # edge ids from each entry to the exit (one exit); None: the preset's
+    # edge ids from each entry to the exit (one exit); None: the preset's. Any: numeric ids (OpenStreetMap's way
+    # ids) parse as numbers on the command line and are read back as strings
+    routes: Optional[list[list[Any]]] = None
     route_shares: Optional[list[float]] = None  # share of the demand per route; None: by entry lanes
     zone_downstream_m: float = 0.0  # AVs remain agents this far past the last merge point [m]
     approach_length_m: float = 300.0  # preset: the section before the merge (lane_drop*: the ending lane's length) [m]
@@ -165,6 +167,10 @@ class RoadConfig:
         else:
             net = str(preset_network(self.preset, self.approach_length_m, self.downstream_length_m, speed_limit_mps,
                                      self.ramp_length_m, self.accel_length_m))
+        if self.routes is not None:
+            _check(isinstance(self.routes, list) and all(isinstance(r, list) for r in self.routes), f"{prefix}.routes",
+                   "must be a list of routes, each a list of edge ids", self.routes)
+            self.routes = [[str(e) for e in r] for r in self.routes]
         routes = self.routes if self.routes is not None else PRESET_ROUTES[self.preset]
         try:
             return _cached_road(net, _mtime(net), tuple(tuple(r) for r in routes),

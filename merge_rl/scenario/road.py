@@ -204,7 +204,8 @@ class _Builder:
     def _conns(self, lane, to_edge: str | None):
         if to_edge is None:
             return []
-        return [c for c in lane.getOutgoing() if c.getToLane().getEdge().getID() == to_edge]
+        return [c for c in lane.getOutgoing()
+                if c.getToLane().getEdge().getID() == to_edge and c.getToLane().allows("passenger")]
 
     def road(self) -> Road:
         net = self.net
@@ -292,7 +293,7 @@ class _Builder:
                             continue  # an edge with a continuing lane is placed by it
                     lateral_of.setdefault(lat - lane.getIndex(), 0)
                     lateral_of[lat - lane.getIndex()] += 1
-            base[e] = max(lateral_of, key=lateral_of.get)
+            base[e] = max(lateral_of, key=lateral_of.get) if lateral_of else base[nxt]
         low = min(base[e] + min(x.getIndex() for x in car_lanes(net.getEdge(e))) for e in base)
         base = {e: b - low for e, b in base.items()}  # lateral 0: the rightmost car lane
         # -- merge and move-over directions
@@ -347,7 +348,8 @@ class _Builder:
                         counted = _counted(v.getLength())
                         frm = lanes_out[lid]
                         lanes_out.setdefault(via, Lane(via, v.getEdge().getID(), v.getIndex(), start, counted,
-                                                       counted / v.getLength(), frm.lateral, "internal", frm.merging,
+                                                       counted / max(v.getLength(), 1e-9), frm.lateral,
+                                                       "internal", frm.merging,
                                                        frm.merge_s, start < zone_end - 1e-6, 0, 0, frm.adjacent))
                         start += counted
                         nxt_via = [o.getViaLaneID() for o in v.getOutgoing() if o.getViaLaneID()]

@@ -201,3 +201,28 @@ def test_a_network_netconvert_drew_itself_with_sidewalks_runs_from_its_file_and_
         assert m["departed"].sum() > 20 and m["merges"].sum() > 0 and m["agents"].max() > 0
     finally:
         env.close()
+
+
+def test_an_openstreetmap_on_ramp_runs_from_its_file_and_routes(tmp_path):
+    """A motorway with an on-ramp as OpenStreetMap draws it (ways, lanes tags), imported by netconvert:
+    edge ids are the OSM way ids, lanes allow every road vehicle class, the ramp's acceleration lane
+    is the right lane of a three-lane way that drops to two."""
+    import subprocess
+    from pathlib import Path
+
+    from merge_rl.evaluation.evaluate import evaluate
+    from merge_rl.scenario.network import sumo_binary
+
+    osm = Path(__file__).parents[1] / "data" / "osm_on_ramp.osm"
+    net = tmp_path / "osm.net.xml"
+    subprocess.run([sumo_binary("netconvert"), "--osm-files", str(osm), "-o", str(net), "--no-warnings", "true"],
+                   check=True, capture_output=True)
+    routes = "[[100,101,102],[103,101,102]]"
+    road = compose([f"road.net_file={net}", f"road.routes={routes}"]).env.road_model
+    assert road.lanes["101_0"].kind == "ends" and road.lanes["101_0"].merge_dir == 1
+    assert road.lanes["103_0"].merging and road.lanes["101_1"].move_dir == 1
+    rows = evaluate([f"road.net_file={net}", f"road.routes={routes}", "scenario=cooperative",
+                     "policies=[lc2013,always_merge,courtesy]", "seeds=[1000]", "demand=[medium]",
+                     "env.episode_s=120", f"out_dir={tmp_path / 'eval'}"])
+    assert all(r["vehicles_arrived"] > 20 and r["collisions"] == 0 for r in rows)
+    assert all(r["merge_success_rate"] > 0.9 for r in rows)
