@@ -6,8 +6,10 @@ dataclasses, i.e. once, before any SUMO or worker process starts. Every failure 
 :class:`ConfigError` whose one-line message names the field (``env.max_agents must be > 0, got -1``).
 
 It imports only the project's leaves: its errors (:mod:`merge_rl.errors`), the bounds from the road
-and the machine (:mod:`merge_rl.limits`) and the checks of user-supplied SUMO files
-(:mod:`merge_rl.scenario.files`); nothing that imports torch, TorchRL or SUMO.
+and the machine (:mod:`merge_rl.limits`), the road read from its network (:mod:`merge_rl.scenario.road`,
+sumolib), the checks of user-supplied route files (:mod:`merge_rl.scenario.files`) and the registered
+observations (:mod:`merge_rl.envs.observation`, numpy); nothing that imports torch, TorchRL or SUMO.
+The registered rules are read when an evaluation config is validated.
 """
 from __future__ import annotations
 
@@ -201,7 +203,7 @@ def _cached_road(net: str, mtime: float, routes, shares, zone_downstream_m: floa
 
 @dataclass
 class EnvConfig:
-    """The merge scenario and its TorchRL environment (design.md sections 1-2)."""
+    """The merge scenario and its TorchRL environment (:mod:`merge_rl.envs.merge_env`) on its road (``road``)."""
 
     backend: Backend = Backend.libsumo
     control: Control = Control.rl
@@ -382,7 +384,7 @@ class AlgoConfig:
 
 @dataclass
 class ModelConfig:
-    hidden: int = 64  # width of every hidden layer (design.md starts from 128; 64 optimises 2.3x faster)
+    hidden: int = 64  # width of every hidden layer (64 optimises 2.3x faster than 128)
     heads: int = 4  # attention heads
     # width of the neighbour attention in every observation encoder (a neighbour has 4 features);
     # None: hidden. Narrower makes a cooperative update cheaper (experiment=cooperative: 32)
