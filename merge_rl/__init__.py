@@ -5,12 +5,20 @@ command-line style ``overrides`` such as ``["env.demand=high", "seed=3"]``.
 """
 from __future__ import annotations
 
-from merge_rl.config import Config, ConfigError, compose
+from merge_rl.config import Config, ConfigError
 
 # The functions below import their wing when called, so that ``import merge_rl`` (configs, the
 # notebooks' first cell, worker processes) does not pay for torch, TorchRL and matplotlib.
 
 __all__ = ["Config", "ConfigError", "compose", "evaluate", "load_policy", "make_env", "train"]
+
+
+def compose(overrides: list[str] | None = None, config_name: str = "config"):
+    """The composed, validated config of ``conf/<config_name>.yaml`` with ``overrides``
+    (see :func:`merge_rl.composition.compose`)."""
+    from merge_rl.composition import compose as _compose
+
+    return _compose(overrides, config_name)
 
 
 def make_env(overrides: list[str] | None = None, **kwargs):

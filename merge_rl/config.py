@@ -534,31 +534,15 @@ def to_config(cfg: DictConfig | Config) -> Config:
     return OmegaConf.to_object(cfg)
 
 
-def compose(overrides: list[str] | None = None, config_name: str = "config"):
-    """Compose ``conf/<config_name>.yaml`` with command-line style overrides, outside a Hydra app,
-    into validated dataclasses (:class:`Config`; :class:`EvalConfig` for ``"evaluate"``)."""
-    from hydra import compose as hydra_compose
-    from hydra import initialize_config_dir
-    from hydra.core.global_hydra import GlobalHydra
-
-    importlib.import_module("merge_rl.objectives")  # registers each algorithm's schema (conf/algo/*.yaml)
-    overrides = list(overrides or [])
-    if GlobalHydra.instance().is_initialized():
-        cfg = hydra_compose(config_name, overrides=overrides)
-    else:
-        with initialize_config_dir(str(CONF_DIR), version_base=None):
-            cfg = hydra_compose(config_name, overrides=overrides)
-    return OmegaConf.to_object(cfg)
-
-
 # the checkpoint's actor, greedy (argmax) or sampling from its distribution (seeded by the job's seed)
 TRAINED_POLICIES = ("trained", "trained_sampled")
 
 
 def _rules() -> dict:
-    from merge_rl.policies import RULES  # the registered rules (merge_rl/policies/registry.py)
+    """The registered rules (:mod:`merge_rl.policies.registry`; importing the rules registers the built-in ones)."""
+    from merge_rl.policies import rules  # noqa: F401 - torch is imported only when an evaluation config is read
 
-    return RULES
+    return rules.RULES
 
 
 def policy_names() -> tuple[str, ...]:

@@ -9,7 +9,8 @@ from hydra.errors import HydraException
 from omegaconf.errors import OmegaConfBaseException
 
 import merge_rl
-from merge_rl.config import ConfigError, compose
+from merge_rl.config import ConfigError
+from merge_rl.composition import compose
 from merge_rl.scenario import network
 
 BAD_RANGE = [

@@ -22,7 +22,8 @@ from torchrl.checkpoint import Checkpoint
 
 import merge_rl
 from merge_rl.training.collection import batches, worker_failure
-from merge_rl.config import ConfigError, compose
+from merge_rl.config import ConfigError
+from merge_rl.composition import compose
 from merge_rl.envs import MergeEnv
 from merge_rl.training.checkpoints import resolve_checkpoint
 from merge_rl.evaluation.report import report

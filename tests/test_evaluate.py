@@ -158,7 +158,7 @@ def test_default_policies_without_a_shipped_policy_are_the_rules_with_a_note(mon
 def test_the_trained_policy_meets_the_evaluations_traffic_and_keeps_its_own_observation():
     # `evaluate env.av_share=0.3` once ran the trained policy at its checkpoint's share (0.6) next
     # to rules at 0.3: the same table, different traffic. The share is traffic, like the demand.
-    from merge_rl.config import compose
+    from merge_rl.composition import compose
     from merge_rl.evaluation.evaluate import policy_env
 
     trained = compose(["scenario=cooperative"]).env  # what a checkpoint holds

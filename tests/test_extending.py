@@ -8,7 +8,7 @@ import torch
 from tensordict.nn import TensorDictModule
 
 import merge_rl
-from merge_rl.config import compose
+from merge_rl.composition import compose
 from merge_rl.envs import observation as observations
 from merge_rl.envs import reward
 from merge_rl.evaluation.evaluate import evaluate

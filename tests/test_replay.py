@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 from merge_rl.evaluation.animation import AV_COLOUR, HDV_COLOUR, _Tracks
-from merge_rl.config import Backend, ConfigError, RoadConfig, compose
+from merge_rl.config import Backend, ConfigError, RoadConfig
+from merge_rl.composition import compose
 from merge_rl.replay import AV_RGBA, HDV_RGBA, _GuiView, gui_args, view_range
 
 REPLAY = [sys.executable, "-m", "merge_rl.replay"]

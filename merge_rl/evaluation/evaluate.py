@@ -44,8 +44,8 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import OmegaConf
 from tqdm.auto import tqdm
 
-from merge_rl.config import (TRAINED_POLICIES, ConfigError, EnvConfig, EvalConfig, RuleConfig, compose,
-                             default_checkpoint)
+from merge_rl.config import TRAINED_POLICIES, ConfigError, EnvConfig, EvalConfig, RuleConfig, default_checkpoint
+from merge_rl.composition import compose
 from merge_rl.envs import MergeEnv
 from merge_rl.evaluation.plotting import comparison_chart, time_space_diagram
 from merge_rl.evaluation.summary import HEADLINE_KEYS, SUMMARY_KEYS, aggregate, episode_summary

@@ -47,8 +47,6 @@ def rule(name: str) -> Rule:
 
 
 def make_rule_policy(name: str, params=None, *, env=None, seed: int = 0):
-    """The rule ``name`` as a TensorDict module; ``params`` default to ``RuleConfig()``, ``env`` to
-    ``EnvConfig()`` (the rules read its normalised observation)."""
-    from merge_rl.config import EnvConfig, RuleConfig
-
-    return rule(name).build(params or RuleConfig(), env or EnvConfig(), seed)
+    """The rule ``name`` as a TensorDict module. ``params`` (the evaluation's ``rules.*``) and ``env``
+    (its env config) are what the rule reads; rules without parameters or geometry take ``None``."""
+    return rule(name).build(params, env, seed)

@@ -15,7 +15,7 @@ import torch
 from tensordict.nn import TensorDictModule
 from torch import nn
 
-from merge_rl.policies.registry import register
+from merge_rl.policies.registry import RULES, register  # noqa: F401 - RULES: re-exported for the config
 
 MASK = ("agents", "mask")
 GAPS = ("agents", "target_gaps")
@@ -101,16 +101,26 @@ def _module(net: nn.Module, *in_keys) -> TensorDictModule:
 
 
 def _approach(env) -> float:
+    if env is None:
+        raise ValueError("this rule reads the road's geometry: pass env= (the env config)")
     return env.road_model.approach_length_m
+
+
+def _params(params, name: str):
+    if params is None:
+        raise ValueError(f"the rule {name!r} has parameters: pass params= (a RuleConfig, the evaluation's rules.*)")
+    return params
 
 
 register("lc2013", lambda params, env, seed: _module(KeepLane(), MASK),  # actions are ignored under lc2013
          env_overrides=("env.control=lc2013",))
 register("always_merge", lambda params, env, seed: _module(AlwaysMerge(), EGO))
-register("zipper", lambda params, env, seed: _module(Zipper(params.zipper_m, _approach(env)), EGO))
-register("gap_acceptance", lambda params, env, seed: _module(GapAcceptance(params.gap_headway_s), GAPS, EGO))
+register("zipper", lambda params, env, seed: _module(Zipper(_params(params, "zipper").zipper_m, _approach(env)), EGO))
+register("gap_acceptance", lambda params, env, seed: _module(
+    GapAcceptance(_params(params, "gap_acceptance").gap_headway_s), GAPS, EGO))
 register("courtesy", lambda params, env, seed: _module(
-    Courtesy(params.courtesy_gap_m, params.courtesy_distance_m, _approach(env), env.neighbour_range_m),
+    Courtesy(_params(params, "courtesy").courtesy_gap_m, params.courtesy_distance_m, _approach(env),
+             env.neighbour_range_m),
     EGO, NEIGHBOURS, NEIGHBOUR_MASK, ACTION_MASK), action_sets=("cooperative",))  # it eases off
 register("keep_lane", lambda params, env, seed: _module(KeepLane(), MASK))
 register("random", lambda params, env, seed: _module(RandomLane(0.5, torch.Generator().manual_seed(seed)), MASK))

@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 import torch
 
-from merge_rl.config import ConfigError, compose
+from merge_rl.config import ConfigError
+from merge_rl.composition import compose
 from merge_rl.envs import metrics_dict, reward
 from merge_rl.envs.merge_env import COOPERATIVE_ACTIONS
 from merge_rl.envs.observation import EGO_DIM, ObservationParams, leader_follower_view, merge_area_speed

@@ -56,7 +56,7 @@ def nets(request):
 
 
 def test_neighbour_hidden_sets_the_width_of_every_neighbour_attention():
-    from merge_rl.config import compose
+    from merge_rl.composition import compose
     from merge_rl.envs import MergeEnv
     from merge_rl.objectives import build_learner
 

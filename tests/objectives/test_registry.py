@@ -7,7 +7,8 @@ import pytest
 import torch
 
 import merge_rl
-from merge_rl.config import AlgoConfig, ConfigError, compose
+from merge_rl.config import AlgoConfig, ConfigError
+from merge_rl.composition import compose
 from merge_rl.objectives import ALGORITHMS, IPPOConfig, MAPPOConfig, POCAConfig, POCALoss, register
 from merge_rl.objectives.ppo_baselines import MergeIPPOLoss, make_ippo_loss
 from merge_rl.objectives.registry import algo_config, build_learner, ppo_loss_kwargs

@@ -8,7 +8,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from merge_rl.config import ConfigError, compose
+from merge_rl.config import ConfigError
+from merge_rl.composition import compose
 from merge_rl.scenario import preset_network
 
 

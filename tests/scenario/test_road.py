@@ -8,7 +8,8 @@ import sumolib
 import torch
 from tensordict.nn import TensorDictModule
 
-from merge_rl.config import ConfigError, compose
+from merge_rl.config import ConfigError
+from merge_rl.composition import compose
 from merge_rl.scenario import PRESET_ROUTES, build_road, preset_network
 from merge_rl.scenario.network import _connections, _edges, _nodes, build_plain
 
