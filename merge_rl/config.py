@@ -222,7 +222,7 @@ class EnvConfig:
     # merge area's state broadcast to all AVs (V2I), which an AV far upstream cannot see. 0: off
     merge_broadcast_m: float = 0.0
     step_length_s: float = 0.25  # SUMO step [s]
-    action_interval_s: float = 1.5  # decision period [s]; a multiple of step_length_s (6 SUMO steps: see README, Speed)
+    action_interval_s: float = 1.5  # decision period [s]; a multiple of step_length_s (6 SUMO steps: docs/throughput.md)
     episode_s: float = 300.0  # episode horizon in simulated seconds (truncation)
     speed_limit_mps: float = 25.0  # road speed limit; also the speed normaliser [m/s]
     demand: str = "medium"  # a key of demand_levels_vph
@@ -572,7 +572,7 @@ def default_policies(env: "EnvConfig") -> list[str]:
 
 @dataclass
 class RuleConfig:
-    """Parameters of the rule baselines (:mod:`merge_rl.policies.rules`), tuned by a sweep (README)."""
+    """Parameters of the rule baselines (:mod:`merge_rl.policies.rules`), tuned by a sweep (docs/results/cooperative.md)."""
 
     zipper_m: float = 100.0  # zipper: right-lane AVs request the merge only within this distance of the merge point
     gap_headway_s: float = 1.0  # gap_acceptance: lead and lag time headway in the target lane above this

@@ -20,14 +20,14 @@ logger:
 model:
   # start near always-merge (per decision: an ending-lane AV requests the merge with p ~ 0.79, any AV
   # eases off with p ~ 0.03-0.08) instead of uniform: a uniform start eases off half the time, jams the
-  # road (the random rule's 33 s at high demand) and moved the wrong way in session 5 (66 s after 92k
-  # steps). From this prior seed 0 reached the rules' level within 143k steps and its best checkpoint
-  # (317k) is 3% under lc2013 at high (README); seed 1 stayed between always_merge and the rules in
-  # 290k steps. Order: keep, merge, keep + ease off, merge + ease off.
+  # road (the random rule's 33 s at high demand) and moves the wrong way (66 s after 92k steps). From
+  # this prior seed 0 reached the rules' level within 143k steps and its best checkpoint (317k) is 3%
+  # under lc2013 at high (docs/results/cooperative.md); seed 1 stayed between always_merge and the
+  # rules in 290k steps. Order: keep, merge, keep + ease off, merge + ease off.
   initial_action_logits: [0.0, 1.5, -2.5, -2.5]
   # a narrower neighbour attention (4 features per neighbour): the update costs 4-35% less CPU
   # (benchmarks/profile_update.py, noisy) and seed 1 trained at 184 steps/s instead of ~150, with the
-  # same held-out delays (session 8: 11.0 / 19.4 s at medium / high vs 11.1 / 20.6 and 11.4 / 19.4
-  # at 64) and fell below zipper on the validation seeds at 102k steps instead of 266k; seed 2 at
-  # 32: 11.3 / 19.5 s (at 64: 12.0-13.7 / 20.8-22.9)
+  # same held-out delays (11.0 / 19.4 s at medium / high vs 11.1 / 20.6 and 11.4 / 19.4 at 64) and
+  # fell below zipper on the validation seeds at 102k steps instead of 266k; seed 2 at 32: 11.3 /
+  # 19.5 s (at 64: 12.0-13.7 / 20.8-22.9)
   neighbour_hidden: 32

@@ -4,7 +4,7 @@
 # 100 m. Team reward: the delay of every due vehicle (HDVs and vehicles waiting to be inserted
 # included), emergency brakes and collisions; the paper's R_s and R_c are off.
 # Demand levels at 0.8x / 1.0x / 1.2x of the merge's discharge capacity, 2,521 +- 39 veh/h measured
-# downstream of a standing queue with LC2013 drivers (benchmarks/bottleneck_capacity.py).
+# downstream of a standing queue with LC2013 drivers (experiments/bottleneck_capacity.py).
 actions: cooperative
 observation: leader_follower
 neighbour_range_m: 100.0
