@@ -28,7 +28,6 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # runnable without installing the package
 
 VARIANTS = {
     "local1": ["collector.workers=1"],
@@ -41,7 +40,7 @@ def measure(variant: str, args) -> dict:
     import torch
 
     from merge_rl.training.collection import batches
-    from merge_rl.config import compose
+    from merge_rl.composition import compose
     from merge_rl.envs import MergeEnv, metrics_dict
     from merge_rl.objectives import build_learner
 

@@ -29,15 +29,13 @@ from __future__ import annotations
 
 import argparse
 import functools
+import itertools
 import json
 import multiprocessing as mp
 import os
-import sys
 import tempfile
 import time
 from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # runnable without installing the package
 
 
 class Window:
@@ -66,12 +64,18 @@ def _decision_rates(w: Window, ec) -> dict:
 
 def run_raw(overrides, warmup, seconds):
     import libsumo
+    from libsumo import constants as tc
 
     from merge_rl import compose
     from merge_rl.envs import MergeEnv
-    from merge_rl.envs.sumo_session import (_ARRIVED_IDS, _COLLIDING_IDS, _DEPARTED_IDS, _TELEPORT_START_IDS,
-                                            VEHICLE_VARS, SumoOptions, sumo_command)
+    from merge_rl.envs.merge_env import episode_seed
+    from merge_rl.envs.sumo_session import VEHICLE_VARS, SumoOptions, sumo_command
     from merge_rl.scenario import write_routes
+
+    # the simulation variables the env subscribes to (libsumo's names of its constants)
+    departed_ids, events = tc.VAR_DEPARTED_VEHICLES_IDS, [
+        tc.VAR_DEPARTED_VEHICLES_IDS, tc.VAR_ARRIVED_VEHICLES_IDS, tc.VAR_TELEPORT_STARTING_VEHICLES_IDS,
+        tc.VAR_COLLIDING_VEHICLES_IDS]
 
     cfg = compose(overrides)
     ec = cfg.env
@@ -82,13 +86,14 @@ def run_raw(overrides, warmup, seconds):
         emergency_decel_mps2=ec.emergency_decel_mps2, extra_args=tuple(ec.sumo_extra_args)))
     workdir = Path(tempfile.mkdtemp(prefix="merge_rl_bench_"))
     dt, k, horizon = ec.step_length_s, ec.steps_per_action, ec.episode_s - 1e-6
+    episodes = itertools.count()
 
     def new_episode(first):
-        seed = env._next_episode_seed()
+        seed = episode_seed(cfg.seed, next(episodes))  # the env's episode seeds after set_seed(cfg.seed)
         route = write_routes(env.demand, seed, workdir / f"routes_{seed}.rou.xml", env.road)
         args = [*cmd[1:], "--route-files", str(route), "--seed", str(seed)]
         libsumo.start([cmd[0], *args]) if first else libsumo.load(args)
-        libsumo.simulation.subscribe([_DEPARTED_IDS, _ARRIVED_IDS, _TELEPORT_START_IDS, _COLLIDING_IDS])
+        libsumo.simulation.subscribe(events)
         route.unlink()
 
     new_episode(True)
@@ -97,7 +102,7 @@ def run_raw(overrides, warmup, seconds):
         c = w.c
         libsumo.simulationStep()
         res = libsumo.simulation.getSubscriptionResults()
-        for vid in res[_DEPARTED_IDS]:
+        for vid in res[departed_ids]:
             libsumo.vehicle.subscribe(vid, VEHICLE_VARS)
         veh = libsumo.vehicle.getAllSubscriptionResults()
         now = libsumo.simulation.getTime()

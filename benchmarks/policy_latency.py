@@ -17,18 +17,15 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
-import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # runnable without installing the package
+import torch
 
-import torch  # noqa: E402
-
-from merge_rl.config import compose  # noqa: E402
-from merge_rl.envs import MergeEnv  # noqa: E402
-from merge_rl.models import ACTOR_IN_KEYS, rollout_policy  # noqa: E402
-from merge_rl.objectives import build_learner  # noqa: E402
+from merge_rl.composition import compose
+from merge_rl.envs import MergeEnv
+from merge_rl.models import ACTOR_IN_KEYS, rollout_policy
+from merge_rl.objectives import build_learner
 
 REGIMES = {"default": [], "cooperative": ["scenario=cooperative"]}
 

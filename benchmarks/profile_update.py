@@ -17,19 +17,21 @@ model the saved weights do not fit starts from the seed's fresh weights instead 
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from benchmarks.training_throughput import REGIMES  # noqa: E402
+REGIMES = {  # those of benchmarks/training_throughput.py
+    "default": [],
+    "many_agents": ["env.av_share=1.0", "env.demand=high", "env.max_agents=64"],
+    "cooperative": ["scenario=cooperative"],
+    "cooperative_experiment": ["experiment=cooperative"],
+}
 
 
 def collect(regime: str, out: Path, overrides: list[str]) -> None:
     import torch
 
-    from merge_rl.config import compose
+    from merge_rl.composition import compose
     from merge_rl.envs import MergeEnv
     from merge_rl.objectives import build_learner
     from merge_rl.training.collection import batches
@@ -57,7 +59,7 @@ def collect(regime: str, out: Path, overrides: list[str]) -> None:
 def setup(path: Path, overrides: list[str] = ()):
     import torch
 
-    from merge_rl.config import compose
+    from merge_rl.composition import compose
     from merge_rl.envs import MergeEnv
     from merge_rl.objectives import build_learner
     from merge_rl.training.loop import make_buffer, make_optimiser

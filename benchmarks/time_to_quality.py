@@ -12,8 +12,8 @@ same seeds. Records per chunk: training wall-clock (cumulative, evaluation time 
 steps, the trained policy's ``--metric`` (default ``mean_delay_s``) per level and the best rule's.
 Writes ``<out>/time_to_quality.csv`` and ``.png`` (the trained policy's metric over wall-clock,
 the rules as horizontal lines) and prints the wall-clock at which the bar was first met: the
-trained metric at most ``--ratio`` x the best rule's at every level (issue 13's bar: 0.9 on
-mean delay at the two highest demand levels). Stops at the bar, at ``--budget-s`` of training
+trained metric at most ``--ratio`` x the best rule's at every level (the cooperative bar: 0.9
+on mean delay at the two highest demand levels). Stops at the bar, at ``--budget-s`` of training
 or at the config's total frames.
 """
 from __future__ import annotations
@@ -26,15 +26,13 @@ import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from merge_rl.config import compose  # noqa: E402
-from merge_rl.evaluation.evaluate import evaluate  # noqa: E402
-from merge_rl.evaluation.stats import mean_ci95  # noqa: E402
-from merge_rl.training.checkpoints import resolve_checkpoint  # noqa: E402
+from merge_rl.composition import compose
+from merge_rl.evaluation.evaluate import evaluate
+from merge_rl.evaluation.stats import mean_ci95
+from merge_rl.training.checkpoints import resolve_checkpoint
 
 RULES = ("lc2013", "always_merge", "zipper", "gap_acceptance", "courtesy")
-# the rules' settings tuned on the cooperative scenario (benchmarks/rule_sweep.py, results/rule_sweep.md)
+# the rules' settings tuned on the cooperative scenario (experiments/rule_sweep.py, experiments/results/rule_sweep.md)
 TUNED_RULES = ("rules.zipper_m=150", "rules.gap_headway_s=1.5", "rules.courtesy_gap_m=5", "rules.courtesy_distance_m=200")
 
 

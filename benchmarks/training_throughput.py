@@ -8,11 +8,10 @@ In one run, each variant in its own fresh process, one after the other, per regi
 - ``env``: one ``MergeEnv`` as the workers build it (:func:`merge_rl.training.collection.training_env_config`:
   the config's env with the collector's exploring holds), random legal actions, TorchRL's
   ``step_and_maybe_reset`` loop. The workers' env, not the evaluation's, so that the ratios measure
-  what training adds to the env it steps (issue 14: "the workers' random-action env rate"; the
-  default scenario's holds keep more AVs on the road: 3.3 agents per step against 2.5 without, at
-  a rate within noise of the evaluation env's in session 9's run);
-- ``env_eval``: the same without the holds (the evaluation's env, this benchmark's reference until
-  session 8), reported alongside as ``collect_ratio_eval_env`` / ``train_ratio_eval_env``;
+  what training adds to the env it steps (the default scenario's holds keep more AVs on the road:
+  3.3 agents per step against 2.5 without, at a rate within noise of the evaluation env's);
+- ``env_eval``: the same without the holds (the evaluation's env), reported alongside as
+  ``collect_ratio_eval_env`` / ``train_ratio_eval_env``;
 - ``env_parallel``: ``W`` such processes at once (``W`` = the config's workers), their rates summed:
   what this machine gives ``W`` envs that do nothing else, the ceiling of any ``W``-worker collection;
 - ``collect``: training's collection alone (:func:`merge_rl.training.collection.batches`: the config's
@@ -25,7 +24,7 @@ In one run, each variant in its own fresh process, one after the other, per regi
   ``collect_s`` / ``optimise_s`` scalars, the first iteration (worker start) left out.
 
 Reported: env steps (decisions) per wall second and the ratios ``collect / (workers x env)`` and
-``train / (workers x env)`` (issue 14's; also against ``env_eval``), ``parallel_ceiling = env_parallel / (workers x env)`` (how
+``train / (workers x env)`` (also against ``env_eval``), ``parallel_ceiling = env_parallel / (workers x env)`` (how
 far ``W`` processes scale on this machine at all) and ``collect / env_parallel``, the share of
 training time spent optimising, and the load average.
 Regimes: ``default`` (the default config), ``many_agents`` (``env.av_share=1.0
@@ -37,10 +36,11 @@ every AV acts, 60 % AVs at 1.2x the merge's capacity, 48 slots) and ``cooperativ
 run with and without those overrides, alternately, against the same ``env`` measurement (the JSON gets
 ``candidate`` entries). ``train``'s steps per second are over its wall-clock (``wall_s``, the first
 iteration left out), what the loop does between the phases included; ``steps_per_s_phases`` counts
-only the ``collect_s`` and ``optimise_s`` phases (the measure until session 10).
+only the ``collect_s`` and ``optimise_s`` phases.
 ``--baseline ROOT`` compares with another checkout of the code (e.g. ``git worktree add /tmp/base
-<commit>``): per regime, ``collect`` and ``train`` run once with ROOT's package and once with this
-one, alternately, against the same ``env`` measurement; the JSON gets ``baseline`` entries per regime.
+<commit>``): per regime, ``collect`` and ``train`` run once with ROOT's package (first on the
+measuring process's ``PYTHONPATH``) and once with this one, alternately, against the same ``env``
+measurement; the JSON gets ``baseline`` entries per regime.
 ``--rounds R`` repeats every variant of a regime R times, one round after the other (this
 machine's rate for the same variant moves by 15-40% within minutes): the JSON keeps each round
 under ``rounds`` and reports every number as its median over the rounds (the ratios: the median of
@@ -65,7 +65,6 @@ from tensordict.nn import TensorDictModuleBase
 ROOT = Path(__file__).resolve().parents[1]
 if "--code" in sys.argv:  # internal: a variant measured with another checkout's package (--baseline)
     ROOT = Path(sys.argv[sys.argv.index("--code") + 1]).resolve()
-sys.path.insert(0, str(ROOT))  # runnable without installing the package
 
 REGIMES = {
     "default": [],
@@ -78,7 +77,7 @@ REGIMES = {
 def measure_env(overrides: list[str], steps: int, workers_env: bool = True) -> dict:
     import torch
 
-    from merge_rl.config import compose
+    from merge_rl.composition import compose
     from merge_rl.envs import MergeEnv
     from merge_rl.training.collection import training_env_config
 
@@ -126,7 +125,7 @@ def measure_collect(overrides: list[str], steps: int, free: bool = False) -> dic
     import torch
 
     from merge_rl.training.collection import batches
-    from merge_rl.config import compose
+    from merge_rl.composition import compose
     from merge_rl.envs import MergeEnv
     from merge_rl.objectives import build_learner
 
@@ -153,7 +152,7 @@ def measure_collect(overrides: list[str], steps: int, free: bool = False) -> dic
 
 
 def measure_train(overrides: list[str], iterations: int) -> dict:
-    from merge_rl.config import compose
+    from merge_rl.composition import compose
 
     per_batch = compose(overrides).collector.frames_per_batch
     with tempfile.TemporaryDirectory() as tmp:
@@ -216,7 +215,7 @@ def main(argv=None) -> None:
 
     def measure(regime: str, variant: str, code: Path | None = None, extra: list[str] = ()) -> dict:
         cmd = variant_cmd(regime, variant, code, extra)
-        proc = subprocess.run(cmd, capture_output=True, text=True)
+        proc = subprocess.run(cmd, capture_output=True, text=True, env=_with_code(code))
         if proc.returncode:
             sys.exit(f"{regime}/{variant} failed:\n{proc.stderr[-3000:]}")
         out = json.loads(proc.stdout.strip().splitlines()[-1])
@@ -319,9 +318,18 @@ def median_of(rounds: list[dict]) -> dict:
 
 def compose_workers(regime: str, overrides: list[str]) -> int:
     """The collector workers of the regime's config (the ``W`` of the ratios)."""
-    from merge_rl.config import compose
+    from merge_rl.composition import compose
 
     return compose([*REGIMES[regime], *overrides]).collector.workers
+
+
+def _with_code(code: Path | None) -> dict | None:
+    """The environment of a variant's process: ``code``'s package first on ``PYTHONPATH`` (ahead of
+    the installed one), or this process's environment unchanged."""
+    if code is None:
+        return None
+    path = os.pathsep.join(filter(None, [str(Path(code).resolve()), os.environ.get("PYTHONPATH")]))
+    return {**os.environ, "PYTHONPATH": path}
 
 
 def _commit(root: Path) -> str | None:

@@ -1,13 +1,23 @@
-"""The benchmarks' plumbing on a tiny budget (CI runs these, not the benchmarks themselves)."""
+"""The plumbing of the speed benchmarks (benchmarks/) and the research analyses (experiments/) on a
+tiny budget (CI runs these, not the measurements themselves)."""
 import csv
+import importlib.util
 import json
 import subprocess
 import sys
 from pathlib import Path
 
-from merge_rl.config import compose
+from merge_rl.composition import compose
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def script(folder: str, name: str):
+    """``<folder>/<name>.py`` imported as a module (the scripts are no package)."""
+    spec = importlib.util.spec_from_file_location(f"{folder}_{name}", ROOT / folder / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 TINY = ["collector.workers=1", "collector.frames_per_batch=64", "algo.minibatch_size=32", "env.episode_s=30",
         "model.hidden=16", "model.heads=2"]
 
@@ -45,8 +55,7 @@ def test_training_throughput_measures_all_three_variants(tmp_path):
 
 def test_training_throughput_rounds_report_medians(tmp_path):
     """``--rounds``: every variant measured in each round, each number the median over the rounds."""
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    from training_throughput import median_of
+    median_of = script("benchmarks", "training_throughput").median_of
 
     rounds = [{"env": {"steps_per_s": v, "processes": 2, "per_process": [v]}, "train_ratio": v / 10, "note": "x"}
               for v in (3.0, 1.0, 2.0)]
@@ -65,9 +74,20 @@ def test_training_throughput_rounds_report_medians(tmp_path):
     assert abs(result["collect_ratio"] - (ratios[0] + ratios[1]) / 2) < 1e-9  # the median of two
 
 
+def test_training_throughput_baseline_variants_import_the_other_checkouts_package(tmp_path):
+    """``--baseline ROOT``: a variant's process finds ROOT's ``merge_rl`` ahead of the installed one."""
+    (tmp_path / "merge_rl").mkdir()
+    (tmp_path / "merge_rl" / "__init__.py").write_text("")
+    env = script("benchmarks", "training_throughput")._with_code(tmp_path)
+    proc = subprocess.run([sys.executable, "-c", "import merge_rl; print(merge_rl.__file__)"], env=env,
+                          capture_output=True, text=True, timeout=60, cwd=tmp_path.parent)
+    assert proc.returncode == 0, proc.stderr
+    assert Path(proc.stdout.strip()) == tmp_path / "merge_rl" / "__init__.py"
+
+
 def test_bottleneck_capacity_measures_a_positive_capacity(tmp_path):
     out = tmp_path / "capacity.json"
-    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "bottleneck_capacity.py"),
+    proc = subprocess.run([sys.executable, str(ROOT / "experiments" / "bottleneck_capacity.py"),
                            "--seeds", "1", "--warmup-s", "60", "--window-s", "60", "--json", str(out)],
                           capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -82,7 +102,7 @@ def test_bottleneck_capacity_measures_a_positive_capacity(tmp_path):
 
 
 def test_rule_sweep_scores_a_tiny_grid(tmp_path):
-    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "rule_sweep.py"),
+    proc = subprocess.run([sys.executable, str(ROOT / "experiments" / "rule_sweep.py"),
                            "--seeds", "2000", "--demand", "high", "--rules", "zipper", "--zipper-m", "50", "100",
                            "--overrides", "env.episode_s=60", "--out", str(tmp_path)],
                           capture_output=True, text=True, timeout=120, cwd=ROOT)
@@ -121,8 +141,8 @@ def test_policy_latency_times_both_policies_on_the_same_states(tmp_path):
 
 
 def test_delay_bound_queue_and_capacity_for_the_bar(tmp_path):
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    from delay_bound import capacity_for, queue_delay
+    bound = script("experiments", "delay_bound")
+    capacity_for, queue_delay = bound.capacity_for, bound.queue_delay
 
     # three vehicles 1 s apart into a 1,800 veh/h (2 s) server, 10 s away: queued 0, 1 and 2 s
     assert queue_delay([0.0, 1.0, 2.0], 1800.0, 10.0, 300.0) == 1.0
@@ -131,7 +151,7 @@ def test_delay_bound_queue_and_capacity_for_the_bar(tmp_path):
     need = capacity_for(0.5, [[0.0, 1.0, 2.0]], 10.0, 300.0, low=1800.0)
     assert abs(queue_delay([0.0, 1.0, 2.0], need, 10.0, 300.0) - 0.5) < 1e-6
     out = tmp_path / "bound.json"
-    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "delay_bound.py"), "--seeds", "1000", "1001",
+    proc = subprocess.run([sys.executable, str(ROOT / "experiments" / "delay_bound.py"), "--seeds", "1000", "1001",
                            "--json", str(out)], capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert proc.returncode == 0, proc.stderr[-3000:]
     levels = json.loads(out.read_text())["levels"]
@@ -140,8 +160,7 @@ def test_delay_bound_queue_and_capacity_for_the_bar(tmp_path):
 
 
 def test_cooperative_bar_pairs_the_trained_policy_with_the_best_rule(tmp_path):
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    from cooperative_bar import check
+    check = script("experiments", "cooperative_bar").check
 
     def row(policy, seed, delay, throughput=2000.0, brakes=0.0):
         return {"policy": policy, "demand": "high", "seed": str(seed), "mean_delay_s": str(delay),
@@ -167,7 +186,7 @@ def test_cooperative_behaviour_reads_the_policy_by_lane_and_distance(tmp_path):
                            timeout=300, cwd=ROOT)  # trains with the broadcast feature, too
     assert train.returncode == 0, train.stderr[-3000:]
     out = tmp_path / "behaviour.md"
-    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "cooperative_behaviour.py"), str(run),
+    proc = subprocess.run([sys.executable, str(ROOT / "experiments" / "cooperative_behaviour.py"), str(run),
                            "--seeds", "1000", "--demand", "low", "--out", str(out)],
                           capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -186,14 +205,16 @@ def test_cooperative_behaviour_reads_the_policy_by_lane_and_distance(tmp_path):
 
 
 def test_profile_update_times_a_saved_batch_with_and_without_a_model_override(tmp_path):
+    # its regimes are training_throughput's, restated (a script imports no other script)
+    assert script("benchmarks", "profile_update").REGIMES == script("benchmarks", "training_throughput").REGIMES
     batch = tmp_path / "batch.pt"
-    script = str(ROOT / "benchmarks" / "profile_update.py")
-    proc = subprocess.run([sys.executable, script, "collect", "--regime", "default", "--out", str(batch),
+    profile = str(ROOT / "benchmarks" / "profile_update.py")
+    proc = subprocess.run([sys.executable, profile, "collect", "--regime", "default", "--out", str(batch),
                            "--overrides", *TINY], capture_output=True, text=True, timeout=600, cwd=ROOT)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "saved" in proc.stdout and batch.exists()
     for extra in ([], ["--overrides", "model.neighbour_hidden=4"]):
-        proc = subprocess.run([sys.executable, script, "time", str(batch), "--repeats", "1", *extra],
+        proc = subprocess.run([sys.executable, profile, "time", str(batch), "--repeats", "1", *extra],
                               capture_output=True, text=True, timeout=600, cwd=ROOT)
         assert proc.returncode == 0, proc.stderr[-3000:]
         timed = [line for line in proc.stdout.splitlines() if line.startswith("{")]
@@ -224,7 +245,7 @@ def test_algorithm_comparison_reads_runs_and_heldout_results(tmp_path):
         results(heldout, {"trained_sampled": {"medium": 9.0 if algo == "poca" else 12.0, "high": 19.0}})
         args += ["--run", algo, str(seed), str(run), str(heldout)]
     out = tmp_path / "out"
-    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "algorithm_comparison.py"), *args,
+    proc = subprocess.run([sys.executable, str(ROOT / "experiments" / "algorithm_comparison.py"), *args,
                            "--rules", str(rules), "--validation-rules", "lc2013=30.9", "zipper=29.0", "--out", str(out)],
                           capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -239,7 +260,7 @@ def test_algorithm_comparison_reads_runs_and_heldout_results(tmp_path):
 
 
 def test_oracle_metering_never_triggered_is_zipper(tmp_path):
-    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "oracle_metering.py"), "--seeds", "2000",
+    proc = subprocess.run([sys.executable, str(ROOT / "experiments" / "oracle_metering.py"), "--seeds", "2000",
                            "--demand", "high", "--zipper-m", "150", "--lanes", "both", "--trigger-mps", "0", "30",
                            "--from-m", "150", "--window-m", "100", "--overrides", "env.episode_s=60",
                            "--out", str(tmp_path), "--csv", str(tmp_path / "oracle.csv")],

@@ -12,16 +12,16 @@ from merge_rl.evaluation.summary import aggregate
 from merge_rl.evaluation.plotting import comparison_chart, learning_curve, time_space_diagram
 
 
-def test_t_quantiles_match_the_table_and_tend_to_normal():
-    assert t975(1) == 12.706 and t975(9) == 2.262 and t975(30) == 2.042
-    assert t975(35) == 2.042 and t975(45) == 2.021 and t975(10**6) == 1.962
+def test_t_quantiles_match_the_printed_tables_and_tend_to_normal():
+    for df, printed in ((1, 12.706), (9, 2.262), (30, 2.042), (35, 2.030), (45, 2.014), (10**6, 1.960)):
+        assert t975(df) == pytest.approx(printed, abs=5e-4), df
     assert math.isnan(t975(0))
 
 
 def test_mean_ci95_by_hand():
     mean, half = mean_ci95([1.0, 2.0, 3.0, 4.0])
     sd = math.sqrt(((1.5**2) * 2 + (0.5**2) * 2) / 3)
-    assert mean == 2.5 and half == pytest.approx(3.182 * sd / 2)
+    assert mean == 2.5 and half == pytest.approx(t975(3) * sd / 2)
     assert mean_ci95([5.0])[0] == 5.0 and math.isnan(mean_ci95([5.0])[1])
     assert mean_ci95([2.0, 2.0]) == (2.0, 0.0)
 
@@ -39,7 +39,7 @@ def test_aggregate_groups_by_policy_and_demand():
     s = aggregate(_rows(), metrics=["mean_travel_time_s"])
     assert [(r["policy"], r["demand"], r["n"]) for r in s] == [("a", "low", 3), ("a", "high", 3), ("b", "low", 3), ("b", "high", 3)]
     assert s[3]["mean_travel_time_s_mean"] == 25.0
-    assert s[3]["mean_travel_time_s_ci95"] == pytest.approx(4.303 * 1.0 / math.sqrt(3))
+    assert s[3]["mean_travel_time_s_ci95"] == pytest.approx(t975(2) * 1.0 / math.sqrt(3))
 
 
 def test_comparison_chart_draws_one_bar_per_policy_and_demand_with_intervals():
@@ -56,7 +56,7 @@ def test_comparison_chart_draws_one_bar_per_policy_and_demand_with_intervals():
     assert len(bars) == 2
     (segments,) = bars[0].errorbar.lines[2]  # vertical error lines of policy "a"
     lengths = [seg[1][1] - seg[0][1] for seg in segments.get_segments()]
-    np.testing.assert_allclose(lengths, 2 * 4.303 / math.sqrt(3), rtol=1e-6)
+    np.testing.assert_allclose(lengths, 2 * t975(2) / math.sqrt(3), rtol=1e-6)
 
 
 def test_time_space_diagram_colours_segments_by_speed_and_marks_avs():

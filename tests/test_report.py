@@ -1,4 +1,5 @@
-"""merge_rl.report on hand-made run folders: grouping, seeds, intervals, curves, bad input."""
+"""merge_rl.report on hand-made run folders: grouping, seeds, intervals, curves, bad input; the
+statistics behind the reports' intervals (merge_rl.evaluation.stats)."""
 from __future__ import annotations
 
 import math
@@ -8,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-from merge_rl.evaluation.stats import t975
+from merge_rl.evaluation.stats import mean_ci95, paired_comparison, t975
 from merge_rl.evaluation.report import ReportError, report
 
 
@@ -65,3 +66,37 @@ def test_no_runs_or_no_folder_is_one_line_and_exit_2(tmp_path):
     for root in (tmp_path, tmp_path / "missing"):
         proc = subprocess.run([sys.executable, "-m", "merge_rl.report", str(root)], capture_output=True, text=True)
         assert proc.returncode == 2 and proc.stderr.startswith("merge_rl: error: ") and "Traceback" not in proc.stderr
+
+
+def test_t_quantiles_are_students():
+    # to 3 decimals the printed table's values (df 9: 2.262, 30: 2.042), and the normal's 1.960 far out
+    assert [round(t975(df), 3) for df in (1, 2, 9, 30, 120)] == [12.706, 4.303, 2.262, 2.042, 1.980]
+    assert abs(t975(10**7) - 1.959964) < 1e-5 and math.isnan(t975(0))
+    mean, half = mean_ci95([1.0, 2.0, 3.0, 4.0])
+    assert mean == 2.5 and math.isclose(half, t975(3) * math.sqrt(5 / 3) / 2)
+
+
+def test_paired_comparison_with_the_best_rule_or_a_named_reference():
+    def rows(policy, values, demand="high"):
+        return [{"policy": policy, "demand": demand, "seed": str(s), "mean_delay_s": str(v)}
+                for s, v in zip((1, 2, 3, 4), values)]
+
+    table = (rows("lc2013", [20.0, 18.0, 22.0]) + rows("zipper", [21.0, 19.0, 23.0])
+             + rows("trained_sampled", [16.0, 15.0, 18.0, 99.0]) + rows("trained_greedy", [1.0, 1.0, 1.0])
+             + rows("lc2013", [1.0, 1.0, 1.0], demand="low"))
+    c = paired_comparison(table, "trained_sampled", demand="high")
+    assert c["reference"] == "lc2013" and c["seeds"] == [1, 2, 3]  # seed 4: no rule has it; trained_* are no rule
+    assert math.isclose(c["policy_mean"], 49 / 3) and c["reference_mean"] == 20.0
+    assert math.isclose(c["ratio"], 49 / 60)
+    diff = [-4.0, -3.0, -4.0]
+    assert (c["diff_mean"], c["diff_half"]) == mean_ci95(diff)
+    assert c["diff_ci95"] == (c["diff_mean"] - c["diff_half"], c["diff_mean"] + c["diff_half"])
+    assert set(c["by_seed"]) == {"trained_sampled", "lc2013"}
+    z = paired_comparison(table, "trained_sampled", demand="high", reference="zipper")
+    assert z["reference"] == "zipper" and math.isclose(z["diff_mean"], -14 / 3)
+    one = paired_comparison(rows("a", [3.0]) + rows("b", [2.0]), "a")  # no demand filter, one seed
+    assert one["diff_mean"] == 1.0 and math.isnan(one["diff_half"]) and one["ratio"] == 1.5
+    with pytest.raises(ValueError, match="no rows of 'nope'"):
+        paired_comparison(table, "nope", demand="high")
+    with pytest.raises(ValueError, match="shares seeds"):
+        paired_comparison(table, "trained_sampled", demand="high", reference="missing")

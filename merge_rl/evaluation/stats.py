@@ -1,22 +1,19 @@
-"""95% t-intervals of a mean: the statistics of evaluation tables, reports and plots."""
+"""95% t-intervals of a mean and of a paired difference: the statistics of evaluation tables,
+reports, plots and the comparisons of a policy with the best rule."""
 from __future__ import annotations
 
 import math
-from typing import Iterable
-
-_T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160, 2.145,
-         2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048,
-         2.045, 2.042)
-_T975_LARGE = ((1000, 1.962), (120, 1.980), (60, 2.000), (40, 2.021), (30, 2.042))
+import statistics
+from typing import Iterable, Mapping, Sequence
 
 
 def t975(df: int) -> float:
     """The 97.5% quantile of Student's t with ``df`` degrees of freedom (NaN for ``df < 1``)."""
     if df < 1:
         return math.nan
-    if df <= len(_T975):
-        return _T975[df - 1]
-    return next(q for limit, q in _T975_LARGE if df >= limit)
+    from scipy import stats  # here, not above: its import takes seconds, and training imports this module
+
+    return float(stats.t.ppf(0.975, df))
 
 
 def mean_ci95(values: Iterable[float]) -> tuple[float, float]:
@@ -30,3 +27,45 @@ def mean_ci95(values: Iterable[float]) -> tuple[float, float]:
         return mean, math.nan
     sd = math.sqrt(sum((x - mean) ** 2 for x in v) / (n - 1))
     return mean, t975(n - 1) * sd / math.sqrt(n)
+
+
+def paired_comparison(rows: Sequence[Mapping], policy: str, *, metric: str = "mean_delay_s",
+                      demand: str | None = None, reference: str | None = None) -> dict:
+    """``policy`` against the best rule (or against ``reference``), paired by seed: same traffic.
+
+    ``rows``: episode rows with ``policy``, ``seed``, ``metric`` and, with ``demand``, ``demand``
+    (the evaluation's ``results.csv``, strings or numbers); one row per policy and seed after
+    the ``demand`` filter. Without ``reference`` the candidates are every other policy not named
+    ``trained*``; the seeds are those ``policy`` and every candidate have, and the reference is
+    the candidate with the lowest mean ``metric`` over them. Pairing removes the traffic's share
+    of the spread, which dwarfs the policies' differences. Returns ``seeds``, ``reference``,
+    ``policy_mean``, ``reference_mean``, ``ratio`` (of the means; NaN for a zero reference),
+    ``diff_mean`` (policy minus reference, per seed), ``diff_half`` and ``diff_ci95`` (its 95%
+    t-interval; NaN for one seed) and ``by_seed`` (``{name: {seed: row}}`` of the two policies,
+    for further metrics). Raises ``ValueError`` when ``policy`` has no rows or shares no seed.
+    """
+    where = "" if demand is None else f" at demand {demand!r}"
+    by: dict[str, dict[int, Mapping]] = {}
+    for r in rows:
+        if demand is None or r["demand"] == demand:
+            by.setdefault(r["policy"], {})[int(r["seed"])] = r
+    if policy not in by:
+        raise ValueError(f"no rows of {policy!r}{where}")
+    ours = by.pop(policy)
+    if reference is None:
+        candidates = {p: seeds for p, seeds in by.items() if not p.startswith("trained")}
+    else:
+        candidates = {reference: by[reference]} if reference in by else {}
+    seeds = sorted(set(ours).intersection(*candidates.values())) if candidates else []
+    if not seeds:
+        raise ValueError(f"no {'rule' if reference is None else repr(reference)} shares seeds with {policy!r}{where}")
+
+    def mean(per_seed: Mapping[int, Mapping]) -> float:
+        return statistics.fmean(float(per_seed[s][metric]) for s in seeds)
+
+    ref = min(candidates, key=lambda p: mean(candidates[p]))
+    d_mean, d_half = mean_ci95(float(ours[s][metric]) - float(candidates[ref][s][metric]) for s in seeds)
+    policy_mean, ref_mean = mean(ours), mean(candidates[ref])
+    return {"seeds": seeds, "reference": ref, "policy_mean": policy_mean, "reference_mean": ref_mean,
+            "ratio": policy_mean / ref_mean if ref_mean else math.nan, "diff_mean": d_mean, "diff_half": d_half,
+            "diff_ci95": (d_mean - d_half, d_mean + d_half), "by_seed": {policy: ours, ref: candidates[ref]}}

@@ -27,7 +27,7 @@ SUMMARY_KEYS = (
     "collisions",  # counts behind the per-1000 rates
     "emergency_brakes",
 )
-HEADLINE_KEYS = SUMMARY_KEYS[:7]  # the metrics of design.md section 5 and the delay, in table order
+HEADLINE_KEYS = SUMMARY_KEYS[:7]  # the headline metrics and the delay, in table order
 
 
 def episode_summary(metrics: torch.Tensor, episode_s: float) -> dict[str, float]:
@@ -58,9 +58,6 @@ def episode_summary(metrics: torch.Tensor, episode_s: float) -> dict[str, float]
     }
 
 
-# Two-sided 95% quantiles of Student's t (scipy.stats.t.ppf(0.975, df)) for df = 1..30, then rows
-# at df = 30, 40, 60, 120, 1000; between rows the lower row's value (slightly conservative).
-# Hard-coded: scipy is not a dependency.
 def aggregate(rows: Sequence[Mapping], metrics: Sequence[str] = HEADLINE_KEYS,
               by: Sequence[str] = ("policy", "demand")) -> list[dict]:
     """One dict per group of ``rows`` (first-seen order): the ``by`` keys, ``n`` and for each metric

@@ -36,10 +36,14 @@ from merge_rl.objectives.registry import EnvDims, ppo_loss_kwargs, register
 GROUP_REWARDS = ("mean", "sum", "own_plus_mean")
 
 
-def masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """Mean of ``x`` over the entries where ``mask`` (broadcast to ``x``) is True; 0 if none."""
+def masked_mean(x: torch.Tensor, mask: torch.Tensor, dim: int | None = None) -> torch.Tensor:
+    """Mean of ``x`` over the entries where ``mask`` (broadcast to ``x`` from the left) is True,
+    over all dims or over ``dim``; 0 where none is. ``torch.where``, not ``x * mask``: garbage
+    (NaN, inf) in masked-out entries stays out of the mean and its gradient."""
     m = mask.reshape(mask.shape + (1,) * (x.ndim - mask.ndim)).expand_as(x)
-    return torch.where(m, x, 0).sum() / m.sum().clamp_min(1)
+    if dim is None:
+        return torch.where(m, x, 0).sum() / m.sum().clamp_min(1)
+    return torch.where(m, x, 0).sum(dim) / m.sum(dim).clamp_min(1)
 
 
 def decision_mask(td: TensorDictBase, mask_key: NestedKey = ("agents", "mask")) -> torch.Tensor:
@@ -332,9 +336,7 @@ class POCALoss(LossModule):
         value_slots = value.unsqueeze(-2).expand_as(target)  # V(s_t) regresses on every active G_i
         per_slot = self._critic_term(value_slots, old_v.unsqueeze(-2).expand_as(target), target, m)
         empty = ~mask.any(-1, keepdim=True)  # [*M, 1]
-        empty_target = td.get(k.empty_value_target, None)
-        if empty_target is None:  # targets from an older compute_targets: no empty-step term
-            empty, empty_target = torch.zeros_like(empty), torch.zeros_like(value)
+        empty_target = td.get(k.empty_value_target)
         per_empty = self._critic_term(value, old_v, empty_target, empty)
         n_value = m.sum() + empty.sum()
         loss_value = (per_slot.sum() + per_empty.sum()) / n_value.clamp_min(1)

@@ -8,7 +8,7 @@ import torch
 from tensordict import TensorDictBase
 
 from merge_rl.envs import metrics_dict
-from merge_rl.objectives.poca import decision_mask
+from merge_rl.objectives.poca import decision_mask, masked_mean
 
 
 @torch.no_grad()
@@ -45,11 +45,8 @@ def batch_stats(batch: TensorDictBase) -> dict[str, float]:
     """``team_reward``: mean over steps with an active agent of the mean active-agent reward (the
     group reward of :class:`POCALoss`); ``agents``: mean active slots per step; ``episodes``:
     episode ends in the batch."""
-    mask = batch.get(("agents", "mask"))
-    reward = torch.where(mask, batch.get(("next", "agents", "reward")).squeeze(-1), 0)
-    n = mask.sum(-1)
-    busy = n > 0
-    team = (reward.sum(-1)[busy] / n[busy]).mean() if busy.any() else torch.zeros(())
+    n = batch.get(("agents", "mask")).sum(-1)
+    team = masked_mean(team_rewards(batch), n > 0)
     return dict(team_reward=float(team), agents=float(n.float().mean()),
                 episodes=int(batch.get(("next", "done")).sum()))
 
@@ -71,9 +68,7 @@ def traffic_stats(batch: TensorDictBase) -> dict[str, float]:
 def team_rewards(batch: TensorDictBase) -> torch.Tensor:
     """``[*B, T]``: the mean reward of the active agents at each step (0 with none active): the
     team reward whose sum over an episode is its return (:class:`EpisodeTracker`, validation)."""
-    mask = batch.get(("agents", "mask"))
-    reward = torch.where(mask, batch.get(("next", "agents", "reward")).squeeze(-1), 0.0)
-    return reward.sum(-1) / mask.sum(-1).clamp_min(1)
+    return masked_mean(batch.get(("next", "agents", "reward")).squeeze(-1), batch.get(("agents", "mask")), dim=-1)
 
 
 class EpisodeTracker:

@@ -1,0 +1,118 @@
+"""What a trained cooperative policy does: merge and ease-off probabilities by lane and distance to the merge point.
+
+    python experiments/cooperative_behaviour.py RUN_OR_CKPT [--seeds 1000 1001 1002] [--demand high]
+                                                [--which latest|best] [--out table.md]
+
+Why: a score equal to a rule's can hide a policy that is that rule; this looks at the behaviour.
+The policy drives its own sampled rollouts on held-out seeds (``env.actions=cooperative``: 0 keep,
+1 merge, 2 keep and ease off, 3 merge and ease off); at every decision of every AV the script
+reads the actor's probabilities (``actor.get_dist``) and the AV's lane (ending = a lane that must
+merge: ego's merged flag 0) and distance to its merge point (``("agents","ego")[..., 1]`` x the
+road's approach length). Reported per lane and distance band (the last ending at the road's
+approach length): decisions, mean P(merge request) (actions 1 + 3; ending lane only),
+mean P(ease off) (actions 2 + 3), and the mean entropy over the legal actions. For a policy trained
+with ``env.merge_broadcast_m`` (a 4th ego feature: the merge area's mean speed), a second table:
+P(ease off) per lane at least 150 m upstream, by the broadcast speed: whether the policy reads it.
+"""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+BANDS_M = (0.0, 50.0, 100.0, 150.0, 200.0)  # band edges; the last band ends at the road's approach length
+BROADCAST_BANDS_MPS = (0.0, 10.0, 15.0, 20.0, 25.01)  # the merge area's mean speed
+UPSTREAM_M = 150.0
+
+
+def probe(actor, env, seeds):
+    """Per decision: ``(ending_lane, distance_m, p_merge, p_ease, entropy)`` tensors over ``seeds``, and the
+    road's approach length (``length_m``: the distance normaliser)."""
+    import torch
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    out = {k: [] for k in ("ending", "distance", "p_merge", "p_ease", "entropy", "broadcast")}
+    length = env.config.road_model.approach_length_m
+    for seed in seeds:
+        env.set_seed(seed)
+        torch.manual_seed(seed)
+        with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
+            r = env.rollout(10_000, actor, break_when_any_done=True)
+            dist = actor.get_dist(r)
+        active = r["agents", "mask"]
+        probs = dist.probs
+        # on a lane that must merge (ego feature 2, the merged flag: a move over is legal on continuing lanes too)
+        out["ending"].append(r["agents", "ego"][..., 2][active] < 0.5)
+        out["distance"].append(r["agents", "ego"][..., 1][active] * length)
+        out["p_merge"].append((probs[..., 1] + probs[..., 3])[active])
+        out["p_ease"].append((probs[..., 2] + probs[..., 3])[active])
+        out["entropy"].append(dist.entropy()[active])
+        if r["agents", "ego"].shape[-1] > 3:  # env.merge_broadcast_m: the merge area's speed / limit
+            out["broadcast"].append(r["agents", "ego"][..., 3][active] * env.config.speed_limit_mps)
+    return {**{k: torch.cat(v) if v else None for k, v in out.items()}, "length_m": length}
+
+
+def broadcast_table(data) -> str:
+    """P(ease off) of the AVs at least :data:`UPSTREAM_M` upstream, per lane and broadcast speed band."""
+    lines = [f"| lane (>= {UPSTREAM_M:.0f} m upstream) | merge area's mean speed [m/s] | decisions | P(ease off) |",
+             "|---|---|---|---|"]
+    for ending, lane in ((True, "ending"), (False, "continuing")):
+        for lo, hi in zip(BROADCAST_BANDS_MPS[:-1], BROADCAST_BANDS_MPS[1:]):
+            sel = ((data["ending"] == ending) & (data["distance"] >= UPSTREAM_M) & (data["broadcast"] >= lo)
+                   & (data["broadcast"] < hi))
+            if int(sel.sum()):
+                lines.append(f"| {lane} | {lo:.0f}-{min(hi, 25):.0f} | {int(sel.sum())} | "
+                             f"{float(data['p_ease'][sel].mean()):.3f} |")
+    return "\n".join(lines)
+
+
+def table(data) -> str:
+    lines = ["| lane | distance to the merge point [m] | decisions | P(merge request) | P(ease off) | entropy [nats] |",
+             "|---|---|---|---|---|---|"]
+    length = data["length_m"]
+    edges = [*(b for b in BANDS_M if b < length), length + 0.01]
+    for ending, lane in ((True, "ending"), (False, "continuing")):
+        for lo, hi in zip(edges[:-1], edges[1:]):
+            sel = (data["ending"] == ending) & (data["distance"] >= lo) & (data["distance"] < hi)
+            n = int(sel.sum())
+            if n == 0:
+                continue
+            p_merge = f"{float(data['p_merge'][sel].mean()):.3f}" if ending else "-"
+            lines.append(f"| {lane} | {lo:.0f}-{min(hi, length):.0f} | {n} | {p_merge} | "
+                         f"{float(data['p_ease'][sel].mean()):.3f} | {float(data['entropy'][sel].mean()):.3f} |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> None:
+    import dataclasses
+
+    import torch
+
+    from merge_rl.envs import MergeEnv
+    from merge_rl.training.checkpoints import checkpoint_config, resolve_checkpoint
+    from merge_rl.training.policy import load_policy
+
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("checkpoint")
+    p.add_argument("--seeds", type=int, nargs="+", default=[1000, 1001, 1002])
+    p.add_argument("--demand", default="high")
+    p.add_argument("--which", default="latest", choices=["latest", "best"])
+    p.add_argument("--out", type=Path, default=None)
+    a = p.parse_args(argv)
+    torch.set_num_threads(1)
+    path = resolve_checkpoint(a.checkpoint, a.which)
+    env_cfg = dataclasses.replace(checkpoint_config(path).env, demand=a.demand, merge_hold_share=0.0)
+    env = MergeEnv(env_cfg)
+    try:
+        data = probe(load_policy(path, greedy=False, which=a.which), env, a.seeds)
+        text = table(data) + ("" if data["broadcast"] is None else "\n\n" + broadcast_table(data))
+    finally:
+        env.close()
+    head = f"{path}, demand {a.demand}, held-out seeds {a.seeds}, the policy's own sampled rollouts\n\n"
+    print(head + text)
+    if a.out:
+        a.out.write_text(head + text + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,212 @@
+"""Can easing off upstream keep the merge from breaking down? An oracle metering rule, swept.
+
+    python experiments/oracle_metering.py [--seeds 2000 ... 2009] [--demand medium high]
+                                          [--zipper-m 100 150] [--lanes both ending]
+                                          [--trigger-mps 10 12 14 16] [--from-m 100 200 250]
+                                          [--window-m 60 150] [--hold-mps 0] [--overrides env.episode_s=60 ...]
+                                          [--out experiments/results] [--csv PATH]
+
+Why: ``experiments/delay_bound.py`` shows that the cooperative bar (0.9x the best rule's
+delay) needs the merge to discharge ~2.3% more than its measured queue discharge, i.e. a merge
+that does not break down; the only tool the cooperative action set offers for that is easing off,
+which can hold traffic upstream (mainline metering) so that the merge area keeps flowing. This
+script asks whether *any* use of it pays, with more information than a policy has: the rule reads
+SUMO's global state (libsumo, the env's own simulation in this process) every decision.
+
+The rule (:class:`OracleMeter`): ending-lane AVs request the merge within ``zipper_m`` of the merge
+point (zipper); while the mean speed of the vehicles within ``window_m`` before the road's first
+merge point and 50 m after it (every lane of the routes, by route coordinate ``s``; on lane_drop the
+last ``window_m`` of both approach lanes and the first 50 m downstream) is below ``trigger_mps``,
+every AV at least ``from_m`` from the merge point eases off (``lanes=both``), or only those in the
+ending lane (``lanes=ending``);
+with ``hold_mps`` > 0 only while faster than that (a variable speed limit held by the AVs upstream)
+instead of slowing further at every decision.
+Scored through the evaluation's env and metrics (``run_job``'s rollout) on the rule sweep's tuning
+seeds, next to ``zipper`` at the same ``zipper_m`` values and ``lc2013`` on the same seeds.
+
+Writes ``<out>/oracle_metering<suffix>.json`` and ``.md`` (every setting's mean delay
+and throughput per level, and the best setting's ratio to the best rule per level); ``--csv PATH``
+also every episode of each setting in the evaluation's ``results.csv`` columns, so that
+``experiments/cooperative_bar.py PATH RULES.csv --trained oracle_metering`` checks the oracle against
+the whole bar (the paired per-seed interval included) on the same seeds.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import itertools
+import json
+import os
+import statistics
+import time
+from pathlib import Path
+
+import libsumo
+import torch
+from tensordict.nn import TensorDictModule
+from torch import nn
+
+from merge_rl.envs import MergeEnv
+from merge_rl.envs.observation import MERGE_AREA_DOWNSTREAM_M
+from merge_rl.evaluation.evaluate import compose_eval, make_jobs, run_job
+from merge_rl.evaluation.summary import episode_summary
+from merge_rl.scenario.road import Road
+
+SCENARIO = "cooperative"
+
+
+class OracleMeter(nn.Module):
+    """Zipper merges plus easing off upstream while the merge area is slow (global SUMO state)."""
+
+    def __init__(self, zipper_m: float, from_m: float, trigger_mps: float, lanes: str, window_m: float,
+                 road: Road, hold_mps: float = 0.0, speed_limit_mps: float = 25.0) -> None:
+        super().__init__()
+        if lanes not in ("both", "ending"):
+            raise ValueError(f"lanes must be 'both' or 'ending', got {lanes!r}")
+        length = road.approach_length_m  # ego feature 1's normaliser
+        self.zipper, self.upstream = zipper_m / length, from_m / length
+        self.trigger_mps, self.lanes, self.window_m, self.road = trigger_mps, lanes, window_m, road
+        self.hold = hold_mps / speed_limit_mps  # ego feature 0: speed / speed limit
+        merge = road.merge_points[0]
+        self.lo, self.hi = merge - window_m, merge + MERGE_AREA_DOWNSTREAM_M
+        # the lanes whose s range meets the merge area, upstream first; SUMO's 0.1 m stand-ins for
+        # zero-length connections (length 0 here) are left out: a front is on one for a step at most
+        self.area_lanes = [lane.id for lane in sorted(road.lanes.values(), key=lambda x: (x.s0, x.index))
+                           if lane.length > 0 and lane.s0 <= self.hi and lane.s0 + lane.length >= self.lo]
+
+    def merge_area_speed(self) -> float | None:
+        """Mean speed [m/s] of the vehicles near the merge point; ``None`` when there are none."""
+        s = self.road.s
+        speeds = [libsumo.vehicle.getSpeed(v) for lane in self.area_lanes
+                  for v in libsumo.lane.getLastStepVehicleIDs(lane)
+                  if self.lo <= s(lane, libsumo.vehicle.getLanePosition(v)) <= self.hi]
+        return statistics.fmean(speeds) if speeds else None
+
+    def forward(self, ego: torch.Tensor) -> torch.Tensor:
+        speed = self.merge_area_speed()
+        slow = speed is not None and speed < self.trigger_mps
+        ending = ego[..., 2] < 0.5  # ego feature 2: in the continuing lane (merged)
+        merge = ending & (ego[..., 1] <= self.zipper)  # ego feature 1: distance to the merge / approach length
+        ease = (ego[..., 1] >= self.upstream) & (ending if self.lanes == "ending" else torch.ones_like(ending)) & slow
+        ease &= ego[..., 0] > self.hold
+        return merge.long() + 2 * ease.long()  # 0 keep, 1 merge, 2 keep + ease off, 3 merge + ease off
+
+
+def _rows(cfg, module: TensorDictModule | None) -> list[dict]:
+    """Every job's episode rows: the jobs' own policies (rules) or ``module`` in their env."""
+    rows = []
+    for job in make_jobs(cfg):
+        if module is None:
+            rows += run_job(dataclasses.replace(job, record=False))[0]
+            continue
+        env = MergeEnv(job.env)
+        try:
+            env.set_seed(job.seed)
+            with torch.no_grad():
+                r = env.rollout(10**7, module, break_when_any_done=True)
+            rows.append({"demand": job.demand, "seed": job.seed, **episode_summary(r["next", "metrics"], job.env.episode_s)})
+        finally:
+            env.close()
+    return rows
+
+
+def summarise(rows: list[dict], demand: list[str]) -> dict:
+    out = {}
+    for level in demand:
+        rs = [r for r in rows if r["demand"] == level]
+        out[level] = {"n": len(rs), "mean_delay_s": statistics.fmean(r["mean_delay_s"] for r in rs),
+                      "throughput_vph": statistics.fmean(r["throughput_vph"] for r in rs),
+                      "collisions": sum(r["collisions"] for r in rs),
+                      "emergency_brakes": sum(r["emergency_brakes"] for r in rs)}
+    return out
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--seeds", type=int, nargs="+", default=list(range(2000, 2010)), help="tuning seeds")
+    p.add_argument("--demand", nargs="+", default=["medium", "high"])
+    p.add_argument("--zipper-m", type=float, nargs="+", default=[100.0, 150.0])
+    p.add_argument("--lanes", nargs="+", default=["both", "ending"], choices=["both", "ending"])
+    p.add_argument("--trigger-mps", type=float, nargs="+", default=[10.0, 12.0, 14.0, 16.0])
+    p.add_argument("--from-m", type=float, nargs="+", default=[100.0, 200.0, 250.0])
+    p.add_argument("--window-m", type=float, nargs="+", default=[60.0, 150.0])
+    p.add_argument("--hold-mps", type=float, nargs="+", default=[0.0],
+                   help="ease off only while faster than this (0: at every triggered decision)")
+    p.add_argument("--overrides", nargs="*", default=[], help="further evaluation overrides")
+    p.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results")
+    p.add_argument("--suffix", default="", help="appended to the output files' stem (oracle_metering<suffix>.md)")
+    p.add_argument("--csv", type=Path, default=None,
+                   help="every setting's episode rows, in the evaluation's results.csv columns (policy "
+                        "oracle_metering, or oracle_metering_<k> for the k-th of several settings), for "
+                        "experiments/cooperative_bar.py --trained oracle_metering")
+    a = p.parse_args(argv)
+
+    def cfg(policy: str, *extra: str):
+        return compose_eval([f"scenario={SCENARIO}", *a.overrides, f"policies=[{policy}]",
+                             f"seeds=[{','.join(map(str, a.seeds))}]", f"demand=[{','.join(a.demand)}]", *extra])
+
+    env = cfg("zipper").env
+    load_start, wall0 = os.getloadavg()[0], time.perf_counter()
+    rules = {"lc2013": summarise(_rows(cfg("lc2013"), None), a.demand)}
+    for z in a.zipper_m:
+        rules[f"zipper {z:g} m"] = summarise(_rows(cfg("zipper", f"rules.zipper_m={z}"), None), a.demand)
+    settings, episodes = [], []
+    grid = itertools.product(a.zipper_m, a.lanes, a.trigger_mps, a.from_m, a.window_m, a.hold_mps)
+    for z, lanes, trigger, from_m, window, hold in grid:
+        module = TensorDictModule(OracleMeter(z, from_m, trigger, lanes, window, env.road_model, hold,
+                                              env.speed_limit_mps),
+                                  in_keys=[("agents", "ego")], out_keys=[("agents", "action")])
+        params = dict(zipper_m=z, lanes=lanes, trigger_mps=trigger, from_m=from_m, window_m=window, hold_mps=hold)
+        rows = _rows(cfg("zipper"), module)
+        episodes.append(rows)
+        settings.append({"params": params, "levels": summarise(rows, a.demand)})
+        print(params, {lv: round(v["mean_delay_s"], 2) for lv, v in settings[-1]["levels"].items()}, flush=True)
+    best_rule = {lv: min(rules, key=lambda r: rules[r][lv]["mean_delay_s"]) for lv in a.demand}
+
+    def criterion(s):
+        return statistics.fmean(s["levels"][lv]["mean_delay_s"] for lv in a.demand)
+
+    best = min(settings, key=criterion) if settings else None
+    result = dict(config=dict(scenario=SCENARIO, seeds=a.seeds, demand=a.demand, av_share=env.av_share,
+                              episode_s=env.episode_s, overrides=a.overrides),
+                  rules=rules, best_rule=best_rule, settings=settings, best=best,
+                  best_ratio={lv: best["levels"][lv]["mean_delay_s"] / rules[best_rule[lv]][lv]["mean_delay_s"]
+                              for lv in a.demand} if best else None,
+                  wall_s=time.perf_counter() - wall0, load_average_start=load_start, load_average_end=os.getloadavg()[0])
+
+    def cells(levels):
+        return " | ".join(f"{levels[lv]['mean_delay_s']:.2f} / {levels[lv]['throughput_vph']:.0f}" for lv in a.demand)
+
+    head = "| " + " | ".join(f"{lv}: delay [s] / throughput [veh/h]" for lv in a.demand) + " |"
+    md = ["## Oracle metering, scenario=cooperative", "",
+          f"Tuning seeds {a.seeds}, AV share {env.av_share:g}, {env.episode_s:g} s episodes, one per (setting, level, "
+          f"seed); means over seeds. Generated by `experiments/oracle_metering.py` in {result['wall_s']:.0f} s.", "",
+          "| rule " + head, "|---" * (1 + len(a.demand)) + "|"]
+    md += [f"| {name} | {cells(levels)} |" for name, levels in rules.items()]
+    md += ["", "| zipper_m | lanes | trigger [m/s] | from [m] | window [m] | hold [m/s] " + head,
+           "|---" * (6 + len(a.demand)) + "|"]
+    md += [f"| {s['params']['zipper_m']:g} | {s['params']['lanes']} | {s['params']['trigger_mps']:g} | "
+           f"{s['params']['from_m']:g} | {s['params']['window_m']:g} | {s['params']['hold_mps']:g} | "
+           f"{cells(s['levels'])} |" for s in settings]
+    if best:
+        md += ["", "Best setting (mean delay over the levels): " + ", ".join(f"{k}={v}" for k, v in best["params"].items())
+               + "; ratio to the best rule: " + ", ".join(f"{lv} {result['best_ratio'][lv]:.3f} ({best_rule[lv]})"
+                                                          for lv in a.demand)]
+    text = "\n".join(md) + "\n"
+    print("\n" + text)
+    a.out.mkdir(parents=True, exist_ok=True)
+    stem = a.out / f"oracle_metering{a.suffix}"
+    stem.with_suffix(".json").write_text(json.dumps(result, indent=2) + "\n")
+    stem.with_suffix(".md").write_text(text)
+    if a.csv and episodes:
+        names = ["oracle_metering"] if len(episodes) == 1 else [f"oracle_metering_{k}" for k in range(len(episodes))]
+        table = [{"policy": name, **row} for name, rows in zip(names, episodes) for row in rows]
+        with a.csv.open("w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=list(table[0]))
+            writer.writeheader()
+            writer.writerows(table)
+
+
+if __name__ == "__main__":
+    main()
