@@ -42,8 +42,13 @@ class _RemoteCollector(Collector):
 
 class _LivenessCheckedSharedMem(SharedMemWeightSyncScheme):
     """TorchRL's shared-memory weight sync for local workers, except that it waits for a worker's
-    acknowledgement only while that worker lives: torchrl 0.14 waits without a timeout, so a worker
-    killed while weights are being pushed would hang training forever."""
+    acknowledgement only while that worker lives: the scheme's own wait has no timeout in its
+    synchronous, non-atomic mode, so a worker killed while weights are being pushed would hang
+    training forever, and torchrl has no public liveness hook (its atomic mode logs a stalled
+    worker after a minute and goes on). Non-atomic (``atomic=False``, chosen explicitly): training
+    alternates collection and optimisation, so workers never read weights mid-update, and the
+    copy a private buffer would cost buys nothing. A worker's report that it could not apply the
+    weights is raised."""
 
     def _wait_for_ack(self, worker_ids=None, timeout=None) -> None:
         procs = getattr(getattr(self, "context", None), "procs", None) or []
@@ -52,15 +57,17 @@ class _LivenessCheckedSharedMem(SharedMemWeightSyncScheme):
         for i in targets:
             while True:
                 try:
-                    self._ack_queues[i].get(timeout=0.5)
+                    ack = self._ack_queues[i].get(timeout=0.5)
                     break
                 except queue.Empty:
                     if i < len(procs) and not procs[i].is_alive():
                         raise RuntimeError(f"At least one process failed: worker {i} "
                                            f"(exit code {procs[i].exitcode}).") from None
+            if isinstance(ack, str) and ack.startswith("failed"):
+                raise RuntimeError(f"worker {i} could not apply the policy weights: {ack}")
 
 
-def episode_seed(cfg: Config, iteration: int, restart: int = 0) -> int:
+def collector_seed(cfg: Config, iteration: int, restart: int = 0) -> int:
     """Seed of a collector built at ``iteration``: a resumed or restarted run draws new episodes."""
     return cfg.seed + 100_003 * iteration + 7_919 * restart
 
@@ -89,8 +96,8 @@ def make_collector(cfg: Config, actor, total_frames: int, iteration: int = 0, re
         _use_a_start_method_torchrl_knows()
         collector = MultiSyncCollector([env_fn] * c.workers, actor, frames_per_batch=c.frames_per_batch,
                                        total_frames=total_frames, cat_results="stack", device=COLLECTOR_DEVICE,
-                                       weight_sync_schemes={"policy": _LivenessCheckedSharedMem()})
-    collector.set_seed(episode_seed(cfg, iteration, restart))
+                                       weight_sync_schemes={"policy": _LivenessCheckedSharedMem(atomic=False)})
+    collector.set_seed(collector_seed(cfg, iteration, restart))
     return collector
 
 
