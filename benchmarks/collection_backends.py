@@ -18,6 +18,7 @@ Reported: env steps (decisions) per wall second and simulated vehicle-seconds pe
 ray2/local2 and local2/local1 measured in the same run. Other load on the machine skews all of
 them; the load average is printed.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -27,7 +28,6 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-
 
 VARIANTS = {
     "local1": ["collector.workers=1"],
@@ -39,15 +39,21 @@ VARIANTS = {
 def measure(variant: str, args) -> dict:
     import torch
 
-    from merge_rl.training.collection import batches
     from merge_rl.composition import compose
     from merge_rl.envs import MergeEnv, metrics_dict
     from merge_rl.objectives import build_learner
+    from merge_rl.training.collection import batches
 
     torch.set_num_threads(1)
     n = args.warmup + args.batches
-    cfg = compose([*VARIANTS[variant], f"collector.frames_per_batch={args.frames_per_batch}",
-                   f"collector.total_frames={n * args.frames_per_batch}", *args.overrides])
+    cfg = compose(
+        [
+            *VARIANTS[variant],
+            f"collector.frames_per_batch={args.frames_per_batch}",
+            f"collector.total_frames={n * args.frames_per_batch}",
+            *args.overrides,
+        ]
+    )
     actor, _ = build_learner(cfg, MergeEnv(cfg.env))
     counters = {"iteration": 0, "frames": 0}
     frames = veh_s = 0.0
@@ -61,12 +67,21 @@ def measure(variant: str, args) -> dict:
                 t0 = time.perf_counter()
             elif i >= args.warmup:
                 frames += batch.numel()
-                veh_s += float(metrics_dict(batch.get(("next", "metrics")))["vehicles"].sum()) * cfg.env.action_interval_s
+                veh_s += (
+                    float(metrics_dict(batch.get(("next", "metrics")))["vehicles"].sum()) * cfg.env.action_interval_s
+                )
     finally:
         stream.close()
     wall = time.perf_counter() - t0
-    return dict(variant=variant, steps_per_s=frames / wall, veh_s_per_s=veh_s / wall, wall_s=wall,
-                setup_and_warmup_s=t0 - t_start, batches=args.batches, frames_per_batch=args.frames_per_batch)
+    return dict(
+        variant=variant,
+        steps_per_s=frames / wall,
+        veh_s_per_s=veh_s / wall,
+        wall_s=wall,
+        setup_and_warmup_s=t0 - t_start,
+        batches=args.batches,
+        frames_per_batch=args.frames_per_batch,
+    )
 
 
 def main() -> None:
@@ -86,21 +101,35 @@ def main() -> None:
     print(f"load average before: {os.getloadavg()}")
     results = {}
     for v in args.variants:
-        cmd = [sys.executable, __file__, "--variant", v, "--batches", str(args.batches), "--warmup", str(args.warmup),
-               "--frames-per-batch", str(args.frames_per_batch), "--overrides", *args.overrides]
+        cmd = [
+            sys.executable,
+            __file__,
+            "--variant",
+            v,
+            "--batches",
+            str(args.batches),
+            "--warmup",
+            str(args.warmup),
+            "--frames-per-batch",
+            str(args.frames_per_batch),
+            "--overrides",
+            *args.overrides,
+        ]
         try:
             proc = subprocess.run(cmd, capture_output=True, text=True, timeout=args.timeout)
         except subprocess.TimeoutExpired:
             print(f"{v}: timed out after {args.timeout:.0f} s")
             continue
-        line = next((l for l in proc.stdout.splitlines() if l.startswith("RESULT ")), None)
+        line = next((row for row in proc.stdout.splitlines() if row.startswith("RESULT ")), None)
         if line is None:
             print(f"{v}: failed\n{proc.stderr[-2000:]}")
             continue
-        results[v] = json.loads(line[len("RESULT "):])
+        results[v] = json.loads(line[len("RESULT ") :])
         r = results[v]
-        print(f"{v:7s} {r['steps_per_s']:8.1f} env steps/s {r['veh_s_per_s']:10.0f} veh-s/s "
-              f"(setup+warm-up {r['setup_and_warmup_s']:.1f} s, measured {r['wall_s']:.1f} s)")
+        print(
+            f"{v:7s} {r['steps_per_s']:8.1f} env steps/s {r['veh_s_per_s']:10.0f} veh-s/s "
+            f"(setup+warm-up {r['setup_and_warmup_s']:.1f} s, measured {r['wall_s']:.1f} s)"
+        )
     ratios = {}
     for a, b in (("ray2", "local2"), ("local2", "local1"), ("ray2", "local1")):
         if a in results and b in results:
@@ -108,8 +137,13 @@ def main() -> None:
             print(f"{a}/{b}: {ratios[f'{a}/{b}']:.2f}")
     print(f"load average after: {os.getloadavg()}")
     if args.json:
-        Path(args.json).write_text(json.dumps({"results": results, "ratios": ratios, "cpus": os.cpu_count(),
-                                               "load_average_after": os.getloadavg()}, indent=2) + "\n")
+        Path(args.json).write_text(
+            json.dumps(
+                {"results": results, "ratios": ratios, "cpus": os.cpu_count(), "load_average_after": os.getloadavg()},
+                indent=2,
+            )
+            + "\n"
+        )
 
 
 if __name__ == "__main__":

@@ -25,6 +25,7 @@ Decision steps/s and SUMO steps/s are reported too. Targets: env/raw >= 0.5, par
 (on a machine with >= 2 free cores). Other load on the machine skews all three; the load average
 is printed.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -58,8 +59,12 @@ class Window:
 
 def _decision_rates(w: Window, ec) -> dict:
     d = w.c["decisions"] / w.wall
-    return dict(wall_s=w.wall, sumo_steps_per_s=d * ec.steps_per_action, decisions_per_s=d,
-                veh_s_per_s=w.c["vehicles"] * ec.action_interval_s / w.wall)
+    return dict(
+        wall_s=w.wall,
+        sumo_steps_per_s=d * ec.steps_per_action,
+        decisions_per_s=d,
+        veh_s_per_s=w.c["vehicles"] * ec.action_interval_s / w.wall,
+    )
 
 
 def run_raw(overrides, warmup, seconds):
@@ -73,17 +78,29 @@ def run_raw(overrides, warmup, seconds):
     from merge_rl.scenario import write_routes
 
     # the simulation variables the env subscribes to (libsumo's names of its constants)
-    departed_ids, events = tc.VAR_DEPARTED_VEHICLES_IDS, [
-        tc.VAR_DEPARTED_VEHICLES_IDS, tc.VAR_ARRIVED_VEHICLES_IDS, tc.VAR_TELEPORT_STARTING_VEHICLES_IDS,
-        tc.VAR_COLLIDING_VEHICLES_IDS]
+    departed_ids, events = (
+        tc.VAR_DEPARTED_VEHICLES_IDS,
+        [
+            tc.VAR_DEPARTED_VEHICLES_IDS,
+            tc.VAR_ARRIVED_VEHICLES_IDS,
+            tc.VAR_TELEPORT_STARTING_VEHICLES_IDS,
+            tc.VAR_COLLIDING_VEHICLES_IDS,
+        ],
+    )
 
     cfg = compose(overrides)
     ec = cfg.env
     env = MergeEnv(ec, seed=cfg.seed)  # SUMO not started: only for env.demand, env.road and its episode seeds
-    cmd = sumo_command(SumoOptions(
-        net_file=env.road.net_file, step_length_s=ec.step_length_s, time_to_teleport_s=ec.time_to_teleport_s,
-        collision_action=getattr(ec.collision_action, "value", ec.collision_action),
-        emergency_decel_mps2=ec.emergency_decel_mps2, extra_args=tuple(ec.sumo_extra_args)))
+    cmd = sumo_command(
+        SumoOptions(
+            net_file=env.road.net_file,
+            step_length_s=ec.step_length_s,
+            time_to_teleport_s=ec.time_to_teleport_s,
+            collision_action=getattr(ec.collision_action, "value", ec.collision_action),
+            emergency_decel_mps2=ec.emergency_decel_mps2,
+            extra_args=tuple(ec.sumo_extra_args),
+        )
+    )
     workdir = Path(tempfile.mkdtemp(prefix="merge_rl_bench_"))
     dt, k, horizon = ec.step_length_s, ec.steps_per_action, ec.episode_s - 1e-6
     episodes = itertools.count()
@@ -116,8 +133,13 @@ def run_raw(overrides, warmup, seconds):
             break
     libsumo.close()
     c, wall = w.c, w.wall
-    return dict(wall_s=wall, sumo_steps_per_s=c["sumo_steps"] / wall, decisions_per_s=c["sumo_steps"] / k / wall,
-                veh_s_per_s=c["veh_s"] / wall, veh_s_per_s_approx=c["veh_s_approx"] / wall)
+    return dict(
+        wall_s=wall,
+        sumo_steps_per_s=c["sumo_steps"] / wall,
+        decisions_per_s=c["sumo_steps"] / k / wall,
+        veh_s_per_s=c["veh_s"] / wall,
+        veh_s_per_s_approx=c["veh_s_approx"] / wall,
+    )
 
 
 def run_env(overrides, warmup, seconds, workers=0):
@@ -189,8 +211,13 @@ DEFAULT = ("raw", "env", "parallel", "collector1")
 
 def _worker(queue, kind, overrides, warmup, seconds):
     try:
-        fn = {"raw": run_raw, "env": run_env, "parallel": functools.partial(run_env, workers=2),
-              "collector1": run_collector, "collector2": functools.partial(run_collector, workers=2)}[kind]
+        fn = {
+            "raw": run_raw,
+            "env": run_env,
+            "parallel": functools.partial(run_env, workers=2),
+            "collector1": run_collector,
+            "collector2": functools.partial(run_collector, workers=2),
+        }[kind]
         queue.put(fn(overrides, warmup, seconds))
     except BaseException as exc:  # report, do not hang the parent
         queue.put({"error": f"{type(exc).__name__}: {exc}"})
@@ -219,11 +246,15 @@ def main(argv=None):
 
     ec = compose(a.overrides).env
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    print(f"config: step_length_s={ec.step_length_s} action_interval_s={ec.action_interval_s} "
-          f"(steps_per_action={ec.steps_per_action}) episode_s={ec.episode_s} demand={ec.demand} "
-          f"({ec.flow_vph:g} veh/h) max_agents={ec.max_agents} backend={getattr(ec.backend, 'value', ec.backend)}")
-    print(f"budget: {a.warmup:g} s warm-up + {a.seconds:g} s measured per variant, each in a fresh process; "
-          f"cpus={os.cpu_count()} load1={load:.2f} overrides={a.overrides}")
+    print(
+        f"config: step_length_s={ec.step_length_s} action_interval_s={ec.action_interval_s} "
+        f"(steps_per_action={ec.steps_per_action}) episode_s={ec.episode_s} demand={ec.demand} "
+        f"({ec.flow_vph:g} veh/h) max_agents={ec.max_agents} backend={getattr(ec.backend, 'value', ec.backend)}"
+    )
+    print(
+        f"budget: {a.warmup:g} s warm-up + {a.seconds:g} s measured per variant, each in a fresh process; "
+        f"cpus={os.cpu_count()} load1={load:.2f} overrides={a.overrides}"
+    )
     results = {}
     for kind in a.only:
         results[kind] = r = measure(kind, a.overrides, a.warmup, a.seconds)
@@ -234,8 +265,10 @@ def main(argv=None):
     print(f"\n{'variant':<12}{'veh-s/s':>12}{'decisions/s':>14}{'SUMO steps/s':>15}")
     for kind, r in ok.items():
         print(f"{kind:<12}{r['veh_s_per_s']:>12.0f}{r['decisions_per_s']:>14.1f}{r['sumo_steps_per_s']:>15.1f}")
-    print("env/parallel veh-s ~ metrics['vehicles'] at each decision end x action_interval_s"
-          + (f"; raw counted that way: {ok['raw']['veh_s_per_s_approx']:.0f} (used for env/raw)" if "raw" in ok else ""))
+    print(
+        "env/parallel veh-s ~ metrics['vehicles'] at each decision end x action_interval_s"
+        + (f"; raw counted that way: {ok['raw']['veh_s_per_s_approx']:.0f} (used for env/raw)" if "raw" in ok else "")
+    )
     ratios = {}
     if "raw" in ok and "env" in ok:
         ratios["env/raw"] = ok["env"]["veh_s_per_s"] / ok["raw"]["veh_s_per_s_approx"]  # same counting method
@@ -250,14 +283,26 @@ def main(argv=None):
         t = targets.get(name)
         print(f"{name:<24}{v:6.2f}" + (f"   (target >= {t}: {'ok' if v >= t else 'BELOW'})" if t else ""))
     cells = [f"{k} {ok[k]['veh_s_per_s']:.0f}" for k in VARIANTS if k in ok]
-    print(f"\nREADME: env throughput ({ec.demand} demand, step {ec.step_length_s} s, decision {ec.action_interval_s} s, "
-          f"{os.cpu_count()} cpus): {' / '.join(cells)} vehicle-s per wall s; "
-          + ", ".join(f"{k} {v:.2f}" for k, v in ratios.items() if k in targets))
+    print(
+        f"\nREADME: env throughput ({ec.demand} demand, step {ec.step_length_s} s, decision {ec.action_interval_s} s, "
+        f"{os.cpu_count()} cpus): {' / '.join(cells)} vehicle-s per wall s; "
+        + ", ".join(f"{k} {v:.2f}" for k, v in ratios.items() if k in targets)
+    )
     if a.json:
-        config = dict(step_length_s=ec.step_length_s, action_interval_s=ec.action_interval_s, episode_s=ec.episode_s,
-                      demand=ec.demand, flow_vph=ec.flow_vph, overrides=a.overrides)
-        a.json.write_text(json.dumps(dict(config=config, cpus=os.cpu_count(), load1=load, seconds=a.seconds,
-                                          results=results, ratios=ratios), indent=2))
+        config = dict(
+            step_length_s=ec.step_length_s,
+            action_interval_s=ec.action_interval_s,
+            episode_s=ec.episode_s,
+            demand=ec.demand,
+            flow_vph=ec.flow_vph,
+            overrides=a.overrides,
+        )
+        a.json.write_text(
+            json.dumps(
+                dict(config=config, cpus=os.cpu_count(), load1=load, seconds=a.seconds, results=results, ratios=ratios),
+                indent=2,
+            )
+        )
 
 
 if __name__ == "__main__":

@@ -12,6 +12,7 @@ part of the cost that is the network, through its ``forward`` (the loss's path) 
 (:class:`merge_rl.models.SamplingPolicy`) draws the same actions from the same random stream
 (``tests/models/test_sampling_policy.py``), so only the time differs.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -67,9 +68,17 @@ def measure(overrides: list[str], n: int, repeats: int) -> dict:
             rounds["net"].append(per_step_ms(bare, states))
             rounds["rollout_net"].append(per_step_ms(rollout, states))
     ms = {k: statistics.median(v) for k, v in rounds.items()}
-    return {"agents_per_step": agents, "actor_ms": ms["actor"], "lean_ms": ms["lean"], "net_ms": ms["net"],
-            "rollout_net_ms": ms["rollout_net"], "actor_over_lean": ms["actor"] / ms["lean"],
-            "net_over_rollout_net": ms["net"] / ms["rollout_net"], "states": n, "repeats": repeats}
+    return {
+        "agents_per_step": agents,
+        "actor_ms": ms["actor"],
+        "lean_ms": ms["lean"],
+        "net_ms": ms["net"],
+        "rollout_net_ms": ms["rollout_net"],
+        "actor_over_lean": ms["actor"] / ms["lean"],
+        "net_over_rollout_net": ms["net"] / ms["rollout_net"],
+        "states": n,
+        "repeats": repeats,
+    }
 
 
 def main(argv=None) -> None:
@@ -80,13 +89,17 @@ def main(argv=None) -> None:
     p.add_argument("--json", type=Path, default=None)
     a = p.parse_args(argv)
     results = {regime: measure(REGIMES[regime], a.states, a.repeats) for regime in a.regimes}
-    print("| regime | agents/step | ProbabilisticActor [ms/step] | lean twin [ms/step] | net alone [ms/step] | "
-          "its rollout path [ms/step] | actor / lean | net / rollout path |")
+    print(
+        "| regime | agents/step | ProbabilisticActor [ms/step] | lean twin [ms/step] | net alone [ms/step] | "
+        "its rollout path [ms/step] | actor / lean | net / rollout path |"
+    )
     print("|---|---|---|---|---|---|---|---|")
     for regime, r in results.items():
-        print(f"| {regime} | {r['agents_per_step']:.1f} | {r['actor_ms']:.3f} | {r['lean_ms']:.3f} | "
-              f"{r['net_ms']:.3f} | {r['rollout_net_ms']:.3f} | {r['actor_over_lean']:.2f} | "
-              f"{r['net_over_rollout_net']:.2f} |")
+        print(
+            f"| {regime} | {r['agents_per_step']:.1f} | {r['actor_ms']:.3f} | {r['lean_ms']:.3f} | "
+            f"{r['net_ms']:.3f} | {r['rollout_net_ms']:.3f} | {r['actor_over_lean']:.2f} | "
+            f"{r['net_over_rollout_net']:.2f} |"
+        )
     if a.json:
         a.json.write_text(json.dumps(results, indent=2))
 

@@ -14,6 +14,7 @@ backward, optimiser step). Regimes as in ``benchmarks/training_throughput.py``. 
 ``time``/``profile`` change the learner on the same batch (e.g. ``model.neighbour_hidden=32``); a
 model the saved weights do not fit starts from the seed's fresh weights instead (same work).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -52,8 +53,10 @@ def collect(regime: str, out: Path, overrides: list[str]) -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
     torch.save({"batch": batch.cpu(), "state": state, "overrides": overrides}, out)
     mask = batch["agents", "mask"]
-    print(f"saved {out}: batch {tuple(batch.shape)}, slots {mask.shape[-1]}, "
-          f"agents/step {mask.sum(-1).float().mean():.2f} (max {int(mask.sum(-1).max())})")
+    print(
+        f"saved {out}: batch {tuple(batch.shape)}, slots {mask.shape[-1]}, "
+        f"agents/step {mask.sum(-1).float().mean():.2f} (max {int(mask.sum(-1).max())})"
+    )
 
 
 def setup(path: Path, overrides: list[str] = ()):
@@ -68,8 +71,9 @@ def setup(path: Path, overrides: list[str] = ()):
     cfg = compose([*saved["overrides"], *overrides])
     torch.manual_seed(cfg.seed)
     _, loss = build_learner(cfg, MergeEnv(cfg.env))
-    fits = all(saved["state"].get(k) is not None and saved["state"][k].shape == v.shape
-               for k, v in loss.state_dict().items())
+    fits = all(
+        saved["state"].get(k) is not None and saved["state"][k].shape == v.shape for k, v in loss.state_dict().items()
+    )
     if fits:
         loss.load_state_dict(saved["state"])
     optimiser, _ = make_optimiser(loss, cfg.algo, 1)
@@ -77,8 +81,18 @@ def setup(path: Path, overrides: list[str] = ()):
     return cfg, saved["batch"], loss, optimiser, buffer
 
 
-REGIONS = ("targets", "buffer", "buffer.sample", "targets.next_value", "loss.forward", "loss.actor", "loss.critic",
-           "backward", "clip_grad_norm", "optimiser.step")
+REGIONS = (
+    "targets",
+    "buffer",
+    "buffer.sample",
+    "targets.next_value",
+    "loss.forward",
+    "loss.actor",
+    "loss.critic",
+    "backward",
+    "clip_grad_norm",
+    "optimiser.step",
+)
 
 
 def label(loss, optimiser, buffer) -> None:
@@ -93,6 +107,7 @@ def label(loss, optimiser, buffer) -> None:
         def wrapped(*args, **kwargs):
             with record_function(region):
                 return fn(*args, **kwargs)
+
         setattr(obj, name, wrapped)
 
     wrap(loss.actor_network, "get_dist", "loss.actor")
@@ -106,12 +121,14 @@ def label(loss, optimiser, buffer) -> None:
     def labelled_backward(self, *args, **kwargs):
         with record_function("backward"):
             return backward(self, *args, **kwargs)
+
     torch.Tensor.backward = labelled_backward
     clip = torch.nn.utils.clip_grad_norm_
 
     def labelled_clip(*args, **kwargs):
         with record_function("clip_grad_norm"):
             return clip(*args, **kwargs)
+
     torch.nn.utils.clip_grad_norm_ = labelled_clip
 
 
@@ -132,11 +149,18 @@ def run_phase(cfg, batch, loss, optimiser, buffer, seed: int = 0) -> dict[str, f
         buffer.empty()
         buffer.extend(batch.reshape(-1))
     t2 = time.perf_counter()
-    record = optimise(loss, optimiser, buffer, epochs=a.epochs, minibatch_size=a.minibatch_size,
-                      max_grad_norm=a.max_grad_norm)
+    record = optimise(
+        loss, optimiser, buffer, epochs=a.epochs, minibatch_size=a.minibatch_size, max_grad_norm=a.max_grad_norm
+    )
     t3 = time.perf_counter()
-    return {"targets_s": t1 - t0, "buffer_s": t2 - t1, "optimise_s": t3 - t2, "total_s": t3 - t0,
-            "cpu_s": time.process_time() - c0, "loss": record["loss"]}
+    return {
+        "targets_s": t1 - t0,
+        "buffer_s": t2 - t1,
+        "optimise_s": t3 - t2,
+        "total_s": t3 - t0,
+        "cpu_s": time.process_time() - c0,
+        "loss": record["loss"],
+    }
 
 
 def main(argv=None) -> None:
@@ -165,8 +189,10 @@ def main(argv=None) -> None:
     torch.set_num_threads(1)
     cfg, batch, loss, optimiser, buffer = setup(a.batch, a.overrides)
     mask = batch["agents", "mask"]
-    print(f"batch {tuple(batch.shape)}, slots {mask.shape[-1]}, agents/step {mask.sum(-1).float().mean():.2f}, "
-          f"epochs {cfg.algo.epochs}, minibatch {cfg.algo.minibatch_size}")
+    print(
+        f"batch {tuple(batch.shape)}, slots {mask.shape[-1]}, agents/step {mask.sum(-1).float().mean():.2f}, "
+        f"epochs {cfg.algo.epochs}, minibatch {cfg.algo.minibatch_size}"
+    )
     if a.cmd == "time":
         for _ in range(a.repeats):  # fresh weights each time: the same work
             cfg, batch, loss, optimiser, buffer = setup(a.batch, a.overrides)

@@ -16,6 +16,7 @@ trained metric at most ``--ratio`` x the best rule's at every level (the coopera
 on mean delay at the two highest demand levels). Stops at the bar, at ``--budget-s`` of training
 or at the config's total frames.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -33,24 +34,44 @@ from merge_rl.training.checkpoints import resolve_checkpoint
 
 RULES = ("lc2013", "always_merge", "zipper", "gap_acceptance", "courtesy")
 # the rules' settings tuned on the cooperative scenario (experiments/rule_sweep.py, experiments/results/rule_sweep.md)
-TUNED_RULES = ("rules.zipper_m=150", "rules.gap_headway_s=1.5", "rules.courtesy_gap_m=5", "rules.courtesy_distance_m=200")
+TUNED_RULES = (
+    "rules.zipper_m=150",
+    "rules.gap_headway_s=1.5",
+    "rules.courtesy_gap_m=5",
+    "rules.courtesy_distance_m=200",
+)
 
 
 def score(policies, checkpoint, eval_overrides, seeds, demand, metric) -> dict[tuple[str, str], float]:
     """Mean ``metric`` per (policy, demand level) over ``seeds``."""
     with tempfile.TemporaryDirectory() as out:
-        rows = evaluate([*eval_overrides, f"policies=[{','.join(policies)}]", f"seeds=[{','.join(map(str, seeds))}]",
-                         f"demand=[{','.join(demand)}]", f"out_dir={out}", "workers=1",
-                         *([f"checkpoint={checkpoint}"] if checkpoint else [])])
-    return {(p, d): mean_ci95(r[metric] for r in rows if r["policy"] == p and r["demand"] == d)[0]
-            for p in policies for d in demand}
+        rows = evaluate(
+            [
+                *eval_overrides,
+                f"policies=[{','.join(policies)}]",
+                f"seeds=[{','.join(map(str, seeds))}]",
+                f"demand=[{','.join(demand)}]",
+                f"out_dir={out}",
+                "workers=1",
+                *([f"checkpoint={checkpoint}"] if checkpoint else []),
+            ]
+        )
+    return {
+        (p, d): mean_ci95(r[metric] for r in rows if r["policy"] == p and r["demand"] == d)[0]
+        for p in policies
+        for d in demand
+    }
 
 
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--overrides", nargs="*", default=["experiment=cooperative"], help="training overrides")
-    p.add_argument("--eval-overrides", nargs="*", default=["scenario=cooperative", *TUNED_RULES],
-                   help="the evaluation's scenario (its env.* must match the training's)")
+    p.add_argument(
+        "--eval-overrides",
+        nargs="*",
+        default=["scenario=cooperative", *TUNED_RULES],
+        help="the evaluation's scenario (its env.* must match the training's)",
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--chunk", type=int, default=10, help="iterations between evaluations")
     p.add_argument("--budget-s", type=float, default=3600.0, help="training wall-clock budget")
@@ -59,9 +80,13 @@ def main(argv=None) -> None:
     p.add_argument("--rules", nargs="+", default=list(RULES))
     p.add_argument("--metric", default="mean_delay_s", help="lower is better")
     p.add_argument("--ratio", type=float, default=0.9, help="bar: trained <= ratio x best rule at every level")
-    p.add_argument("--policy", default=None, choices=["trained", "trained_sampled"],
-                   help="how the checkpoint is scored; default: sampled with env.actions=cooperative (a merge "
-                        "hazard per decision, whose argmax never merges), greedy otherwise")
+    p.add_argument(
+        "--policy",
+        default=None,
+        choices=["trained", "trained_sampled"],
+        help="how the checkpoint is scored; default: sampled with env.actions=cooperative (a merge "
+        "hazard per decision, whose argmax never merges), greedy otherwise",
+    )
     p.add_argument("--out", type=Path, default=Path("runs/time_to_quality"))
     a = p.parse_args(argv)
     a.out.mkdir(parents=True, exist_ok=True)
@@ -81,18 +106,31 @@ def main(argv=None) -> None:
     frames = 0
     while frames + fpb <= cfg.collector.total_frames and train_s < a.budget_s:
         target = min(frames + a.chunk * fpb, cfg.collector.total_frames)
-        cmd = [sys.executable, "-m", "merge_rl.train", *a.overrides, f"seed={a.seed}", f"run_dir={run}",
-               f"collector.total_frames={target}", "logger.eval_every=0",
-               *([f"resume={run}"] if frames else [])]
+        cmd = [
+            sys.executable,
+            "-m",
+            "merge_rl.train",
+            *a.overrides,
+            f"seed={a.seed}",
+            f"run_dir={run}",
+            f"collector.total_frames={target}",
+            "logger.eval_every=0",
+            *([f"resume={run}"] if frames else []),
+        ]
         t0 = time.perf_counter()
         subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
         train_s += time.perf_counter() - t0
         frames = target
         trained = score([policy], resolve_checkpoint(run, "latest"), eval_overrides, a.seeds, a.demand, a.metric)
         ok = all(trained[policy, d] <= a.ratio * best[d] for d in a.demand)
-        row = {"wall_s": round(train_s, 1), "frames": frames, "met": ok, "policy": policy,
-               **{f"trained_{d}": trained[policy, d] for d in a.demand},
-               **{f"best_rule_{d}": best[d] for d in a.demand}}
+        row = {
+            "wall_s": round(train_s, 1),
+            "frames": frames,
+            "met": ok,
+            "policy": policy,
+            **{f"trained_{d}": trained[policy, d] for d in a.demand},
+            **{f"best_rule_{d}": best[d] for d in a.demand},
+        }
         rows.append(row)
         print(row, flush=True)
         if ok and met_at is None:
@@ -118,8 +156,13 @@ def _plot(rows, a, best, best_rule) -> None:
     fig, ax = plt.subplots(figsize=(7, 4))
     for i, d in enumerate(a.demand):
         colour = f"C{i}"
-        ax.plot([r["wall_s"] / 60 for r in rows], [r[f"trained_{d}"] for r in rows], "o-", color=colour,
-                label=f"trained, {d}")
+        ax.plot(
+            [r["wall_s"] / 60 for r in rows],
+            [r[f"trained_{d}"] for r in rows],
+            "o-",
+            color=colour,
+            label=f"trained, {d}",
+        )
         ax.axhline(best[d], color=colour, ls="--", label=f"best rule ({best_rule[d]}), {d}")
         ax.axhline(a.ratio * best[d], color=colour, ls=":", lw=0.8)
     ax.set_xlabel("training wall-clock [min]")

@@ -48,6 +48,7 @@ each round's ratio, measured side by side within the round).
 CI runs the plumbing on a tiny budget (``tests/test_benchmarks.py``); the figures in the README
 come from a full run.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -96,8 +97,11 @@ def measure_env(overrides: list[str], steps: int, workers_env: bool = True) -> d
         _, td = env.step_and_maybe_reset(random_legal(td))
     wall = time.perf_counter() - start
     env.close()
-    return {"steps_per_s": steps / wall, "agents_per_step": agents / steps,
-            "merge_hold_share": env.config.merge_hold_share}
+    return {
+        "steps_per_s": steps / wall,
+        "agents_per_step": agents / steps,
+        "merge_hold_share": env.config.merge_hold_share,
+    }
 
 
 class RandomLegalPolicy(TensorDictModuleBase):
@@ -124,10 +128,10 @@ def measure_collect(overrides: list[str], steps: int, free: bool = False) -> dic
     """Training's collection; ``free``: with :class:`RandomLegalPolicy` instead of the actor."""
     import torch
 
-    from merge_rl.training.collection import batches
     from merge_rl.composition import compose
     from merge_rl.envs import MergeEnv
     from merge_rl.objectives import build_learner
+    from merge_rl.training.collection import batches
 
     torch.set_num_threads(1)
     probe = compose(overrides)
@@ -157,8 +161,15 @@ def measure_train(overrides: list[str], iterations: int) -> dict:
     per_batch = compose(overrides).collector.frames_per_batch
     with tempfile.TemporaryDirectory() as tmp:
         run = Path(tmp) / "run"
-        cmd = [sys.executable, "-m", "merge_rl.train", f"run_dir={run}", "logger.eval_every=0",
-               f"collector.total_frames={(iterations + 1) * per_batch}", *overrides]
+        cmd = [
+            sys.executable,
+            "-m",
+            "merge_rl.train",
+            f"run_dir={run}",
+            "logger.eval_every=0",
+            f"collector.total_frames={(iterations + 1) * per_batch}",
+            *overrides,
+        ]
         proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)  # ROOT's merge_rl
         if proc.returncode:
             raise RuntimeError(proc.stderr[-2000:])
@@ -172,10 +183,13 @@ def measure_train(overrides: list[str], iterations: int) -> dict:
     phases = sum(collect) + sum(optimise)
     # wall-clock from the end of the first iteration to the end of the last: what a user waits for,
     # including what the loop does between the phases (checkpoints, validation, logging)
-    return {"steps_per_s": len(collect) * per_batch / (wall_s[-1] - wall_s[0]),
-            "steps_per_s_phases": len(collect) * per_batch / phases, "optimise_share": sum(optimise) / phases,
-            "collect_s_per_iteration": sum(collect) / len(collect),
-            "optimise_s_per_iteration": sum(optimise) / len(optimise)}
+    return {
+        "steps_per_s": len(collect) * per_batch / (wall_s[-1] - wall_s[0]),
+        "steps_per_s_phases": len(collect) * per_batch / phases,
+        "optimise_share": sum(optimise) / phases,
+        "collect_s_per_iteration": sum(collect) / len(collect),
+        "optimise_s_per_iteration": sum(optimise) / len(optimise),
+    }
 
 
 def main(argv=None) -> None:
@@ -183,14 +197,27 @@ def main(argv=None) -> None:
     p.add_argument("--regimes", nargs="+", default=list(REGIMES), choices=list(REGIMES))
     p.add_argument("--steps", type=int, default=4096, help="env steps measured for env and collect")
     p.add_argument("--iterations", type=int, default=6, help="timed training iterations")
-    p.add_argument("--rounds", type=int, default=1,
-                   help="repeat every variant this many times, interleaved; report each number's median")
+    p.add_argument(
+        "--rounds",
+        type=int,
+        default=1,
+        help="repeat every variant this many times, interleaved; report each number's median",
+    )
     p.add_argument("--json", type=Path, default=None)
     p.add_argument("--overrides", nargs="*", default=[], help="applied to every variant")
-    p.add_argument("--baseline", type=Path, default=None,
-                   help="another checkout of the code: collect and train measured with it too, alternately")
-    p.add_argument("--candidate", nargs="+", default=None, metavar="OVERRIDE",
-                   help="more overrides to weigh: collect and train measured with them too, alternately")
+    p.add_argument(
+        "--baseline",
+        type=Path,
+        default=None,
+        help="another checkout of the code: collect and train measured with it too, alternately",
+    )
+    p.add_argument(
+        "--candidate",
+        nargs="+",
+        default=None,
+        metavar="OVERRIDE",
+        help="more overrides to weigh: collect and train measured with them too, alternately",
+    )
     p.add_argument("--with", dest="extra", nargs="*", default=[], help=argparse.SUPPRESS)  # internal: a candidate's
     p.add_argument("--variant", help=argparse.SUPPRESS)  # internal: run one measurement, print JSON
     p.add_argument("--regime", help=argparse.SUPPRESS)
@@ -200,18 +227,35 @@ def main(argv=None) -> None:
         p.error(f"--rounds must be >= 1, got {a.rounds}")
     if a.variant:
         overrides = [*REGIMES[a.regime], *a.overrides, *a.extra]
-        fn = {"env": lambda: measure_env(overrides, a.steps),
-              "env_eval": lambda: measure_env(overrides, a.steps, workers_env=False), "collect": lambda: measure_collect(overrides, a.steps),
-              "collect_free": lambda: measure_collect(overrides, a.steps, free=True),
-              "train": lambda: measure_train(overrides, a.iterations)}[a.variant]
+        fn = {
+            "env": lambda: measure_env(overrides, a.steps),
+            "env_eval": lambda: measure_env(overrides, a.steps, workers_env=False),
+            "collect": lambda: measure_collect(overrides, a.steps),
+            "collect_free": lambda: measure_collect(overrides, a.steps, free=True),
+            "train": lambda: measure_train(overrides, a.iterations),
+        }[a.variant]
         print(json.dumps(fn()))
         return
 
     def variant_cmd(regime: str, variant: str, code: Path | None = None, extra: list[str] = ()) -> list[str]:
         """This script measuring one variant in a fresh process (with ``code``'s package if given)."""
-        return [sys.executable, __file__, "--variant", variant, "--regime", regime, "--steps", str(a.steps),
-                "--iterations", str(a.iterations), *(["--code", str(code)] if code else []),
-                "--overrides", *a.overrides, "--with", *extra]
+        return [
+            sys.executable,
+            __file__,
+            "--variant",
+            variant,
+            "--regime",
+            regime,
+            "--steps",
+            str(a.steps),
+            "--iterations",
+            str(a.iterations),
+            *(["--code", str(code)] if code else []),
+            "--overrides",
+            *a.overrides,
+            "--with",
+            *extra,
+        ]
 
     def measure(regime: str, variant: str, code: Path | None = None, extra: list[str] = ()) -> dict:
         cmd = variant_cmd(regime, variant, code, extra)
@@ -226,7 +270,9 @@ def main(argv=None) -> None:
     def measure_parallel(regime: str, workers: int) -> dict:
         """``workers`` env variants started together; their summed rate."""
         cmd = variant_cmd(regime, "env")
-        procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for _ in range(workers)]
+        procs = [
+            subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for _ in range(workers)
+        ]
         outs = [p.communicate() for p in procs]
         for p, (_, err) in zip(procs, outs):
             if p.returncode:
@@ -241,11 +287,14 @@ def main(argv=None) -> None:
         base_eval = row["collect"]["workers"] * env_eval["steps_per_s"]
         if "collect_free" in row:
             row = {**row, "collect_free_ratio": row["collect_free"]["steps_per_s"] / base}
-        return {**row, "collect_ratio": row["collect"]["steps_per_s"] / base,
-                "train_ratio": row["train"]["steps_per_s"] / base,
-                "collect_ratio_eval_env": row["collect"]["steps_per_s"] / base_eval,
-                "train_ratio_eval_env": row["train"]["steps_per_s"] / base_eval,
-                "collect_vs_parallel": row["collect"]["steps_per_s"] / parallel["steps_per_s"]}
+        return {
+            **row,
+            "collect_ratio": row["collect"]["steps_per_s"] / base,
+            "train_ratio": row["train"]["steps_per_s"] / base,
+            "collect_ratio_eval_env": row["collect"]["steps_per_s"] / base_eval,
+            "train_ratio_eval_env": row["train"]["steps_per_s"] / base_eval,
+            "collect_vs_parallel": row["collect"]["steps_per_s"] / parallel["steps_per_s"],
+        }
 
     results = {"load_average_start": os.getloadavg()[0]}
     if a.baseline:
@@ -259,8 +308,16 @@ def main(argv=None) -> None:
         env_eval = measure(regime, "env_eval")
         workers = compose_workers(regime, a.overrides)
         parallel = measure_parallel(regime, workers)
-        row, old, cand = {"env": env, "env_eval": env_eval, "env_parallel": parallel,
-                          "parallel_ceiling": parallel["steps_per_s"] / (workers * env["steps_per_s"])}, {}, {}
+        row, old, cand = (
+            {
+                "env": env,
+                "env_eval": env_eval,
+                "env_parallel": parallel,
+                "parallel_ceiling": parallel["steps_per_s"] / (workers * env["steps_per_s"]),
+            },
+            {},
+            {},
+        )
         row["collect_free"] = measure(regime, "collect_free")  # the collector alone: the ceiling of collect
         for variant in ("collect", "train"):
             if a.baseline:  # alternately: the baseline first, then this code
@@ -281,22 +338,29 @@ def main(argv=None) -> None:
     results["load_average_end"] = os.getloadavg()[0]
 
     print(f"\nload average {results['load_average_start']:.2f} -> {results['load_average_end']:.2f}")
-    print("| regime | agents/step | env steps/s (1 env) | eval env steps/s | W envs at once / (W x env) | workers | "
-          "collect steps/s | train steps/s | collect / (W x env) | train / (W x env) | collect / (W x eval env) | "
-          "train / (W x eval env) | collect / (W envs at once) | optimise share | free collect / (W x env) |")
+    print(
+        "| regime | agents/step | env steps/s (1 env) | eval env steps/s | W envs at once / (W x env) | workers | "
+        "collect steps/s | train steps/s | collect / (W x env) | train / (W x env) | collect / (W x eval env) | "
+        "train / (W x eval env) | collect / (W envs at once) | optimise share | free collect / (W x env) |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for regime in a.regimes:
-        for label, r in ((regime, results[regime]), (f"{regime} (baseline)", results[regime].get("baseline")),
-                         (f"{regime}, {' '.join(a.candidate or [])}", results[regime].get("candidate"))):
+        for label, r in (
+            (regime, results[regime]),
+            (f"{regime} (baseline)", results[regime].get("baseline")),
+            (f"{regime}, {' '.join(a.candidate or [])}", results[regime].get("candidate")),
+        ):
             if r is None:
                 continue
             env = results[regime]["env"]
-            print(f"| {label} | {env['agents_per_step']:.1f} | {env['steps_per_s']:.0f} | "
-                  f"{results[regime]['env_eval']['steps_per_s']:.0f} | {results[regime]['parallel_ceiling']:.2f} | "
-                  f"{r['collect']['workers']} | {r['collect']['steps_per_s']:.0f} | {r['train']['steps_per_s']:.0f} | "
-                  f"{r['collect_ratio']:.2f} | {r['train_ratio']:.2f} | {r['collect_ratio_eval_env']:.2f} | "
-                  f"{r['train_ratio_eval_env']:.2f} | {r['collect_vs_parallel']:.2f} | "
-                  f"{r['train']['optimise_share']:.2f} | {results[regime]['collect_free_ratio']:.2f} |")
+            print(
+                f"| {label} | {env['agents_per_step']:.1f} | {env['steps_per_s']:.0f} | "
+                f"{results[regime]['env_eval']['steps_per_s']:.0f} | {results[regime]['parallel_ceiling']:.2f} | "
+                f"{r['collect']['workers']} | {r['collect']['steps_per_s']:.0f} | {r['train']['steps_per_s']:.0f} | "
+                f"{r['collect_ratio']:.2f} | {r['train_ratio']:.2f} | {r['collect_ratio_eval_env']:.2f} | "
+                f"{r['train_ratio_eval_env']:.2f} | {r['collect_vs_parallel']:.2f} | "
+                f"{r['train']['optimise_share']:.2f} | {results[regime]['collect_free_ratio']:.2f} |"
+            )
     if a.json:
         a.json.write_text(json.dumps(results, indent=2))
 

@@ -36,6 +36,7 @@ measuring process does not import torch), ``--jobs`` at a time. Results go to
 ``experiments/results/bottleneck_capacity.json``; CI runs the plumbing on a tiny budget
 (``tests/test_benchmarks.py``).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -49,7 +50,6 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-
 DETECTOR_POS_M = 100.0  # E1 position on each lane of the exit edge, metres past its start (lane_drop: the merge point)
 LANE_END_M = 10.0  # "at the lane end": within this distance of the end of the ending lane ...
 WAITING_MPS = 0.5  # ... and slower than this (the env's stuck_distance_m / stuck_speed_mps)
@@ -60,8 +60,9 @@ CASES = {  # name -> share of the demand entering on the ending lane
 LEVELS = (0.8, 1.0, 1.2)
 
 
-def measure_one(right_lane_share: float, seed: int, demand_vph: float, warmup_s: float, window_s: float,
-                preset: str = "lane_drop") -> dict:
+def measure_one(
+    right_lane_share: float, seed: int, demand_vph: float, warmup_s: float, window_s: float, preset: str = "lane_drop"
+) -> dict:
     """One simulation (in a fresh process): vehicles past the E1s in the window, and the queue's state."""
     import libsumo
 
@@ -72,32 +73,69 @@ def measure_one(right_lane_share: float, seed: int, demand_vph: float, warmup_s:
     road = ec.road_model
     work = Path(tempfile.mkdtemp(prefix="merge_rl_capacity_"))
     end_s = warmup_s + window_s
-    spec = DemandSpec(flow_vph=demand_vph, merging_lane_share=right_lane_share, av_share=0.0, horizon_s=end_s,
-                      episode_jitter=0.0, segment_jitter=0.0, speed_limit_mps=ec.speed_limit_mps)
+    spec = DemandSpec(
+        flow_vph=demand_vph,
+        merging_lane_share=right_lane_share,
+        av_share=0.0,
+        horizon_s=end_s,
+        episode_jitter=0.0,
+        segment_jitter=0.0,
+        speed_limit_mps=ec.speed_limit_mps,
+    )
     routes = write_routes(spec, seed, work / "routes.rou.xml", road)
     # one E1 per lane of the exit edge, DETECTOR_POS_M past its start (the whole discharge crosses them)
-    exit_lanes = sorted((lane for lane in road.lanes.values() if lane.edge == road.routes[0][-1]),
-                        key=lambda x: x.index)
+    exit_lanes = sorted(
+        (lane for lane in road.lanes.values() if lane.edge == road.routes[0][-1]), key=lambda x: x.index
+    )
     loops = [f"capacity_{lane.index}" for lane in exit_lanes]
     additional = work / "detector.add.xml"
-    additional.write_text("<additional>\n" + "".join(
-        f'  <inductionLoop id="{loop}" lane="{lane.id}" pos="{min(DETECTOR_POS_M, lane.length / 2):g}" period="60" '
-        f'file="{work / "e1.xml"}"/>\n' for loop, lane in zip(loops, exit_lanes)) + "</additional>\n")
+    additional.write_text(
+        "<additional>\n"
+        + "".join(
+            f'  <inductionLoop id="{loop}" lane="{lane.id}" pos="{min(DETECTOR_POS_M, lane.length / 2):g}" period="60" '
+            f'file="{work / "e1.xml"}"/>\n'
+            for loop, lane in zip(loops, exit_lanes)
+        )
+        + "</additional>\n"
+    )
     dt = ec.step_length_s
-    libsumo.start([
-        sumo_binary(), "--net-file", road.net_file, "--route-files", str(routes), "--additional-files", str(additional),
-        "--step-length", str(dt), "--time-to-teleport", str(ec.time_to_teleport_s),
-        "--collision.mingap-factor", "0", "--collision.action", getattr(ec.collision_action, "value", ec.collision_action),
-        "--collision.check-junctions", "true", "--no-step-log", "true", "--no-warnings", "true",
-        "--duration-log.disable", "true", "--seed", str(seed),
-    ])
+    libsumo.start(
+        [
+            sumo_binary(),
+            "--net-file",
+            road.net_file,
+            "--route-files",
+            str(routes),
+            "--additional-files",
+            str(additional),
+            "--step-length",
+            str(dt),
+            "--time-to-teleport",
+            str(ec.time_to_teleport_s),
+            "--collision.mingap-factor",
+            "0",
+            "--collision.action",
+            getattr(ec.collision_action, "value", ec.collision_action),
+            "--collision.check-junctions",
+            "true",
+            "--no-step-log",
+            "true",
+            "--no-warnings",
+            "true",
+            "--duration-log.disable",
+            "true",
+            "--seed",
+            str(seed),
+        ]
+    )
     # "right" = the zone's lanes that must merge, "left" = those that continue (lane_drop: approach_0 / approach_1)
     zone = sorted(road.zone_lanes, key=lambda x: (x.s0, x.index))
     right = [lane.id for lane in zone if lane.merging]
     left = [lane.id for lane in zone if not lane.merging]
     # the lane ends: where a merging lane ends or joins another
-    lane_end = {lane.id: libsumo.lane.getLength(lane.id) - LANE_END_M for lane in zone
-                if lane.kind in ("ends", "joins")}
+    lane_end = {
+        lane.id: libsumo.lane.getLength(lane.id) - LANE_END_M for lane in zone if lane.kind in ("ends", "joins")
+    }
     sample_every = int(round(1.0 / dt))  # queue samples once per simulated second
     seen: set[str] = set()
     teleported: set[str] = set()
@@ -146,9 +184,11 @@ def measure_one(right_lane_share: float, seed: int, demand_vph: float, warmup_s:
             # per lane the limit when empty; over several lanes their mean
             speed_right += statistics.fmean(libsumo.lane.getLastStepMeanSpeed(lane) for lane in right)
             speed_left += statistics.fmean(libsumo.lane.getLastStepMeanSpeed(lane) for lane in left)
-            waiting_at_end += any(libsumo.vehicle.getLanePosition(v) >= end
-                                  and libsumo.vehicle.getSpeed(v) < WAITING_MPS
-                                  for lane, end in lane_end.items() for v in libsumo.lane.getLastStepVehicleIDs(lane))
+            waiting_at_end += any(
+                libsumo.vehicle.getLanePosition(v) >= end and libsumo.vehicle.getSpeed(v) < WAITING_MPS
+                for lane, end in lane_end.items()
+                for v in libsumo.lane.getLastStepVehicleIDs(lane)
+            )
     pending_end = len(libsumo.simulation.getPendingVehicles())
     version = libsumo.getVersion()[1]
     libsumo.close()
@@ -158,25 +198,40 @@ def measure_one(right_lane_share: float, seed: int, demand_vph: float, warmup_s:
     first = sum(t <= half for t in crossings)
     samples = max(samples, 1)
     return dict(
-        right_lane_share=right_lane_share, seed=seed, count=len(crossings),
+        right_lane_share=right_lane_share,
+        seed=seed,
+        count=len(crossings),
         rate_vph=len(crossings) / window_s * 3600.0,
         # stationarity: the two halves of the window should agree within Poisson noise
-        first_half_vph=first / (window_s / 2) * 3600.0, second_half_vph=(len(crossings) - first) / (window_s / 2) * 3600.0,
+        first_half_vph=first / (window_s / 2) * 3600.0,
+        second_half_vph=(len(crossings) - first) / (window_s / 2) * 3600.0,
         inserted_vph=departed_in_window / window_s * 3600.0,
         lane_end_wait_share=waiting_at_end / samples,
-        halted_right_mean=halted_right / samples, halted_left_mean=halted_left / samples,
-        speed_right_mean_mps=speed_right / samples, speed_left_mean_mps=speed_left / samples,
-        merges=len(merge_positions), changes_to_ending_lane=changes_to_right,
+        halted_right_mean=halted_right / samples,
+        halted_left_mean=halted_left / samples,
+        speed_right_mean_mps=speed_right / samples,
+        speed_left_mean_mps=speed_left / samples,
+        merges=len(merge_positions),
+        changes_to_ending_lane=changes_to_right,
         merge_position_quartiles_m=statistics.quantiles(merge_positions, n=4) if len(merge_positions) > 1 else [],
-        pending_start=pending_start, pending_end=pending_end,
-        teleports_in_window=teleports_in_window, teleported_total=len(teleported), colliding_vehicles_in_window=colliding,
-        wall_s=wall, sumo_version=version,
+        pending_start=pending_start,
+        pending_end=pending_end,
+        teleports_in_window=teleports_in_window,
+        teleported_total=len(teleported),
+        colliding_vehicles_in_window=colliding,
+        wall_s=wall,
+        sumo_version=version,
     )
 
 
 def _summary(values: list[float]) -> dict:
-    return dict(mean=statistics.fmean(values), sd=statistics.stdev(values) if len(values) > 1 else 0.0,
-                min=min(values), max=max(values), n=len(values))
+    return dict(
+        mean=statistics.fmean(values),
+        sd=statistics.stdev(values) if len(values) > 1 else 0.0,
+        min=min(values),
+        max=max(values),
+        n=len(values),
+    )
 
 
 def main(argv=None) -> None:
@@ -185,72 +240,112 @@ def main(argv=None) -> None:
     p.add_argument("--warmup-s", type=float, default=120.0, help="simulated time before counting [s]")
     p.add_argument("--window-s", type=float, default=600.0, help="simulated counting window [s]")
     p.add_argument("--demand-vph", type=float, default=4000.0, help="total demand over every entry lane [veh/h]")
-    p.add_argument("--road", default="lane_drop", choices=["lane_drop", "lane_drop_3", "on_ramp"],
-                   help="preset road (conf/road)")
+    p.add_argument(
+        "--road", default="lane_drop", choices=["lane_drop", "lane_drop_3", "on_ramp"], help="preset road (conf/road)"
+    )
     p.add_argument("--jobs", type=int, default=1, help="simulations at a time (one process each)")
-    p.add_argument("--json", type=Path, default=Path(__file__).resolve().parent / "results" / "bottleneck_capacity.json")
+    p.add_argument(
+        "--json", type=Path, default=Path(__file__).resolve().parent / "results" / "bottleneck_capacity.json"
+    )
     a = p.parse_args(argv)
 
     load_start = os.getloadavg()[0]
-    print(f"road {a.road}, demand {a.demand_vph:g} veh/h, {a.seeds} seed(s), warm-up {a.warmup_s:g} s + window "
-          f"{a.window_s:g} s simulated, E1 at {DETECTOR_POS_M:g} m down the exit; {a.jobs} job(s), cpus={os.cpu_count()} "
-          f"load1={load_start:.2f}", flush=True)
+    print(
+        f"road {a.road}, demand {a.demand_vph:g} veh/h, {a.seeds} seed(s), warm-up {a.warmup_s:g} s + window "
+        f"{a.window_s:g} s simulated, E1 at {DETECTOR_POS_M:g} m down the exit; {a.jobs} job(s), cpus={os.cpu_count()} "
+        f"load1={load_start:.2f}",
+        flush=True,
+    )
     jobs = [(case, seed) for case in CASES for seed in range(a.seeds)]
     # one process per simulation (max_tasks_per_child=1): libsumo runs one simulation per process
     with ProcessPoolExecutor(a.jobs, mp_context=mp.get_context("spawn"), max_tasks_per_child=1) as pool:
-        futures = {job: pool.submit(measure_one, CASES[job[0]], job[1], a.demand_vph, a.warmup_s, a.window_s, a.road)
-                   for job in jobs}
+        futures = {
+            job: pool.submit(measure_one, CASES[job[0]], job[1], a.demand_vph, a.warmup_s, a.window_s, a.road)
+            for job in jobs
+        }
         runs = {case: [] for case in CASES}
         for (case, seed), fut in futures.items():
             r = fut.result()
             runs[case].append(r)
-            print(f"{case:<21} seed {seed}: {r['rate_vph']:6.0f} veh/h (halves {r['first_half_vph']:.0f} / "
-                  f"{r['second_half_vph']:.0f}), pending {r['pending_start']} -> {r['pending_end']}, lane-end wait "
-                  f"{r['lane_end_wait_share']:.2f}, halted R/L {r['halted_right_mean']:.1f}/{r['halted_left_mean']:.1f}, "
-                  f"speed R/L {r['speed_right_mean_mps']:.1f}/{r['speed_left_mean_mps']:.1f} m/s, merges "
-                  f"{r['merges']}, teleports {r['teleports_in_window']}, colliding "
-                  f"{r['colliding_vehicles_in_window']}  [{r['wall_s']:.1f} s wall]", flush=True)
+            print(
+                f"{case:<21} seed {seed}: {r['rate_vph']:6.0f} veh/h (halves {r['first_half_vph']:.0f} / "
+                f"{r['second_half_vph']:.0f}), pending {r['pending_start']} -> {r['pending_end']}, lane-end wait "
+                f"{r['lane_end_wait_share']:.2f}, halted R/L {r['halted_right_mean']:.1f}/{r['halted_left_mean']:.1f}, "
+                f"speed R/L {r['speed_right_mean_mps']:.1f}/{r['speed_left_mean_mps']:.1f} m/s, merges "
+                f"{r['merges']}, teleports {r['teleports_in_window']}, colliding "
+                f"{r['colliding_vehicles_in_window']}  [{r['wall_s']:.1f} s wall]",
+                flush=True,
+            )
 
     cases = {}
     for case, rs in runs.items():
         mean = lambda key: statistics.fmean(r[key] for r in rs)  # noqa: E731
         cases[case] = dict(
-            right_lane_share=CASES[case], rate_vph=_summary([r["rate_vph"] for r in rs]),
+            right_lane_share=CASES[case],
+            rate_vph=_summary([r["rate_vph"] for r in rs]),
             # the queue: pending insertions grow in every run (demand exceeds what enters)
             queue_stands=all(r["pending_end"] > r["pending_start"] for r in rs),
             pending_growth=statistics.fmean(r["pending_end"] - r["pending_start"] for r in rs),
             lane_end_wait_share=mean("lane_end_wait_share"),
-            speed_right_mean_mps=mean("speed_right_mean_mps"), speed_left_mean_mps=mean("speed_left_mean_mps"),
+            speed_right_mean_mps=mean("speed_right_mean_mps"),
+            speed_left_mean_mps=mean("speed_left_mean_mps"),
             merged_share=sum(r["merges"] for r in rs) / max(1, sum(r["count"] for r in rs)),
-            merge_position_median_m=(statistics.median(r["merge_position_quartiles_m"][1] for r in rs)
-                                     if all(r["merge_position_quartiles_m"] for r in rs) else None),
+            merge_position_median_m=(
+                statistics.median(r["merge_position_quartiles_m"][1] for r in rs)
+                if all(r["merge_position_quartiles_m"] for r in rs)
+                else None
+            ),
             teleports_in_window=sum(r["teleports_in_window"] for r in rs),
-            colliding_vehicles_in_window=sum(r["colliding_vehicles_in_window"] for r in rs), runs=rs)
+            colliding_vehicles_in_window=sum(r["colliding_vehicles_in_window"] for r in rs),
+            runs=rs,
+        )
     capacity = cases["merge"]["rate_vph"]
     levels = {f"{f:.1f}x": int(round(capacity["mean"] * f / 10.0)) * 10 for f in LEVELS}
     queue_stands = cases["merge"]["queue_stands"]
     load_end = os.getloadavg()[0]
 
     print(f"\nload average {load_start:.2f} -> {load_end:.2f}")
-    print("| case | right-lane share | veh/h mean | sd | min-max | pending growth | lane-end wait share | "
-          "approach speed R / L [m/s] | merged share | median merge at [m] | teleports |")
+    print(
+        "| case | right-lane share | veh/h mean | sd | min-max | pending growth | lane-end wait share | "
+        "approach speed R / L [m/s] | merged share | median merge at [m] | teleports |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     for case, c in cases.items():
         s, m = c["rate_vph"], c["merge_position_median_m"]
-        print(f"| {case} | {c['right_lane_share']:g} | {s['mean']:.0f} | {s['sd']:.0f} | {s['min']:.0f}-{s['max']:.0f} | "
-              f"{c['pending_growth']:.0f} | {c['lane_end_wait_share']:.2f} | {c['speed_right_mean_mps']:.1f} / "
-              f"{c['speed_left_mean_mps']:.1f} | {c['merged_share']:.2f} | {'-' if m is None else f'{m:.0f}'} | "
-              f"{c['teleports_in_window']} |")
-    print(f"\ncapacity {capacity['mean']:.0f} +- {capacity['sd']:.0f} veh/h (sd over {capacity['n']} seeds; queue "
-          f"stands: {'yes' if queue_stands else 'NO'}); contrast, all demand on the continuing lane: "
-          f"{cases['continuing_lane_only']['rate_vph']['mean']:.0f} veh/h; suggested demand levels "
-          + ", ".join(f"{k} {v} veh/h" for k, v in levels.items()))
+        print(
+            f"| {case} | {c['right_lane_share']:g} | {s['mean']:.0f} | {s['sd']:.0f} | {s['min']:.0f}-{s['max']:.0f} | "
+            f"{c['pending_growth']:.0f} | {c['lane_end_wait_share']:.2f} | {c['speed_right_mean_mps']:.1f} / "
+            f"{c['speed_left_mean_mps']:.1f} | {c['merged_share']:.2f} | {'-' if m is None else f'{m:.0f}'} | "
+            f"{c['teleports_in_window']} |"
+        )
+    print(
+        f"\ncapacity {capacity['mean']:.0f} +- {capacity['sd']:.0f} veh/h (sd over {capacity['n']} seeds; queue "
+        f"stands: {'yes' if queue_stands else 'NO'}); contrast, all demand on the continuing lane: "
+        f"{cases['continuing_lane_only']['rate_vph']['mean']:.0f} veh/h; suggested demand levels "
+        + ", ".join(f"{k} {v} veh/h" for k, v in levels.items())
+    )
 
-    config = dict(road=a.road, demand_vph=a.demand_vph, seeds=a.seeds, warmup_s=a.warmup_s, window_s=a.window_s,
-                  detector_pos_m=DETECTOR_POS_M, av_share=0.0, flow_jitter=0.0,
-                  sumo_version=runs['merge'][0]['sumo_version'], cpus=os.cpu_count())
-    result = dict(config=config, capacity_vph=capacity, suggested_levels_vph=levels, queue_stands=queue_stands,
-                  cases=cases, load_average_start=load_start, load_average_end=load_end)
+    config = dict(
+        road=a.road,
+        demand_vph=a.demand_vph,
+        seeds=a.seeds,
+        warmup_s=a.warmup_s,
+        window_s=a.window_s,
+        detector_pos_m=DETECTOR_POS_M,
+        av_share=0.0,
+        flow_jitter=0.0,
+        sumo_version=runs["merge"][0]["sumo_version"],
+        cpus=os.cpu_count(),
+    )
+    result = dict(
+        config=config,
+        capacity_vph=capacity,
+        suggested_levels_vph=levels,
+        queue_stands=queue_stands,
+        cases=cases,
+        load_average_start=load_start,
+        load_average_end=load_end,
+    )
     a.json.parent.mkdir(parents=True, exist_ok=True)
     a.json.write_text(json.dumps(result, indent=2) + "\n")
     print(f"wrote {a.json}")

@@ -12,6 +12,7 @@ throughput relative to the best rule's, collisions and emergency brakes (totals 
 The bar: ratio <= ``--ratio``, the interval below zero, throughput >= 0.99x, no collision,
 emergency brakes not above the best rule's.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -47,12 +48,27 @@ def check(rows: list[dict], trained: str, demand: str, ratio: float) -> dict:
     throughput = mean(ours, "throughput_vph") / mean(theirs, "throughput_vph")
     collisions = sum(float(ours[s]["collisions"]) for s in seeds)
     brakes, best_brakes = (sum(float(p[s]["emergency_brakes"]) for s in seeds) for p in (ours, theirs))
-    result = {"demand": demand, "seeds": len(seeds), "best_rule": best, "best_rule_delay_s": c["reference_mean"],
-              "trained_delay_s": c["policy_mean"], "ratio": c["ratio"], "paired_diff_s": d_mean,
-              "paired_diff_ci95": list(c["diff_ci95"]), "throughput_ratio": throughput,
-              "collisions": collisions, "emergency_brakes": brakes, "best_rule_emergency_brakes": best_brakes}
-    result["met"] = bool(result["ratio"] <= ratio and d_mean + d_half < 0 and throughput >= 0.99
-                         and collisions == 0 and brakes <= best_brakes)
+    result = {
+        "demand": demand,
+        "seeds": len(seeds),
+        "best_rule": best,
+        "best_rule_delay_s": c["reference_mean"],
+        "trained_delay_s": c["policy_mean"],
+        "ratio": c["ratio"],
+        "paired_diff_s": d_mean,
+        "paired_diff_ci95": list(c["diff_ci95"]),
+        "throughput_ratio": throughput,
+        "collisions": collisions,
+        "emergency_brakes": brakes,
+        "best_rule_emergency_brakes": best_brakes,
+    }
+    result["met"] = bool(
+        result["ratio"] <= ratio
+        and d_mean + d_half < 0
+        and throughput >= 0.99
+        and collisions == 0
+        and brakes <= best_brakes
+    )
     return result
 
 
@@ -66,15 +82,19 @@ def main(argv=None) -> None:
     a = p.parse_args(argv)
     rows = read_rows(a.results)
     out = [check(rows, a.trained, d, a.ratio) for d in a.demand]
-    print(f"| demand | seeds | best rule [s] | {a.trained} [s] | ratio | paired diff [s] (95% CI) | throughput vs best "
-          "| collisions | emergency brakes (best rule) | met |")
+    print(
+        f"| demand | seeds | best rule [s] | {a.trained} [s] | ratio | paired diff [s] (95% CI) | throughput vs best "
+        "| collisions | emergency brakes (best rule) | met |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|")
     for r in out:
         lo, hi = r["paired_diff_ci95"]
-        print(f"| {r['demand']} | {r['seeds']} | {r['best_rule']} {r['best_rule_delay_s']:.1f} | {r['trained_delay_s']:.1f} | "
-              f"{r['ratio']:.2f} | {r['paired_diff_s']:+.1f} ({lo:+.1f}, {hi:+.1f}) | {r['throughput_ratio']:.3f} | "
-              f"{r['collisions']:g} | {r['emergency_brakes']:g} ({r['best_rule_emergency_brakes']:g}) | "
-              f"{'yes' if r['met'] else 'no'} |")
+        print(
+            f"| {r['demand']} | {r['seeds']} | {r['best_rule']} {r['best_rule_delay_s']:.1f} | {r['trained_delay_s']:.1f} | "
+            f"{r['ratio']:.2f} | {r['paired_diff_s']:+.1f} ({lo:+.1f}, {hi:+.1f}) | {r['throughput_ratio']:.3f} | "
+            f"{r['collisions']:g} | {r['emergency_brakes']:g} ({r['best_rule_emergency_brakes']:g}) | "
+            f"{'yes' if r['met'] else 'no'} |"
+        )
     if a.json:
         a.json.write_text(json.dumps(out, indent=2))
 

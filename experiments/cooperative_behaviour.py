@@ -14,11 +14,11 @@ mean P(ease off) (actions 2 + 3), and the mean entropy over the legal actions. F
 with ``env.merge_broadcast_m`` (a 4th ego feature: the merge area's mean speed), a second table:
 P(ease off) per lane at least 150 m upstream, by the broadcast speed: whether the policy reads it.
 """
+
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
-
 
 BANDS_M = (0.0, 50.0, 100.0, 150.0, 200.0)  # band edges; the last band ends at the road's approach length
 BROADCAST_BANDS_MPS = (0.0, 10.0, 15.0, 20.0, 25.01)  # the merge area's mean speed
@@ -54,21 +54,31 @@ def probe(actor, env, seeds):
 
 def broadcast_table(data) -> str:
     """P(ease off) of the AVs at least :data:`UPSTREAM_M` upstream, per lane and broadcast speed band."""
-    lines = [f"| lane (>= {UPSTREAM_M:.0f} m upstream) | merge area's mean speed [m/s] | decisions | P(ease off) |",
-             "|---|---|---|---|"]
+    lines = [
+        f"| lane (>= {UPSTREAM_M:.0f} m upstream) | merge area's mean speed [m/s] | decisions | P(ease off) |",
+        "|---|---|---|---|",
+    ]
     for ending, lane in ((True, "ending"), (False, "continuing")):
         for lo, hi in zip(BROADCAST_BANDS_MPS[:-1], BROADCAST_BANDS_MPS[1:]):
-            sel = ((data["ending"] == ending) & (data["distance"] >= UPSTREAM_M) & (data["broadcast"] >= lo)
-                   & (data["broadcast"] < hi))
+            sel = (
+                (data["ending"] == ending)
+                & (data["distance"] >= UPSTREAM_M)
+                & (data["broadcast"] >= lo)
+                & (data["broadcast"] < hi)
+            )
             if int(sel.sum()):
-                lines.append(f"| {lane} | {lo:.0f}-{min(hi, 25):.0f} | {int(sel.sum())} | "
-                             f"{float(data['p_ease'][sel].mean()):.3f} |")
+                lines.append(
+                    f"| {lane} | {lo:.0f}-{min(hi, 25):.0f} | {int(sel.sum())} | "
+                    f"{float(data['p_ease'][sel].mean()):.3f} |"
+                )
     return "\n".join(lines)
 
 
 def table(data) -> str:
-    lines = ["| lane | distance to the merge point [m] | decisions | P(merge request) | P(ease off) | entropy [nats] |",
-             "|---|---|---|---|---|---|"]
+    lines = [
+        "| lane | distance to the merge point [m] | decisions | P(merge request) | P(ease off) | entropy [nats] |",
+        "|---|---|---|---|---|---|",
+    ]
     length = data["length_m"]
     edges = [*(b for b in BANDS_M if b < length), length + 0.01]
     for ending, lane in ((True, "ending"), (False, "continuing")):
@@ -78,8 +88,10 @@ def table(data) -> str:
             if n == 0:
                 continue
             p_merge = f"{float(data['p_merge'][sel].mean()):.3f}" if ending else "-"
-            lines.append(f"| {lane} | {lo:.0f}-{min(hi, length):.0f} | {n} | {p_merge} | "
-                         f"{float(data['p_ease'][sel].mean()):.3f} | {float(data['entropy'][sel].mean()):.3f} |")
+            lines.append(
+                f"| {lane} | {lo:.0f}-{min(hi, length):.0f} | {n} | {p_merge} | "
+                f"{float(data['p_ease'][sel].mean()):.3f} | {float(data['entropy'][sel].mean()):.3f} |"
+            )
     return "\n".join(lines)
 
 

@@ -20,6 +20,7 @@ the rest (insertion, car following, merging). Keeping that rest fixed, the scrip
 capacity the merge would need for 0.9x the best rule: what a policy must add to the discharge rate
 (avoid the capacity drop of a breaking-down merge) rather than to merge timing.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -47,11 +48,19 @@ def queue_delay(departures: list[float], capacity_vph: float, free_flow_s: float
     return statistics.fmean(delays) if delays else 0.0
 
 
-def capacity_for(target_s: float, seeds_departures: list[list[float]], free_flow_s: float, horizon_s: float,
-                 low: float, high: float = 4000.0) -> float:
+def capacity_for(
+    target_s: float,
+    seeds_departures: list[list[float]],
+    free_flow_s: float,
+    horizon_s: float,
+    low: float,
+    high: float = 4000.0,
+) -> float:
     """The smallest capacity [veh/h] whose mean queue delay is <= ``target_s`` (bisection)."""
+
     def mean(c):
         return statistics.fmean(queue_delay(d, c, free_flow_s, horizon_s) for d in seeds_departures)
+
     if mean(low) <= target_s:
         return low
     for _ in range(40):
@@ -78,8 +87,11 @@ def main(argv=None) -> None:
     p.add_argument("--seeds", type=int, nargs="+", default=list(range(1000, 1010)))
     p.add_argument("--demand", nargs="+", default=["medium", "high"])
     p.add_argument("--capacities", type=float, nargs="+", default=[2400, 2521, 2600, 2700, 2800])
-    p.add_argument("--rules-summary", type=Path,
-                   default=Path(__file__).resolve().parent / "results" / "cooperative_rules_av0.6" / "summary.csv")
+    p.add_argument(
+        "--rules-summary",
+        type=Path,
+        default=Path(__file__).resolve().parent / "results" / "cooperative_rules_av0.6" / "summary.csv",
+    )
     p.add_argument("--overrides", nargs="*", default=["scenario=cooperative"])
     p.add_argument("--json", type=Path, default=None)
     a = p.parse_args(argv)
@@ -89,18 +101,24 @@ def main(argv=None) -> None:
     free_flow_s = road.merge_points[0] / env.speed_limit_mps
     best = best_rules(a.rules_summary) if a.rules_summary.exists() else {}
     results = {"free_flow_s": free_flow_s, "horizon_s": env.episode_s, "seeds": a.seeds, "levels": {}}
-    print(f"free-flow time to the merge {free_flow_s:.1f} s, horizon {env.episode_s:g} s, seeds {a.seeds[0]}.."
-          f"{a.seeds[-1]}, AV share {env.av_share:g}")
-    print("| demand [veh/h] | " + " | ".join(f"queue delay at {c:g} veh/h [s]" for c in a.capacities)
-          + " | best rule [s] | rest: best rule - queue at 2,521 [s] | capacity for 0.9x best rule [veh/h] |")
+    print(
+        f"free-flow time to the merge {free_flow_s:.1f} s, horizon {env.episode_s:g} s, seeds {a.seeds[0]}.."
+        f"{a.seeds[-1]}, AV share {env.av_share:g}"
+    )
+    print(
+        "| demand [veh/h] | "
+        + " | ".join(f"queue delay at {c:g} veh/h [s]" for c in a.capacities)
+        + " | best rule [s] | rest: best rule - queue at 2,521 [s] | capacity for 0.9x best rule [veh/h] |"
+    )
     print("|---" * (len(a.capacities) + 4) + "|")
     for level in a.demand:
         flow = env.demand_levels_vph[level]
         spec = demand_spec(dataclasses.replace(env, demand=level))  # the env's own episodes: its spec and seeds
         shares = entry_shares(road.entry_lanes, road.route_shares, spec.merging_lane_share)  # as write_routes
         departures = [[t for t, _, _ in sample_departures(spec, episode_seed(s, 0), shares)] for s in a.seeds]
-        by_capacity = {c: statistics.fmean(queue_delay(d, c, free_flow_s, env.episode_s) for d in departures)
-                       for c in a.capacities}
+        by_capacity = {
+            c: statistics.fmean(queue_delay(d, c, free_flow_s, env.episode_s) for d in departures) for c in a.capacities
+        }
         row = {"flow_vph": flow, "queue_delay_s": {f"{c:g}": v for c, v in by_capacity.items()}}
         floor = statistics.fmean(queue_delay(d, MEASURED_CAPACITY_VPH, free_flow_s, env.episode_s) for d in departures)
         cells = ["-", "-", "-"]
@@ -108,12 +126,26 @@ def main(argv=None) -> None:
             rule, delay = best[level]
             rest = delay - floor
             need = capacity_for(0.9 * delay - rest, departures, free_flow_s, env.episode_s, MEASURED_CAPACITY_VPH)
-            row.update(best_rule=rule, best_rule_delay_s=delay, rest_s=rest, capacity_for_bar_vph=need,
-                       capacity_gain_for_bar=need / MEASURED_CAPACITY_VPH - 1)
-            cells = [f"{delay:.1f} ({rule})", f"{rest:.1f}", f"{need:.0f} (+{100 * (need / MEASURED_CAPACITY_VPH - 1):.1f}%)"]
+            row.update(
+                best_rule=rule,
+                best_rule_delay_s=delay,
+                rest_s=rest,
+                capacity_for_bar_vph=need,
+                capacity_gain_for_bar=need / MEASURED_CAPACITY_VPH - 1,
+            )
+            cells = [
+                f"{delay:.1f} ({rule})",
+                f"{rest:.1f}",
+                f"{need:.0f} (+{100 * (need / MEASURED_CAPACITY_VPH - 1):.1f}%)",
+            ]
         results["levels"][level] = row
-        print(f"| {level} ({flow:g}) | " + " | ".join(f"{by_capacity[c]:.1f}" for c in a.capacities)
-              + " | " + " | ".join(cells) + " |")
+        print(
+            f"| {level} ({flow:g}) | "
+            + " | ".join(f"{by_capacity[c]:.1f}" for c in a.capacities)
+            + " | "
+            + " | ".join(cells)
+            + " |"
+        )
     if a.json:
         a.json.write_text(json.dumps(results, indent=2))
 

@@ -12,6 +12,7 @@ states of a keep-lane drive, held-out seeds 1000-1001: ``experiments/merge_proba
 ``keep_lane`` states) and the wall-clock per iteration split into collection and optimisation.
 Prints; asserts nothing.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -76,10 +77,20 @@ def main(argv=None):
 
     runs = {(algo, s): a.out / f"{algo}_s{s}" for algo in a.algos for s in a.seeds}
     if not a.report_only:
+
         def train(key):
             algo, seed = key
-            cmd = [sys.executable, "-m", "merge_rl.train", f"algo={algo}", f"seed={seed}",
-                   f"collector.total_frames={a.frames}", "collector.workers=1", f"run_dir={runs[key]}", *a.overrides]
+            cmd = [
+                sys.executable,
+                "-m",
+                "merge_rl.train",
+                f"algo={algo}",
+                f"seed={seed}",
+                f"collector.total_frames={a.frames}",
+                "collector.workers=1",
+                f"run_dir={runs[key]}",
+                *a.overrides,
+            ]
             log = runs[key].with_suffix(".log")
             runs[key].parent.mkdir(parents=True, exist_ok=True)
             with open(log, "w") as fh:
@@ -106,14 +117,21 @@ def main(argv=None):
             _, esp = read(run, "eval_mean_speed_mps")
             _, ent = read(run, "entropy")
             _, ev = read(run, "explained_variance")
-            rows.append(dict(algo=algo, seed=s, first_reward=rew[:3].mean() if len(rew) else np.nan,
-                             last_reward=rew[-3:].mean() if len(rew) else np.nan,
-                             eval_travel_time_s=ett[-1] if len(ett) else np.nan,
-                             eval_speed_mps=esp[-1] if len(esp) else np.nan,
-                             entropy=ent[-3:].mean() if len(ent) else np.nan,
-                             explained_variance=ev[-3:].mean() if len(ev) else np.nan,
-                             p_merge_within_d=p_merge_within_d(run, a.overrides),
-                             collect_s=col.mean() if len(col) else np.nan, optimise_s=opt.mean() if len(opt) else np.nan))
+            rows.append(
+                dict(
+                    algo=algo,
+                    seed=s,
+                    first_reward=rew[:3].mean() if len(rew) else np.nan,
+                    last_reward=rew[-3:].mean() if len(rew) else np.nan,
+                    eval_travel_time_s=ett[-1] if len(ett) else np.nan,
+                    eval_speed_mps=esp[-1] if len(esp) else np.nan,
+                    entropy=ent[-3:].mean() if len(ent) else np.nan,
+                    explained_variance=ev[-3:].mean() if len(ev) else np.nan,
+                    p_merge_within_d=p_merge_within_d(run, a.overrides),
+                    collect_s=col.mean() if len(col) else np.nan,
+                    optimise_s=opt.mean() if len(opt) else np.nan,
+                )
+            )
     if curves:
         fig = learning_curve(curves, title=f"default scenario, {a.frames} steps, seeds {a.seeds}")
         fig.savefig(a.out / "learning_curves.png", dpi=120)
@@ -125,8 +143,11 @@ def main(argv=None):
         if n:
             entropy[algo] = (per_seed[0][0][:n], np.stack([y[:n] for _, y in per_seed]))
     if entropy:
-        fig = learning_curve(entropy, ylabel="entropy over decisions [nats]",
-                             title=f"policy entropy (ln 2 = 0.693 is uniform), seeds {a.seeds}")
+        fig = learning_curve(
+            entropy,
+            ylabel="entropy over decisions [nats]",
+            title=f"policy entropy (ln 2 = 0.693 is uniform), seeds {a.seeds}",
+        )
         fig.savefig(a.out / "entropy_curves.png", dpi=120)
         print(f"wrote {a.out / 'entropy_curves.png'}")
 
@@ -137,9 +158,11 @@ def main(argv=None):
     for algo in a.algos:
         sel = [r for r in rows if r["algo"] == algo]
         last = np.array([r["last_reward"] for r in sel])
-        print(f"{algo}: last-3 episode reward {np.nanmean(last):.2f} (min {np.nanmin(last):.2f}, max {np.nanmax(last):.2f})"
-              f"; per iteration collect {np.nanmean([r['collect_s'] for r in sel]):.2f} s,"
-              f" optimise {np.nanmean([r['optimise_s'] for r in sel]):.2f} s")
+        print(
+            f"{algo}: last-3 episode reward {np.nanmean(last):.2f} (min {np.nanmin(last):.2f}, max {np.nanmax(last):.2f})"
+            f"; per iteration collect {np.nanmean([r['collect_s'] for r in sel]):.2f} s,"
+            f" optimise {np.nanmean([r['optimise_s'] for r in sel]):.2f} s"
+        )
 
 
 if __name__ == "__main__":

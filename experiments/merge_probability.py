@@ -17,11 +17,11 @@ Per distance band: mean P(merge) (0.5 for the untrained uniform policy, 1.0 for 
 mean entropy in nats (ln 2 = 0.693 for uniform) and the number of decisions; "(R_c)" marks the
 bands where the reward's merge term is active (distance <= env.reward.merge_threshold_m).
 """
+
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
-
 
 BANDS_M = (0.0, 25.0, 50.0, 100.0, 200.0, float("inf"))
 
@@ -64,8 +64,12 @@ def main() -> None:
     parser.add_argument("--overrides", nargs="*", default=[], help="scenario overrides (default: the default config)")
     parser.add_argument("--states", nargs="+", default=["own", "keep_lane"], choices=["own", "keep_lane"])
     parser.add_argument("--out", default=None, help="also write the table to this markdown file")
-    parser.add_argument("--which", default="latest", choices=["latest", "best"],
-                        help="checkpoint of a run folder: the last one (default) or the best-scoring")
+    parser.add_argument(
+        "--which",
+        default="latest",
+        choices=["latest", "best"],
+        help="checkpoint of a run folder: the last one (default) or the best-scoring",
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
 
@@ -73,9 +77,12 @@ def main() -> None:
     env = MergeEnv(cfg.env)
     d = cfg.env.reward.merge_threshold_m
     bands = list(zip(BANDS_M[:-1], BANDS_M[1:]))
-    lines = ["| checkpoint | states | right-lane decisions | P(merge) all | "
-             + " | ".join(f"{lo:g}-{hi:g} m{' (R_c)' if lo < d else ''}: P / H / n" for lo, hi in bands) + " |",
-             "|---|---|---|---|" + "---|" * len(bands)]
+    lines = [
+        "| checkpoint | states | right-lane decisions | P(merge) all | "
+        + " | ".join(f"{lo:g}-{hi:g} m{' (R_c)' if lo < d else ''}: P / H / n" for lo, hi in bands)
+        + " |",
+        "|---|---|---|---|" + "---|" * len(bands),
+    ]
     for ckpt in args.checkpoints:
         actor = load_policy(ckpt, greedy=False, which=args.which)
         for states in args.states:

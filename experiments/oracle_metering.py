@@ -30,6 +30,7 @@ also every episode of each setting in the evaluation's ``results.csv`` columns, 
 ``experiments/cooperative_bar.py PATH RULES.csv --trained oracle_metering`` checks the oracle against
 the whole bar (the paired per-seed interval included) on the same seeds.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -59,8 +60,17 @@ SCENARIO = "cooperative"
 class OracleMeter(nn.Module):
     """Zipper merges plus easing off upstream while the merge area is slow (global SUMO state)."""
 
-    def __init__(self, zipper_m: float, from_m: float, trigger_mps: float, lanes: str, window_m: float,
-                 road: Road, hold_mps: float = 0.0, speed_limit_mps: float = 25.0) -> None:
+    def __init__(
+        self,
+        zipper_m: float,
+        from_m: float,
+        trigger_mps: float,
+        lanes: str,
+        window_m: float,
+        road: Road,
+        hold_mps: float = 0.0,
+        speed_limit_mps: float = 25.0,
+    ) -> None:
         super().__init__()
         if lanes not in ("both", "ending"):
             raise ValueError(f"lanes must be 'both' or 'ending', got {lanes!r}")
@@ -72,15 +82,21 @@ class OracleMeter(nn.Module):
         self.lo, self.hi = merge - window_m, merge + MERGE_AREA_DOWNSTREAM_M
         # the lanes whose s range meets the merge area, upstream first; SUMO's 0.1 m stand-ins for
         # zero-length connections (length 0 here) are left out: a front is on one for a step at most
-        self.area_lanes = [lane.id for lane in sorted(road.lanes.values(), key=lambda x: (x.s0, x.index))
-                           if lane.length > 0 and lane.s0 <= self.hi and lane.s0 + lane.length >= self.lo]
+        self.area_lanes = [
+            lane.id
+            for lane in sorted(road.lanes.values(), key=lambda x: (x.s0, x.index))
+            if lane.length > 0 and lane.s0 <= self.hi and lane.s0 + lane.length >= self.lo
+        ]
 
     def merge_area_speed(self) -> float | None:
         """Mean speed [m/s] of the vehicles near the merge point; ``None`` when there are none."""
         s = self.road.s
-        speeds = [libsumo.vehicle.getSpeed(v) for lane in self.area_lanes
-                  for v in libsumo.lane.getLastStepVehicleIDs(lane)
-                  if self.lo <= s(lane, libsumo.vehicle.getLanePosition(v)) <= self.hi]
+        speeds = [
+            libsumo.vehicle.getSpeed(v)
+            for lane in self.area_lanes
+            for v in libsumo.lane.getLastStepVehicleIDs(lane)
+            if self.lo <= s(lane, libsumo.vehicle.getLanePosition(v)) <= self.hi
+        ]
         return statistics.fmean(speeds) if speeds else None
 
     def forward(self, ego: torch.Tensor) -> torch.Tensor:
@@ -105,7 +121,9 @@ def _rows(cfg, module: TensorDictModule | None) -> list[dict]:
             env.set_seed(job.seed)
             with torch.no_grad():
                 r = env.rollout(10**7, module, break_when_any_done=True)
-            rows.append({"demand": job.demand, "seed": job.seed, **episode_summary(r["next", "metrics"], job.env.episode_s)})
+            rows.append(
+                {"demand": job.demand, "seed": job.seed, **episode_summary(r["next", "metrics"], job.env.episode_s)}
+            )
         finally:
             env.close()
     return rows
@@ -115,10 +133,13 @@ def summarise(rows: list[dict], demand: list[str]) -> dict:
     out = {}
     for level in demand:
         rs = [r for r in rows if r["demand"] == level]
-        out[level] = {"n": len(rs), "mean_delay_s": statistics.fmean(r["mean_delay_s"] for r in rs),
-                      "throughput_vph": statistics.fmean(r["throughput_vph"] for r in rs),
-                      "collisions": sum(r["collisions"] for r in rs),
-                      "emergency_brakes": sum(r["emergency_brakes"] for r in rs)}
+        out[level] = {
+            "n": len(rs),
+            "mean_delay_s": statistics.fmean(r["mean_delay_s"] for r in rs),
+            "throughput_vph": statistics.fmean(r["throughput_vph"] for r in rs),
+            "collisions": sum(r["collisions"] for r in rs),
+            "emergency_brakes": sum(r["emergency_brakes"] for r in rs),
+        }
     return out
 
 
@@ -131,20 +152,37 @@ def main(argv=None) -> None:
     p.add_argument("--trigger-mps", type=float, nargs="+", default=[10.0, 12.0, 14.0, 16.0])
     p.add_argument("--from-m", type=float, nargs="+", default=[100.0, 200.0, 250.0])
     p.add_argument("--window-m", type=float, nargs="+", default=[60.0, 150.0])
-    p.add_argument("--hold-mps", type=float, nargs="+", default=[0.0],
-                   help="ease off only while faster than this (0: at every triggered decision)")
+    p.add_argument(
+        "--hold-mps",
+        type=float,
+        nargs="+",
+        default=[0.0],
+        help="ease off only while faster than this (0: at every triggered decision)",
+    )
     p.add_argument("--overrides", nargs="*", default=[], help="further evaluation overrides")
     p.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results")
     p.add_argument("--suffix", default="", help="appended to the output files' stem (oracle_metering<suffix>.md)")
-    p.add_argument("--csv", type=Path, default=None,
-                   help="every setting's episode rows, in the evaluation's results.csv columns (policy "
-                        "oracle_metering, or oracle_metering_<k> for the k-th of several settings), for "
-                        "experiments/cooperative_bar.py --trained oracle_metering")
+    p.add_argument(
+        "--csv",
+        type=Path,
+        default=None,
+        help="every setting's episode rows, in the evaluation's results.csv columns (policy "
+        "oracle_metering, or oracle_metering_<k> for the k-th of several settings), for "
+        "experiments/cooperative_bar.py --trained oracle_metering",
+    )
     a = p.parse_args(argv)
 
     def cfg(policy: str, *extra: str):
-        return compose_eval([f"scenario={SCENARIO}", *a.overrides, f"policies=[{policy}]",
-                             f"seeds=[{','.join(map(str, a.seeds))}]", f"demand=[{','.join(a.demand)}]", *extra])
+        return compose_eval(
+            [
+                f"scenario={SCENARIO}",
+                *a.overrides,
+                f"policies=[{policy}]",
+                f"seeds=[{','.join(map(str, a.seeds))}]",
+                f"demand=[{','.join(a.demand)}]",
+                *extra,
+            ]
+        )
 
     env = cfg("zipper").env
     load_start, wall0 = os.getloadavg()[0], time.perf_counter()
@@ -154,9 +192,11 @@ def main(argv=None) -> None:
     settings, episodes = [], []
     grid = itertools.product(a.zipper_m, a.lanes, a.trigger_mps, a.from_m, a.window_m, a.hold_mps)
     for z, lanes, trigger, from_m, window, hold in grid:
-        module = TensorDictModule(OracleMeter(z, from_m, trigger, lanes, window, env.road_model, hold,
-                                              env.speed_limit_mps),
-                                  in_keys=[("agents", "ego")], out_keys=[("agents", "action")])
+        module = TensorDictModule(
+            OracleMeter(z, from_m, trigger, lanes, window, env.road_model, hold, env.speed_limit_mps),
+            in_keys=[("agents", "ego")],
+            out_keys=[("agents", "action")],
+        )
         params = dict(zipper_m=z, lanes=lanes, trigger_mps=trigger, from_m=from_m, window_m=window, hold_mps=hold)
         rows = _rows(cfg("zipper"), module)
         episodes.append(rows)
@@ -168,31 +208,62 @@ def main(argv=None) -> None:
         return statistics.fmean(s["levels"][lv]["mean_delay_s"] for lv in a.demand)
 
     best = min(settings, key=criterion) if settings else None
-    result = dict(config=dict(scenario=SCENARIO, seeds=a.seeds, demand=a.demand, av_share=env.av_share,
-                              episode_s=env.episode_s, overrides=a.overrides),
-                  rules=rules, best_rule=best_rule, settings=settings, best=best,
-                  best_ratio={lv: best["levels"][lv]["mean_delay_s"] / rules[best_rule[lv]][lv]["mean_delay_s"]
-                              for lv in a.demand} if best else None,
-                  wall_s=time.perf_counter() - wall0, load_average_start=load_start, load_average_end=os.getloadavg()[0])
+    result = dict(
+        config=dict(
+            scenario=SCENARIO,
+            seeds=a.seeds,
+            demand=a.demand,
+            av_share=env.av_share,
+            episode_s=env.episode_s,
+            overrides=a.overrides,
+        ),
+        rules=rules,
+        best_rule=best_rule,
+        settings=settings,
+        best=best,
+        best_ratio={
+            lv: best["levels"][lv]["mean_delay_s"] / rules[best_rule[lv]][lv]["mean_delay_s"] for lv in a.demand
+        }
+        if best
+        else None,
+        wall_s=time.perf_counter() - wall0,
+        load_average_start=load_start,
+        load_average_end=os.getloadavg()[0],
+    )
 
     def cells(levels):
         return " | ".join(f"{levels[lv]['mean_delay_s']:.2f} / {levels[lv]['throughput_vph']:.0f}" for lv in a.demand)
 
     head = "| " + " | ".join(f"{lv}: delay [s] / throughput [veh/h]" for lv in a.demand) + " |"
-    md = ["## Oracle metering, scenario=cooperative", "",
-          f"Tuning seeds {a.seeds}, AV share {env.av_share:g}, {env.episode_s:g} s episodes, one per (setting, level, "
-          f"seed); means over seeds. Generated by `experiments/oracle_metering.py` in {result['wall_s']:.0f} s.", "",
-          "| rule " + head, "|---" * (1 + len(a.demand)) + "|"]
+    md = [
+        "## Oracle metering, scenario=cooperative",
+        "",
+        f"Tuning seeds {a.seeds}, AV share {env.av_share:g}, {env.episode_s:g} s episodes, one per (setting, level, "
+        f"seed); means over seeds. Generated by `experiments/oracle_metering.py` in {result['wall_s']:.0f} s.",
+        "",
+        "| rule " + head,
+        "|---" * (1 + len(a.demand)) + "|",
+    ]
     md += [f"| {name} | {cells(levels)} |" for name, levels in rules.items()]
-    md += ["", "| zipper_m | lanes | trigger [m/s] | from [m] | window [m] | hold [m/s] " + head,
-           "|---" * (6 + len(a.demand)) + "|"]
-    md += [f"| {s['params']['zipper_m']:g} | {s['params']['lanes']} | {s['params']['trigger_mps']:g} | "
-           f"{s['params']['from_m']:g} | {s['params']['window_m']:g} | {s['params']['hold_mps']:g} | "
-           f"{cells(s['levels'])} |" for s in settings]
+    md += [
+        "",
+        "| zipper_m | lanes | trigger [m/s] | from [m] | window [m] | hold [m/s] " + head,
+        "|---" * (6 + len(a.demand)) + "|",
+    ]
+    md += [
+        f"| {s['params']['zipper_m']:g} | {s['params']['lanes']} | {s['params']['trigger_mps']:g} | "
+        f"{s['params']['from_m']:g} | {s['params']['window_m']:g} | {s['params']['hold_mps']:g} | "
+        f"{cells(s['levels'])} |"
+        for s in settings
+    ]
     if best:
-        md += ["", "Best setting (mean delay over the levels): " + ", ".join(f"{k}={v}" for k, v in best["params"].items())
-               + "; ratio to the best rule: " + ", ".join(f"{lv} {result['best_ratio'][lv]:.3f} ({best_rule[lv]})"
-                                                          for lv in a.demand)]
+        md += [
+            "",
+            "Best setting (mean delay over the levels): "
+            + ", ".join(f"{k}={v}" for k, v in best["params"].items())
+            + "; ratio to the best rule: "
+            + ", ".join(f"{lv} {result['best_ratio'][lv]:.3f} ({best_rule[lv]})" for lv in a.demand),
+        ]
     text = "\n".join(md) + "\n"
     print("\n" + text)
     a.out.mkdir(parents=True, exist_ok=True)

@@ -12,6 +12,7 @@ torch seeded per episode) and greedy (``trained_greedy``). The last column is th
 difference to ``random`` on the same seeds (same traffic), mean ± 95% t-interval
 (:func:`merge_rl.evaluation.stats.paired_comparison`).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -77,8 +78,10 @@ def main() -> None:
         else:
             c = paired_comparison(rows, name, metric="episode_reward", reference="random")
             paired = f"{c['diff_mean']:+.1f} ± {c['diff_half']:.1f}"
-        print(f"| {name} | " + " | ".join(f"{v:.1f}" for v in values) + f" | {mean:.1f} ± {half:.1f} | {paired} |",
-              flush=True)
+        print(
+            f"| {name} | " + " | ".join(f"{v:.1f}" for v in values) + f" | {mean:.1f} ± {half:.1f} | {paired} |",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

@@ -10,6 +10,7 @@ the budget below (the one ``tests/test_learning_synthetic.py`` uses; ``--iterati
 reward (mean of the last 3 iterations) per seed, their mean, the iterations each run needed to
 first reach ``--target`` and the wall time per run; ``--out`` also writes it to a file.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -30,12 +31,25 @@ BUDGET = dict(frames_per_batch=128, iterations=30, epochs=4, minibatch_size=64, 
 def overrides(algo: str, seed: int, model=MODEL, budget=BUDGET) -> list[str]:
     """The training app's config for one run (one worker, reward scale 1, no checkpoints to speak of)."""
     b = budget
-    return [f"algo={algo}", f"seed={seed}", "collector.workers=1", "algo.reward_scale=1.0", "learner_threads=1",
-            "logger.checkpoint_every=1000", f"collector.frames_per_batch={b['frames_per_batch']}",
-            f"collector.total_frames={b['iterations'] * b['frames_per_batch']}", f"algo.epochs={b['epochs']}",
-            f"algo.minibatch_size={b['minibatch_size']}", f"algo.lr={b['lr']}", f"algo.max_grad_norm={b['max_grad_norm']}",
-            f"model.hidden={model['hidden']}", f"model.heads={model['heads']}", f"algo.gamma={model['gamma']}",
-            f"algo.lmbda={model['lmbda']}", f"algo.entropy_coeff={model['entropy_coeff']}"]
+    return [
+        f"algo={algo}",
+        f"seed={seed}",
+        "collector.workers=1",
+        "algo.reward_scale=1.0",
+        "learner_threads=1",
+        "logger.checkpoint_every=1000",
+        f"collector.frames_per_batch={b['frames_per_batch']}",
+        f"collector.total_frames={b['iterations'] * b['frames_per_batch']}",
+        f"algo.epochs={b['epochs']}",
+        f"algo.minibatch_size={b['minibatch_size']}",
+        f"algo.lr={b['lr']}",
+        f"algo.max_grad_norm={b['max_grad_norm']}",
+        f"model.hidden={model['hidden']}",
+        f"model.heads={model['heads']}",
+        f"algo.gamma={model['gamma']}",
+        f"algo.lmbda={model['lmbda']}",
+        f"algo.entropy_coeff={model['entropy_coeff']}",
+    ]
 
 
 def run(algo: str, seed: int, env_kwargs=ENV, model=MODEL, budget=BUDGET, verbose=False) -> dict:
@@ -72,8 +86,14 @@ def main(argv=None):
     a = p.parse_args(argv)
     env = {**ENV, "n_slots": a.slots, "num_envs": a.envs}
     model = {**MODEL, "gamma": a.gamma, "lmbda": a.lmbda}
-    budget = {**BUDGET, "iterations": a.iterations, "lr": a.lr, "epochs": a.epochs, "minibatch_size": a.minibatch,
-              "frames_per_batch": a.envs * env["horizon"]}
+    budget = {
+        **BUDGET,
+        "iterations": a.iterations,
+        "lr": a.lr,
+        "epochs": a.epochs,
+        "minibatch_size": a.minibatch,
+        "frames_per_batch": a.envs * env["horizon"],
+    }
 
     results = {}
     for algo in a.algos:
@@ -82,8 +102,11 @@ def main(argv=None):
             results[algo, seed] = r
             hit = next((i + 1 for i, x in enumerate(r["team_reward"]) if x >= a.target), None)
             r["hit"] = hit
-            print(f"{algo} seed {seed}: first {r['team_reward'][0]:.3f} final {final(r['team_reward']):.3f} "
-                  f"reached {a.target} at it {hit} ({r['wall_s']:.0f} s)", flush=True)
+            print(
+                f"{algo} seed {seed}: first {r['team_reward'][0]:.3f} final {final(r['team_reward']):.3f} "
+                f"reached {a.target} at it {hit} ({r['wall_s']:.0f} s)",
+                flush=True,
+            )
 
     frames = budget["iterations"] * budget["frames_per_batch"]
     lines = [

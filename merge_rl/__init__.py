@@ -3,6 +3,7 @@
 The Python API shares the Hydra config of the command line (``conf/``): every function takes
 command-line style ``overrides`` such as ``["env.demand=high", "seed=3"]``.
 """
+
 from __future__ import annotations
 
 from merge_rl.config import Config, ConfigError

@@ -4,6 +4,7 @@ The config's schemas (:mod:`merge_rl.config`) know nothing of the algorithms; ea
 registers its own (``conf/algo/<name>.yaml`` starts from it) when :mod:`merge_rl.objectives` is
 imported, so composition lives here, above both: config <- objectives <- composition.
 """
+
 from __future__ import annotations
 
 from omegaconf import OmegaConf

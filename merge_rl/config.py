@@ -11,6 +11,7 @@ sumolib), the checks of user-supplied route files (:mod:`merge_rl.scenario.files
 observations (:mod:`merge_rl.envs.observation`, numpy); nothing that imports torch, TorchRL or SUMO.
 The registered rules are read when an evaluation config is validated.
 """
+
 from __future__ import annotations
 
 import functools
@@ -162,22 +163,42 @@ class RoadConfig:
         _finite(f"{prefix}.zone_downstream_m", self.zone_downstream_m)
         _check(self.zone_downstream_m >= 0, f"{prefix}.zone_downstream_m", "must be >= 0", self.zone_downstream_m)
         if self.net_file is not None:
-            _check(isinstance(self.net_file, str) and self.net_file.strip() != "", f"{prefix}.net_file",
-                   "must be a path or null", self.net_file)
+            _check(
+                isinstance(self.net_file, str) and self.net_file.strip() != "",
+                f"{prefix}.net_file",
+                "must be a path or null",
+                self.net_file,
+            )
             self.net_file = str(Path(self.net_file).expanduser().absolute())  # workers may start elsewhere
             net = self.net_file
         else:
-            net = str(preset_network(self.preset, self.approach_length_m, self.downstream_length_m, speed_limit_mps,
-                                     self.ramp_length_m, self.accel_length_m))
+            net = str(
+                preset_network(
+                    self.preset,
+                    self.approach_length_m,
+                    self.downstream_length_m,
+                    speed_limit_mps,
+                    self.ramp_length_m,
+                    self.accel_length_m,
+                )
+            )
         if self.routes is not None:
-            _check(isinstance(self.routes, list) and all(isinstance(r, list) for r in self.routes), f"{prefix}.routes",
-                   "must be a list of routes, each a list of edge ids", self.routes)
+            _check(
+                isinstance(self.routes, list) and all(isinstance(r, list) for r in self.routes),
+                f"{prefix}.routes",
+                "must be a list of routes, each a list of edge ids",
+                self.routes,
+            )
             self.routes = [[str(e) for e in r] for r in self.routes]
         routes = self.routes if self.routes is not None else PRESET_ROUTES[self.preset]
         try:
-            return _cached_road(net, _mtime(net), tuple(tuple(r) for r in routes),
-                                None if self.route_shares is None else tuple(self.route_shares),
-                                float(self.zone_downstream_m))
+            return _cached_road(
+                net,
+                _mtime(net),
+                tuple(tuple(r) for r in routes),
+                None if self.route_shares is None else tuple(self.route_shares),
+                float(self.zone_downstream_m),
+            )
         except RoadError as e:
             msg = str(e)
             if msg.startswith("road."):
@@ -222,7 +243,9 @@ class EnvConfig:
     # merge area's state broadcast to all AVs (V2I), which an AV far upstream cannot see. 0: off
     merge_broadcast_m: float = 0.0
     step_length_s: float = 0.25  # SUMO step [s]
-    action_interval_s: float = 1.5  # decision period [s]; a multiple of step_length_s (6 SUMO steps: docs/throughput.md)
+    action_interval_s: float = (
+        1.5  # decision period [s]; a multiple of step_length_s (6 SUMO steps: docs/throughput.md)
+    )
     episode_s: float = 300.0  # episode horizon in simulated seconds (truncation)
     speed_limit_mps: float = 25.0  # road speed limit; also the speed normaliser [m/s]
     demand: str = "medium"  # a key of demand_levels_vph
@@ -271,14 +294,44 @@ class EnvConfig:
         return int(round(self.action_interval_s / self.step_length_s))
 
     def validate(self, prefix: str = "env") -> None:
-        _check(isinstance(self.max_agents, int) and self.max_agents > 0, f"{prefix}.max_agents", "must be an integer > 0", self.max_agents)
-        _check(isinstance(self.max_neighbours, int) and self.max_neighbours > 0, f"{prefix}.max_neighbours", "must be an integer > 0", self.max_neighbours)
-        for name in ("neighbour_range_m", "step_length_s", "action_interval_s", "episode_s", "speed_limit_mps", "flow_segment_s", "stuck_speed_mps",
-                     "stuck_distance_m", "emergency_decel_mps2", "ease_off_decel_mps2"):
+        _check(
+            isinstance(self.max_agents, int) and self.max_agents > 0,
+            f"{prefix}.max_agents",
+            "must be an integer > 0",
+            self.max_agents,
+        )
+        _check(
+            isinstance(self.max_neighbours, int) and self.max_neighbours > 0,
+            f"{prefix}.max_neighbours",
+            "must be an integer > 0",
+            self.max_neighbours,
+        )
+        for name in (
+            "neighbour_range_m",
+            "step_length_s",
+            "action_interval_s",
+            "episode_s",
+            "speed_limit_mps",
+            "flow_segment_s",
+            "stuck_speed_mps",
+            "stuck_distance_m",
+            "emergency_decel_mps2",
+            "ease_off_decel_mps2",
+        ):
             _positive(f"{prefix}.{name}", getattr(self, name))
         ratio = self.action_interval_s / self.step_length_s
-        _check(abs(ratio - round(ratio)) < 1e-6, f"{prefix}.action_interval_s", f"must be a multiple of step_length_s={self.step_length_s}", self.action_interval_s)
-        _check(self.demand in self.demand_levels_vph, f"{prefix}.demand", f"must be one of {sorted(self.demand_levels_vph)}", self.demand)
+        _check(
+            abs(ratio - round(ratio)) < 1e-6,
+            f"{prefix}.action_interval_s",
+            f"must be a multiple of step_length_s={self.step_length_s}",
+            self.action_interval_s,
+        )
+        _check(
+            self.demand in self.demand_levels_vph,
+            f"{prefix}.demand",
+            f"must be one of {sorted(self.demand_levels_vph)}",
+            self.demand,
+        )
         for level, vph in self.demand_levels_vph.items():
             _finite(f"{prefix}.demand_levels_vph.{level}", vph)
             _check(vph >= 0, f"{prefix}.demand_levels_vph.{level}", "must be >= 0 veh/h", vph)
@@ -289,15 +342,26 @@ class EnvConfig:
         _positive(f"{prefix}.speed_limit_mps", self.speed_limit_mps)
         road = self.road_model
         L = road.approach_length_m
-        _check(0 <= self.merge_broadcast_m <= L, f"{prefix}.merge_broadcast_m",
-               f"must be 0 (off) or a length within the approach (0, {L:g}] m", self.merge_broadcast_m)
+        _check(
+            0 <= self.merge_broadcast_m <= L,
+            f"{prefix}.merge_broadcast_m",
+            f"must be 0 (off) or a length within the approach (0, {L:g}] m",
+            self.merge_broadcast_m,
+        )
         _one_of(f"{prefix}.actions", self.actions, ActionSet)
-        _check(self.observation in OBSERVATIONS, f"{prefix}.observation", f"must be one of {sorted(OBSERVATIONS)} "
-               "(registered observations)", self.observation)
+        _check(
+            self.observation in OBSERVATIONS,
+            f"{prefix}.observation",
+            f"must be one of {sorted(OBSERVATIONS)} (registered observations)",
+            self.observation,
+        )
         need = OBSERVATIONS[self.observation]
-        _check(self.max_neighbours >= need.min_neighbours, f"{prefix}.max_neighbours",
-               f"must be >= {need.min_neighbours} with {prefix}.observation={self.observation} ({need.needs})",
-               self.max_neighbours)
+        _check(
+            self.max_neighbours >= need.min_neighbours,
+            f"{prefix}.max_neighbours",
+            f"must be >= {need.min_neighbours} with {prefix}.observation={self.observation} ({need.needs})",
+            self.max_neighbours,
+        )
         self.reward.validate(f"{prefix}.reward")
         check_env(self, road, prefix)  # upper bounds from the road and the machine
         if self.route_file is not None:
@@ -359,14 +423,28 @@ class AlgoConfig:
         for name in ("gamma", "lmbda"):
             _fraction(f"{prefix}.{name}", getattr(self, name))
         for name in ("epochs", "minibatch_size", "max_faulty_iterations"):
-            _check(isinstance(getattr(self, name), int) and getattr(self, name) > 0, f"{prefix}.{name}", "must be an integer > 0", getattr(self, name))
+            _check(
+                isinstance(getattr(self, name), int) and getattr(self, name) > 0,
+                f"{prefix}.{name}",
+                "must be an integer > 0",
+                getattr(self, name),
+            )
         for name in ("entropy_coeff", "critic_coeff"):
             _finite(f"{prefix}.{name}", getattr(self, name))
-        _check(isinstance(self.name, str) and self.name != "", f"{prefix}.name", "must name a registered algorithm", self.name)
+        _check(
+            isinstance(self.name, str) and self.name != "",
+            f"{prefix}.name",
+            "must name a registered algorithm",
+            self.name,
+        )
         own = type(self).__dataclass_fields__["name"].default
         if type(self) is not AlgoConfig:  # an algorithm's own config (registered subclass)
-            _check(self.name == own, f"{prefix}.name", f"must be {own!r}, the algorithm of this config "
-                   "(choose an algorithm with algo=<name>, conf/algo/)", self.name)
+            _check(
+                self.name == own,
+                f"{prefix}.name",
+                f"must be {own!r}, the algorithm of this config (choose an algorithm with algo=<name>, conf/algo/)",
+                self.name,
+            )
         _one_of(f"{prefix}.group_reward", self.group_reward, GroupReward)
         _one_of(f"{prefix}.lr_schedule", self.lr_schedule, LRSchedule)
         if self.reward_scale is not None:
@@ -395,13 +473,31 @@ class ModelConfig:
     initial_action_logits: Optional[list[float]] = None
 
     def __post_init__(self) -> None:
-        _check(self.initial_action_logits is None or all(math.isfinite(float(v)) for v in self.initial_action_logits),
-               "model.initial_action_logits", "must be null or a list of finite numbers", self.initial_action_logits)
+        _check(
+            self.initial_action_logits is None or all(math.isfinite(float(v)) for v in self.initial_action_logits),
+            "model.initial_action_logits",
+            "must be null or a list of finite numbers",
+            self.initial_action_logits,
+        )
         _check(isinstance(self.hidden, int) and self.hidden > 0, "model.hidden", "must be an integer > 0", self.hidden)
-        _check(isinstance(self.heads, int) and self.heads > 0 and self.hidden % self.heads == 0, "model.heads", f"must be an integer > 0 dividing model.hidden={self.hidden}", self.heads)
-        _check(self.neighbour_hidden is None or (isinstance(self.neighbour_hidden, int) and not isinstance(self.neighbour_hidden, bool)
-                                                 and self.neighbour_hidden > 0 and self.neighbour_hidden % self.heads == 0),
-               "model.neighbour_hidden", f"must be null or an integer > 0 divisible by model.heads={self.heads}", self.neighbour_hidden)
+        _check(
+            isinstance(self.heads, int) and self.heads > 0 and self.hidden % self.heads == 0,
+            "model.heads",
+            f"must be an integer > 0 dividing model.hidden={self.hidden}",
+            self.heads,
+        )
+        _check(
+            self.neighbour_hidden is None
+            or (
+                isinstance(self.neighbour_hidden, int)
+                and not isinstance(self.neighbour_hidden, bool)
+                and self.neighbour_hidden > 0
+                and self.neighbour_hidden % self.heads == 0
+            ),
+            "model.neighbour_hidden",
+            f"must be null or an integer > 0 divisible by model.heads={self.heads}",
+            self.neighbour_hidden,
+        )
 
 
 @dataclass
@@ -435,19 +531,35 @@ class CollectorConfig:
         for name in ("workers", "frames_per_batch", "total_frames"):
             v = getattr(self, name)
             _check(isinstance(v, int) and v > 0, f"collector.{name}", "must be an integer > 0", v)
-        _check(isinstance(self.max_restarts, int) and self.max_restarts >= 0, "collector.max_restarts",
-               "must be an integer >= 0", self.max_restarts)
+        _check(
+            isinstance(self.max_restarts, int) and self.max_restarts >= 0,
+            "collector.max_restarts",
+            "must be an integer >= 0",
+            self.max_restarts,
+        )
         _positive("collector.cpus_per_worker", self.cpus_per_worker)
         _fraction("collector.merge_hold_share", self.merge_hold_share)
-        _check(self.ray_num_cpus is None or (isinstance(self.ray_num_cpus, int) and self.ray_num_cpus > 0),
-               "collector.ray_num_cpus", "must be null or an integer > 0", self.ray_num_cpus)
+        _check(
+            self.ray_num_cpus is None or (isinstance(self.ray_num_cpus, int) and self.ray_num_cpus > 0),
+            "collector.ray_num_cpus",
+            "must be null or an integer > 0",
+            self.ray_num_cpus,
+        )
         if self.backend == "ray":
-            _check(self.frames_per_batch % self.workers == 0, "collector.frames_per_batch",
-                   f"must be a multiple of collector.workers={self.workers} with collector=ray", self.frames_per_batch)
-            _check(self.address is not None or self.ray_num_cpus is None
-                   or self.ray_num_cpus >= self.workers * self.cpus_per_worker, "collector.ray_num_cpus",
-                   f"must be >= collector.workers x collector.cpus_per_worker = {self.workers * self.cpus_per_worker:g}",
-                   self.ray_num_cpus)
+            _check(
+                self.frames_per_batch % self.workers == 0,
+                "collector.frames_per_batch",
+                f"must be a multiple of collector.workers={self.workers} with collector=ray",
+                self.frames_per_batch,
+            )
+            _check(
+                self.address is not None
+                or self.ray_num_cpus is None
+                or self.ray_num_cpus >= self.workers * self.cpus_per_worker,
+                "collector.ray_num_cpus",
+                f"must be >= collector.workers x collector.cpus_per_worker = {self.workers * self.cpus_per_worker:g}",
+                self.ray_num_cpus,
+            )
             if importlib.util.find_spec("ray") is None:
                 raise ConfigError('collector=ray needs Ray, which is not installed: pip install -e ".[distributed]"')
         check_collector(self)  # CPUs (Ray) and memory (worker processes) of this machine
@@ -465,17 +577,28 @@ class LoggerConfig:
     def __post_init__(self) -> None:
         _one_of("logger.backend", self.backend, LoggerBackend)
         _one_of("logger.best_by", self.best_by, BestBy)
-        _check(self.best_by != BestBy.validation or len(self.eval_seeds) > 0, "logger.eval_seeds",
-               "must name at least one seed with logger.best_by=validation", self.eval_seeds)
+        _check(
+            self.best_by != BestBy.validation or len(self.eval_seeds) > 0,
+            "logger.eval_seeds",
+            "must name at least one seed with logger.best_by=validation",
+            self.eval_seeds,
+        )
         # TensorBoard is a default dependency and W&B the [wandb] extra: say so before any SUMO starts
-        package, install = {"tensorboard": ("tensorboard", "pip install tensorboard"),
-                            "wandb": ("wandb", 'pip install -e ".[wandb]"')}.get(LoggerBackend(self.backend).value, (None, None))
+        package, install = {
+            "tensorboard": ("tensorboard", "pip install tensorboard"),
+            "wandb": ("wandb", 'pip install -e ".[wandb]"'),
+        }.get(LoggerBackend(self.backend).value, (None, None))
         if package is not None and importlib.util.find_spec(package) is None:
             raise ConfigError(f"logger.backend={package} needs {package}, which is not installed: {install}")
         for name in ("checkpoint_every", "keep_checkpoints"):
             v = getattr(self, name)
             _check(isinstance(v, int) and v > 0, f"logger.{name}", "must be an integer > 0", v)
-        _check(isinstance(self.eval_every, int) and self.eval_every >= 0, "logger.eval_every", "must be an integer >= 0", self.eval_every)
+        _check(
+            isinstance(self.eval_every, int) and self.eval_every >= 0,
+            "logger.eval_every",
+            "must be an integer >= 0",
+            self.eval_every,
+        )
 
 
 @dataclass
@@ -502,8 +625,12 @@ class Config:
 
     def __post_init__(self) -> None:
         sync_road(self)
-        _check(self.learner_threads is None or (isinstance(self.learner_threads, int) and self.learner_threads > 0),
-               "learner_threads", "must be null or an integer > 0", self.learner_threads)
+        _check(
+            self.learner_threads is None or (isinstance(self.learner_threads, int) and self.learner_threads > 0),
+            "learner_threads",
+            "must be null or an integer > 0",
+            self.learner_threads,
+        )
         check_training(self)  # batch vs minibatch vs run, and their memory on this machine
 
 
@@ -551,8 +678,10 @@ def policy_names() -> tuple[str, ...]:
 
 
 #: The shipped policy per action set: what `trained` scores when no checkpoint is given.
-PRETRAINED = {"merge": Path(__file__).resolve().parents[1] / "pretrained" / "poca",
-              "cooperative": Path(__file__).resolve().parents[1] / "pretrained" / "cooperative"}
+PRETRAINED = {
+    "merge": Path(__file__).resolve().parents[1] / "pretrained" / "poca",
+    "cooperative": Path(__file__).resolve().parents[1] / "pretrained" / "cooperative",
+}
 
 
 def default_checkpoint(env: "EnvConfig") -> Path:
@@ -625,36 +754,71 @@ class EvalConfig:
             shipped = default_checkpoint(self.env)
             if self.checkpoint is None and not shipped.exists():  # rules only, rather than an error
                 self.policies = [p for p in self.policies if p not in TRAINED_POLICIES]
-                print(f"note: no shipped policy at {shipped} yet: scoring the rules only (pass checkpoint=PATH "
-                      "to score a trained one)", file=sys.stderr)
+                print(
+                    f"note: no shipped policy at {shipped} yet: scoring the rules only (pass checkpoint=PATH "
+                    "to score a trained one)",
+                    file=sys.stderr,
+                )
         _check(len(self.policies) > 0, "policies", "must name at least one policy", self.policies)
         names, rules, actions = policy_names(), _rules(), ActionSet(self.env.actions).value
         for p in self.policies:
             _check(p in names, "policies", f"must be a subset of {list(names)}", p)
             if p in rules and actions not in rules[p].action_sets:
-                _check(False, "policies", f"names a rule that needs env.actions={'|'.join(rules[p].action_sets)} "
-                       "(scenario=cooperative)", p)
+                _check(
+                    False,
+                    "policies",
+                    f"names a rule that needs env.actions={'|'.join(rules[p].action_sets)} (scenario=cooperative)",
+                    p,
+                )
         _check(len(set(self.policies)) == len(self.policies), "policies", "must not repeat a name", self.policies)
-        _check(len(self.seeds) > 0 and all(isinstance(s, int) for s in self.seeds), "seeds", "must be a non-empty list of integers", self.seeds)
+        _check(
+            len(self.seeds) > 0 and all(isinstance(s, int) for s in self.seeds),
+            "seeds",
+            "must be a non-empty list of integers",
+            self.seeds,
+        )
         _check(len(set(self.seeds)) == len(self.seeds), "seeds", "must not repeat a seed", self.seeds)
         _check(len(self.demand) > 0, "demand", "must name at least one level", self.demand)
         for d in self.demand:
-            _check(d in self.env.demand_levels_vph, "demand", f"must be a subset of {sorted(self.env.demand_levels_vph)}", d)
+            _check(
+                d in self.env.demand_levels_vph,
+                "demand",
+                f"must be a subset of {sorted(self.env.demand_levels_vph)}",
+                d,
+            )
         _check(len(set(self.demand)) == len(self.demand), "demand", "must not repeat a level", self.demand)
         for name in ("episodes", "workers"):
             v = getattr(self, name)
             _check(isinstance(v, int) and v > 0, name, "must be an integer > 0", v)
         check_local_workers("workers", self.workers)
         _positive("speed", self.speed)
-        _check(self.gif is None or str(self.gif).endswith(".gif"), "gif", "must be a path ending in .gif or null", self.gif)
-        _check(self.timespace_policy is None or self.timespace_policy in self.policies, "timespace_policy",
-               f"must be one of policies={list(self.policies)}", self.timespace_policy)
-        _check(self.timespace_compare is None or self.timespace_compare in self.policies, "timespace_compare",
-               f"must be one of policies={list(self.policies)}", self.timespace_compare)
-        _check(self.timespace_demand is None or self.timespace_demand in self.demand, "timespace_demand",
-               f"must be one of demand={list(self.demand)}", self.timespace_demand)
-        _check(self.timespace_seed is None or self.timespace_seed in self.seeds, "timespace_seed",
-               f"must be one of seeds={list(self.seeds)}", self.timespace_seed)
+        _check(
+            self.gif is None or str(self.gif).endswith(".gif"), "gif", "must be a path ending in .gif or null", self.gif
+        )
+        _check(
+            self.timespace_policy is None or self.timespace_policy in self.policies,
+            "timespace_policy",
+            f"must be one of policies={list(self.policies)}",
+            self.timespace_policy,
+        )
+        _check(
+            self.timespace_compare is None or self.timespace_compare in self.policies,
+            "timespace_compare",
+            f"must be one of policies={list(self.policies)}",
+            self.timespace_compare,
+        )
+        _check(
+            self.timespace_demand is None or self.timespace_demand in self.demand,
+            "timespace_demand",
+            f"must be one of demand={list(self.demand)}",
+            self.timespace_demand,
+        )
+        _check(
+            self.timespace_seed is None or self.timespace_seed in self.seeds,
+            "timespace_seed",
+            f"must be one of seeds={list(self.seeds)}",
+            self.timespace_seed,
+        )
 
 
 ConfigStore.instance().store(name="evaluate_schema", node=EvalConfig)

@@ -3,6 +3,7 @@
 An entry point only: the package's API function ``merge_rl.evaluate(overrides)`` stays a
 function because no module of the project imports this one.
 """
+
 from merge_rl.cli import app
 from merge_rl.evaluation.evaluate import evaluate
 

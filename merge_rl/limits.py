@@ -15,6 +15,7 @@ about ``26 h^2`` parameters at width ``h`` (MAPPO / IPPO about 20 h^2).
 The road: the generated demand's vehicle types are SUMO's passenger defaults (length 5 m, minGap
 2.5 m, Krauss tau 1 s; ``merge_rl/scenario/demand.py`` sets none of them).
 """
+
 from __future__ import annotations
 
 import math
@@ -115,52 +116,91 @@ def check_env(env, road, prefix: str = "env") -> None:
     """Rates and sizes of :class:`~merge_rl.config.EnvConfig` against its ``road`` and the machine."""
     L, v = road.approach_length_m, env.speed_limit_mps
     if env.step_length_s < SUMO_MIN_STEP_S:
-        _refuse(f"{prefix}.step_length_s", f"must be >= {SUMO_MIN_STEP_S} s (SUMO keeps time in milliseconds)",
-                env.step_length_s)
+        _refuse(
+            f"{prefix}.step_length_s",
+            f"must be >= {SUMO_MIN_STEP_S} s (SUMO keeps time in milliseconds)",
+            env.step_length_s,
+        )
     if env.step_length_s > TAU_S:
-        _refuse(f"{prefix}.step_length_s", f"must be <= the drivers' reaction time tau = {TAU_S:g} s (longer "
-                "SUMO steps make Krauss car-following collide)", env.step_length_s)
+        _refuse(
+            f"{prefix}.step_length_s",
+            f"must be <= the drivers' reaction time tau = {TAU_S:g} s (longer "
+            "SUMO steps make Krauss car-following collide)",
+            env.step_length_s,
+        )
     for lane_id, section in road.merge_sections.items():
         crossing = section / v
         if env.action_interval_s > crossing:
-            _refuse(f"{prefix}.action_interval_s", f"must be <= {crossing:g} s, the time to cross the {section:g} m "
-                    f"along which lane {lane_id!r} can merge at {v:g} m/s (else an AV may pass the merge without "
-                    "one decision): shorten the decision or lengthen that lane", env.action_interval_s)
+            _refuse(
+                f"{prefix}.action_interval_s",
+                f"must be <= {crossing:g} s, the time to cross the {section:g} m "
+                f"along which lane {lane_id!r} can merge at {v:g} m/s (else an AV may pass the merge without "
+                "one decision): shorten the decision or lengthen that lane",
+                env.action_interval_s,
+            )
     if env.episode_s < env.action_interval_s:
-        _refuse(f"{prefix}.episode_s", f"must be >= env.action_interval_s={env.action_interval_s:g} (one decision)",
-                env.episode_s)
+        _refuse(
+            f"{prefix}.episode_s",
+            f"must be >= env.action_interval_s={env.action_interval_s:g} (one decision)",
+            env.episode_s,
+        )
     if env.flow_segment_s < env.step_length_s:
-        _refuse(f"{prefix}.flow_segment_s", f"must be >= env.step_length_s={env.step_length_s:g} (a demand rate "
-                "cannot change within a SUMO step)", env.flow_segment_s)
+        _refuse(
+            f"{prefix}.flow_segment_s",
+            f"must be >= env.step_length_s={env.step_length_s:g} (a demand rate cannot change within a SUMO step)",
+            env.flow_segment_s,
+        )
     if env.neighbour_range_m > road.length_m:
-        _refuse(f"{prefix}.neighbour_range_m", f"must be <= {road.length_m:g} m, the length of the road",
-                env.neighbour_range_m)
+        _refuse(
+            f"{prefix}.neighbour_range_m",
+            f"must be <= {road.length_m:g} m, the length of the road",
+            env.neighbour_range_m,
+        )
     for name in ("stuck_distance_m", "reward.merge_threshold_m"):
         value = env.stuck_distance_m if name == "stuck_distance_m" else env.reward.merge_threshold_m
         if value > L:
-            _refuse(f"{prefix}.{name}", f"must be <= {L:g} m, the road's approach to its merge point (a distance "
-                    "to the merge point)", value)
+            _refuse(
+                f"{prefix}.{name}",
+                f"must be <= {L:g} m, the road's approach to its merge point (a distance to the merge point)",
+                value,
+            )
     if env.route_file is None:  # the generated demand: SUMO's passenger cars
         slots, lanes = road_slots(road), parallel_lanes(road)
         seen = road_neighbours(env.neighbour_range_m, lanes)
         if env.max_agents > slots:
-            _refuse(f"{prefix}.max_agents", f"must be <= {slots}, the cars that fit bumper to bumper on the road's "
-                    f"zone lanes ({VEHICLE_LENGTH_M:g} m each)", env.max_agents)
+            _refuse(
+                f"{prefix}.max_agents",
+                f"must be <= {slots}, the cars that fit bumper to bumper on the road's "
+                f"zone lanes ({VEHICLE_LENGTH_M:g} m each)",
+                env.max_agents,
+            )
         if env.max_neighbours > seen:
-            _refuse(f"{prefix}.max_neighbours", f"must be <= {seen}, the other cars that fit bumper to bumper within "
-                    f"+-{env.neighbour_range_m:g} m on {lanes} lanes ({VEHICLE_LENGTH_M:g} m each)", env.max_neighbours)
+            _refuse(
+                f"{prefix}.max_neighbours",
+                f"must be <= {seen}, the other cars that fit bumper to bumper within "
+                f"+-{env.neighbour_range_m:g} m on {lanes} lanes ({VEHICLE_LENGTH_M:g} m each)",
+                env.max_neighbours,
+            )
         entries = len(road.entry_lanes)
         cap = entry_capacity_vph(v, entries)
         for level, vph in env.demand_levels_vph.items():
             if vph > cap:
-                _refuse(f"{prefix}.demand_levels_vph.{level}", f"must be <= {cap:.0f} veh/h, what the {entries} entry "
-                        f"lanes take at {v:g} m/s (one car per {TAU_S:g} s + {VEHICLE_LENGTH_M + MIN_GAP_M:g} m / v "
-                        "per lane)", vph)
+                _refuse(
+                    f"{prefix}.demand_levels_vph.{level}",
+                    f"must be <= {cap:.0f} veh/h, what the {entries} entry "
+                    f"lanes take at {v:g} m/s (one car per {TAU_S:g} s + {VEHICLE_LENGTH_M + MIN_GAP_M:g} m / v "
+                    "per lane)",
+                    vph,
+                )
     steps = math.ceil(env.episode_s / env.action_interval_s)
     need, have = steps * frame_bytes(env.max_agents, env.max_neighbours), machine_memory()
     if need > have / 2:
-        _refuse(f"{prefix}.episode_s", f"must be shorter: one episode of {steps} decisions is {gib(need)} of "
-                f"frames (evaluation keeps whole episodes), over half of this machine's {gib(have)}", env.episode_s)
+        _refuse(
+            f"{prefix}.episode_s",
+            f"must be shorter: one episode of {steps} decisions is {gib(need)} of "
+            f"frames (evaluation keeps whole episodes), over half of this machine's {gib(have)}",
+            env.episode_s,
+        )
 
 
 def check_local_workers(name: str, workers: int) -> None:
@@ -168,8 +208,11 @@ def check_local_workers(name: str, workers: int) -> None:
     have = machine_memory()
     most = max(1, int(have // WORKER_BYTES) - 1)
     if workers > most:
-        _refuse(name, f"must be <= {most}: each SUMO worker process holds {gib(WORKER_BYTES)} and this machine "
-                f"has {gib(have)}", workers)
+        _refuse(
+            name,
+            f"must be <= {most}: each SUMO worker process holds {gib(WORKER_BYTES)} and this machine has {gib(have)}",
+            workers,
+        )
 
 
 def check_collector(c) -> None:
@@ -182,7 +225,8 @@ def check_collector(c) -> None:
                 f"collector.workers x collector.cpus_per_worker = {c.workers} x {c.cpus_per_worker:g} = {asked:g} "
                 f"CPUs do not fit this machine's {cpus} CPUs (the Ray cluster started here): lower "
                 f"collector.workers, or share CPUs with a fractional collector.cpus_per_worker="
-                f"{floor2(cpus / c.workers):g}")
+                f"{floor2(cpus / c.workers):g}"
+            )
     if c.backend == "local" or c.address is None:  # the workers run on this machine
         check_local_workers("collector.workers", c.workers)
 
@@ -191,24 +235,41 @@ def check_training(cfg) -> None:
     """Sizes that only make sense together: batch vs minibatch vs run, and their memory."""
     c, a, env = cfg.collector, cfg.algo, cfg.env
     if a.minibatch_size > c.frames_per_batch:
-        _refuse("algo.minibatch_size", f"must be <= collector.frames_per_batch={c.frames_per_batch} "
-                "(a minibatch is drawn from one batch)", a.minibatch_size)
+        _refuse(
+            "algo.minibatch_size",
+            f"must be <= collector.frames_per_batch={c.frames_per_batch} (a minibatch is drawn from one batch)",
+            a.minibatch_size,
+        )
     if c.total_frames < c.frames_per_batch:
-        _refuse("collector.total_frames", f"must be >= collector.frames_per_batch={c.frames_per_batch} "
-                "(at least one iteration)", c.total_frames)
+        _refuse(
+            "collector.total_frames",
+            f"must be >= collector.frames_per_batch={c.frames_per_batch} (at least one iteration)",
+            c.total_frames,
+        )
     frame = frame_bytes(env.max_agents, env.max_neighbours)
     batch = BATCH_COPIES * c.frames_per_batch * frame
     model = model_bytes(cfg.model.hidden)
-    activations = activation_bytes(min(cfg.model.hidden, cfg.model.neighbour_hidden or cfg.model.hidden),
-                                   a.minibatch_size, env.max_agents, env.max_neighbours)
+    activations = activation_bytes(
+        min(cfg.model.hidden, cfg.model.neighbour_hidden or cfg.model.hidden),
+        a.minibatch_size,
+        env.max_agents,
+        env.max_neighbours,
+    )
     processes = ((c.workers if c.backend == "local" or c.address is None else 0) + 1) * WORKER_BYTES
     have = machine_memory()
     if batch + model + activations + processes > have:
-        parts = {"collector.frames_per_batch": (batch, c.frames_per_batch), "model.hidden": (model, cfg.model.hidden),
-                 "algo.minibatch_size": (activations, a.minibatch_size)}
+        parts = {
+            "collector.frames_per_batch": (batch, c.frames_per_batch),
+            "model.hidden": (model, cfg.model.hidden),
+            "algo.minibatch_size": (activations, a.minibatch_size),
+        }
         name = max(parts, key=lambda k: parts[k][0])
-        _refuse(name, f"is too large for this machine's {gib(have)}: the batch needs {gib(batch)} "
-                f"({BATCH_COPIES} copies of {c.frames_per_batch} frames of {frame} B: env.max_agents="
-                f"{env.max_agents} x env.max_neighbours={env.max_neighbours}), the model {gib(model)} "
-                f"(model.hidden={cfg.model.hidden}), a minibatch's activations {gib(activations)} "
-                f"(algo.minibatch_size={a.minibatch_size}), the processes {gib(processes)}", parts[name][1])
+        _refuse(
+            name,
+            f"is too large for this machine's {gib(have)}: the batch needs {gib(batch)} "
+            f"({BATCH_COPIES} copies of {c.frames_per_batch} frames of {frame} B: env.max_agents="
+            f"{env.max_agents} x env.max_neighbours={env.max_neighbours}), the model {gib(model)} "
+            f"(model.hidden={cfg.model.hidden}), a minibatch's activations {gib(activations)} "
+            f"(algo.minibatch_size={a.minibatch_size}), the processes {gib(processes)}",
+            parts[name][1],
+        )

@@ -21,6 +21,7 @@ one line and exits with status 2 before anything starts.
 same traffic for all), recorded with libsumo and drawn by :func:`merge_rl.evaluation.animation.merge_animation`
 around the merge point, one panel per policy, at ``speed``; no display is needed.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -63,8 +64,16 @@ def gui_args(env: EnvConfig, speed: float, settings: Path) -> list[str]:
     """sumo-gui's options for a replay at ``speed`` (writes its view settings to ``settings``)."""
     delay_ms = 1000.0 * env.step_length_s / speed
     settings.write_text(f'<viewsettings>\n  <delay value="{delay_ms:g}"/>\n</viewsettings>\n')
-    return ["--start", "--quit-on-end", "--delay", f"{delay_ms:g}", "--gui-settings-file", str(settings),
-            "--window-size", "1600,500"]
+    return [
+        "--start",
+        "--quit-on-end",
+        "--delay",
+        f"{delay_ms:g}",
+        "--gui-settings-file",
+        str(settings),
+        "--window-size",
+        "1600,500",
+    ]
 
 
 class _GuiView:
@@ -93,9 +102,12 @@ def replay(cfg: EvalConfig) -> None:
         write_gif(cfg)
         return
     if not has_display():
-        print("merge_rl: error: replay opens sumo-gui and needs a display (DISPLAY is unset); run it on a desktop, "
-              "use gif=out.gif for a headless animation, or `python -m merge_rl.evaluate` for scores and a "
-              "time-space diagram", file=sys.stderr)
+        print(
+            "merge_rl: error: replay opens sumo-gui and needs a display (DISPLAY is unset); run it on a desktop, "
+            "use gif=out.gif for a headless animation, or `python -m merge_rl.evaluate` for scores and a "
+            "time-space diagram",
+            file=sys.stderr,
+        )
         sys.exit(2)
     name = cfg.policies[0]
     ckpt = trained_env = None
@@ -107,8 +119,9 @@ def replay(cfg: EvalConfig) -> None:
             for seed in cfg.seeds:
                 env_cfg = policy_env(name, demand, cfg.env, trained_env)
                 extra = gui_args(env_cfg, cfg.speed, Path(tmp) / "view.xml")
-                env_cfg = dataclasses.replace(env_cfg, backend=Backend.traci,
-                                              sumo_extra_args=[*env_cfg.sumo_extra_args, *extra])
+                env_cfg = dataclasses.replace(
+                    env_cfg, backend=Backend.traci, sumo_extra_args=[*env_cfg.sumo_extra_args, *extra]
+                )
                 env = MergeEnv(env_cfg)
                 env.gui = True  # read by MergeEnv when it starts SUMO
                 policy = make_policy(name, seed, None if ckpt is None else str(ckpt), env_cfg, cfg.rules)
@@ -118,8 +131,17 @@ def replay(cfg: EvalConfig) -> None:
                         with torch.no_grad():
                             r = env.rollout(10**7, policy, break_when_any_done=True, callback=_GuiView(env_cfg))
                         summary = episode_summary(r["next", "metrics"], env_cfg.episode_s)
-                        print(json.dumps({"policy": name, "demand": demand, "seed": seed, "episode": episode,
-                                          **{k: round(v, 3) for k, v in summary.items()}}))
+                        print(
+                            json.dumps(
+                                {
+                                    "policy": name,
+                                    "demand": demand,
+                                    "seed": seed,
+                                    "episode": episode,
+                                    **{k: round(v, 3) for k, v in summary.items()},
+                                }
+                            )
+                        )
                 except SumoError:
                     print("sumo-gui closed: replay ended")
                     return
@@ -137,14 +159,22 @@ def write_gif(cfg: EvalConfig) -> Path:
     trajectories = {}
     for name in cfg.policies:
         env_cfg = dataclasses.replace(policy_env(name, demand, cfg.env, trained_env), backend=Backend.libsumo)
-        rows, trajectory = run_job(Job(name, demand, seed, 1, env_cfg, None if ckpt is None else str(ckpt),
-                                       record=True, rules=cfg.rules))
+        rows, trajectory = run_job(
+            Job(name, demand, seed, 1, env_cfg, None if ckpt is None else str(ckpt), record=True, rules=cfg.rules)
+        )
         print(json.dumps({k: (round(v, 3) if isinstance(v, float) else v) for k, v in rows[0].items()}))
         trajectories[name] = trajectory
     road = cfg.env.road_model
     lanes = [(lane.lateral, lane.s0, lane.s0 + lane.length) for lane in road.lanes.values() if lane.kind != "internal"]
-    path = merge_animation(trajectories, cfg.gif, merge_x=road.merge_points[0], x_range=view_range(cfg.env),
-                           speed=cfg.speed, title=f"demand {demand}, seed {seed}", lanes=lanes)
+    path = merge_animation(
+        trajectories,
+        cfg.gif,
+        merge_x=road.merge_points[0],
+        x_range=view_range(cfg.env),
+        speed=cfg.speed,
+        title=f"demand {demand}, seed {seed}",
+        lanes=lanes,
+    )
     print(f"wrote {path}")
     return path
 

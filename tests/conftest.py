@@ -1,4 +1,5 @@
 """Shared fixtures: a small real-SUMO env, closed after each test (libsumo: one per process)."""
+
 from __future__ import annotations
 
 import os

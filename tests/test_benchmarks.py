@@ -1,5 +1,6 @@
 """The plumbing of the speed benchmarks (benchmarks/) and the research analyses (experiments/) on a
 tiny budget (CI runs these, not the measurements themselves)."""
+
 import csv
 import importlib.util
 import json
@@ -18,16 +19,42 @@ def script(folder: str, name: str):
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
-TINY = ["collector.workers=1", "collector.frames_per_batch=64", "algo.minibatch_size=32", "env.episode_s=30",
-        "model.hidden=16", "model.heads=2"]
+
+
+TINY = [
+    "collector.workers=1",
+    "collector.frames_per_batch=64",
+    "algo.minibatch_size=32",
+    "env.episode_s=30",
+    "model.hidden=16",
+    "model.heads=2",
+]
 
 
 def test_training_throughput_measures_all_three_variants(tmp_path):
     out = tmp_path / "throughput.json"
-    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "training_throughput.py"),
-                           "--regimes", "default", "--steps", "64", "--iterations", "1",
-                           "--json", str(out), "--candidate", "learner_threads=1", "--overrides", *TINY],
-                          capture_output=True, text=True, timeout=600, cwd=ROOT)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "benchmarks" / "training_throughput.py"),
+            "--regimes",
+            "default",
+            "--steps",
+            "64",
+            "--iterations",
+            "1",
+            "--json",
+            str(out),
+            "--candidate",
+            "learner_threads=1",
+            "--overrides",
+            *TINY,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        cwd=ROOT,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     result = json.loads(out.read_text())["default"]
     candidate = result["candidate"]  # the same measurements with the lever's overrides
@@ -37,19 +64,26 @@ def test_training_throughput_measures_all_three_variants(tmp_path):
     for variant in ("env", "env_eval", "collect", "collect_free", "train"):
         assert result[variant]["steps_per_s"] > 0
     # the collector with the reference's random draw instead of the actor: the ceiling of collect
-    assert abs(result["collect_free_ratio"] - result["collect_free"]["steps_per_s"] / result["env"]["steps_per_s"]) < 1e-9
+    assert (
+        abs(result["collect_free_ratio"] - result["collect_free"]["steps_per_s"] / result["env"]["steps_per_s"]) < 1e-9
+    )
     assert result["collect"]["workers"] == 1
     # the reference is the workers' env (with the collector's exploring holds), env_eval the evaluation's
     assert result["env"]["merge_hold_share"] == compose(TINY).collector.merge_hold_share > 0
     assert result["env_eval"]["merge_hold_share"] == 0
-    assert abs(result["train_ratio_eval_env"] - result["train"]["steps_per_s"] / result["env_eval"]["steps_per_s"]) < 1e-9
+    assert (
+        abs(result["train_ratio_eval_env"] - result["train"]["steps_per_s"] / result["env_eval"]["steps_per_s"]) < 1e-9
+    )
     assert 0 < result["train"]["optimise_share"] < 1
     # the ratios are the measured rates' quotients, nothing else
     assert abs(result["train_ratio"] - result["train"]["steps_per_s"] / result["env"]["steps_per_s"]) < 1e-9
     # W = 1 here: the parallel ceiling is one more env process measured alone
     assert result["env_parallel"]["processes"] == 1 and len(result["env_parallel"]["per_process"]) == 1
     assert abs(result["parallel_ceiling"] - result["env_parallel"]["steps_per_s"] / result["env"]["steps_per_s"]) < 1e-9
-    assert abs(result["collect_vs_parallel"] - result["collect"]["steps_per_s"] / result["env_parallel"]["steps_per_s"]) < 1e-9
+    assert (
+        abs(result["collect_vs_parallel"] - result["collect"]["steps_per_s"] / result["env_parallel"]["steps_per_s"])
+        < 1e-9
+    )
     assert "| default |" in proc.stdout
 
 
@@ -57,16 +91,37 @@ def test_training_throughput_rounds_report_medians(tmp_path):
     """``--rounds``: every variant measured in each round, each number the median over the rounds."""
     median_of = script("benchmarks", "training_throughput").median_of
 
-    rounds = [{"env": {"steps_per_s": v, "processes": 2, "per_process": [v]}, "train_ratio": v / 10, "note": "x"}
-              for v in (3.0, 1.0, 2.0)]
+    rounds = [
+        {"env": {"steps_per_s": v, "processes": 2, "per_process": [v]}, "train_ratio": v / 10, "note": "x"}
+        for v in (3.0, 1.0, 2.0)
+    ]
     m = median_of(rounds)
     assert m["env"]["steps_per_s"] == 2.0 and m["env"]["processes"] == 2 and m["train_ratio"] == 0.2
     assert m["env"]["per_process"] == [3.0] and m["note"] == "x"  # not numbers: the first round's
     out = tmp_path / "throughput.json"
-    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "training_throughput.py"),
-                           "--regimes", "default", "--steps", "32", "--iterations", "1", "--rounds", "2",
-                           "--json", str(out), "--overrides", *TINY, "collector.frames_per_batch=32"],
-                          capture_output=True, text=True, timeout=600, cwd=ROOT)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "benchmarks" / "training_throughput.py"),
+            "--regimes",
+            "default",
+            "--steps",
+            "32",
+            "--iterations",
+            "1",
+            "--rounds",
+            "2",
+            "--json",
+            str(out),
+            "--overrides",
+            *TINY,
+            "collector.frames_per_batch=32",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        cwd=ROOT,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     result = json.loads(out.read_text())["default"]
     assert len(result["rounds"]) == 2
@@ -79,17 +134,38 @@ def test_training_throughput_baseline_variants_import_the_other_checkouts_packag
     (tmp_path / "merge_rl").mkdir()
     (tmp_path / "merge_rl" / "__init__.py").write_text("")
     env = script("benchmarks", "training_throughput")._with_code(tmp_path)
-    proc = subprocess.run([sys.executable, "-c", "import merge_rl; print(merge_rl.__file__)"], env=env,
-                          capture_output=True, text=True, timeout=60, cwd=tmp_path.parent)
+    proc = subprocess.run(
+        [sys.executable, "-c", "import merge_rl; print(merge_rl.__file__)"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=tmp_path.parent,
+    )
     assert proc.returncode == 0, proc.stderr
     assert Path(proc.stdout.strip()) == tmp_path / "merge_rl" / "__init__.py"
 
 
 def test_bottleneck_capacity_measures_a_positive_capacity(tmp_path):
     out = tmp_path / "capacity.json"
-    proc = subprocess.run([sys.executable, str(ROOT / "experiments" / "bottleneck_capacity.py"),
-                           "--seeds", "1", "--warmup-s", "60", "--window-s", "60", "--json", str(out)],
-                          capture_output=True, text=True, timeout=120, cwd=ROOT)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "experiments" / "bottleneck_capacity.py"),
+            "--seeds",
+            "1",
+            "--warmup-s",
+            "60",
+            "--window-s",
+            "60",
+            "--json",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=ROOT,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     result = json.loads(out.read_text())
     assert result["capacity_vph"]["mean"] > 0 and result["capacity_vph"]["n"] == 1
@@ -102,10 +178,29 @@ def test_bottleneck_capacity_measures_a_positive_capacity(tmp_path):
 
 
 def test_rule_sweep_scores_a_tiny_grid(tmp_path):
-    proc = subprocess.run([sys.executable, str(ROOT / "experiments" / "rule_sweep.py"),
-                           "--seeds", "2000", "--demand", "high", "--rules", "zipper", "--zipper-m", "50", "100",
-                           "--overrides", "env.episode_s=60", "--out", str(tmp_path)],
-                          capture_output=True, text=True, timeout=120, cwd=ROOT)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "experiments" / "rule_sweep.py"),
+            "--seeds",
+            "2000",
+            "--demand",
+            "high",
+            "--rules",
+            "zipper",
+            "--zipper-m",
+            "50",
+            "100",
+            "--overrides",
+            "env.episode_s=60",
+            "--out",
+            str(tmp_path),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=ROOT,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     result = json.loads((tmp_path / "rule_sweep.json").read_text())
     assert result["config"]["seeds"] == [2000] and result["config"]["demand"] == ["high"]
@@ -129,9 +224,24 @@ def test_rule_sweep_scores_a_tiny_grid(tmp_path):
 
 def test_policy_latency_times_both_policies_on_the_same_states(tmp_path):
     out = tmp_path / "latency.json"
-    proc = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "policy_latency.py"), "--regimes", "default",
-                           "--states", "20", "--repeats", "1", "--json", str(out)],
-                          capture_output=True, text=True, timeout=300, cwd=ROOT)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "benchmarks" / "policy_latency.py"),
+            "--regimes",
+            "default",
+            "--states",
+            "20",
+            "--repeats",
+            "1",
+            "--json",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=ROOT,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     r = json.loads(out.read_text())["default"]
     assert r["states"] == 20 and r["actor_ms"] > 0 and r["lean_ms"] > 0 and r["net_ms"] > 0
@@ -151,8 +261,13 @@ def test_delay_bound_queue_and_capacity_for_the_bar(tmp_path):
     need = capacity_for(0.5, [[0.0, 1.0, 2.0]], 10.0, 300.0, low=1800.0)
     assert abs(queue_delay([0.0, 1.0, 2.0], need, 10.0, 300.0) - 0.5) < 1e-6
     out = tmp_path / "bound.json"
-    proc = subprocess.run([sys.executable, str(ROOT / "experiments" / "delay_bound.py"), "--seeds", "1000", "1001",
-                           "--json", str(out)], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "experiments" / "delay_bound.py"), "--seeds", "1000", "1001", "--json", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=ROOT,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     levels = json.loads(out.read_text())["levels"]
     high = levels["high"]["queue_delay_s"]
@@ -163,8 +278,15 @@ def test_cooperative_bar_pairs_the_trained_policy_with_the_best_rule(tmp_path):
     check = script("experiments", "cooperative_bar").check
 
     def row(policy, seed, delay, throughput=2000.0, brakes=0.0):
-        return {"policy": policy, "demand": "high", "seed": str(seed), "mean_delay_s": str(delay),
-                "throughput_vph": str(throughput), "collisions": "0", "emergency_brakes": str(brakes)}
+        return {
+            "policy": policy,
+            "demand": "high",
+            "seed": str(seed),
+            "mean_delay_s": str(delay),
+            "throughput_vph": str(throughput),
+            "collisions": "0",
+            "emergency_brakes": str(brakes),
+        }
 
     rows = [row("lc2013", s, d) for s, d in [(1, 20.0), (2, 18.0), (3, 22.0)]]
     rows += [row("zipper", s, d) for s, d in [(1, 21.0), (2, 19.0), (3, 23.0)]]
@@ -179,16 +301,46 @@ def test_cooperative_bar_pairs_the_trained_policy_with_the_best_rule(tmp_path):
 
 def test_cooperative_behaviour_reads_the_policy_by_lane_and_distance(tmp_path):
     run = tmp_path / "run"
-    train = subprocess.run([sys.executable, "-m", "merge_rl.train", "experiment=smoke", "scenario=cooperative",
-                            "collector.merge_hold_share=0", "collector.workers=1", "collector.frames_per_batch=60",
-                            "collector.total_frames=60", "algo.minibatch_size=60", "env.episode_s=60",
-                            "env.merge_broadcast_m=150", f"run_dir={run}"], capture_output=True, text=True,
-                           timeout=300, cwd=ROOT)  # trains with the broadcast feature, too
+    train = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "merge_rl.train",
+            "experiment=smoke",
+            "scenario=cooperative",
+            "collector.merge_hold_share=0",
+            "collector.workers=1",
+            "collector.frames_per_batch=60",
+            "collector.total_frames=60",
+            "algo.minibatch_size=60",
+            "env.episode_s=60",
+            "env.merge_broadcast_m=150",
+            f"run_dir={run}",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=ROOT,
+    )  # trains with the broadcast feature, too
     assert train.returncode == 0, train.stderr[-3000:]
     out = tmp_path / "behaviour.md"
-    proc = subprocess.run([sys.executable, str(ROOT / "experiments" / "cooperative_behaviour.py"), str(run),
-                           "--seeds", "1000", "--demand", "low", "--out", str(out)],
-                          capture_output=True, text=True, timeout=300, cwd=ROOT)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "experiments" / "cooperative_behaviour.py"),
+            str(run),
+            "--seeds",
+            "1000",
+            "--demand",
+            "low",
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=ROOT,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     text = out.read_text()
     main_table, broadcast = text.split("\n\n")[1:3]  # after the header line
@@ -196,8 +348,11 @@ def test_cooperative_behaviour_reads_the_policy_by_lane_and_distance(tmp_path):
     for row in broadcast.splitlines()[2:]:
         _, band, n, p_ease = (c.strip() for c in row.split("|")[1:-1])
         assert int(n) > 0 and 0 <= float(p_ease) <= 1
-    rows = [line.split("|")[1:-1] for line in main_table.splitlines() if line.startswith("| ending")
-            or line.startswith("| continuing")]
+    rows = [
+        line.split("|")[1:-1]
+        for line in main_table.splitlines()
+        if line.startswith("| ending") or line.startswith("| continuing")
+    ]
     assert {r[0].strip() for r in rows} == {"ending", "continuing"}
     for lane, _, n, p_merge, p_ease, entropy in rows:
         assert int(n) > 0 and 0 <= float(p_ease) <= 1 and 0 <= float(entropy) <= 1.39
@@ -209,13 +364,23 @@ def test_profile_update_times_a_saved_batch_with_and_without_a_model_override(tm
     assert script("benchmarks", "profile_update").REGIMES == script("benchmarks", "training_throughput").REGIMES
     batch = tmp_path / "batch.pt"
     profile = str(ROOT / "benchmarks" / "profile_update.py")
-    proc = subprocess.run([sys.executable, profile, "collect", "--regime", "default", "--out", str(batch),
-                           "--overrides", *TINY], capture_output=True, text=True, timeout=600, cwd=ROOT)
+    proc = subprocess.run(
+        [sys.executable, profile, "collect", "--regime", "default", "--out", str(batch), "--overrides", *TINY],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        cwd=ROOT,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "saved" in proc.stdout and batch.exists()
     for extra in ([], ["--overrides", "model.neighbour_hidden=4"]):
-        proc = subprocess.run([sys.executable, profile, "time", str(batch), "--repeats", "1", *extra],
-                              capture_output=True, text=True, timeout=600, cwd=ROOT)
+        proc = subprocess.run(
+            [sys.executable, profile, "time", str(batch), "--repeats", "1", *extra],
+            capture_output=True,
+            text=True,
+            timeout=600,
+            cwd=ROOT,
+        )
         assert proc.returncode == 0, proc.stderr[-3000:]
         timed = [line for line in proc.stdout.splitlines() if line.startswith("{")]
         assert len(timed) == 1 and "'cpu_s'" in timed[0] and "'optimise_s'" in timed[0]
@@ -226,8 +391,12 @@ def test_algorithm_comparison_reads_runs_and_heldout_results(tmp_path):
     fields = "policy,demand,seed,mean_delay_s,throughput_vph,collisions,emergency_brakes"
 
     def results(path, policy_delays):
-        lines = [fields] + [f"{p},{d},{s},{delay + s % 2},2000,0,0" for p, per_demand in policy_delays.items()
-                            for d, delay in per_demand.items() for s in (1000, 1001)]
+        lines = [fields] + [
+            f"{p},{d},{s},{delay + s % 2},2000,0,0"
+            for p, per_demand in policy_delays.items()
+            for d, delay in per_demand.items()
+            for s in (1000, 1001)
+        ]
         path.write_text("\n".join(lines) + "\n")
 
     rules = tmp_path / "rules.csv"
@@ -237,20 +406,42 @@ def test_algorithm_comparison_reads_runs_and_heldout_results(tmp_path):
         run = tmp_path / f"{algo}_s{seed}"
         (run / "scalars").mkdir(parents=True)
         steps = [2048 * (i + 1) for i in range(4)]
-        for name, values in (("validation_mean_delay_s", delays), ("wall_s", [60, 120, 180, 240]),
-                             ("entropy", [0.3, 0.2, 0.2, 0.1]), ("explained_variance", [0.5] * 4),
-                             ("optimise_s", [9, 5, 5, 5]), ("collect_s", [9, 3, 3, 3])):
+        for name, values in (
+            ("validation_mean_delay_s", delays),
+            ("wall_s", [60, 120, 180, 240]),
+            ("entropy", [0.3, 0.2, 0.2, 0.1]),
+            ("explained_variance", [0.5] * 4),
+            ("optimise_s", [9, 5, 5, 5]),
+            ("collect_s", [9, 3, 3, 3]),
+        ):
             (run / "scalars" / f"{name}.csv").write_text("".join(f"{s},{v}\n" for s, v in zip(steps, values)))
         heldout = tmp_path / f"{algo}.csv"
         results(heldout, {"trained_sampled": {"medium": 9.0 if algo == "poca" else 12.0, "high": 19.0}})
         args += ["--run", algo, str(seed), str(run), str(heldout)]
     out = tmp_path / "out"
-    proc = subprocess.run([sys.executable, str(ROOT / "experiments" / "algorithm_comparison.py"), *args,
-                           "--rules", str(rules), "--validation-rules", "lc2013=30.9", "zipper=29.0", "--out", str(out)],
-                          capture_output=True, text=True, timeout=120, cwd=ROOT)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "experiments" / "algorithm_comparison.py"),
+            *args,
+            "--rules",
+            str(rules),
+            "--validation-rules",
+            "lc2013=30.9",
+            "zipper=29.0",
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=ROOT,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     table = (out / "comparison.md").read_text()
-    poca, mappo = (next(line for line in table.splitlines() if line.startswith(f"| {a} | 1 |")) for a in ("poca", "mappo"))
+    poca, mappo = (
+        next(line for line in table.splitlines() if line.startswith(f"| {a} | 1 |")) for a in ("poca", "mappo")
+    )
     assert "| 4,096 (2 min) | 6,144 (3 min) | 28.0 (6,144) |" in poca  # first below 30.9 at 4,096, below 29 at 6,144
     assert "never | never | 31.0 (8,192) |" in mappo
     assert "5.00 / 3.00" in poca  # medians without the first (worker start) iteration
@@ -260,17 +451,45 @@ def test_algorithm_comparison_reads_runs_and_heldout_results(tmp_path):
 
 
 def test_oracle_metering_never_triggered_is_zipper(tmp_path):
-    proc = subprocess.run([sys.executable, str(ROOT / "experiments" / "oracle_metering.py"), "--seeds", "2000",
-                           "--demand", "high", "--zipper-m", "150", "--lanes", "both", "--trigger-mps", "0", "30",
-                           "--from-m", "150", "--window-m", "100", "--overrides", "env.episode_s=60",
-                           "--out", str(tmp_path), "--csv", str(tmp_path / "oracle.csv")],
-                          capture_output=True, text=True, timeout=180, cwd=ROOT)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "experiments" / "oracle_metering.py"),
+            "--seeds",
+            "2000",
+            "--demand",
+            "high",
+            "--zipper-m",
+            "150",
+            "--lanes",
+            "both",
+            "--trigger-mps",
+            "0",
+            "30",
+            "--from-m",
+            "150",
+            "--window-m",
+            "100",
+            "--overrides",
+            "env.episode_s=60",
+            "--out",
+            str(tmp_path),
+            "--csv",
+            str(tmp_path / "oracle.csv"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=180,
+        cwd=ROOT,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     r = json.loads((tmp_path / "oracle_metering.json").read_text())
     with (tmp_path / "oracle.csv").open() as f:  # the episodes, one per setting here, as the evaluation writes them
         episodes = list(csv.DictReader(f))
     assert [(e["policy"], e["demand"], e["seed"]) for e in episodes] == [
-        ("oracle_metering_0", "high", "2000"), ("oracle_metering_1", "high", "2000")]
+        ("oracle_metering_0", "high", "2000"),
+        ("oracle_metering_1", "high", "2000"),
+    ]
     assert float(episodes[0]["mean_delay_s"]) == r["settings"][0]["levels"]["high"]["mean_delay_s"]
     assert set(r["rules"]) == {"lc2013", "zipper 150 m"} and len(r["settings"]) == 2
     never, always = (s["levels"]["high"] for s in r["settings"])  # a trigger of 0 m/s never fires, 30 always

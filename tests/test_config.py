@@ -1,4 +1,5 @@
 """Bad input is refused before SUMO starts, with a one-line message naming the field."""
+
 from __future__ import annotations
 
 import subprocess
@@ -9,8 +10,8 @@ from hydra.errors import HydraException
 from omegaconf.errors import OmegaConfBaseException
 
 import merge_rl
-from merge_rl.config import ConfigError
 from merge_rl.composition import compose
+from merge_rl.config import ConfigError
 from merge_rl.scenario import network
 
 BAD_RANGE = [
@@ -69,13 +70,19 @@ def test_missing_sumo_binary_gives_clear_message(monkeypatch, tmp_path):
         network.sumo_binary("sumo")
 
 
-@pytest.mark.parametrize("override,field", [("env.max_agents=-1", "env.max_agents"),
-                                            ("env.backend=carla", "env.backend"),
-                                            ("env.max_agentz=4", "max_agentz"),
-                                            ("seed=abc", "seed")])
+@pytest.mark.parametrize(
+    "override,field",
+    [
+        ("env.max_agents=-1", "env.max_agents"),
+        ("env.backend=carla", "env.backend"),
+        ("env.max_agentz=4", "max_agentz"),
+        ("seed=abc", "seed"),
+    ],
+)
 def test_cli_refuses_bad_input_without_traceback(override, field):
-    proc = subprocess.run([sys.executable, "-m", "merge_rl.evaluate", override],
-                          capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-m", "merge_rl.evaluate", override], capture_output=True, text=True, timeout=120
+    )
     assert proc.returncode != 0
     assert field in proc.stderr
     assert "Traceback" not in proc.stderr

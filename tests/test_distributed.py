@@ -4,6 +4,7 @@ The Ray tests start a local Ray cluster of 2 CPUs with 2 remote collectors (one 
 TorchRL's ``RayCollector``; the launcher tests run real smoke trainings through Hydra's joblib
 and Ray launchers. All need the ``[distributed]`` extra, which ``make test`` installs.
 """
+
 from __future__ import annotations
 
 import importlib.util
@@ -21,13 +22,13 @@ from omegaconf import OmegaConf
 from torchrl.checkpoint import Checkpoint
 
 import merge_rl
-from merge_rl.training.collection import batches, worker_failure
-from merge_rl.config import ConfigError
 from merge_rl.composition import compose
+from merge_rl.config import ConfigError
 from merge_rl.envs import MergeEnv
-from merge_rl.training.checkpoints import resolve_checkpoint
 from merge_rl.evaluation.report import report
 from merge_rl.objectives import build_learner
+from merge_rl.training.checkpoints import resolve_checkpoint
+from merge_rl.training.collection import batches, worker_failure
 
 ray = pytest.importorskip("ray")
 pytestmark = pytest.mark.distributed
@@ -66,11 +67,17 @@ def test_collector_ray_without_ray_says_how_to_install(monkeypatch):
     compose([])  # the local collector does not need Ray
 
 
-@pytest.mark.parametrize("override,expected", [
-    (["collector.frames_per_batch=241"], "collector.frames_per_batch must be a multiple of collector.workers=2"),
-    (["collector.ray_num_cpus=1"], "collector.ray_num_cpus must be >= collector.workers x collector.cpus_per_worker = 2"),
-    (["collector.cpus_per_worker=0"], "collector.cpus_per_worker must be > 0"),
-])
+@pytest.mark.parametrize(
+    "override,expected",
+    [
+        (["collector.frames_per_batch=241"], "collector.frames_per_batch must be a multiple of collector.workers=2"),
+        (
+            ["collector.ray_num_cpus=1"],
+            "collector.ray_num_cpus must be >= collector.workers x collector.cpus_per_worker = 2",
+        ),
+        (["collector.cpus_per_worker=0"], "collector.cpus_per_worker must be > 0"),
+    ],
+)
 def test_bad_ray_collector_values_are_refused(override, expected):
     with pytest.raises(ConfigError, match=re.escape(expected)):
         compose(["collector=ray", *override])
@@ -80,12 +87,24 @@ def test_more_ray_collectors_than_this_machines_cpus_are_refused_in_one_line_bef
     from merge_rl.limits import machine_cpus
 
     workers, before = machine_cpus() + 1, set(_raylets())
-    proc = subprocess.run([*TRAIN, "experiment=smoke", "collector=ray", f"collector.workers={workers}",
-                           f"collector.frames_per_batch={120 * workers}"], capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [
+            *TRAIN,
+            "experiment=smoke",
+            "collector=ray",
+            f"collector.workers={workers}",
+            f"collector.frames_per_batch={120 * workers}",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 2, proc.stderr[-2000:]
     line = proc.stderr.strip()
-    assert "\n" not in line and line.startswith("merge_rl: error: collector.workers x collector.cpus_per_worker = "
-                                                f"{workers} x 1 = {workers} CPUs do not fit this machine's "), line
+    assert "\n" not in line and line.startswith(
+        "merge_rl: error: collector.workers x collector.cpus_per_worker = "
+        f"{workers} x 1 = {workers} CPUs do not fit this machine's "
+    ), line
     assert "fractional collector.cpus_per_worker=" in line, line
     assert set(_raylets()) <= before  # refused by the config check: no Ray was started
 
@@ -101,9 +120,11 @@ def test_remote_collectors_that_the_running_ray_cannot_hold_are_refused_instead_
         with pytest.raises(ConfigError) as info:
             next(stream)
         msg = str(info.value)
-        assert msg == ("collector.workers x collector.cpus_per_worker = 2 x 1 = 2 CPUs do not fit the Ray "
-                       "cluster's 1 CPUs: lower collector.workers to 1, or share CPUs with a fractional "
-                       "collector.cpus_per_worker=0.5"), msg
+        assert msg == (
+            "collector.workers x collector.cpus_per_worker = 2 x 1 = 2 CPUs do not fit the Ray "
+            "cluster's 1 CPUs: lower collector.workers to 1, or share CPUs with a fractional "
+            "collector.cpus_per_worker=0.5"
+        ), msg
         assert _remote_collector_pids() == []
         assert ray.is_initialized()  # not ours to shut down
     finally:
@@ -112,8 +133,15 @@ def test_remote_collectors_that_the_running_ray_cannot_hold_are_refused_instead_
 
 
 def test_fractional_cpus_per_worker_run_two_remote_collectors_on_one_cpu():
-    cfg = compose(["experiment=smoke", "collector=ray", "collector.ray_num_cpus=1", "collector.workers=2",
-                   "collector.cpus_per_worker=0.5"])
+    cfg = compose(
+        [
+            "experiment=smoke",
+            "collector=ray",
+            "collector.ray_num_cpus=1",
+            "collector.workers=2",
+            "collector.cpus_per_worker=0.5",
+        ]
+    )
     actor, _ = build_learner(cfg, MergeEnv(cfg.env))
     stream = batches(cfg, actor, {"iteration": 0, "frames": 0})
     try:
@@ -183,8 +211,9 @@ def _remote_collector_pids() -> list[int]:
 
 
 def test_a_killed_ray_collector_is_replaced_with_on_worker_failure_restart():
-    cfg = compose([*RAY_SMOKE, "collector.on_worker_failure=restart", "collector.max_restarts=1",
-                   "collector.total_frames=1200"])
+    cfg = compose(
+        [*RAY_SMOKE, "collector.on_worker_failure=restart", "collector.max_restarts=1", "collector.total_frames=1200"]
+    )
     actor, _ = build_learner(cfg, MergeEnv(cfg.env))
     counters, messages = {"iteration": 0, "frames": 0}, []
     stream = batches(cfg, actor, counters, on_restart=messages.append)
@@ -221,14 +250,25 @@ def test_smoke_training_with_collector_ray_learns_and_shuts_ray_down(tmp_path):
 @pytest.mark.slow
 def test_collector_address_joins_a_running_cluster_and_leaves_it_running(tmp_path):
     ray_cli = str(Path(sys.executable).parent / "ray")
-    start = subprocess.run([ray_cli, "start", "--head", "--num-cpus=2", "--include-dashboard=false",
-                            "--disable-usage-stats"], capture_output=True, text=True, timeout=120)
+    start = subprocess.run(
+        [ray_cli, "start", "--head", "--num-cpus=2", "--include-dashboard=false", "--disable-usage-stats"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert start.returncode == 0, start.stderr[-2000:]
     try:
         cluster = _raylets()
         assert cluster
-        merge_rl.train(["experiment=smoke", "collector=ray", "collector.address=auto", "logger.eval_every=0",
-                        f"run_dir={tmp_path}"])
+        merge_rl.train(
+            [
+                "experiment=smoke",
+                "collector=ray",
+                "collector.address=auto",
+                "logger.eval_every=0",
+                f"run_dir={tmp_path}",
+            ]
+        )
         assert Checkpoint.manifest(resolve_checkpoint(tmp_path, "latest"))["metadata"]["counters"]["frames"] == 720
         assert not ray.is_initialized()  # this process disconnected ...
         assert set(cluster) <= set(_raylets())  # ... and the cluster it joined still runs
@@ -240,13 +280,23 @@ def test_collector_address_joins_a_running_cluster_and_leaves_it_running(tmp_pat
 # --------------------------------------------------------------------------------------------
 # Hydra launchers and the sweep report
 # --------------------------------------------------------------------------------------------
-@pytest.mark.parametrize("launcher,target", [
-    ("joblib", "JoblibLauncher"), ("slurm", "SlurmLauncher"), ("submitit_local", "LocalLauncher"),
-    ("ray", "RayLauncher"), ("ray_cluster", "RayLauncher"),
-])
+@pytest.mark.parametrize(
+    "launcher,target",
+    [
+        ("joblib", "JoblibLauncher"),
+        ("slurm", "SlurmLauncher"),
+        ("submitit_local", "LocalLauncher"),
+        ("ray", "RayLauncher"),
+        ("ray_cluster", "RayLauncher"),
+    ],
+)
 def test_launcher_configs_are_selectable_by_name(launcher, target):
-    proc = subprocess.run([*TRAIN, f"hydra/launcher={launcher}", "--cfg", "hydra", "-p", "hydra.launcher"],
-                          capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [*TRAIN, f"hydra/launcher={launcher}", "--cfg", "hydra", "-p", "hydra.launcher"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert target in proc.stdout
 
@@ -255,9 +305,20 @@ def test_launcher_configs_are_selectable_by_name(launcher, target):
 def test_joblib_multirun_of_two_smoke_jobs_and_report(tmp_path):
     """The default collector (2 worker processes per job) inside joblib's loky workers."""
     sweep = tmp_path / "sweep"
-    proc = subprocess.run([*TRAIN, "-m", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2", "experiment=smoke",
-                           "seed=0,1", f"hydra.sweep.dir={sweep}"],
-                          capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(
+        [
+            *TRAIN,
+            "-m",
+            "hydra/launcher=joblib",
+            "hydra.launcher.n_jobs=2",
+            "experiment=smoke",
+            "seed=0,1",
+            f"hydra.sweep.dir={sweep}",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "Joblib.Parallel(n_jobs=2" in proc.stdout + proc.stderr
     assert "Traceback" not in proc.stderr, proc.stderr[-3000:]
@@ -266,8 +327,9 @@ def test_joblib_multirun_of_two_smoke_jobs_and_report(tmp_path):
     for run in runs:
         assert Checkpoint.manifest(resolve_checkpoint(run, "latest"))["metadata"]["counters"]["frames"] == 720
         assert OmegaConf.load(run / "config.yaml").collector.workers == 2  # the default collector ran
-    rep = subprocess.run([sys.executable, "-m", "merge_rl.report", str(sweep)], capture_output=True, text=True,
-                         timeout=120)
+    rep = subprocess.run(
+        [sys.executable, "-m", "merge_rl.report", str(sweep)], capture_output=True, text=True, timeout=120
+    )
     assert rep.returncode == 0, rep.stderr[-3000:]
     assert "| all runs | 2 | 0 1 |" in rep.stdout
     assert (sweep / "report.md").read_text().count("| all runs | 2 |") == 1
@@ -278,8 +340,20 @@ def test_joblib_multirun_of_two_smoke_jobs_and_report(tmp_path):
 @pytest.mark.slow
 def test_submitit_local_multirun_with_the_default_collector(tmp_path):
     sweep = tmp_path / "sweep"
-    proc = subprocess.run([*TRAIN, "-m", "hydra/launcher=submitit_local", "experiment=smoke", "logger.eval_every=0",
-                           "seed=0,1", f"hydra.sweep.dir={sweep}"], capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(
+        [
+            *TRAIN,
+            "-m",
+            "hydra/launcher=submitit_local",
+            "experiment=smoke",
+            "logger.eval_every=0",
+            "seed=0,1",
+            f"hydra.sweep.dir={sweep}",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     runs = sorted(p for p in sweep.iterdir() if p.is_dir() and p.name.isdigit())
     assert [p.name for p in runs] == ["0", "1"]
@@ -291,10 +365,23 @@ def test_submitit_local_multirun_with_the_default_collector(tmp_path):
 @pytest.mark.slow
 def test_ray_launcher_runs_a_sweep_on_a_local_ray(tmp_path):
     sweep = tmp_path / "sweep"
-    proc = subprocess.run([*TRAIN, "-m", "hydra/launcher=ray", "+hydra.launcher.ray.init.num_cpus=2",
-                           "+hydra.launcher.ray.init.include_dashboard=false", "+hydra.launcher.ray.remote.num_cpus=1",
-                           "experiment=smoke", "logger.eval_every=0", "algo=poca,ippo",
-                           f"hydra.sweep.dir={sweep}"], capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(
+        [
+            *TRAIN,
+            "-m",
+            "hydra/launcher=ray",
+            "+hydra.launcher.ray.init.num_cpus=2",
+            "+hydra.launcher.ray.init.include_dashboard=false",
+            "+hydra.launcher.ray.remote.num_cpus=1",
+            "experiment=smoke",
+            "logger.eval_every=0",
+            "algo=poca,ippo",
+            f"hydra.sweep.dir={sweep}",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     rows = report(sweep)
     assert sorted(r["config"] for r in rows) == ["algo.name=ippo", "algo.name=poca"]

@@ -1,4 +1,5 @@
 """Evaluation on real SUMO: well-formed outputs, repeatable rows, metrics that agree with SUMO's own files."""
+
 from __future__ import annotations
 
 import csv
@@ -13,8 +14,17 @@ from merge_rl.evaluation.evaluate import ROW_KEYS, evaluate
 
 RULES = ["lc2013", "always_merge", "gap_acceptance", "keep_lane", "random"]
 SHORT = ["env.episode_s=60", "demand=[high]"]
-HEADLINE = ["policy", "demand", "seed", "merge_success_rate", "collisions_per_1000_veh",
-            "emergency_brakes_per_1000_veh", "mean_speed_mps", "throughput_vph", "mean_travel_time_s"]
+HEADLINE = [
+    "policy",
+    "demand",
+    "seed",
+    "merge_success_rate",
+    "collisions_per_1000_veh",
+    "emergency_brakes_per_1000_veh",
+    "mean_speed_mps",
+    "throughput_vph",
+    "mean_travel_time_s",
+]
 
 
 def _read_csv(path):
@@ -29,8 +39,9 @@ def _key(row):
 @pytest.fixture(scope="module")
 def rules_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("rules")
-    rows = evaluate([f"policies=[{','.join(RULES)}]", "seeds=[1,2]", *SHORT, f"out_dir={out}",
-                     f"timespace_compare={RULES[-1]}"])
+    rows = evaluate(
+        [f"policies=[{','.join(RULES)}]", "seeds=[1,2]", *SHORT, f"out_dir={out}", f"timespace_compare={RULES[-1]}"]
+    )
     return out, rows
 
 
@@ -73,8 +84,18 @@ def test_same_seed_twice_gives_identical_rows(rules_run, tmp_path):
 def checkpoint(tmp_path_factory):
     """A real (one-iteration) training run of the smoke preset."""
     run = tmp_path_factory.mktemp("train")
-    cmd = [sys.executable, "-m", "merge_rl.train", "experiment=smoke", "collector.workers=1", "env.episode_s=60",
-           "collector.frames_per_batch=60", "collector.total_frames=60", "algo.minibatch_size=60", f"run_dir={run}"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "merge_rl.train",
+        "experiment=smoke",
+        "collector.workers=1",
+        "env.episode_s=60",
+        "collector.frames_per_batch=60",
+        "collector.total_frames=60",
+        "algo.minibatch_size=60",
+        f"run_dir={run}",
+    ]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]
     return run
@@ -82,12 +103,21 @@ def checkpoint(tmp_path_factory):
 
 def test_trained_policy_is_scored_like_the_rules_serially_and_in_workers(checkpoint, rules_run, tmp_path):
     _, rule_rows = rules_run
-    serial = evaluate(["policies=[trained]", f"checkpoint={checkpoint}", "seeds=[1,2]", *SHORT,
-                       f"out_dir={tmp_path / 'a'}"])
+    serial = evaluate(
+        ["policies=[trained]", f"checkpoint={checkpoint}", "seeds=[1,2]", *SHORT, f"out_dir={tmp_path / 'a'}"]
+    )
     assert [(r["policy"], r["seed"]) for r in serial] == [("trained", 1), ("trained", 2)]
     assert all(0.0 <= r["merge_success_rate"] <= 1.0 and r["vehicles_departed"] > 10 for r in serial)
-    parallel = evaluate(["policies=[trained,random]", f"checkpoint={checkpoint}", "seeds=[2]", "workers=2", *SHORT,
-                         f"out_dir={tmp_path / 'b'}"])
+    parallel = evaluate(
+        [
+            "policies=[trained,random]",
+            f"checkpoint={checkpoint}",
+            "seeds=[2]",
+            "workers=2",
+            *SHORT,
+            f"out_dir={tmp_path / 'b'}",
+        ]
+    )
     assert parallel[0] == serial[1]  # same job, other process: same row
     assert parallel[1] == next(r for r in rule_rows if r["policy"] == "random" and r["seed"] == 2)
     assert (tmp_path / "b" / "timespace.png").stat().st_size > 5000  # of `trained`, the first policy
@@ -127,12 +157,22 @@ AGREEMENT_CASES = {
 def test_metrics_agree_with_sumo_outputs(case, tmp_path):
     trip, stat, coll = tmp_path / "trips.xml", tmp_path / "stats.xml", tmp_path / "collisions.xml"
     extra = f"env.sumo_extra_args=[--tripinfo-output,{trip},--statistic-output,{stat},--collision-output,{coll}]"
-    (row,) = evaluate([*AGREEMENT_CASES[case], "seeds=[3]", "demand=[high]", "env.episode_s=120", extra,
-                       f"out_dir={tmp_path / 'out'}"])
+    (row,) = evaluate(
+        [
+            *AGREEMENT_CASES[case],
+            "seeds=[3]",
+            "demand=[high]",
+            "env.episode_s=120",
+            extra,
+            f"out_dir={tmp_path / 'out'}",
+        ]
+    )
     trips = ET.parse(trip).getroot().findall("tripinfo")
     stats = ET.parse(stat).getroot()
     assert row["vehicles_arrived"] == len(trips) > 20
-    assert row["mean_travel_time_s"] == pytest.approx(sum(float(t.get("duration")) for t in trips) / len(trips), rel=1e-6)
+    assert row["mean_travel_time_s"] == pytest.approx(
+        sum(float(t.get("duration")) for t in trips) / len(trips), rel=1e-6
+    )
     assert row["throughput_vph"] == pytest.approx(len(trips) * 3600 / 120)
     assert row["vehicles_departed"] == int(stats.find("vehicles").get("inserted"))
     safety = stats.find("safety")
@@ -162,8 +202,15 @@ def test_the_trained_policy_meets_the_evaluations_traffic_and_keeps_its_own_obse
     from merge_rl.evaluation.evaluate import policy_env
 
     trained = compose(["scenario=cooperative"]).env  # what a checkpoint holds
-    asked = compose(["scenario=cooperative", "env.av_share=0.3", "env.max_agents=64", "env.neighbour_range_m=50",
-                     "env.episode_s=120"]).env
+    asked = compose(
+        [
+            "scenario=cooperative",
+            "env.av_share=0.3",
+            "env.max_agents=64",
+            "env.neighbour_range_m=50",
+            "env.episode_s=120",
+        ]
+    ).env
     env = policy_env("trained_sampled", "medium", asked, trained)
     assert (env.av_share, env.demand, env.episode_s) == (0.3, "medium", 120.0)  # the evaluation's traffic and horizon
     assert (env.max_agents, env.neighbour_range_m) == (trained.max_agents, trained.neighbour_range_m)  # its own

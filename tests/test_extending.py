@@ -1,5 +1,6 @@
 """Each extension point takes one registration (docs/extending.md): a toy of each, registered here
 in the test file, runs end to end on SUMO: a rule, a reward term, an observation, a road preset."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -28,16 +29,28 @@ class LateMerge(torch.nn.Module):
 
 @pytest.fixture
 def toy_rule():
-    register("toy_late_merge", lambda params, env, seed: TensorDictModule(
-        LateMerge(30.0 / env.road_model.approach_length_m), in_keys=[("agents", "ego")],
-        out_keys=[("agents", "action")]))
+    register(
+        "toy_late_merge",
+        lambda params, env, seed: TensorDictModule(
+            LateMerge(30.0 / env.road_model.approach_length_m),
+            in_keys=[("agents", "ego")],
+            out_keys=[("agents", "action")],
+        ),
+    )
     yield "toy_late_merge"
     RULES.pop("toy_late_merge")
 
 
 def test_a_registered_rule_is_an_evaluation_policy(toy_rule, tmp_path):
-    rows = evaluate([f"policies=[{toy_rule},always_merge]", "seeds=[1000]", "demand=[high]", "env.episode_s=90",
-                     f"out_dir={tmp_path}"])
+    rows = evaluate(
+        [
+            f"policies=[{toy_rule},always_merge]",
+            "seeds=[1000]",
+            "demand=[high]",
+            "env.episode_s=90",
+            f"out_dir={tmp_path}",
+        ]
+    )
     late, always = rows
     assert late["policy"] == toy_rule and late["vehicles_arrived"] > 20 and late["merge_success_rate"] > 0.9
     assert late != {**always, "policy": toy_rule}  # it drives differently from merging at once
@@ -46,8 +59,9 @@ def test_a_registered_rule_is_an_evaluation_policy(toy_rule, tmp_path):
 @pytest.fixture
 def toy_term():
     # every agent that still has to merge: 1 per step (an agent-scoped term)
-    reward.register_term("toy_unmerged", lambda ctx: (~np.asarray(ctx.view.merged, bool)).astype(float),
-                         scope=reward.AGENT)
+    reward.register_term(
+        "toy_unmerged", lambda ctx: (~np.asarray(ctx.view.merged, bool)).astype(float), scope=reward.AGENT
+    )
     yield "toy_unmerged"
     reward.REGISTERED.pop("toy_unmerged")
 
@@ -103,7 +117,7 @@ def test_a_registered_observation_is_what_the_env_emits(toy_observation):
 
 def test_a_road_preset_is_one_yaml(tmp_path):
     """A yaml in a config folder of the user's, found through Hydra's search path."""
-    from merge_rl.scenario.network import on_ramp_xml, build_plain
+    from merge_rl.scenario.network import build_plain, on_ramp_xml
 
     net = build_plain(on_ramp_xml(accel_length_m=150.0), "toy_ramp")
     (tmp_path / "road").mkdir()
@@ -111,7 +125,8 @@ def test_a_road_preset_is_one_yaml(tmp_path):
         "# @package road\n"
         f"net_file: {net}\n"
         "routes: [[motorway, accel, downstream], [ramp, accel, downstream]]\n"
-        "route_shares: [0.75, 0.25]\n")
+        "route_shares: [0.75, 0.25]\n"
+    )
     cfg = compose([f"hydra.searchpath=[file://{tmp_path}]", "road=toy_ramp", "env.episode_s=60"])
     road = cfg.env.road_model
     assert road.route_shares == pytest.approx((0.75, 0.25)) and road.lanes["accel_0"].kind == "ends"

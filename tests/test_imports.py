@@ -1,6 +1,7 @@
 """The package's import graph has no circle: every ``import`` of a ``merge_rl`` module, at the top of
 a module or inside a function, read from the source (a package's own ``__init__`` run on the way
 to a submodule is not an edge: Python runs it once, before the submodule)."""
+
 from __future__ import annotations
 
 import ast
@@ -46,7 +47,7 @@ def _cycle(graph: dict[str, set[str]]) -> list[str] | None:
         stack.append(n)
         for m in sorted(graph.get(n, ())):
             if state.get(m) == 1:
-                return stack[stack.index(m):] + [m]
+                return stack[stack.index(m) :] + [m]
             if m not in state and (found := visit(m)):
                 return found
         stack.pop()
@@ -75,5 +76,8 @@ def test_the_config_imports_neither_the_learner_nor_the_env():
             if m not in reach:
                 reach.add(m)
                 todo.append(m)
-    assert not {m for m in reach if m.startswith(("merge_rl.objectives", "merge_rl.models", "merge_rl.training",
-                                                   "merge_rl.envs.merge_env"))}, sorted(reach)
+    assert not {
+        m
+        for m in reach
+        if m.startswith(("merge_rl.objectives", "merge_rl.models", "merge_rl.training", "merge_rl.envs.merge_env"))
+    }, sorted(reach)

@@ -2,6 +2,7 @@
 nothing: the evaluation rows (every column) and the smoke-training scalars equal the reference
 recorded by the code that hard-wired that road (``tests/data/lane_drop_reference.json``: every
 policy at seeds 1000-1001, medium and high demand; single-worker smoke runs, 480 steps)."""
+
 from __future__ import annotations
 
 import csv
@@ -37,9 +38,21 @@ def _rows(text: str) -> list[tuple[float, float]]:
 @pytest.mark.slow
 @pytest.mark.parametrize("scenario", list(SCENARIOS))
 def test_smoke_training_scalars_equal_the_reference(scenario, tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "merge_rl.train", "experiment=smoke", *SCENARIOS[scenario],
-                           "collector.workers=1", "collector.total_frames=480", f"run_dir={tmp_path}"],
-                          capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "merge_rl.train",
+            "experiment=smoke",
+            *SCENARIOS[scenario],
+            "collector.workers=1",
+            "collector.total_frames=480",
+            f"run_dir={tmp_path}",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     reference = REFERENCE["smoke"][scenario]
     for name, text in reference.items():

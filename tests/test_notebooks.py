@@ -6,6 +6,7 @@ root, so ``import merge_rl`` works without installation. A notebook's ``paramete
 papermill tags it) may be overridden here: extra assignments are injected right after it, e.g.
 to send training runs to the test's temporary folder instead of ``runs/``.
 """
+
 from __future__ import annotations
 
 import os
@@ -56,8 +57,9 @@ def test_notebook_executes(path, tmp_path, monkeypatch):
     monkeypatch.setenv("PYTHONPATH", os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")])))
     nb = nbformat.read(path, as_version=4)
     _inject_parameters(nb, {"RUN_DIR": str(tmp_path / "run")} if "RUN_DIR" in _parameters_source(nb) else {})
-    client = nbclient.NotebookClient(nb, kernel_name="python3", timeout=600,
-                                     resources={"metadata": {"path": str(ROOT)}})
+    client = nbclient.NotebookClient(
+        nb, kernel_name="python3", timeout=600, resources={"metadata": {"path": str(ROOT)}}
+    )
     # the kernel must run this interpreter (jupyter_client maps the spec's "python" to sys.executable)
     check = nbformat.v4.new_code_cell(
         "import os as _os, sys as _sys\n"

@@ -1,4 +1,5 @@
 """Figures and interval statistics on hand-made inputs (no SUMO)."""
+
 from __future__ import annotations
 
 import math
@@ -7,9 +8,9 @@ import numpy as np
 import pytest
 from matplotlib.figure import Figure
 
+from merge_rl.evaluation.plotting import comparison_chart, learning_curve, time_space_diagram
 from merge_rl.evaluation.stats import mean_ci95, t975
 from merge_rl.evaluation.summary import aggregate
-from merge_rl.evaluation.plotting import comparison_chart, learning_curve, time_space_diagram
 
 
 def test_t_quantiles_match_the_printed_tables_and_tend_to_normal():
@@ -31,13 +32,20 @@ def _rows():
     for policy, base in (("a", 10.0), ("b", 20.0)):
         for demand, extra in (("low", 0.0), ("high", 5.0)):
             for seed, noise in enumerate((-1.0, 0.0, 1.0)):
-                rows.append({"policy": policy, "demand": demand, "seed": seed, "mean_travel_time_s": base + extra + noise})
+                rows.append(
+                    {"policy": policy, "demand": demand, "seed": seed, "mean_travel_time_s": base + extra + noise}
+                )
     return rows
 
 
 def test_aggregate_groups_by_policy_and_demand():
     s = aggregate(_rows(), metrics=["mean_travel_time_s"])
-    assert [(r["policy"], r["demand"], r["n"]) for r in s] == [("a", "low", 3), ("a", "high", 3), ("b", "low", 3), ("b", "high", 3)]
+    assert [(r["policy"], r["demand"], r["n"]) for r in s] == [
+        ("a", "low", 3),
+        ("a", "high", 3),
+        ("b", "low", 3),
+        ("b", "high", 3),
+    ]
     assert s[3]["mean_travel_time_s_mean"] == 25.0
     assert s[3]["mean_travel_time_s_ci95"] == pytest.approx(t975(2) * 1.0 / math.sqrt(3))
 

@@ -1,4 +1,5 @@
 """Replay: sumo-gui at a watchable pace on the merge zone that closes itself, and a headless GIF."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -12,9 +13,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from merge_rl.evaluation.animation import AV_COLOUR, HDV_COLOUR, _Tracks
-from merge_rl.config import Backend, ConfigError, RoadConfig
 from merge_rl.composition import compose
+from merge_rl.config import Backend, ConfigError, RoadConfig
+from merge_rl.evaluation.animation import AV_COLOUR, HDV_COLOUR, _Tracks
 from merge_rl.replay import AV_RGBA, HDV_RGBA, _GuiView, gui_args, view_range
 
 REPLAY = [sys.executable, "-m", "merge_rl.replay"]
@@ -35,8 +36,10 @@ def test_speed_sets_sumo_gui_delay_per_step_and_the_gui_quits_at_the_end(tmp_pat
     assert compose([], config_name="evaluate").speed == 1.0  # real time by default
 
 
-@pytest.mark.parametrize("override,expected", [("speed=0", "speed must be > 0"),
-                                               ("gif=out.png", "gif must be a path ending in .gif or null")])
+@pytest.mark.parametrize(
+    "override,expected",
+    [("speed=0", "speed must be > 0"), ("gif=out.png", "gif must be a path ending in .gif or null")],
+)
 def test_bad_replay_options_are_one_line_errors(override, expected):
     with pytest.raises(ConfigError, match=expected):
         compose([override], config_name="evaluate")
@@ -50,8 +53,9 @@ def test_the_view_is_the_merge_zone():
 
 
 def test_without_a_display_replay_says_so_in_one_line_and_points_to_the_gif():
-    proc = subprocess.run([*REPLAY, "policies=[keep_lane]"], capture_output=True, text=True, timeout=120,
-                          env=_headless_env())
+    proc = subprocess.run(
+        [*REPLAY, "policies=[keep_lane]"], capture_output=True, text=True, timeout=120, env=_headless_env()
+    )
     assert proc.returncode == 2, proc.stderr[-2000:]
     assert proc.stderr.strip().count("\n") == 0 and "needs a display" in proc.stderr and "gif=" in proc.stderr
 
@@ -63,8 +67,9 @@ def virtual_display():
     if xvfb is None:
         pytest.skip("Xvfb is not installed (apt-get install xvfb)")
     display = f":{100 + os.getpid() % 400}"
-    server = subprocess.Popen([xvfb, display, "-screen", "0", "1920x1080x24"], stdout=subprocess.DEVNULL,
-                              stderr=subprocess.DEVNULL)
+    server = subprocess.Popen(
+        [xvfb, display, "-screen", "0", "1920x1080x24"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
     deadline = time.time() + 20
     while not Path(f"/tmp/.X11-unix/X{display[1:]}").exists() and time.time() < deadline:
         time.sleep(0.1)
@@ -119,8 +124,21 @@ def test_sumo_gui_shows_the_merge_zone_with_avs_and_hdvs_in_their_colours(virtua
 def test_replay_in_sumo_gui_ends_by_itself_without_a_dialog(virtual_display):
     before = _sumo_gui_pids()
     env = {**_headless_env(), "DISPLAY": virtual_display}
-    proc = subprocess.run([*REPLAY, "policies=[gap_acceptance]", "demand=[high]", "seeds=[1003]", "episodes=2",
-                           "env.episode_s=15", "speed=30"], capture_output=True, text=True, timeout=180, env=env)
+    proc = subprocess.run(
+        [
+            *REPLAY,
+            "policies=[gap_acceptance]",
+            "demand=[high]",
+            "seeds=[1003]",
+            "episodes=2",
+            "env.episode_s=15",
+            "speed=30",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=180,
+        env=env,
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     lines = [line for line in proc.stdout.splitlines() if line.startswith("{")]
     assert len(lines) == 2 and '"policy": "gap_acceptance"' in lines[0]
@@ -129,8 +147,15 @@ def test_replay_in_sumo_gui_ends_by_itself_without_a_dialog(virtual_display):
 
 
 def test_tracks_interpolate_position_and_lane_between_decisions():
-    tracks = _Tracks({"time": [0.0, 2.0, 0.0], "vehicle": ["av.1", "av.1", "hdv.2"], "x": [200.0, 220.0, 50.0],
-                      "lane": [0, 1, 1], "av": [True, True, False]})
+    tracks = _Tracks(
+        {
+            "time": [0.0, 2.0, 0.0],
+            "vehicle": ["av.1", "av.1", "hdv.2"],
+            "x": [200.0, 220.0, 50.0],
+            "lane": [0, 1, 1],
+            "av": [True, True, False],
+        }
+    )
     x, lane, av = tracks.at(1.0)  # hdv.2 was seen at t = 0 only: gone by t = 1
     np.testing.assert_allclose(x, [210.0])
     np.testing.assert_allclose(lane, [0.5])  # half-way through its lane change
@@ -153,9 +178,21 @@ def _pixels(gif: Path):
 
 def test_a_headless_gif_of_two_policies_on_the_same_traffic(tmp_path):
     gif = tmp_path / "merge.gif"
-    proc = subprocess.run([*REPLAY, f"gif={gif}", "policies=[always_merge,keep_lane]", "demand=[high]",
-                           "seeds=[1003]", "env.episode_s=15", "speed=3"], capture_output=True, text=True,
-                          timeout=300, env=_headless_env())
+    proc = subprocess.run(
+        [
+            *REPLAY,
+            f"gif={gif}",
+            "policies=[always_merge,keep_lane]",
+            "demand=[high]",
+            "seeds=[1003]",
+            "env.episode_s=15",
+            "speed=3",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=_headless_env(),
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     rows = [line for line in proc.stdout.splitlines() if line.startswith("{")]
     assert len(rows) == 2 and '"always_merge"' in rows[0] and '"keep_lane"' in rows[1]
@@ -164,8 +201,8 @@ def test_a_headless_gif_of_two_policies_on_the_same_traffic(tmp_path):
     # from t = 0 to the last recorded decision (13.5 s: the rollout stops at the truncation at 15 s
     # before its callback), a frame every speed / fps = 0.3 s, each shown for 100 ms
     assert len(frames) == round(13.5 / 0.3) + 1 and duration_ms == len(frames) * 100 and size[0] == 800
-    red = np.array([int(AV_COLOUR[i:i + 2], 16) for i in (1, 3, 5)])
-    grey = np.array([int(HDV_COLOUR[i:i + 2], 16) for i in (1, 3, 5)])
+    red = np.array([int(AV_COLOUR[i : i + 2], 16) for i in (1, 3, 5)])
+    grey = np.array([int(HDV_COLOUR[i : i + 2], 16) for i in (1, 3, 5)])
     last = frames[-1].astype(int)
     assert (np.abs(last - red).sum(-1) < 30).sum() > 50  # AVs drawn (red boxes)
     assert (np.abs(last - grey).sum(-1) < 30).sum() > 50  # human-driven vehicles drawn (grey boxes)

@@ -1,5 +1,6 @@
 """merge_rl.report on hand-made run folders: grouping, seeds, intervals, curves, bad input; the
 statistics behind the reports' intervals (merge_rl.evaluation.stats)."""
+
 from __future__ import annotations
 
 import math
@@ -9,8 +10,8 @@ import sys
 import numpy as np
 import pytest
 
-from merge_rl.evaluation.stats import mean_ci95, paired_comparison, t975
 from merge_rl.evaluation.report import ReportError, report
+from merge_rl.evaluation.stats import mean_ci95, paired_comparison, t975
 
 
 def _run(root, name, *, algo, seed, rewards, travel_time, lr=3e-4):
@@ -45,9 +46,11 @@ def test_runs_are_grouped_by_config_without_seed_with_t_intervals(tmp_path):
 def test_curves_of_unequal_length_are_cut_to_the_shortest_run(tmp_path):
     from merge_rl.evaluation.report import curves, group_runs, load_run
 
-    runs = [load_run(_run(tmp_path, "a", algo="poca", seed=0, rewards=[1, 2, 3, 4], travel_time=1.0)),
-            load_run(_run(tmp_path, "b", algo="poca", seed=1, rewards=[3, 4], travel_time=1.0))]
-    (steps, values), = curves(group_runs(runs)).values()
+    runs = [
+        load_run(_run(tmp_path, "a", algo="poca", seed=0, rewards=[1, 2, 3, 4], travel_time=1.0)),
+        load_run(_run(tmp_path, "b", algo="poca", seed=1, rewards=[3, 4], travel_time=1.0)),
+    ]
+    ((steps, values),) = curves(group_runs(runs)).values()
     np.testing.assert_array_equal(steps, [240, 480])
     np.testing.assert_array_equal(values, [[1, 2], [3, 4]])
 
@@ -78,12 +81,18 @@ def test_t_quantiles_are_students():
 
 def test_paired_comparison_with_the_best_rule_or_a_named_reference():
     def rows(policy, values, demand="high"):
-        return [{"policy": policy, "demand": demand, "seed": str(s), "mean_delay_s": str(v)}
-                for s, v in zip((1, 2, 3, 4), values)]
+        return [
+            {"policy": policy, "demand": demand, "seed": str(s), "mean_delay_s": str(v)}
+            for s, v in zip((1, 2, 3, 4), values)
+        ]
 
-    table = (rows("lc2013", [20.0, 18.0, 22.0]) + rows("zipper", [21.0, 19.0, 23.0])
-             + rows("trained_sampled", [16.0, 15.0, 18.0, 99.0]) + rows("trained_greedy", [1.0, 1.0, 1.0])
-             + rows("lc2013", [1.0, 1.0, 1.0], demand="low"))
+    table = (
+        rows("lc2013", [20.0, 18.0, 22.0])
+        + rows("zipper", [21.0, 19.0, 23.0])
+        + rows("trained_sampled", [16.0, 15.0, 18.0, 99.0])
+        + rows("trained_greedy", [1.0, 1.0, 1.0])
+        + rows("lc2013", [1.0, 1.0, 1.0], demand="low")
+    )
     c = paired_comparison(table, "trained_sampled", demand="high")
     assert c["reference"] == "lc2013" and c["seeds"] == [1, 2, 3]  # seed 4: no rule has it; trained_* are no rule
     assert math.isclose(c["policy_mean"], 49 / 3) and c["reference_mean"] == 20.0

@@ -1,4 +1,5 @@
 """benchmarks/time_to_quality.py's plumbing on a tiny budget (the benchmark itself is not run in CI)."""
+
 from __future__ import annotations
 
 import csv
@@ -15,9 +16,28 @@ def test_time_to_quality_trains_in_chunks_scores_each_and_writes_csv_and_plot(tm
     spec = importlib.util.spec_from_file_location("ttq", ROOT / "benchmarks" / "time_to_quality.py")
     ttq = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(ttq)
-    ttq.main(["--overrides", "experiment=smoke", "collector.total_frames=480", "--eval-overrides", "env.episode_s=90",
-              "--chunk", "1", "--seeds", "900", "--demand", "medium", "--rules", "always_merge", "keep_lane",
-              "--ratio", "0.01", "--out", str(tmp_path)])
+    ttq.main(
+        [
+            "--overrides",
+            "experiment=smoke",
+            "collector.total_frames=480",
+            "--eval-overrides",
+            "env.episode_s=90",
+            "--chunk",
+            "1",
+            "--seeds",
+            "900",
+            "--demand",
+            "medium",
+            "--rules",
+            "always_merge",
+            "keep_lane",
+            "--ratio",
+            "0.01",
+            "--out",
+            str(tmp_path),
+        ]
+    )
     rows = list(csv.DictReader(open(tmp_path / "time_to_quality.csv")))
     assert [int(r["frames"]) for r in rows] == [240, 480]  # two chunks of one iteration, resumed
     assert all(float(r["trained_medium"]) > 0 and float(r["best_rule_medium"]) > 0 for r in rows)

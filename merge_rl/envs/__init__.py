@@ -3,8 +3,15 @@
 The env's names load on first use, so that the pure pieces (``merge_rl.envs.observation``,
 ``reward``, ``slots``, ``delay``) import without torch, TorchRL or SUMO.
 """
-_LAZY = {"METRICS": "merge_env", "MergeEnv": "merge_env", "metrics_dict": "merge_env", "metric_names": "merge_env",
-         "SumoError": "sumo_session", "SumoSession": "sumo_session"}
+
+_LAZY = {
+    "METRICS": "merge_env",
+    "MergeEnv": "merge_env",
+    "metrics_dict": "merge_env",
+    "metric_names": "merge_env",
+    "SumoError": "sumo_session",
+    "SumoSession": "sumo_session",
+}
 
 __all__ = ["METRICS", "MergeEnv", "metric_names", "metrics_dict", "SumoError", "SumoSession"]
 

@@ -13,6 +13,7 @@ and ``total / due`` at the horizon is the evaluation's ``mean_delay_s``. For an 
 last reading is at most one decision step old, so the ledger's delay can fall short of SUMO's
 tripinfo ``timeLoss + departDelay`` by the loss of that last interval.
 """
+
 from __future__ import annotations
 
 import bisect
@@ -51,7 +52,7 @@ class DelayLedger:
     def advance(self, t: float) -> None:
         """Vehicles scheduled up to ``t`` become due (call before :meth:`insert` of the same step)."""
         n = bisect.bisect_right(self._times, t + 1e-9)
-        for v in self._ids[self._n_due:n]:
+        for v in self._ids[self._n_due : n]:
             if v not in self.inserted:
                 self._waiting.add(v)
                 self._waiting_sched += self.schedule[v]

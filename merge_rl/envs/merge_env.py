@@ -34,6 +34,7 @@ Keys:
 Specs are built once from the config (the env pickles; SUMO starts lazily in ``_reset``); the
 step clones a cached zero output and fills only live slots (TorchRL's PettingZoo pattern).
 """
+
 from __future__ import annotations
 
 import shutil
@@ -293,9 +294,18 @@ class MergeEnv(EnvBase):
         counts = self._count_step(now)
         # one vectorised pass over the AVs that need an observation (next) or a reward (acting)
         rows = nxt + [(s, v) for s, v in leaving if v in road.index]
-        view = self._view(road.x, road.speed, road.lane, road.av, [road.index[v] for _, v in rows],
-                          self.obs_params, with_gaps=True, merged=~road.merging, merge_s=road.merge_s,
-                          adjacent=road.adjacent)
+        view = self._view(
+            road.x,
+            road.speed,
+            road.lane,
+            road.av,
+            [road.index[v] for _, v in rows],
+            self.obs_params,
+            with_gaps=True,
+            merged=~road.merging,
+            merge_s=road.merge_s,
+            adjacent=road.adjacent,
+        )
         agents = self._observation(view, nxt, road)
         agents["reward"], reward_sums = self._reward(view, rows, acting, ev, counts)
         agent_done = np.zeros((self.n_slots, 1), bool)
@@ -305,11 +315,17 @@ class MergeEnv(EnvBase):
         done = self._true if now >= self.config.episode_s - 1e-6 else self._false
         # TensorDict._new_unsafe skips the per-leaf validation that TensorDict() performs: every
         # leaf here is built with its spec's shape and dtype, and validation costs ~15% of a step.
-        agents = TensorDict._new_unsafe({k: torch.from_numpy(v) for k, v in agents.items()},
-                                        batch_size=(self.n_slots,), device=self.device)
+        agents = TensorDict._new_unsafe(
+            {k: torch.from_numpy(v) for k, v in agents.items()}, batch_size=(self.n_slots,), device=self.device
+        )
         return TensorDict._new_unsafe(
-            {"agents": agents, "done": done.clone(), "terminated": self._false.clone(), "truncated": done.clone(),
-             "metrics": torch.from_numpy(metrics)},
+            {
+                "agents": agents,
+                "done": done.clone(),
+                "terminated": self._false.clone(),
+                "truncated": done.clone(),
+                "metrics": torch.from_numpy(metrics),
+            },
             batch_size=(),
             device=self.device,
         )
@@ -341,8 +357,9 @@ class MergeEnv(EnvBase):
             lane=lanes[:, _COL["lateral"]].astype(np.int64),
             merging=lanes[:, _COL["merging"]] > 0,
             merge_s=lanes[:, _COL["merge_s"]],
-            change=np.where(lanes[:, _COL["merging"]] > 0, lanes[:, _COL["merge_dir"]],
-                            lanes[:, _COL["move_dir"]]).astype(np.int64),
+            change=np.where(
+                lanes[:, _COL["merging"]] > 0, lanes[:, _COL["merge_dir"]], lanes[:, _COL["move_dir"]]
+            ).astype(np.int64),
             adjacent=lanes[:, _COL["adjacent"]].astype(np.int64),
             av=np.array([vid.startswith(AV_PREFIX) for vid in ids], dtype=bool),
         )
@@ -427,10 +444,11 @@ class MergeEnv(EnvBase):
         n = len(nxt)
         if n:
             sl = [s for s, _ in nxt]
-            out["ego"][sl, :self.base_ego_dim] = view.ego[:n]
+            out["ego"][sl, : self.base_ego_dim] = view.ego[:n]
             if cfg.merge_broadcast_m > 0:
-                out["ego"][sl, self.base_ego_dim] = merge_area_speed(road.x, road.speed, self.road.merge_points,
-                                                           cfg.merge_broadcast_m, cfg.speed_limit_mps)
+                out["ego"][sl, self.base_ego_dim] = merge_area_speed(
+                    road.x, road.speed, self.road.merge_points, cfg.merge_broadcast_m, cfg.speed_limit_mps
+                )
             out["neighbours"][sl] = view.neighbours[:n]
             out["neighbour_mask"][sl] = view.neighbour_mask[:n]
             out["mask"][sl] = True
@@ -456,12 +474,20 @@ class MergeEnv(EnvBase):
         session, ep = self.session, self.episode
         collisions, brakes = session.statistic("safety.collisions"), session.statistic("safety.emergencyBraking")
         due = ep.delay.due
-        counts = _StepCounts(now=now, collisions=collisions - ep.collisions, emergency_brakes=brakes - ep.emergency_brakes,
-                             delay_s=ep.delay.step(now), due=due - ep.due, waiting=ep.delay.waiting)
+        counts = _StepCounts(
+            now=now,
+            collisions=collisions - ep.collisions,
+            emergency_brakes=brakes - ep.emergency_brakes,
+            delay_s=ep.delay.step(now),
+            due=due - ep.due,
+            waiting=ep.delay.waiting,
+        )
         ep.collisions, ep.emergency_brakes, ep.due = collisions, brakes, due
         return counts
 
-    def _reward(self, view: LocalView, rows, acting, ev: StepEvents, counts: "_StepCounts") -> tuple[np.ndarray, np.ndarray]:
+    def _reward(
+        self, view: LocalView, rows, acting, ev: StepEvents, counts: "_StepCounts"
+    ) -> tuple[np.ndarray, np.ndarray]:
         """``(reward [N, 1], weighted term sums [len(self.terms)])`` of the agents that acted this step.
 
         ``rows`` are ``view``'s ``(slot, vehicle)`` rows; a vehicle that vanished (teleport,
@@ -469,8 +495,9 @@ class MergeEnv(EnvBase):
         """
         cfg = self.config.reward
         collided = np.array([v in ev.colliding for _, v in rows], dtype=bool)
-        ctx = rewards.StepContext(view, collided, counts.delay_s, self.config.action_interval_s, len(ev.arrived),
-                                  counts.emergency_brakes, cfg)
+        ctx = rewards.StepContext(
+            view, collided, counts.delay_s, self.config.action_interval_s, len(ev.arrived), counts.emergency_brakes, cfg
+        )
         agent, team = rewards.step_terms(ctx)
         w = rewards.weights(cfg)
         weighted = {name: w[name] * value for name, value in agent.items()}
@@ -481,30 +508,51 @@ class MergeEnv(EnvBase):
         for s, v in acting:
             j = row_of.get(s)
             if j is None:
-                terms = [w["collision"] if (v in ev.colliding and name == "collision") else
-                         (team_terms[name] if name in team_terms else 0.0) for name in self.terms]
+                terms = [
+                    w["collision"]
+                    if (v in ev.colliding and name == "collision")
+                    else (team_terms[name] if name in team_terms else 0.0)
+                    for name in self.terms
+                ]
             else:
                 terms = [weighted[name][j] if name in weighted else team_terms[name] for name in self.terms]
             reward[s] = sum(terms)
             sums += terms
         return reward, sums
 
-    def _metrics(self, ev: StepEvents, road: "_Road", n_agents, merges, failures, overflow, reward_sums,
-                 counts: "_StepCounts") -> np.ndarray:
+    def _metrics(
+        self, ev: StepEvents, road: "_Road", n_agents, merges, failures, overflow, reward_sums, counts: "_StepCounts"
+    ) -> np.ndarray:
         """The packed ``metrics`` vector of the step (names in :data:`METRICS`)."""
         cfg, ep = self.config, self.episode
         travel = sum(ev.arrive_times[v] - ep.depart_time.pop(v, ev.arrive_times[v]) for v in ev.arrived)
         x, speed = road.x, road.speed
         stuck = road.merging & (x >= road.merge_s - cfg.stuck_distance_m) & (speed < cfg.stuck_speed_mps)
         V = len(road.ids)
-        return np.array((
-            counts.now, V, n_agents, len(ev.departed), len(ev.arrived), travel,
-            counts.collisions, counts.emergency_brakes, len(ev.teleported),
-            merges, failures, int(stuck.sum()), overflow,
-            float(speed.sum()) / max(V, 1), sum(1 for v in ev.colliding if v.startswith(AV_PREFIX)),
-            counts.delay_s, counts.due, counts.waiting,
-            *reward_sums,
-        ), np.float32)
+        return np.array(
+            (
+                counts.now,
+                V,
+                n_agents,
+                len(ev.departed),
+                len(ev.arrived),
+                travel,
+                counts.collisions,
+                counts.emergency_brakes,
+                len(ev.teleported),
+                merges,
+                failures,
+                int(stuck.sum()),
+                overflow,
+                float(speed.sum()) / max(V, 1),
+                sum(1 for v in ev.colliding if v.startswith(AV_PREFIX)),
+                counts.delay_s,
+                counts.due,
+                counts.waiting,
+                *reward_sums,
+            ),
+            np.float32,
+        )
 
 
 class _StepCounts(NamedTuple):

@@ -20,6 +20,7 @@ With ``env.merge_broadcast_m`` > 0 the env appends to ego the merge area's mean 
 Also per agent, for the reward (:mod:`merge_rl.envs.reward`): ``local_speed``, the mean speed /
 v_max of the ego and every vehicle within range, its distance to the merge point and merged flag.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -59,8 +60,19 @@ def _road_keywords(lane, p: ObservationParams, merged, merge_s, adjacent):
     return merged, merge_s, adjacent
 
 
-def local_view(x, speed, lane, is_av, agents, p: ObservationParams, with_gaps: bool = False, *,
-               merged=None, merge_s=None, adjacent=None) -> LocalView:
+def local_view(
+    x,
+    speed,
+    lane,
+    is_av,
+    agents,
+    p: ObservationParams,
+    with_gaps: bool = False,
+    *,
+    merged=None,
+    merge_s=None,
+    adjacent=None,
+) -> LocalView:
     x = np.asarray(x, dtype=np.float64)
     speed = np.asarray(speed, dtype=np.float64)
     lane = np.asarray(lane, dtype=np.int64)
@@ -157,8 +169,20 @@ def _gaps(dx, target, agents, speed, v_ego, vehicle_length_m: float = 5.0, cap_s
 LEADER_FOLLOWER = ("own_leader", "own_follower", "adjacent_leader", "adjacent_follower")
 
 
-def leader_follower_view(x, speed, lane, is_av, agents, p: ObservationParams, with_gaps: bool = False,
-                         vehicle_length_m: float = 5.0, *, merged=None, merge_s=None, adjacent=None) -> LocalView:
+def leader_follower_view(
+    x,
+    speed,
+    lane,
+    is_av,
+    agents,
+    p: ObservationParams,
+    with_gaps: bool = False,
+    vehicle_length_m: float = 5.0,
+    *,
+    merged=None,
+    merge_s=None,
+    adjacent=None,
+) -> LocalView:
     """What cooperation needs (``env.actions=cooperative``): the ego and reward pieces of
     :func:`local_view`, with the neighbour set replaced by the leader and the follower in the own
     and in the adjacent lane (:data:`LEADER_FOLLOWER`, in that order, rows 0-3 of K >= 4), each
@@ -215,13 +239,24 @@ class Observation:
 OBSERVATIONS: dict[str, Observation] = {}
 
 
-def register_observation(name: str, view: Callable[..., LocalView], *, ego_dim: int = EGO_DIM,
-                         neighbour_dim: int = NEIGHBOUR_DIM, min_neighbours: int = 1, needs: str = "") -> Observation:
+def register_observation(
+    name: str,
+    view: Callable[..., LocalView],
+    *,
+    ego_dim: int = EGO_DIM,
+    neighbour_dim: int = NEIGHBOUR_DIM,
+    min_neighbours: int = 1,
+    needs: str = "",
+) -> Observation:
     """Register the observation ``name`` (``env.observation=<name>``); returns its entry."""
     entry = OBSERVATIONS[name] = Observation(name, view, ego_dim, neighbour_dim, min_neighbours, needs)
     return entry
 
 
 register_observation("local", local_view)  # the paper's: the K nearest within range
-register_observation("leader_follower", leader_follower_view, min_neighbours=4,
-                     needs="leader and follower in the own and the adjacent lane")
+register_observation(
+    "leader_follower",
+    leader_follower_view,
+    min_neighbours=4,
+    needs="leader and follower in the own and the adjacent lane",
+)

@@ -23,6 +23,7 @@ returns the term per agent (``[A]``, scope ``"agent"``) or one number for everyo
 from a field of its own. The env logs every weighted term per step (``metrics`` ``reward_<term>``,
 summed over the agents that acted). No SUMO here.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -57,8 +58,9 @@ class Term:
 REGISTERED: dict[str, Term] = {}
 
 
-def register_term(name: str, fn: Callable[[StepContext], object], *, scope: str,
-                  weight: Callable[[object], float] | None = None) -> Term:
+def register_term(
+    name: str, fn: Callable[[StepContext], object], *, scope: str, weight: Callable[[object], float] | None = None
+) -> Term:
     """Register the reward term ``name``; ``weight`` defaults to ``env.reward.weights.<name>`` (0 if absent)."""
     if scope not in (AGENT, TEAM):
         raise ValueError(f"scope must be {AGENT!r} or {TEAM!r}, got {scope!r}")
@@ -74,14 +76,26 @@ def merge_term(distance_m: np.ndarray, merged: np.ndarray, d: float) -> np.ndarr
 
 
 register_term("speed", lambda ctx: ctx.view.local_speed, scope=AGENT, weight=lambda cfg: cfg.w_speed)
-register_term("merge", lambda ctx: merge_term(ctx.view.distance_m, ctx.view.merged, ctx.config.merge_threshold_m),
-              scope=AGENT, weight=lambda cfg: cfg.w_merge)
-register_term("collision", lambda ctx: np.asarray(ctx.collided, dtype=np.float64), scope=AGENT,
-              weight=lambda cfg: -cfg.collision_penalty)
+register_term(
+    "merge",
+    lambda ctx: merge_term(ctx.view.distance_m, ctx.view.merged, ctx.config.merge_threshold_m),
+    scope=AGENT,
+    weight=lambda cfg: cfg.w_merge,
+)
+register_term(
+    "collision",
+    lambda ctx: np.asarray(ctx.collided, dtype=np.float64),
+    scope=AGENT,
+    weight=lambda cfg: -cfg.collision_penalty,
+)
 register_term("delay", lambda ctx: ctx.delay_s / ctx.interval_s, scope=TEAM, weight=lambda cfg: -cfg.w_delay)
 register_term("discharge", lambda ctx: float(ctx.discharged), scope=TEAM, weight=lambda cfg: cfg.w_discharge)
-register_term("emergency_brake", lambda ctx: float(ctx.emergency_brakes), scope=TEAM,
-              weight=lambda cfg: -cfg.emergency_brake_penalty)
+register_term(
+    "emergency_brake",
+    lambda ctx: float(ctx.emergency_brakes),
+    scope=TEAM,
+    weight=lambda cfg: -cfg.emergency_brake_penalty,
+)
 
 AGENT_TERMS = ("speed", "merge", "collision")  # the built-in terms, in the order they are summed
 TEAM_TERMS = ("delay", "discharge", "emergency_brake")
@@ -102,10 +116,13 @@ def _ctx(view=None, collided=None, cfg=None, delay_s=0.0, interval_s=1.0, discha
     return StepContext(view, collided, delay_s, interval_s, discharged, emergency_brakes, cfg)
 
 
-def team_terms(delay_s: float, interval_s: float, discharged: int, emergency_brakes: float, cfg=None) -> dict[str, float]:
+def team_terms(
+    delay_s: float, interval_s: float, discharged: int, emergency_brakes: float, cfg=None
+) -> dict[str, float]:
     """Unweighted team terms of one step (the same for every agent)."""
-    ctx = _ctx(cfg=cfg, delay_s=delay_s, interval_s=interval_s, discharged=discharged,
-               emergency_brakes=emergency_brakes)
+    ctx = _ctx(
+        cfg=cfg, delay_s=delay_s, interval_s=interval_s, discharged=discharged, emergency_brakes=emergency_brakes
+    )
     return {n: REGISTERED[n].fn(ctx) for n in term_names() if REGISTERED[n].scope == TEAM}
 
 

@@ -5,6 +5,7 @@ index, deterministic) -> done on the step its vehicle leaves -> free again only 
 assignment on, so a leaving vehicle's final transition is never confused with a newcomer.
 AVs that find no free slot are an overflow: counted and reported, never a crash.
 """
+
 from __future__ import annotations
 
 import heapq

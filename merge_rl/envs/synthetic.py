@@ -28,6 +28,7 @@ earns ``n / 2^n`` per step before penalties. The shared reward makes agent ``i``
 (it depends on everyone's action), which the counterfactual baseline ``b_i(s, a_-i)`` of MA-POCA
 removes; treating a leaver as absorbed (IPPO/MAPPO) also biases agents towards staying.
 """
+
 from __future__ import annotations
 
 import torch
@@ -42,10 +43,20 @@ class SyntheticMergeEnv(EnvBase):
     batch_locked = True
 
     def __init__(
-        self, num_envs: int = 16, n_slots: int = 6, *, ego_dim: int = 2, neighbour_dim: int = 2,
-        horizon: int = 32, arrival_prob: float = 0.5, max_wait: int = 8,
-        timeout_penalty: float = 1.0, collision_penalty: float = 0.0, n_neighbours: int | None = None,
-        seed: int = 0, device: str = "cpu",
+        self,
+        num_envs: int = 16,
+        n_slots: int = 6,
+        *,
+        ego_dim: int = 2,
+        neighbour_dim: int = 2,
+        horizon: int = 32,
+        arrival_prob: float = 0.5,
+        max_wait: int = 8,
+        timeout_penalty: float = 1.0,
+        collision_penalty: float = 0.0,
+        n_neighbours: int | None = None,
+        seed: int = 0,
+        device: str = "cpu",
     ) -> None:
         if ego_dim < 1 or neighbour_dim < 1 or n_slots < 2:
             raise ValueError("need ego_dim >= 1, neighbour_dim >= 1 and n_slots >= 2")
@@ -60,8 +71,9 @@ class SyntheticMergeEnv(EnvBase):
         B, N = num_envs, n_slots
         # others[i] = agent i's neighbour rows: the K slots after i (cyclically), in slot order
         # (K = N - 1: all the slots j != i)
-        self._others = torch.tensor([sorted((i + d) % N for d in range(1, K + 1)) for i in range(N)],
-                                    device=self.device)
+        self._others = torch.tensor(
+            [sorted((i + d) % N for d in range(1, K + 1)) for i in range(N)], device=self.device
+        )
         flag = dict(n=2, dtype=torch.bool)
         self.observation_spec = Composite(
             agents=Composite(
@@ -74,9 +86,7 @@ class SyntheticMergeEnv(EnvBase):
             ),
             shape=(B,),
         )
-        self.action_spec = Composite(
-            agents=Composite(action=Categorical(2, shape=(B, N)), shape=(B, N)), shape=(B,)
-        )
+        self.action_spec = Composite(agents=Composite(action=Categorical(2, shape=(B, N)), shape=(B, N)), shape=(B,))
         self.reward_spec = Composite(agents=Composite(reward=Unbounded((B, N, 1)), shape=(B, N)), shape=(B,))
         self.done_spec = Composite(
             done=Categorical(shape=(B, 1), **flag),
@@ -118,11 +128,16 @@ class SyntheticMergeEnv(EnvBase):
         rel = torch.where(nmask.unsqueeze(-1), rel, 0)
         B, N = self.batch_size[0], self.n_slots
         return TensorDict(
-            {"ego": f[..., : self.ego_dim], "neighbours": rel[..., : self.neighbour_dim],
-             "neighbour_mask": nmask, "mask": present.clone(),
-             # both actions legal for a present agent, only "wait" in an empty slot
-             "action_mask": torch.stack([torch.ones_like(present), present], -1)},
-            batch_size=(B, N), device=self.device,
+            {
+                "ego": f[..., : self.ego_dim],
+                "neighbours": rel[..., : self.neighbour_dim],
+                "neighbour_mask": nmask,
+                "mask": present.clone(),
+                # both actions legal for a present agent, only "wait" in an empty slot
+                "action_mask": torch.stack([torch.ones_like(present), present], -1),
+            },
+            batch_size=(B, N),
+            device=self.device,
         )
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
@@ -134,10 +149,13 @@ class SyntheticMergeEnv(EnvBase):
         self._arrive(r & (self._rand(self.n_slots) < self.arrival_prob))
         false = torch.zeros(self.batch_size + (1,), dtype=torch.bool, device=self.device)
         agents = self._observe()
-        agents.update({"done": agents["mask"].unsqueeze(-1) & False, "terminated": agents["mask"].unsqueeze(-1) & False})
+        agents.update(
+            {"done": agents["mask"].unsqueeze(-1) & False, "terminated": agents["mask"].unsqueeze(-1) & False}
+        )
         return TensorDict(
             {"agents": agents, "done": false, "terminated": false.clone(), "truncated": false.clone()},
-            batch_size=self.batch_size, device=self.device,
+            batch_size=self.batch_size,
+            device=self.device,
         )
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -147,8 +165,11 @@ class SyntheticMergeEnv(EnvBase):
         self._wait = self._wait + present.long()
         merged = go & (n_go == 1)
         timed_out = present & ~merged & (self._wait >= self.max_wait)
-        team = ((n_go == 1).float() - self.collision_penalty * (n_go >= 2).float()
-                - self.timeout_penalty * timed_out.sum(-1, keepdim=True))  # [B, 1]
+        team = (
+            (n_go == 1).float()
+            - self.collision_penalty * (n_go >= 2).float()
+            - self.timeout_penalty * timed_out.sum(-1, keepdim=True)
+        )  # [B, 1]
         reward = torch.where(present, team, 0.0).unsqueeze(-1)
         leaving = merged | timed_out
         free = ~present  # slots empty during this step (a leaver's slot waits one step)
@@ -160,7 +181,8 @@ class SyntheticMergeEnv(EnvBase):
         agents.update({"reward": reward, "done": leaving.unsqueeze(-1), "terminated": leaving.unsqueeze(-1).clone()})
         return TensorDict(
             {"agents": agents, "done": done, "terminated": torch.zeros_like(done), "truncated": done.clone()},
-            batch_size=self.batch_size, device=self.device,
+            batch_size=self.batch_size,
+            device=self.device,
         )
 
 
@@ -209,14 +231,34 @@ class SyntheticCreditEnv(SyntheticMergeEnv):
     """
 
     def __init__(
-        self, num_envs: int = 16, n_slots: int = 16, *, ego_dim: int = 2, neighbour_dim: int = 2,
-        horizon: int = 32, arrival_prob: float = 0.5, leave_prob: float = 0.1, n_neighbours: int | None = 3,
-        seed: int = 0, device: str = "cpu",
+        self,
+        num_envs: int = 16,
+        n_slots: int = 16,
+        *,
+        ego_dim: int = 2,
+        neighbour_dim: int = 2,
+        horizon: int = 32,
+        arrival_prob: float = 0.5,
+        leave_prob: float = 0.1,
+        n_neighbours: int | None = 3,
+        seed: int = 0,
+        device: str = "cpu",
     ) -> None:
         # age is stored in the parent's ``_wait`` and observed as ``wait / max_wait``
-        super().__init__(num_envs, n_slots, ego_dim=ego_dim, neighbour_dim=neighbour_dim, horizon=horizon,
-                         arrival_prob=arrival_prob, max_wait=horizon, timeout_penalty=0.0,
-                         collision_penalty=0.0, n_neighbours=n_neighbours, seed=seed, device=device)
+        super().__init__(
+            num_envs,
+            n_slots,
+            ego_dim=ego_dim,
+            neighbour_dim=neighbour_dim,
+            horizon=horizon,
+            arrival_prob=arrival_prob,
+            max_wait=horizon,
+            timeout_penalty=0.0,
+            collision_penalty=0.0,
+            n_neighbours=n_neighbours,
+            seed=seed,
+            device=device,
+        )
         self.leave_prob = leave_prob
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -238,5 +280,6 @@ class SyntheticCreditEnv(SyntheticMergeEnv):
         agents.update({"reward": reward, "done": leaving.unsqueeze(-1), "terminated": leaving.unsqueeze(-1).clone()})
         return TensorDict(
             {"agents": agents, "done": done, "terminated": torch.zeros_like(done), "truncated": done.clone()},
-            batch_size=self.batch_size, device=self.device,
+            batch_size=self.batch_size,
+            device=self.device,
         )

@@ -12,6 +12,7 @@ right one ends there), one after it.
 AVs are red and human-driven vehicles grey, each a ``vehicle_length_m`` x 1.8 m box behind its
 front position.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -53,10 +54,18 @@ class _Tracks:
         return np.asarray(xs), np.asarray(lanes), np.asarray(avs, bool)
 
 
-def merge_animation(trajectories: Mapping[str, Mapping[str, Sequence]], path: str | Path, *, merge_x: float,
-                    x_range: tuple[float, float], speed: float = 1.0, fps: int = 10,
-                    vehicle_length_m: float = 5.0, title: str | None = None,
-                    lanes: Sequence[tuple[int, float, float]] | None = None) -> Path:
+def merge_animation(
+    trajectories: Mapping[str, Mapping[str, Sequence]],
+    path: str | Path,
+    *,
+    merge_x: float,
+    x_range: tuple[float, float],
+    speed: float = 1.0,
+    fps: int = 10,
+    vehicle_length_m: float = 5.0,
+    title: str | None = None,
+    lanes: Sequence[tuple[int, float, float]] | None = None,
+) -> Path:
     """Write a GIF of ``trajectories`` (panel label -> recorder columns) to ``path``.
 
     ``speed``: simulated seconds per second of the GIF; ``fps``: frames per second of the GIF (a
@@ -82,12 +91,20 @@ def merge_animation(trajectories: Mapping[str, Mapping[str, Sequence]], path: st
         for lateral, a, b in road:
             a, b = max(a, lo), min(b, hi)
             if b > a:
-                ax.add_patch(plt.Rectangle((a, (lateral - 1) * LANE_WIDTH_M), b - a, LANE_WIDTH_M, color=ROAD_COLOUR,
-                                           linewidth=0))
+                ax.add_patch(
+                    plt.Rectangle(
+                        (a, (lateral - 1) * LANE_WIDTH_M), b - a, LANE_WIDTH_M, color=ROAD_COLOUR, linewidth=0
+                    )
+                )
         for lateral, a, b in road:
             if lateral > low and min(b, hi) > max(a, lo):  # lane markings between neighbours
-                ax.plot([max(a, lo), min(b, hi)], [(lateral - 1) * LANE_WIDTH_M] * 2, color="white",
-                        linestyle=(0, (4, 6)), linewidth=0.8)
+                ax.plot(
+                    [max(a, lo), min(b, hi)],
+                    [(lateral - 1) * LANE_WIDTH_M] * 2,
+                    color="white",
+                    linestyle=(0, (4, 6)),
+                    linewidth=0.8,
+                )
         ax.axvline(merge_x, color="black", linestyle="--", linewidth=0.8)
         ax.set_xlim(lo, hi)
         ax.set_ylim((low - 1) * LANE_WIDTH_M - 0.6, top * LANE_WIDTH_M + 0.6)
@@ -102,8 +119,9 @@ def merge_animation(trajectories: Mapping[str, Mapping[str, Sequence]], path: st
     for ax in axes[:-1, 0]:
         ax.set_xticklabels([])
     clock = fig.text(0.99, 0.98, "", ha="right", va="top", fontsize=8)
-    fig.text(0.01, 0.98, (title + "   " if title else "") + "red: AV, grey: human-driven", ha="left", va="top",
-             fontsize=8)
+    fig.text(
+        0.01, 0.98, (title + "   " if title else "") + "red: AV, grey: human-driven", ha="left", va="top", fontsize=8
+    )
     fig.tight_layout(rect=(0, 0, 1, 0.93 if len(panels) > 1 else 0.85))
 
     def draw(i: int):
@@ -114,8 +132,12 @@ def merge_animation(trajectories: Mapping[str, Mapping[str, Sequence]], path: st
             x, lane, av = x[keep], lane[keep], av[keep]
             y = (lane - 0.5) * LANE_WIDTH_M  # lane centres: -1.6 m (lane 0), +1.6 m (lane 1), ...
             w = CAR_WIDTH_M / 2
-            cars.set_verts([[(xi - vehicle_length_m, yi - w), (xi, yi - w), (xi, yi + w), (xi - vehicle_length_m, yi + w)]
-                            for xi, yi in zip(x, y)])
+            cars.set_verts(
+                [
+                    [(xi - vehicle_length_m, yi - w), (xi, yi - w), (xi, yi + w), (xi - vehicle_length_m, yi + w)]
+                    for xi, yi in zip(x, y)
+                ]
+            )
             cars.set_facecolors([AV_COLOUR if a else HDV_COLOUR for a in av])
         clock.set_text(f"t = {when:5.1f} s   ({speed:g}x real time)")
         return [*artists, clock]

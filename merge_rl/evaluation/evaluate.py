@@ -26,6 +26,7 @@ episode), ``summary.csv`` / ``summary.md`` (mean and 95% t-interval per policy a
 episode of ``timespace_policy`` at ``timespace_demand``, ``timespace_seed``), with
 ``timespace_<policy>.png`` / ``.csv`` of ``timespace_compare`` on the same demand and seed.
 """
+
 from __future__ import annotations
 
 import csv
@@ -44,8 +45,8 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import OmegaConf
 from tqdm.auto import tqdm
 
-from merge_rl.config import TRAINED_POLICIES, ConfigError, EnvConfig, EvalConfig, RuleConfig, default_checkpoint
 from merge_rl.composition import compose
+from merge_rl.config import TRAINED_POLICIES, ConfigError, EnvConfig, EvalConfig, RuleConfig, default_checkpoint
 from merge_rl.envs import MergeEnv
 from merge_rl.evaluation.plotting import comparison_chart, time_space_diagram
 from merge_rl.evaluation.summary import HEADLINE_KEYS, SUMMARY_KEYS, aggregate, episode_summary
@@ -57,8 +58,19 @@ from merge_rl.training.policy import load_policy
 # the road and the traffic (demand and the AV share: every policy meets the same vehicles; each AV acts on its
 # own observation, so a policy trained at one share runs at any), the horizon, the metric
 # definitions and the tooling (SUMO backend and extra args)
-EVAL_ENV_FIELDS = ("road", "demand", "demand_levels_vph", "av_share", "episode_s", "merge_hold_share", "emergency_decel_mps2",
-                   "stuck_speed_mps", "stuck_distance_m", "backend", "sumo_extra_args")
+EVAL_ENV_FIELDS = (
+    "road",
+    "demand",
+    "demand_levels_vph",
+    "av_share",
+    "episode_s",
+    "merge_hold_share",
+    "emergency_decel_mps2",
+    "stuck_speed_mps",
+    "stuck_distance_m",
+    "backend",
+    "sumo_extra_args",
+)
 ROW_KEYS = ("policy", "demand", "seed", "episode", "episode_seed", *SUMMARY_KEYS)
 
 
@@ -74,8 +86,10 @@ def checkpoint_path(cfg: EvalConfig) -> Path:
     path = Path(cfg.checkpoint) if cfg.checkpoint else default_checkpoint(cfg.env)
     if not path.exists():
         what = "the pretrained policy" if not cfg.checkpoint else "checkpoint"
-        raise ConfigError(f"checkpoint: {what} {str(path)!r} does not exist; pass checkpoint=PATH (a checkpoint "
-                          "or run folder) or leave `trained` out of policies")
+        raise ConfigError(
+            f"checkpoint: {what} {str(path)!r} does not exist; pass checkpoint=PATH (a checkpoint "
+            "or run folder) or leave `trained` out of policies"
+        )
     return resolve_checkpoint(path)
 
 
@@ -105,8 +119,11 @@ def policy_env(policy: str, demand: str, env: EnvConfig, trained_env: EnvConfig 
 def _env_notes(env: EnvConfig, trained_env: EnvConfig) -> list[str]:
     ours = dataclasses.asdict(policy_env("trained", env.demand, env, trained_env))
     theirs = dataclasses.asdict(env)
-    return [f"note: trained runs with its checkpoint's env.{k}={ours[k]!r} (evaluation env: {theirs[k]!r})"
-            for k in ours if k not in EVAL_ENV_FIELDS and ours[k] != theirs[k] and k != "control"]
+    return [
+        f"note: trained runs with its checkpoint's env.{k}={ours[k]!r} (evaluation env: {theirs[k]!r})"
+        for k in ours
+        if k not in EVAL_ENV_FIELDS and ours[k] != theirs[k] and k != "control"
+    ]
 
 
 # -- one job --------------------------------------------------------------------------------
@@ -147,8 +164,9 @@ class Job:
     rules: RuleConfig = dataclasses.field(default_factory=RuleConfig)  # parameters of the rule policies
 
 
-def make_policy(name: str, seed: int, checkpoint: str | None = None, env: EnvConfig | None = None,
-                rules: RuleConfig | None = None):
+def make_policy(
+    name: str, seed: int, checkpoint: str | None = None, env: EnvConfig | None = None, rules: RuleConfig | None = None
+):
     """The TensorDict module of policy ``name``; ``random`` is seeded by ``seed``; the rules read
     ``env``'s normalised observation with the parameters ``rules``."""
     if name in TRAINED_POLICIES:
@@ -169,8 +187,16 @@ def run_job(job: Job) -> tuple[list[dict], dict | None]:
             with torch.no_grad():
                 r = env.rollout(10**7, policy, break_when_any_done=True, callback=recorder)
             summary = episode_summary(r["next", "metrics"], job.env.episode_s)
-            rows.append({"policy": job.policy, "demand": job.demand, "seed": job.seed, "episode": episode,
-                         "episode_seed": env.episode_seed, **summary})
+            rows.append(
+                {
+                    "policy": job.policy,
+                    "demand": job.demand,
+                    "seed": job.seed,
+                    "episode": episode,
+                    "episode_seed": env.episode_seed,
+                    **summary,
+                }
+            )
             if recorder is not None:
                 trajectory = recorder.columns
     finally:
@@ -185,12 +211,26 @@ def _run_job_in_worker(job: Job) -> tuple[list[dict], dict | None]:
 
 # -- the evaluation -------------------------------------------------------------------------
 def make_jobs(cfg: EvalConfig, checkpoint: Path | None = None, trained_env: EnvConfig | None = None) -> list[Job]:
-    where = (cfg.timespace_demand or cfg.demand[-1], cfg.timespace_seed if cfg.timespace_seed is not None else cfg.seeds[0])
+    where = (
+        cfg.timespace_demand or cfg.demand[-1],
+        cfg.timespace_seed if cfg.timespace_seed is not None else cfg.seeds[0],
+    )
     drawn = {cfg.timespace_policy or cfg.policies[0], cfg.timespace_compare} - {None}
-    return [Job(policy, demand, seed, cfg.episodes, policy_env(policy, demand, cfg.env, trained_env),
-                str(checkpoint) if policy in TRAINED_POLICIES else None,
-                record=policy in drawn and (demand, seed) == where, rules=cfg.rules)
-            for policy in cfg.policies for demand in cfg.demand for seed in cfg.seeds]
+    return [
+        Job(
+            policy,
+            demand,
+            seed,
+            cfg.episodes,
+            policy_env(policy, demand, cfg.env, trained_env),
+            str(checkpoint) if policy in TRAINED_POLICIES else None,
+            record=policy in drawn and (demand, seed) == where,
+            rules=cfg.rules,
+        )
+        for policy in cfg.policies
+        for demand in cfg.demand
+        for seed in cfg.seeds
+    ]
 
 
 def evaluate(cfg: EvalConfig | Sequence[str] | None = None) -> list[dict]:
@@ -242,8 +282,15 @@ def _out_dir(cfg: EvalConfig) -> Path:
 
 
 # -- outputs --------------------------------------------------------------------------------
-_DIGITS = {"merge_success_rate": 3, "mean_speed_mps": 2, "mean_travel_time_s": 1, "mean_delay_s": 1, "throughput_vph": 0,
-           "collisions_per_1000_veh": 2, "emergency_brakes_per_1000_veh": 2}
+_DIGITS = {
+    "merge_success_rate": 3,
+    "mean_speed_mps": 2,
+    "mean_travel_time_s": 1,
+    "mean_delay_s": 1,
+    "throughput_vph": 0,
+    "collisions_per_1000_veh": 2,
+    "emergency_brakes_per_1000_veh": 2,
+}
 
 
 def _cell(metric: str, mean: float, half: float) -> str:
@@ -256,8 +303,7 @@ def summary_markdown(summary: Sequence[dict], metrics: Sequence[str] = HEADLINE_
     head = ["policy", "demand", "n", *metrics]
     lines = ["| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
     for s in summary:
-        cells = [s["policy"], s["demand"], str(s["n"]),
-                 *(_cell(m, s[f"{m}_mean"], s[f"{m}_ci95"]) for m in metrics)]
+        cells = [s["policy"], s["demand"], str(s["n"]), *(_cell(m, s[f"{m}_mean"], s[f"{m}_ci95"]) for m in metrics)]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
@@ -276,15 +322,19 @@ def write_time_space(stem: Path, job: Job, trajectory: dict) -> None:
     e, road = job.env, job.env.road_model
     merge = road.merge_points[-1]
     fig = time_space_diagram(
-        trajectory, merge_x=merge, speed_max=e.speed_limit_mps,
+        trajectory,
+        merge_x=merge,
+        speed_max=e.speed_limit_mps,
         x_range=(0.0, merge + min(road.length_m - merge, 200.0)),
-        title=f"{job.policy}, demand {job.demand}, seed {job.seed} (episode 0)")
+        title=f"{job.policy}, demand {job.demand}, seed {job.seed} (episode 0)",
+    )
     fig.savefig(stem.with_suffix(".png"), dpi=120)
     plt.close(fig)
 
 
-def write_outputs(rows: list[dict], out_dir: Path, cfg: EvalConfig, recorded_job: Job | None = None,
-                  trajectory: dict | None = None) -> None:
+def write_outputs(
+    rows: list[dict], out_dir: Path, cfg: EvalConfig, recorded_job: Job | None = None, trajectory: dict | None = None
+) -> None:
     """results.csv/json, summary.csv/md, one comparison PNG per headline metric, the time-space diagram."""
     _write_csv(out_dir / "results.csv", rows, ROW_KEYS)
     (out_dir / "results.json").write_text(json.dumps(rows, indent=1))
@@ -292,9 +342,11 @@ def write_outputs(rows: list[dict], out_dir: Path, cfg: EvalConfig, recorded_job
     _write_csv(out_dir / "summary.csv", summary, list(summary[0]))
     table = summary_markdown(summary)
     n_eps = len(cfg.seeds) * cfg.episodes
-    note = (f"Mean ± half width of the 95% t-interval over {n_eps} episodes per cell "
-            f"(seeds {cfg.seeds[0]}..{cfg.seeds[-1]}, {cfg.episodes} episode(s) each, "
-            f"{cfg.env.episode_s:g} s horizon).\n")
+    note = (
+        f"Mean ± half width of the 95% t-interval over {n_eps} episodes per cell "
+        f"(seeds {cfg.seeds[0]}..{cfg.seeds[-1]}, {cfg.episodes} episode(s) each, "
+        f"{cfg.env.episode_s:g} s horizon).\n"
+    )
     (out_dir / "summary.md").write_text(table + "\n" + note)
     for metric in HEADLINE_KEYS:
         fig = comparison_chart(rows, metric, policies=cfg.policies, demands=cfg.demand)

@@ -3,6 +3,7 @@
 Inputs are plain sequences and dicts (rows of ``results.csv``, a recorded trajectory); the only
 project import is the 95% interval helper (:mod:`merge_rl.evaluation.stats`).
 """
+
 from __future__ import annotations
 
 from typing import Mapping, Sequence
@@ -16,8 +17,12 @@ import numpy as np  # noqa: E402
 from merge_rl.evaluation.stats import mean_ci95  # noqa: E402
 
 
-def learning_curve(curves: Mapping[str, tuple[Sequence[float], Sequence[float]]], *,
-                   ylabel: str = "mean episode reward", title: str | None = None):
+def learning_curve(
+    curves: Mapping[str, tuple[Sequence[float], Sequence[float]]],
+    *,
+    ylabel: str = "mean episode reward",
+    title: str | None = None,
+):
     """Reward against environment steps (as the paper's Fig. 2), one line per label.
 
     ``curves[label] = (env_steps, values)``; a label with several runs may pass
@@ -58,8 +63,15 @@ def _unique(values) -> list:
     return list(dict.fromkeys(values))
 
 
-def comparison_chart(rows: Sequence[Mapping], metric: str, *, policies: Sequence[str] | None = None,
-                     demands: Sequence[str] | None = None, ylabel: str | None = None, title: str | None = None):
+def comparison_chart(
+    rows: Sequence[Mapping],
+    metric: str,
+    *,
+    policies: Sequence[str] | None = None,
+    demands: Sequence[str] | None = None,
+    ylabel: str | None = None,
+    title: str | None = None,
+):
     """Bars of the mean of ``metric`` with 95% t-intervals, one bar per policy, grouped by demand.
 
     ``rows``: dicts with at least ``policy``, ``demand`` and ``metric`` (one per episode, as the
@@ -75,23 +87,36 @@ def comparison_chart(rows: Sequence[Mapping], metric: str, *, policies: Sequence
         stats = [mean_ci95(r[metric] for r in rows if r["policy"] == policy and r["demand"] == d) for d in demands]
         mean = np.array([m for m, _ in stats], float)
         half = np.nan_to_num(np.array([h for _, h in stats], float))
-        ax.bar(x + (i - (len(policies) - 1) / 2) * width, mean, width, yerr=half, capsize=3, label=policy,
-               color=plt.cm.tab10(i % 10), edgecolor="black", linewidth=0.4)
+        ax.bar(
+            x + (i - (len(policies) - 1) / 2) * width,
+            mean,
+            width,
+            yerr=half,
+            capsize=3,
+            label=policy,
+            color=plt.cm.tab10(i % 10),
+            edgecolor="black",
+            linewidth=0.4,
+        )
     ax.set_xticks(x, demands)
     ax.set_xlabel("demand")
     ax.set_ylabel(ylabel or METRIC_LABELS.get(metric, metric))
     n = _unique(sum(1 for r in rows if r["policy"] == p and r["demand"] == d) for p in policies for d in demands)
-    ax.set_title(title or f"{METRIC_LABELS.get(metric, metric)} (mean, 95% CI, n={'/'.join(map(str, n))})",
-                 fontsize=9)
+    ax.set_title(title or f"{METRIC_LABELS.get(metric, metric)} (mean, 95% CI, n={'/'.join(map(str, n))})", fontsize=9)
     ax.grid(axis="y", alpha=0.3)
     ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
     fig.tight_layout()
     return fig
 
 
-def time_space_diagram(trajectory: Mapping[str, Sequence], *, merge_x: float | None = None,
-                       x_range: tuple[float, float] | None = None, speed_max: float | None = None,
-                       title: str | None = None):
+def time_space_diagram(
+    trajectory: Mapping[str, Sequence],
+    *,
+    merge_x: float | None = None,
+    x_range: tuple[float, float] | None = None,
+    speed_max: float | None = None,
+    title: str | None = None,
+):
     """Position against time of every vehicle, coloured by speed; AVs drawn with a black outline.
 
     ``trajectory``: equal-length columns ``time`` [s], ``vehicle`` (id), ``x`` (position along the
@@ -120,12 +145,14 @@ def time_space_diagram(trajectory: Mapping[str, Sequence], *, merge_x: float | N
         segs[bool(av[i])].append(((t[i], x[i]), (t[i + 1], x[i + 1])))
         colours[bool(av[i])].append(0.5 * (v[i] + v[i + 1]))
     fig, ax = plt.subplots(figsize=(7, 4))
-    ax.add_collection(LineCollection(segs[False], array=np.asarray(colours[False]), cmap=cmap, norm=norm,
-                                     linewidths=0.9))
+    ax.add_collection(
+        LineCollection(segs[False], array=np.asarray(colours[False]), cmap=cmap, norm=norm, linewidths=0.9)
+    )
     if segs[True]:
         ax.add_collection(LineCollection(segs[True], colors="black", linewidths=2.6))
-        ax.add_collection(LineCollection(segs[True], array=np.asarray(colours[True]), cmap=cmap, norm=norm,
-                                         linewidths=1.4))
+        ax.add_collection(
+            LineCollection(segs[True], array=np.asarray(colours[True]), cmap=cmap, norm=norm, linewidths=1.4)
+        )
     if len(t):
         ax.set_xlim(float(t.min()), float(t.max()))
         ax.set_ylim(*(x_range or (float(x.min()), float(x.max()))))
@@ -133,8 +160,10 @@ def time_space_diagram(trajectory: Mapping[str, Sequence], *, merge_x: float | N
         ax.axhline(merge_x, color="black", linestyle="--", linewidth=0.8)
     sm = plt.cm.ScalarMappable(norm=norm, cmap=cmap)
     fig.colorbar(sm, ax=ax, label="speed [m/s]")
-    handles = [Line2D([], [], color="tab:green", lw=0.9, label="human-driven"),
-               Line2D([], [], color="tab:green", lw=1.4, path_effects=_outline(), label="AV")]
+    handles = [
+        Line2D([], [], color="tab:green", lw=0.9, label="human-driven"),
+        Line2D([], [], color="tab:green", lw=1.4, path_effects=_outline(), label="AV"),
+    ]
     if merge_x is not None:
         handles.append(Line2D([], [], color="black", ls="--", lw=0.8, label="lane end / merge"))
     ax.legend(handles=handles, fontsize=7, loc="upper left")

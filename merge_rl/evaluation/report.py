@@ -11,6 +11,7 @@ Per group: the final greedy evaluation on the held-out ``logger.eval_seeds`` (th
 row of each run) and the last training episode reward, as mean and 95% t-interval over seeds;
 and the mean episode reward against environment steps with a min-max band over seeds.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -140,8 +141,10 @@ def report(root: str | Path, out_dir: str | Path | None = None) -> list[dict]:
     out = Path(out_dir) if out_dir else Path(root)
     out.mkdir(parents=True, exist_ok=True)
     text = markdown(rows)
-    (out / "report.md").write_text(f"# Sweep report: {root}\n\nFinal greedy evaluation (held-out `logger.eval_seeds`) "
-                                   "and last training episode reward, mean ± 95% t-interval over runs.\n\n" + text)
+    (out / "report.md").write_text(
+        f"# Sweep report: {root}\n\nFinal greedy evaluation (held-out `logger.eval_seeds`) "
+        "and last training episode reward, mean ± 95% t-interval over runs.\n\n" + text
+    )
     with open(out / "report.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(rows[0]))
         writer.writeheader()

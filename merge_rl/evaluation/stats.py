@@ -1,5 +1,6 @@
 """95% t-intervals of a mean and of a paired difference: the statistics of evaluation tables,
 reports, plots and the comparisons of a policy with the best rule."""
+
 from __future__ import annotations
 
 import math
@@ -29,8 +30,14 @@ def mean_ci95(values: Iterable[float]) -> tuple[float, float]:
     return mean, t975(n - 1) * sd / math.sqrt(n)
 
 
-def paired_comparison(rows: Sequence[Mapping], policy: str, *, metric: str = "mean_delay_s",
-                      demand: str | None = None, reference: str | None = None) -> dict:
+def paired_comparison(
+    rows: Sequence[Mapping],
+    policy: str,
+    *,
+    metric: str = "mean_delay_s",
+    demand: str | None = None,
+    reference: str | None = None,
+) -> dict:
     """``policy`` against the best rule (or against ``reference``), paired by seed: same traffic.
 
     ``rows``: episode rows with ``policy``, ``seed``, ``metric`` and, with ``demand``, ``demand``
@@ -66,6 +73,14 @@ def paired_comparison(rows: Sequence[Mapping], policy: str, *, metric: str = "me
     ref = min(candidates, key=lambda p: mean(candidates[p]))
     d_mean, d_half = mean_ci95(float(ours[s][metric]) - float(candidates[ref][s][metric]) for s in seeds)
     policy_mean, ref_mean = mean(ours), mean(candidates[ref])
-    return {"seeds": seeds, "reference": ref, "policy_mean": policy_mean, "reference_mean": ref_mean,
-            "ratio": policy_mean / ref_mean if ref_mean else math.nan, "diff_mean": d_mean, "diff_half": d_half,
-            "diff_ci95": (d_mean - d_half, d_mean + d_half), "by_seed": {policy: ours, ref: candidates[ref]}}
+    return {
+        "seeds": seeds,
+        "reference": ref,
+        "policy_mean": policy_mean,
+        "reference_mean": ref_mean,
+        "ratio": policy_mean / ref_mean if ref_mean else math.nan,
+        "diff_mean": d_mean,
+        "diff_half": d_half,
+        "diff_ci95": (d_mean - d_half, d_mean + d_half),
+        "by_seed": {policy: ours, ref: candidates[ref]},
+    }

@@ -1,5 +1,6 @@
 """Episode-level traffic metrics from the env's per-step ``"metrics"`` vectors, and their means
 with 95% intervals over episodes (:func:`aggregate`, from :func:`~merge_rl.evaluation.stats.mean_ci95`)."""
+
 from __future__ import annotations
 
 from typing import Mapping, Sequence
@@ -58,8 +59,9 @@ def episode_summary(metrics: torch.Tensor, episode_s: float) -> dict[str, float]
     }
 
 
-def aggregate(rows: Sequence[Mapping], metrics: Sequence[str] = HEADLINE_KEYS,
-              by: Sequence[str] = ("policy", "demand")) -> list[dict]:
+def aggregate(
+    rows: Sequence[Mapping], metrics: Sequence[str] = HEADLINE_KEYS, by: Sequence[str] = ("policy", "demand")
+) -> list[dict]:
     """One dict per group of ``rows`` (first-seen order): the ``by`` keys, ``n`` and for each metric
     ``<metric>_mean`` and ``<metric>_ci95`` (half width of the 95% interval, over episodes)."""
     groups: dict[tuple, list[Mapping]] = {}

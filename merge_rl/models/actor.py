@@ -3,6 +3,7 @@
 Weights are shared by all agents (slots). The policy is the MA-POCA actor pi(a_i | o_i)
 (Cohen et al. 2021, Sec. 4): ego features and attention over the agent's neighbours.
 """
+
 from __future__ import annotations
 
 import torch
@@ -36,8 +37,14 @@ class PolicyNet(nn.Module):
     """
 
     def __init__(
-        self, ego_dim: int = 3, neighbour_dim: int = 4, hidden: int = 128, heads: int = 4,
-        n_actions: int = 2, initial_logits: list[float] | None = None, neighbour_hidden: int | None = None,
+        self,
+        ego_dim: int = 3,
+        neighbour_dim: int = 4,
+        hidden: int = 128,
+        heads: int = 4,
+        n_actions: int = 2,
+        initial_logits: list[float] | None = None,
+        neighbour_hidden: int | None = None,
     ) -> None:
         super().__init__()
         self.encoder = ObservationEncoder(ego_dim, neighbour_dim, hidden, heads, neighbour_hidden)
@@ -48,21 +55,32 @@ class PolicyNet(nn.Module):
                 self.head[-1].bias.copy_(torch.as_tensor(initial_logits, dtype=self.head[-1].bias.dtype))
 
     def forward(self, ego, neighbours, neighbour_mask, mask) -> torch.Tensor:
-        return per_active(lambda e, n, m: run_layers(self.head, self.encoder.rows(e, n, m)), mask, ego, neighbours,
-                          neighbour_mask)
+        return per_active(
+            lambda e, n, m: run_layers(self.head, self.encoder.rows(e, n, m)), mask, ego, neighbours, neighbour_mask
+        )
 
     def rollout_logits(self, ego, neighbours, neighbour_mask, mask) -> torch.Tensor:
         """:meth:`forward`'s logits (to float rounding) in fewer operations, for one rollout step's
         few agents: every active agent attends (one that sees no neighbour pools to zeros, as in
         :meth:`ObservationEncoder.rows`) and the neighbour sets are not packed. Both save work
         only over thousands of rows with gradients, where :meth:`forward` runs (the loss)."""
-        return per_active(lambda e, n, m: run_layers(self.head, self.encoder(e, n, m, pack=False)), mask, ego,
-                          neighbours, neighbour_mask)
+        return per_active(
+            lambda e, n, m: run_layers(self.head, self.encoder(e, n, m, pack=False)),
+            mask,
+            ego,
+            neighbours,
+            neighbour_mask,
+        )
 
 
 def make_actor(
-    ego_dim: int = 3, neighbour_dim: int = 4, hidden: int = 128, heads: int = 4,
-    n_actions: int = 2, spec=None, initial_logits: list[float] | None = None,
+    ego_dim: int = 3,
+    neighbour_dim: int = 4,
+    hidden: int = 128,
+    heads: int = 4,
+    n_actions: int = 2,
+    spec=None,
+    initial_logits: list[float] | None = None,
     neighbour_hidden: int | None = None,
 ) -> ProbabilisticActor:
     """Build the stochastic policy as a TorchRL ``ProbabilisticActor``.
@@ -140,8 +158,11 @@ class SamplingPolicy(TensorDictModuleBase):
 def rollout_policy(policy: TensorDictModuleBase) -> TensorDictModuleBase:
     """The :class:`SamplingPolicy` of an actor built by :func:`make_actor`; any other policy (an
     algorithm registered with its own actor) as it is."""
-    if (isinstance(policy, ProbabilisticActor) and isinstance(policy.module[0], TensorDictModule)
-            and isinstance(policy.module[0].module, PolicyNet)
-            and policy.module[1].distribution_class is MaskedCategorical):
+    if (
+        isinstance(policy, ProbabilisticActor)
+        and isinstance(policy.module[0], TensorDictModule)
+        and isinstance(policy.module[0].module, PolicyNet)
+        and policy.module[1].distribution_class is MaskedCategorical
+    ):
         return SamplingPolicy(policy.module[0].module)
     return policy

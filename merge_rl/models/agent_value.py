@@ -1,4 +1,5 @@
 """Per-agent value networks of the MAPPO / IPPO ablations (POCA's critic is :mod:`merge_rl.models.critic`)."""
+
 from __future__ import annotations
 
 import torch
@@ -7,7 +8,12 @@ from torch import nn
 
 from merge_rl.models.actor import ACTOR_IN_KEYS
 from merge_rl.models.attention import (
-    EntityAttention, ObservationEncoder, _under_vmap, compact_slots, per_active, zero_inactive,
+    EntityAttention,
+    ObservationEncoder,
+    _under_vmap,
+    compact_slots,
+    per_active,
+    zero_inactive,
 )
 
 
@@ -25,8 +31,13 @@ class AgentValueNet(nn.Module):
     """
 
     def __init__(
-        self, ego_dim: int = 3, neighbour_dim: int = 4, hidden: int = 128, heads: int = 4,
-        centralised: bool = True, neighbour_hidden: int | None = None,
+        self,
+        ego_dim: int = 3,
+        neighbour_dim: int = 4,
+        hidden: int = 128,
+        heads: int = 4,
+        centralised: bool = True,
+        neighbour_hidden: int | None = None,
     ) -> None:
         super().__init__()
         self.encoder = ObservationEncoder(ego_dim, neighbour_dim, hidden, heads, neighbour_hidden)
@@ -38,7 +49,7 @@ class AgentValueNet(nn.Module):
         if _under_vmap(ego):  # data-dependent shapes are not allowed: every slot
             return self._values(ego, neighbours, neighbour_mask, mask, mask.shape[-1], self.encoder)
         lead, n_slots = mask.shape[:-1], mask.shape[-1]
-        flat = [x.reshape(-1, n_slots, *x.shape[len(lead) + 1:]) for x in (ego, neighbours, neighbour_mask)]
+        flat = [x.reshape(-1, n_slots, *x.shape[len(lead) + 1 :]) for x in (ego, neighbours, neighbour_mask)]
         compact, flat, index = compact_slots(mask.reshape(-1, n_slots), *flat)
         values = self._values(*flat, compact, n_slots, lambda *rows: per_active(self.encoder.rows, compact, *rows))
         out = values.new_zeros(compact.shape[0], n_slots, 1).scatter(1, index.unsqueeze(-1), values)
@@ -54,8 +65,12 @@ class AgentValueNet(nn.Module):
 
 
 def make_agent_value_network(
-    ego_dim: int = 3, neighbour_dim: int = 4, hidden: int = 128, heads: int = 4,
-    centralised: bool = True, neighbour_hidden: int | None = None,
+    ego_dim: int = 3,
+    neighbour_dim: int = 4,
+    hidden: int = 128,
+    heads: int = 4,
+    centralised: bool = True,
+    neighbour_hidden: int | None = None,
 ) -> TensorDictModule:
     """``TensorDictModule`` over the actor's keys writing ``("agents","state_value")`` ``[*B, N, 1]``."""
     return TensorDictModule(

@@ -7,6 +7,7 @@ reach an active output: their inputs are zeroed, their keys get a large negative
 and their attention weights are multiplied by zero, so an all-masked set pools to zeros with
 finite gradients instead of NaN.
 """
+
 from __future__ import annotations
 
 import torch
@@ -79,8 +80,9 @@ def _group(size: int) -> int:
     return -(-GROUP_ENTITIES // max(size, 1))
 
 
-def fused_attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask: torch.Tensor,
-                    pack: bool = True) -> torch.Tensor:
+def fused_attention(
+    q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask: torch.Tensor, pack: bool = True
+) -> torch.Tensor:
     """``softmax(q k^T / sqrt(d)) v`` per set and head, masked keys at weight 0 (PyTorch's fused
     ``scaled_dot_product_attention``); ``q, k, v`` ``[..., S, heads, d]``, ``mask`` ``[..., S]``.
 
@@ -98,8 +100,8 @@ def fused_attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask: tor
     group = _group(size)
     if not pack or group < 2 or rows < 2 * group:
         att = nn.functional.scaled_dot_product_attention(
-            q.transpose(-3, -2), k.transpose(-3, -2), v.transpose(-3, -2),
-            attn_mask=key_ok.unsqueeze(-2).unsqueeze(-2))
+            q.transpose(-3, -2), k.transpose(-3, -2), v.transpose(-3, -2), attn_mask=key_ok.unsqueeze(-2).unsqueeze(-2)
+        )
         return att.transpose(-3, -2)
     heads, d = q.shape[-2:]
     pad = -rows % group
@@ -196,7 +198,7 @@ class EntityAttention(nn.Module):
         rows, size = mask.shape
         heads, d = qh.shape[-2:]
         hidden = hg.shape[-1]
-        scale, low = d ** -0.5, torch.finfo(hg.dtype).min
+        scale, low = d**-0.5, torch.finfo(hg.dtype).min
         slots = torch.arange(size, device=mask.device)
         eye = slots[:, None] == slots
         key_ok = mask[:, None, None, :]  # [B, 1, 1, l]
@@ -220,8 +222,11 @@ class EntityAttention(nn.Module):
         t1, t2, first = top.values[..., 0], top.values[..., 1], top.indices[..., 0]  # [B, heads, j]
         t2 = torch.where(t2 > low, t2, t1)  # fewer than two active keys
         e1 = torch.where(key_ok, (logits - t1.unsqueeze(-1)).exp(), 0)  # <= 1, 1 at the largest
-        e2 = torch.where(key_ok & (slots != first.unsqueeze(-1)),  # without the largest; the clamp
-                         (logits - t2.unsqueeze(-1)).clamp_max(0).exp(), 0)  # only guards that one
+        e2 = torch.where(
+            key_ok & (slots != first.unsqueeze(-1)),  # without the largest; the clamp
+            (logits - t2.unsqueeze(-1)).clamp_max(0).exp(),
+            0,
+        )  # only guards that one
         sum1, sum2 = e1.sum(-1).unsqueeze(-2), e2.sum(-1).unsqueeze(-2)  # [B, heads, 1, j]
         e1_ji = e1.transpose(-1, -2)  # [B, heads, i, j]: e1[j, i]
         is_first = first.unsqueeze(-2) == slots[:, None]  # [B, heads, i, j]: key i is row j's largest
@@ -240,10 +245,12 @@ class EntityAttention(nn.Module):
         p_i = torch.einsum("bhikd,ghd->bihkg", torch.stack([vhT, vgT], -2), w)  # [B, i, heads, 2, H]
         terms = 2 * heads
         val_j = torch.cat([p_j.reshape(rows, size, terms, hidden), (hh + self.proj.bias).unsqueeze(-2)], -2)
-        coef_j = torch.cat([coef_j.permute(0, 3, 2, 1, 4).reshape(rows, size, size, terms),
-                            coef_j.new_ones(rows, size, size, 1)], -1)  # [B, j, i, 2 heads + 1]
-        x = (coef_i.permute(0, 2, 3, 1, 4).reshape(rows, size, size, terms) @ p_i.reshape(rows, size, terms, hidden)
-             + (coef_j @ val_j).transpose(1, 2))  # [B, i, j, H]: residual + projected attention
+        coef_j = torch.cat(
+            [coef_j.permute(0, 3, 2, 1, 4).reshape(rows, size, size, terms), coef_j.new_ones(rows, size, size, 1)], -1
+        )  # [B, j, i, 2 heads + 1]
+        x = coef_i.permute(0, 2, 3, 1, 4).reshape(rows, size, size, terms) @ p_i.reshape(rows, size, terms, hidden) + (
+            coef_j @ val_j
+        ).transpose(1, 2)  # [B, i, j, H]: residual + projected attention
         weights = (valid.squeeze(1) / count[:, None, None]).to(x.dtype)  # [B, i, j]
         return pooled + (weights.unsqueeze(-2) @ run_layers(self.norm, x)).squeeze(-2)
 
@@ -265,8 +272,9 @@ class ObservationEncoder(nn.Module):
     ``forward(ego [..., E], neighbours [..., K, F], neighbour_mask [..., K])`` -> ``[..., H]``.
     """
 
-    def __init__(self, ego_dim: int, neighbour_dim: int, hidden: int = 128, heads: int = 4,
-                 neighbour_hidden: int | None = None) -> None:
+    def __init__(
+        self, ego_dim: int, neighbour_dim: int, hidden: int = 128, heads: int = 4, neighbour_hidden: int | None = None
+    ) -> None:
         super().__init__()
         width = neighbour_hidden or hidden
         self.ego = nn.Sequential(nn.Linear(ego_dim, hidden), nn.ReLU())
@@ -313,6 +321,11 @@ def compact_slots(mask: torch.Tensor, *xs: torch.Tensor):
     """
     n = max(int(mask.sum(-1).max()) if mask.numel() else 0, 1)
     index = torch.argsort((~mask).to(torch.int8), dim=-1, stable=True)[..., :n]
-    gather = [x.gather(mask.ndim - 1, index.reshape(*index.shape, *(1,) * (x.ndim - mask.ndim))
-                       .expand(*index.shape, *x.shape[mask.ndim:])) for x in xs]
+    gather = [
+        x.gather(
+            mask.ndim - 1,
+            index.reshape(*index.shape, *(1,) * (x.ndim - mask.ndim)).expand(*index.shape, *x.shape[mask.ndim :]),
+        )
+        for x in xs
+    ]
     return mask.gather(-1, index), gather, index

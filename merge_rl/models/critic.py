@@ -12,6 +12,7 @@ the shared head fed the pooled encoding and the active-agent fraction ``n/N``. W
 active agent both entity sets are ``{g(o_i)}``, hence ``b_i == V``. ``N`` is the number of slots
 (``max_agents``), so it must stay fixed between training and evaluation.
 """
+
 from __future__ import annotations
 
 import torch
@@ -36,14 +37,20 @@ class POCACritic(nn.Module):
     """
 
     def __init__(
-        self, ego_dim: int = 3, neighbour_dim: int = 4, hidden: int = 128, heads: int = 4,
-        n_actions: int = 2, neighbour_hidden: int | None = None,
+        self,
+        ego_dim: int = 3,
+        neighbour_dim: int = 4,
+        hidden: int = 128,
+        heads: int = 4,
+        n_actions: int = 2,
+        neighbour_hidden: int | None = None,
     ) -> None:
         super().__init__()
         self.n_actions = n_actions
         self.obs_encoder = ObservationEncoder(ego_dim, neighbour_dim, hidden, heads, neighbour_hidden)
-        self.obs_action_encoder = ObservationEncoder(ego_dim + n_actions, neighbour_dim, hidden, heads,
-                                                     neighbour_hidden)
+        self.obs_action_encoder = ObservationEncoder(
+            ego_dim + n_actions, neighbour_dim, hidden, heads, neighbour_hidden
+        )
         self.agents = EntityAttention(hidden, hidden, heads)
         self.head = nn.Sequential(nn.Linear(hidden + 1, hidden), nn.ReLU(), nn.Linear(hidden, 1))
 
@@ -145,8 +152,9 @@ class POCACritic(nn.Module):
         own = self._entities(self.obs_encoder.rows(ego, neighbours, neighbour_mask), ids)
         if action is not None:
             onehot = nn.functional.one_hot(action[mask], self.n_actions).to(ego.dtype)
-            other = self._entities(self.obs_action_encoder.rows(torch.cat([ego, onehot], -1), neighbours,
-                                                           neighbour_mask), ids)
+            other = self._entities(
+                self.obs_action_encoder.rows(torch.cat([ego, onehot], -1), neighbours, neighbour_mask), ids
+            )
         sizes = [len(idx) * n for idx, n, _, _ in buckets]
         own = [t.split(sizes) for t in own]
         other = [t.split(sizes) for t in other] if action is not None else None
@@ -184,8 +192,12 @@ class _ValueOnly(nn.Module):
 
 
 def make_critic(
-    ego_dim: int = 3, neighbour_dim: int = 4, hidden: int = 128, heads: int = 4,
-    n_actions: int = 2, neighbour_hidden: int | None = None,
+    ego_dim: int = 3,
+    neighbour_dim: int = 4,
+    hidden: int = 128,
+    heads: int = 4,
+    n_actions: int = 2,
+    neighbour_hidden: int | None = None,
 ) -> TensorDictModule:
     """``TensorDictModule`` over :data:`CRITIC_IN_KEYS` writing root ``"state_value"``
     ``[*B, 1]`` and ``("agents","baseline")`` ``[*B, N, 1]``; ``.module`` is the

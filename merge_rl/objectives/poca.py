@@ -17,6 +17,7 @@ Reinforcement Learning", arXiv:2111.05992), as in ML-Agents' ``poca`` trainer.
 * Loss: PPO clipped surrogate + ``critic_coeff * (L_V + baseline_coeff * L_b)``
   ``- entropy_coeff * H``; ``V`` and ``b`` regress on the same ``G`` with optional value clipping.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -167,8 +168,13 @@ class POCALoss(LossModule):
         self.value_is_critics = value_is_critics
         self.actor_network, self.critic_network, self.value_network = actor, critic, value_network
         for name, value in dict(
-            clip_epsilon=clip_epsilon, entropy_coeff=entropy_coeff, critic_coeff=critic_coeff,
-            baseline_coeff=baseline_coeff, gamma=gamma, lmbda=lmbda, clip_value=clip_value,
+            clip_epsilon=clip_epsilon,
+            entropy_coeff=entropy_coeff,
+            critic_coeff=critic_coeff,
+            baseline_coeff=baseline_coeff,
+            gamma=gamma,
+            lmbda=lmbda,
+            clip_value=clip_value,
         ).items():
             self.register_coeff_buffer(name, value)
         self.group_reward, self.normalize_advantage = group_reward, normalize_advantage
@@ -189,8 +195,16 @@ class POCALoss(LossModule):
 
     @property
     def out_keys(self):
-        return [*self.LOSS_TERMS, "entropy", "clip_fraction", "approx_kl", "explained_variance",
-                "explained_variance_baseline", "loss_value", "loss_baseline"]
+        return [
+            *self.LOSS_TERMS,
+            "entropy",
+            "clip_fraction",
+            "approx_kl",
+            "explained_variance",
+            "explained_variance_baseline",
+            "loss_value",
+            "loss_baseline",
+        ]
 
     # ------------------------------------------------------------------ targets
     def _critic(self, td: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
@@ -207,7 +221,7 @@ class POCALoss(LossModule):
         :attr:`TARGET_CHUNK`-step pieces; each output reassembled to ``td``'s batch shape."""
         flat = td.select(*keys, strict=False).reshape(-1)
         step = self.TARGET_CHUNK or max(flat.shape[0], 1)
-        parts = [fn(flat[i:i + step]) for i in range(0, flat.shape[0], step)]
+        parts = [fn(flat[i : i + step]) for i in range(0, flat.shape[0], step)]
         return [torch.cat(col).reshape(*td.shape, *col[0].shape[1:]) for col in zip(*parts)]
 
     def _next_value(self, td: TensorDictBase, value: torch.Tensor) -> torch.Tensor:
@@ -382,14 +396,17 @@ class POCAConfig(AlgoConfig):
 
     def validate(self, prefix: str = "algo") -> None:
         super().validate(prefix)
-        if not isinstance(self.baseline_coeff, (int, float)) or not torch.isfinite(torch.tensor(float(self.baseline_coeff))):
+        if not isinstance(self.baseline_coeff, (int, float)) or not torch.isfinite(
+            torch.tensor(float(self.baseline_coeff))
+        ):
             raise ConfigError(f"{prefix}.baseline_coeff must be a finite number, got {self.baseline_coeff!r}")
 
 
 def build_poca_loss(actor: TensorDictModule, algo: POCAConfig, dims: EnvDims, model: ModelConfig) -> POCALoss:
     """POCA's loss: a fresh attention critic (V and the counterfactual baseline) around ``actor``."""
-    critic = make_critic(dims.ego_dim, dims.neighbour_dim, model.hidden, model.heads, dims.n_actions,
-                         model.neighbour_hidden)
+    critic = make_critic(
+        dims.ego_dim, dims.neighbour_dim, model.hidden, model.heads, dims.n_actions, model.neighbour_hidden
+    )
     return POCALoss(actor, critic, baseline_coeff=algo.baseline_coeff, **ppo_loss_kwargs(algo))
 
 

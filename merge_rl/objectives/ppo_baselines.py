@@ -19,6 +19,7 @@ what the merge data needs, so the train loop treats all algorithms alike
   entropy 0, so it adds no gradient to the policy or entropy terms (it does dilute their mean). TorchRL's diagnostics (``clip_fraction``, ``kl_approx``, ...) are
   unmasked means.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -40,25 +41,46 @@ class _MergeTargets:
     """Shared ``__init__`` defaults and :meth:`compute_targets` for the two TorchRL losses."""
 
     def __init__(
-        self, actor, critic, *, gamma: float = 0.99, lmbda: float = 0.95,
-        group_reward: str = "mean", reward_scale: float = 1.0, normalize_advantage: bool = True,
-        clip_epsilon: float = 0.2, entropy_coeff: float = 5e-3, critic_coeff: float = 0.5,
-        clip_value: float | None = None, loss_critic_type: str = "l2", **kwargs,
+        self,
+        actor,
+        critic,
+        *,
+        gamma: float = 0.99,
+        lmbda: float = 0.95,
+        group_reward: str = "mean",
+        reward_scale: float = 1.0,
+        normalize_advantage: bool = True,
+        clip_epsilon: float = 0.2,
+        entropy_coeff: float = 5e-3,
+        critic_coeff: float = 0.5,
+        clip_value: float | None = None,
+        loss_critic_type: str = "l2",
+        **kwargs,
     ) -> None:
         if group_reward not in ("mean", "sum", "none", "own_plus_mean"):
             raise ValueError(f"group_reward must be 'mean', 'sum', 'own_plus_mean' or 'none', got {group_reward!r}")
         super().__init__(
-            actor, critic, clip_epsilon=clip_epsilon, entropy_coeff=entropy_coeff,
-            critic_coeff=critic_coeff, clip_value=clip_value, loss_critic_type=loss_critic_type,
-            normalize_advantage=False, log_explained_variance=False, **kwargs,
+            actor,
+            critic,
+            clip_epsilon=clip_epsilon,
+            entropy_coeff=entropy_coeff,
+            critic_coeff=critic_coeff,
+            clip_value=clip_value,
+            loss_critic_type=loss_critic_type,
+            normalize_advantage=False,
+            log_explained_variance=False,
+            **kwargs,
         )
         self.group_reward, self.standardize_advantage = group_reward, normalize_advantage
         self.reward_scale = float(reward_scale)
         self.loss_mask_key = ("agents", "mask")
         self.set_keys(
-            value=("agents", "state_value"), advantage=("agents", "advantage"),
-            value_target=("agents", "value_target"), reward=("agents", "gae_reward"),
-            done=("agents", "gae_done"), terminated=("agents", "gae_terminated"),
+            value=("agents", "state_value"),
+            advantage=("agents", "advantage"),
+            value_target=("agents", "value_target"),
+            reward=("agents", "gae_reward"),
+            done=("agents", "gae_done"),
+            terminated=("agents", "gae_terminated"),
         )
         # deactivate_vmap: TorchRL then calls the value net on the steps and their next steps one after
         # the other instead of under vmap, so it can skip the padding slots (AgentValueNet)
@@ -85,7 +107,8 @@ class _MergeTargets:
         nxt.set(("agents", "gae_done"), nxt.get(("agents", "done")) | root["done"])
         nxt.set(("agents", "gae_terminated"), nxt.get(("agents", "terminated")) | root["terminated"])
         self.value_estimator(
-            td, params=self._cached_critic_network_params_detached,
+            td,
+            params=self._cached_critic_network_params_detached,
             target_params=self.target_critic_network_params,
         )
         key, decisions = self.tensor_keys.advantage, decision_mask(td)
@@ -100,14 +123,14 @@ class _MergeTargets:
         out = super().forward(tensordict)
         out.set("approx_kl", out.get("kl_approx"))
         out.exclude("ESS", inplace=True)
-        with torch.no_grad(), (
-            self.critic_network_params.to_module(self.critic_network)
-            if self.functional else contextlib.nullcontext()
+        with (
+            torch.no_grad(),
+            self.critic_network_params.to_module(self.critic_network) if self.functional else contextlib.nullcontext(),
         ):
             pred = self.critic_network(tensordict.select(*self.critic_network.in_keys))
-        with torch.no_grad(), (
-            self.actor_network_params.to_module(self.actor_network)
-            if self.functional else contextlib.nullcontext()
+        with (
+            torch.no_grad(),
+            self.actor_network_params.to_module(self.actor_network) if self.functional else contextlib.nullcontext(),
         ):  # logged entropy over the decisions, as POCALoss logs it (TorchRL's averages every slot)
             entropy = self.actor_network.get_dist(tensordict).entropy()
         out.set("entropy", masked_mean(entropy, decision_mask(tensordict)))
@@ -128,22 +151,34 @@ class MergeIPPOLoss(_MergeTargets, IPPOLoss):
 
 
 def make_mappo_loss(
-    actor, ego_dim: int = 3, neighbour_dim: int = 4, hidden: int = 128, heads: int = 4,
-    neighbour_hidden: int | None = None, **kwargs
+    actor,
+    ego_dim: int = 3,
+    neighbour_dim: int = 4,
+    hidden: int = 128,
+    heads: int = 4,
+    neighbour_hidden: int | None = None,
+    **kwargs,
 ) -> MergeMAPPOLoss:
     """MAPPO with a centralised attention value; ``kwargs`` go to :class:`MergeMAPPOLoss`."""
-    critic = make_agent_value_network(ego_dim, neighbour_dim, hidden, heads, centralised=True,
-                                      neighbour_hidden=neighbour_hidden)
+    critic = make_agent_value_network(
+        ego_dim, neighbour_dim, hidden, heads, centralised=True, neighbour_hidden=neighbour_hidden
+    )
     return MergeMAPPOLoss(actor, critic, **kwargs)
 
 
 def make_ippo_loss(
-    actor, ego_dim: int = 3, neighbour_dim: int = 4, hidden: int = 128, heads: int = 4,
-    neighbour_hidden: int | None = None, **kwargs
+    actor,
+    ego_dim: int = 3,
+    neighbour_dim: int = 4,
+    hidden: int = 128,
+    heads: int = 4,
+    neighbour_hidden: int | None = None,
+    **kwargs,
 ) -> MergeIPPOLoss:
     """IPPO with an independent (own-observation) value; ``kwargs`` go to :class:`MergeIPPOLoss`."""
-    critic = make_agent_value_network(ego_dim, neighbour_dim, hidden, heads, centralised=False,
-                                      neighbour_hidden=neighbour_hidden)
+    critic = make_agent_value_network(
+        ego_dim, neighbour_dim, hidden, heads, centralised=False, neighbour_hidden=neighbour_hidden
+    )
     return MergeIPPOLoss(actor, critic, **kwargs)
 
 
@@ -162,13 +197,27 @@ class IPPOConfig(AlgoConfig):
 
 
 def build_mappo_loss(actor: TensorDictModule, algo: MAPPOConfig, dims: EnvDims, model: ModelConfig):
-    return make_mappo_loss(actor, dims.ego_dim, dims.neighbour_dim, model.hidden, model.heads, model.neighbour_hidden,
-                           **ppo_loss_kwargs(algo))
+    return make_mappo_loss(
+        actor,
+        dims.ego_dim,
+        dims.neighbour_dim,
+        model.hidden,
+        model.heads,
+        model.neighbour_hidden,
+        **ppo_loss_kwargs(algo),
+    )
 
 
 def build_ippo_loss(actor: TensorDictModule, algo: IPPOConfig, dims: EnvDims, model: ModelConfig):
-    return make_ippo_loss(actor, dims.ego_dim, dims.neighbour_dim, model.hidden, model.heads, model.neighbour_hidden,
-                          **ppo_loss_kwargs(algo))
+    return make_ippo_loss(
+        actor,
+        dims.ego_dim,
+        dims.neighbour_dim,
+        model.hidden,
+        model.heads,
+        model.neighbour_hidden,
+        **ppo_loss_kwargs(algo),
+    )
 
 
 register(MAPPOConfig, build_mappo_loss)

@@ -7,6 +7,7 @@ calls :func:`register`; ``conf/algo/<name>.yaml`` starts from the schema that :f
 stores in Hydra's ConfigStore (``defaults: [<name>_schema, _self_]``). The actor is the same for
 every algorithm; :func:`build_learner` is the one place where an actor and its loss are built.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -36,8 +37,12 @@ def env_dims(env: EnvBase) -> EnvDims:
     """Sizes from ``env``'s specs: any env of the agent-slot key contract (SUMO or synthetic)."""
     obs = env.observation_spec["agents"]
     action = env.full_action_spec["agents", "action"]
-    return EnvDims(ego_dim=obs["ego"].shape[-1], neighbour_dim=obs["neighbours"].shape[-1],
-                   n_actions=int(action.space.n), n_slots=obs["mask"].shape[-1])
+    return EnvDims(
+        ego_dim=obs["ego"].shape[-1],
+        neighbour_dim=obs["neighbours"].shape[-1],
+        n_actions=int(action.space.n),
+        n_slots=obs["mask"].shape[-1],
+    )
 
 
 BuildLoss = Callable[[TensorDictModule, AlgoConfig, EnvDims, ModelConfig], LossModule]
@@ -67,8 +72,9 @@ def algorithm(name: str) -> Algorithm:
     try:
         return ALGORITHMS[name]
     except KeyError:
-        raise ConfigError(f"algo.name must be one of {sorted(ALGORITHMS)} (registered algorithms), "
-                          f"got {name!r}") from None
+        raise ConfigError(
+            f"algo.name must be one of {sorted(ALGORITHMS)} (registered algorithms), got {name!r}"
+        ) from None
 
 
 def algo_config(algo: AlgoConfig) -> AlgoConfig:
@@ -82,10 +88,16 @@ def algo_config(algo: AlgoConfig) -> AlgoConfig:
 
 def ppo_loss_kwargs(algo: AlgoConfig) -> dict:
     """The loss arguments every registered (PPO-family) algorithm shares."""
-    return dict(clip_epsilon=algo.clip_epsilon, entropy_coeff=algo.entropy_coeff, critic_coeff=algo.critic_coeff,
-                gamma=algo.gamma, lmbda=algo.lmbda, clip_value=algo.clip_value,
-                group_reward=GroupReward(algo.group_reward).value,
-                reward_scale=algo.effective_reward_scale)
+    return dict(
+        clip_epsilon=algo.clip_epsilon,
+        entropy_coeff=algo.entropy_coeff,
+        critic_coeff=algo.critic_coeff,
+        gamma=algo.gamma,
+        lmbda=algo.lmbda,
+        clip_value=algo.clip_value,
+        group_reward=GroupReward(algo.group_reward).value,
+        reward_scale=algo.effective_reward_scale,
+    )
 
 
 def build_learner(cfg: Config, env: EnvBase) -> tuple[TensorDictModule, LossModule]:
@@ -94,8 +106,17 @@ def build_learner(cfg: Config, env: EnvBase) -> tuple[TensorDictModule, LossModu
     dims = env_dims(env)
     prior = cfg.model.initial_action_logits
     if prior is not None and len(prior) != dims.n_actions:
-        raise ConfigError(f"model.initial_action_logits has {len(prior)} values, the env has {dims.n_actions} "
-                          "actions: give one logit per action")
-    actor = make_actor(dims.ego_dim, dims.neighbour_dim, cfg.model.hidden, cfg.model.heads, dims.n_actions,
-                       initial_logits=prior, neighbour_hidden=cfg.model.neighbour_hidden)
+        raise ConfigError(
+            f"model.initial_action_logits has {len(prior)} values, the env has {dims.n_actions} "
+            "actions: give one logit per action"
+        )
+    actor = make_actor(
+        dims.ego_dim,
+        dims.neighbour_dim,
+        cfg.model.hidden,
+        cfg.model.heads,
+        dims.n_actions,
+        initial_logits=prior,
+        neighbour_hidden=cfg.model.neighbour_hidden,
+    )
     return actor, algorithm(algo.name).build_loss(actor, algo, dims, cfg.model)

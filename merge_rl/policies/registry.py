@@ -9,6 +9,7 @@ the AVs to SUMO's own model with ``env.control=lc2013``); ``action_sets`` the on
 Registered rules are policies of ``python -m merge_rl.evaluate`` and ``merge_rl.replay``, in
 registration order. It imports nothing of the project but its errors (the config reads it).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -30,8 +31,13 @@ class Rule:
 RULES: dict[str, Rule] = {}
 
 
-def register(name: str, build: BuildRule, *, env_overrides: tuple[str, ...] = (),
-             action_sets: tuple[str, ...] = ("merge", "cooperative")) -> Rule:
+def register(
+    name: str,
+    build: BuildRule,
+    *,
+    env_overrides: tuple[str, ...] = (),
+    action_sets: tuple[str, ...] = ("merge", "cooperative"),
+) -> Rule:
     """Register the rule ``name``; returns its entry (a name registered again is replaced)."""
     if not isinstance(name, str) or not name or name in ("trained", "trained_sampled"):
         raise ValueError(f"a rule needs a name of its own, got {name!r}")

@@ -9,6 +9,7 @@ module-level rule: it hands the AVs back to SUMO's own lane-change model through
 ``env.control=lc2013`` (its registered ``env_overrides``); its module only fills the action key.
 Each rule is registered here (:mod:`merge_rl.policies.registry`), in the evaluation's table order.
 """
+
 from __future__ import annotations
 
 import torch
@@ -80,14 +81,20 @@ class Courtesy(nn.Module):
     adjacent lane (the side mergers come from) within ``gap_m`` (bumper gap), eases off to open a
     gap, and moves over as well where the road lets it (the move over is legal)."""
 
-    def __init__(self, gap_m: float = 10.0, distance_m: float = 150.0, approach_length_m: float = 300.0,
-                 neighbour_range_m: float = 100.0) -> None:
+    def __init__(
+        self,
+        gap_m: float = 10.0,
+        distance_m: float = 150.0,
+        approach_length_m: float = 300.0,
+        neighbour_range_m: float = 100.0,
+    ) -> None:
         super().__init__()
         self.gap = gap_m / neighbour_range_m  # neighbour feature 0 is the gap / range
         self.distance = distance_m / approach_length_m
 
-    def forward(self, ego: torch.Tensor, neighbours: torch.Tensor, neighbour_mask: torch.Tensor,
-                action_mask: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self, ego: torch.Tensor, neighbours: torch.Tensor, neighbour_mask: torch.Tensor, action_mask: torch.Tensor
+    ) -> torch.Tensor:
         merged = ego[..., 2] > 0.5
         lead = neighbours[..., ADJACENT_LEADER, :]
         alongside = neighbour_mask[..., ADJACENT_LEADER] & (lead[..., 0] >= 0) & (lead[..., 0] <= self.gap)
@@ -112,15 +119,32 @@ def _params(params, name: str):
     return params
 
 
-register("lc2013", lambda params, env, seed: _module(KeepLane(), MASK),  # actions are ignored under lc2013
-         env_overrides=("env.control=lc2013",))
+register(
+    "lc2013",
+    lambda params, env, seed: _module(KeepLane(), MASK),  # actions are ignored under lc2013
+    env_overrides=("env.control=lc2013",),
+)
 register("always_merge", lambda params, env, seed: _module(AlwaysMerge(), EGO))
 register("zipper", lambda params, env, seed: _module(Zipper(_params(params, "zipper").zipper_m, _approach(env)), EGO))
-register("gap_acceptance", lambda params, env, seed: _module(
-    GapAcceptance(_params(params, "gap_acceptance").gap_headway_s), GAPS, EGO))
-register("courtesy", lambda params, env, seed: _module(
-    Courtesy(_params(params, "courtesy").courtesy_gap_m, params.courtesy_distance_m, _approach(env),
-             env.neighbour_range_m),
-    EGO, NEIGHBOURS, NEIGHBOUR_MASK, ACTION_MASK), action_sets=("cooperative",))  # it eases off
+register(
+    "gap_acceptance",
+    lambda params, env, seed: _module(GapAcceptance(_params(params, "gap_acceptance").gap_headway_s), GAPS, EGO),
+)
+register(
+    "courtesy",
+    lambda params, env, seed: _module(
+        Courtesy(
+            _params(params, "courtesy").courtesy_gap_m,
+            params.courtesy_distance_m,
+            _approach(env),
+            env.neighbour_range_m,
+        ),
+        EGO,
+        NEIGHBOURS,
+        NEIGHBOUR_MASK,
+        ACTION_MASK,
+    ),
+    action_sets=("cooperative",),
+)  # it eases off
 register("keep_lane", lambda params, env, seed: _module(KeepLane(), MASK))
 register("random", lambda params, env, seed: _module(RandomLane(0.5, torch.Generator().manual_seed(seed)), MASK))

@@ -10,6 +10,7 @@ that must merge take ``merging_lane_share`` of it and the others the rest, each 
 (else its lanes split it evenly). Each vehicle is an AV with probability ``av_share``. Everything
 comes from one ``numpy`` generator seeded by the episode seed, so a seed names a demand exactly.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -38,8 +39,9 @@ def is_av(vehicle_id: str) -> bool:
     return vehicle_id.startswith(AV_PREFIX)
 
 
-def entry_shares(entries: Sequence[tuple[int, int, bool]], route_shares: Sequence[float],
-                 merging_lane_share: float) -> list[float]:
+def entry_shares(
+    entries: Sequence[tuple[int, int, bool]], route_shares: Sequence[float], merging_lane_share: float
+) -> list[float]:
     """The share of the total inflow of each entry lane ``(route, lane, merging)`` (module docstring)."""
     out = []
     for route, _, merging in entries:
@@ -47,14 +49,19 @@ def entry_shares(entries: Sequence[tuple[int, int, bool]], route_shares: Sequenc
         n_merging = sum(mine)
         w = route_shares[route]
         if 0 < n_merging < len(mine):
-            out.append(w * merging_lane_share / n_merging if merging else
-                       w * (1.0 - merging_lane_share) / (len(mine) - n_merging))
+            out.append(
+                w * merging_lane_share / n_merging
+                if merging
+                else w * (1.0 - merging_lane_share) / (len(mine) - n_merging)
+            )
         else:
             out.append(w / len(mine))
     return out
 
 
-def sample_departures(spec: DemandSpec, seed: int, shares: Sequence[float] | None = None) -> list[tuple[float, int, bool]]:
+def sample_departures(
+    spec: DemandSpec, seed: int, shares: Sequence[float] | None = None
+) -> list[tuple[float, int, bool]]:
     """Return ``(depart_time_s, entry, is_av)`` for every vehicle, sorted by time; ``entry`` indexes
     ``shares``, each entry lane's share of the inflow (default: the lane-drop road's two lanes,
     the ending one first)."""

@@ -6,6 +6,7 @@ otherwise fail deep in SUMO; each check raises :class:`ScenarioFileError` with o
 what is wrong and how to fix it, worded to follow the field name and path
 (``env.route_file='flow.rou.xml' has no AV ...``). Only the standard library's XML parser is used.
 """
+
 from __future__ import annotations
 
 import xml.etree.ElementTree as ET
@@ -46,10 +47,14 @@ def check_routes(path: str | Path, edges: set[str]) -> None:
             used += [(f"{tag} {v.get('id')!r}", v.get(k)) for k in ("from", "to") if v.get(k)]
     for what, edge in used:
         if edge not in edges:
-            raise ScenarioFileError(f"has {what} using edge {edge!r}, which is not in the network (edges: {sorted(edges)})")
+            raise ScenarioFileError(
+                f"has {what} using edge {edge!r}, which is not in the network (edges: {sorted(edges)})"
+            )
     ids = [v.get("id") or "" for tag in ("vehicle", "trip", "flow") for v in root.iter(tag)]
     if not ids:
         raise ScenarioFileError("has no <vehicle>, <trip> or <flow>")
     if not any(i.startswith(AV_PREFIX) for i in ids):
-        raise ScenarioFileError(f"has no AV: the policy controls the vehicles whose id starts with "
-                                f"{AV_PREFIX!r} (a flow 'av.f' makes vehicles 'av.f.0', 'av.f.1', ...)")
+        raise ScenarioFileError(
+            f"has no AV: the policy controls the vehicles whose id starts with "
+            f"{AV_PREFIX!r} (a flow 'av.f' makes vehicles 'av.f.0', 'av.f.1', ...)"
+        )

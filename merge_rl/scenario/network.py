@@ -12,6 +12,7 @@ network, preset or not, with sumolib. The presets (``conf/road/<name>.yaml``):
   (three lanes, ``accel_length_m``), an acceleration lane that ends at node ``accel_end``; then
   ``downstream`` (two lanes).
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -80,8 +81,9 @@ def _connections(*conns: tuple) -> str:
     return "<connections>\n" + "\n".join(lines) + "\n</connections>\n"
 
 
-def lane_drop_xml(approach_length_m: float = 300.0, downstream_length_m: float = 500.0,
-                  speed_limit_mps: float = 25.0, lanes: int = 2) -> dict[str, str]:
+def lane_drop_xml(
+    approach_length_m: float = 300.0, downstream_length_m: float = 500.0, speed_limit_mps: float = 25.0, lanes: int = 2
+) -> dict[str, str]:
     """``lanes`` approach lanes whose right one ends; ``lanes - 1`` downstream."""
     L, end, v = approach_length_m, approach_length_m + downstream_length_m, speed_limit_mps
     return {
@@ -91,20 +93,39 @@ def lane_drop_xml(approach_length_m: float = 300.0, downstream_length_m: float =
     }
 
 
-def on_ramp_xml(approach_length_m: float = 300.0, ramp_length_m: float = 200.0, accel_length_m: float = 200.0,
-                downstream_length_m: float = 500.0, speed_limit_mps: float = 25.0) -> dict[str, str]:
+def on_ramp_xml(
+    approach_length_m: float = 300.0,
+    ramp_length_m: float = 200.0,
+    accel_length_m: float = 200.0,
+    downstream_length_m: float = 500.0,
+    speed_limit_mps: float = 25.0,
+) -> dict[str, str]:
     """A one-lane ramp joining a two-lane motorway through an acceleration lane that ends."""
     L, A, v = approach_length_m, accel_length_m, speed_limit_mps
     rise = min(30.0, ramp_length_m / 2)  # the ramp comes in from the right at a shallow angle
     run = math.sqrt(ramp_length_m**2 - rise**2)
     return {
-        "nod": _nodes(("entry", 0, 0, ""), ("ramp_entry", round(L - run, 3), -rise, ""),
-                      ("join", L, 0, ' radius="0"'), ("accel_end", L + A, 0, ' radius="0"'),
-                      ("exit", L + A + downstream_length_m, 0, "")),
-        "edg": _edges(v, ("motorway", "entry", "join", 2), ("ramp", "ramp_entry", "join", 1),
-                      ("accel", "join", "accel_end", 3), ("downstream", "accel_end", "exit", 2)),
-        "con": _connections(("motorway", "accel", 0, 1), ("motorway", "accel", 1, 2), ("ramp", "accel", 0, 0),
-                            ("accel", "downstream", 1, 0), ("accel", "downstream", 2, 1)),
+        "nod": _nodes(
+            ("entry", 0, 0, ""),
+            ("ramp_entry", round(L - run, 3), -rise, ""),
+            ("join", L, 0, ' radius="0"'),
+            ("accel_end", L + A, 0, ' radius="0"'),
+            ("exit", L + A + downstream_length_m, 0, ""),
+        ),
+        "edg": _edges(
+            v,
+            ("motorway", "entry", "join", 2),
+            ("ramp", "ramp_entry", "join", 1),
+            ("accel", "join", "accel_end", 3),
+            ("downstream", "accel_end", "exit", 2),
+        ),
+        "con": _connections(
+            ("motorway", "accel", 0, 1),
+            ("motorway", "accel", 1, 2),
+            ("ramp", "accel", 0, 0),
+            ("accel", "downstream", 1, 0),
+            ("accel", "downstream", 2, 1),
+        ),
     }
 
 
@@ -127,8 +148,16 @@ def build_plain(xml: dict[str, str], stem: str = "merge") -> Path:
     for ext, flag in files.items():
         if ext in xml:
             cmd += [flag, str(tmp / f"{stem}.{ext}.xml")]
-    cmd += ["--output-file", str(tmp / f"{stem}.net.xml"), "--no-turnarounds", "true",
-            "--default.junctions.radius", "0", "--no-warnings", "true"]
+    cmd += [
+        "--output-file",
+        str(tmp / f"{stem}.net.xml"),
+        "--no-turnarounds",
+        "true",
+        "--default.junctions.radius",
+        "0",
+        "--no-warnings",
+        "true",
+    ]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -140,16 +169,24 @@ def build_plain(xml: dict[str, str], stem: str = "merge") -> Path:
     return net
 
 
-def preset_network(preset: str, approach_length_m: float = 300.0, downstream_length_m: float = 500.0,
-                   speed_limit_mps: float = 25.0, ramp_length_m: float = 200.0,
-                   accel_length_m: float = 200.0) -> Path:
+def preset_network(
+    preset: str,
+    approach_length_m: float = 300.0,
+    downstream_length_m: float = 500.0,
+    speed_limit_mps: float = 25.0,
+    ramp_length_m: float = 200.0,
+    accel_length_m: float = 200.0,
+) -> Path:
     """The generated ``.net.xml`` of a preset road (:data:`PRESET_ROUTES`)."""
     if preset == "lane_drop":
         return build_plain(lane_drop_xml(approach_length_m, downstream_length_m, speed_limit_mps))
     if preset == "lane_drop_3":
-        return build_plain(lane_drop_xml(approach_length_m, downstream_length_m, speed_limit_mps, lanes=3),
-                           "lane_drop_3")
+        return build_plain(
+            lane_drop_xml(approach_length_m, downstream_length_m, speed_limit_mps, lanes=3), "lane_drop_3"
+        )
     if preset == "on_ramp":
-        return build_plain(on_ramp_xml(approach_length_m, ramp_length_m, accel_length_m, downstream_length_m,
-                                       speed_limit_mps), "on_ramp")
+        return build_plain(
+            on_ramp_xml(approach_length_m, ramp_length_m, accel_length_m, downstream_length_m, speed_limit_mps),
+            "on_ramp",
+        )
     raise ValueError(f"no preset road {preset!r} (presets: {sorted(PRESET_ROUTES)})")

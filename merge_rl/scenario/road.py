@@ -18,22 +18,33 @@ one that does) is *merging*; a vehicle is merged once on a lane that is not.
 A bad road raises :class:`RoadError` in one line saying what to fix, before SUMO starts. No
 SUMO here, only sumolib (pure Python).
 """
+
 from __future__ import annotations
 
 import functools
 import math
 import os
+import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Mapping, Sequence
-
-import xml.etree.ElementTree as ET
 
 import numpy as np
 
 ZERO_LENGTH_M = 0.1 + 1e-6  # SUMO's length of a zero-length internal lane (POSITION_EPS)
 #: columns of :attr:`Road.table`, one row per lane of the routes (internal lanes included)
-LANE_COLUMNS = ("s0", "length", "scale", "lateral", "merging", "merge_s", "in_zone", "merge_dir", "move_dir", "adjacent")
+LANE_COLUMNS = (
+    "s0",
+    "length",
+    "scale",
+    "lateral",
+    "merging",
+    "merge_s",
+    "in_zone",
+    "merge_dir",
+    "move_dir",
+    "adjacent",
+)
 
 
 class RoadError(ValueError):
@@ -135,8 +146,12 @@ def read_network(path: str | Path):
     return _read_net(str(p.resolve()), os.path.getmtime(p))
 
 
-def build_road(net_file: str | Path, routes: Sequence[Sequence[str]], route_shares: Sequence[float] | None = None,
-               zone_downstream_m: float = 0.0) -> Road:
+def build_road(
+    net_file: str | Path,
+    routes: Sequence[Sequence[str]],
+    route_shares: Sequence[float] | None = None,
+    zone_downstream_m: float = 0.0,
+) -> Road:
     """The :class:`Road` of ``net_file`` driven along ``routes`` (see the module docstring)."""
     net_file = str(net_file)
     net = read_network(net_file)
@@ -147,7 +162,9 @@ def build_road(net_file: str | Path, routes: Sequence[Sequence[str]], route_shar
         shares = tuple(c / sum(counts) for c in counts)
     else:
         if len(route_shares) != len(routes):
-            raise RoadError(f"road.route_shares has {len(route_shares)} entries for {len(routes)} routes: give one per route")
+            raise RoadError(
+                f"road.route_shares has {len(route_shares)} entries for {len(routes)} routes: give one per route"
+            )
         if any(not math.isfinite(s) or s < 0 for s in route_shares) or sum(route_shares) <= 0:
             raise RoadError(f"road.route_shares must be >= 0 with a positive sum, got {list(route_shares)}")
         shares = tuple(float(s) / sum(route_shares) for s in route_shares)
@@ -170,7 +187,9 @@ def _check_routes(net, routes) -> None:
                 raise RoadError(f"road.routes[{k}] is not connected: no lane of edge {a!r} leads to edge {b!r}")
     exits = {r[-1] for r in routes}
     if len(exits) > 1:
-        raise RoadError(f"road.routes end on different edges {sorted(exits)}: every route must end on the same exit edge")
+        raise RoadError(
+            f"road.routes end on different edges {sorted(exits)}: every route must end on the same exit edge"
+        )
 
 
 class _Builder:
@@ -183,8 +202,10 @@ class _Builder:
         for r in routes:
             for a, b in zip(r, (*r[1:], None)):
                 if self.next_edge.setdefault(a, b) != b:
-                    raise RoadError(f"edge {a!r} leads to {self.next_edge[a]!r} on one route and to {b!r} on "
-                                    "another: routes may join but not split")
+                    raise RoadError(
+                        f"edge {a!r} leads to {self.next_edge[a]!r} on one route and to {b!r} on "
+                        "another: routes may join but not split"
+                    )
         # edges from the exit upstream: each after every edge it leads to
         self.order: list[str] = []
         seen = set()
@@ -204,8 +225,11 @@ class _Builder:
     def _conns(self, lane, to_edge: str | None):
         if to_edge is None:
             return []
-        return [c for c in lane.getOutgoing()
-                if c.getToLane().getEdge().getID() == to_edge and c.getToLane().allows("passenger")]
+        return [
+            c
+            for c in lane.getOutgoing()
+            if c.getToLane().getEdge().getID() == to_edge and c.getToLane().allows("passenger")
+        ]
 
     def road(self) -> Road:
         net = self.net
@@ -217,8 +241,11 @@ class _Builder:
             if nxt is None:
                 s0[e] = 0.0
                 continue
-            vias = [_counted(net.getLane(c.getViaLaneID()).getLength()) if c.getViaLaneID() else 0.0
-                    for lane in car_lanes(edge) for c in self._conns(lane, nxt)]
+            vias = [
+                _counted(net.getLane(c.getViaLaneID()).getLength()) if c.getViaLaneID() else 0.0
+                for lane in car_lanes(edge)
+                for c in self._conns(lane, nxt)
+            ]
             gap = float(np.mean(vias)) if vias else 0.0
             s0[e] = s0[nxt] - gap - _edge_length(edge)
         shift = -min(s0.values())
@@ -242,17 +269,29 @@ class _Builder:
         for target, fed in feeders.items():
             if len(fed) < 2:
                 continue
-            main = max(fed, key=lambda lc: (lc[0].getEdge().getPriority(), len(car_lanes(lc[0].getEdge())),
-                                            lc[1].getDirection() == "s", lc[0].getIndex()))
+            main = max(
+                fed,
+                key=lambda lc: (
+                    lc[0].getEdge().getPriority(),
+                    len(car_lanes(lc[0].getEdge())),
+                    lc[1].getDirection() == "s",
+                    lc[0].getIndex(),
+                ),
+            )
             for lane, c in fed:
                 if lane is not main[0]:
                     kind[lane.getID()] = "joins"
                     same_edge = lane.getEdge() is main[0].getEdge()
-                    join_side[lane.getID()] = (1 if lane.getIndex() < main[0].getIndex() else -1) if same_edge \
+                    join_side[lane.getID()] = (
+                        (1 if lane.getIndex() < main[0].getIndex() else -1)
+                        if same_edge
                         else _side_of_join(c.getDirection())
+                    )
         if not any(k in ("ends", "joins") for k in kind.values()):
-            raise RoadError("has no lane that ends or joins another on any route: there is no merge to control "
-                            "(a merge is a lane without onward connection, or two lanes feeding one)")
+            raise RoadError(
+                "has no lane that ends or joins another on any route: there is no merge to control "
+                "(a merge is a lane without onward connection, or two lanes feeding one)"
+            )
         # -- merging lanes and their merge points, from the exit upstream
         merging: dict[str, bool] = {}
         merge_s: dict[str, float] = {}
@@ -312,8 +351,12 @@ class _Builder:
                     continue
                 side = next((d for d in (-1, 1) if i + d in at and merging[at[i + d].getID()]), 0)
                 if side == 0:  # a joining lane feeds its successor (a junction merge): that side
-                    joined = [-join_side[x.getID()] for c in self._conns(lane, nxt)
-                              for x, _ in feeders.get(c.getToLane().getID(), []) if kind[x.getID()] == "joins"]
+                    joined = [
+                        -join_side[x.getID()]
+                        for c in self._conns(lane, nxt)
+                        for x, _ in feeders.get(c.getToLane().getID(), [])
+                        if kind[x.getID()] == "joins"
+                    ]
                     side = joined[0] if joined else 0
                 if side == 0:  # beside a merging lane further on?
                     ahead = [beside.get(c.getToLane().getID(), 0) for c in self._conns(lane, nxt)]
@@ -338,19 +381,47 @@ class _Builder:
                     adjacent = lat + (merge_dir[lid] or merge_side)
                 else:
                     adjacent = lat - merge_side
-                lanes_out[lid] = Lane(lid, e, lane.getIndex(), s0[e], length, length / lane.getLength(), lat,
-                                      kind[lid], merging[lid], merge_s[lid], s0[e] < zone_end - 1e-6,
-                                      merge_dir.get(lid, 0), move_dir.get(lid, 0), adjacent)
+                lanes_out[lid] = Lane(
+                    lid,
+                    e,
+                    lane.getIndex(),
+                    s0[e],
+                    length,
+                    length / lane.getLength(),
+                    lat,
+                    kind[lid],
+                    merging[lid],
+                    merge_s[lid],
+                    s0[e] < zone_end - 1e-6,
+                    merge_dir.get(lid, 0),
+                    move_dir.get(lid, 0),
+                    adjacent,
+                )
                 for c in self._conns(lane, nxt):  # the internal lanes of its connections
                     via, start = c.getViaLaneID(), s0[e] + length
                     while via:
                         v = net.getLane(via)
                         counted = _counted(v.getLength())
                         frm = lanes_out[lid]
-                        lanes_out.setdefault(via, Lane(via, v.getEdge().getID(), v.getIndex(), start, counted,
-                                                       counted / max(v.getLength(), 1e-9), frm.lateral,
-                                                       "internal", frm.merging,
-                                                       frm.merge_s, start < zone_end - 1e-6, 0, 0, frm.adjacent))
+                        lanes_out.setdefault(
+                            via,
+                            Lane(
+                                via,
+                                v.getEdge().getID(),
+                                v.getIndex(),
+                                start,
+                                counted,
+                                counted / max(v.getLength(), 1e-9),
+                                frm.lateral,
+                                "internal",
+                                frm.merging,
+                                frm.merge_s,
+                                start < zone_end - 1e-6,
+                                0,
+                                0,
+                                frm.adjacent,
+                            ),
+                        )
                         start += counted
                         nxt_via = [o.getViaLaneID() for o in v.getOutgoing() if o.getViaLaneID()]
                         via = nxt_via[0] if nxt_via else ""
@@ -370,11 +441,20 @@ class _Builder:
         rows = list(lanes_out)
         table = np.array([[getattr(lanes_out[lid], c) for c in LANE_COLUMNS] for lid in rows], dtype=np.float64)
         return Road(
-            net_file=self.net_file, routes=self.routes, route_shares=self.shares,
-            lanes=lanes_out, merge_points=tuple(points), zone_end_s=zone_end,
-            approach_length_m=approach, length_m=s0[exit_edge] + _edge_length(net.getEdge(exit_edge)),
-            merge_side=merge_side, merge_xy=merge_xy, merge_sections=sections, entry_lanes=tuple(entries),
-            table=table, lane_row={lid: i for i, lid in enumerate(rows)},
+            net_file=self.net_file,
+            routes=self.routes,
+            route_shares=self.shares,
+            lanes=lanes_out,
+            merge_points=tuple(points),
+            zone_end_s=zone_end,
+            approach_length_m=approach,
+            length_m=s0[exit_edge] + _edge_length(net.getEdge(exit_edge)),
+            merge_side=merge_side,
+            merge_xy=merge_xy,
+            merge_sections=sections,
+            entry_lanes=tuple(entries),
+            table=table,
+            lane_row={lid: i for i, lid in enumerate(rows)},
         )
 
     def _merge_section(self, lane_id: str, lanes: dict[str, Lane]) -> float:
@@ -385,8 +465,14 @@ class _Builder:
             lane = lanes[lid]
             if lane.merge_dir:
                 total += lane.length
-            up = [x for x in lanes.values() if x.kind != "internal" and x.merging and x.merge_s == lane.merge_s
-                  and self.next_edge.get(x.edge) == lane.edge
-                  and any(c.getToLane().getID() == lid for c in self.net.getLane(x.id).getOutgoing())]
+            up = [
+                x
+                for x in lanes.values()
+                if x.kind != "internal"
+                and x.merging
+                and x.merge_s == lane.merge_s
+                and self.next_edge.get(x.edge) == lane.edge
+                and any(c.getToLane().getID() == lid for c in self.net.getLane(x.id).getOutgoing())
+            ]
             frontier.update(x.id for x in up if x.merge_dir)
         return total

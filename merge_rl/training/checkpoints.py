@@ -7,6 +7,7 @@ does not fsync, so after a power cut or kernel crash the renamed folder may hold
 never reached the disk. :class:`DurableCheckpoint` flushes every staged file and folder before
 the rename and the parent folder after it (the rename itself).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -136,8 +137,10 @@ def checkpoint_config(path: Path) -> Config:
     algo = dict(stored.get("algo") or {})
     name = algo.get("name", "poca")
     if name not in ALGORITHMS:
-        raise ConfigError(f"checkpoint {str(path)!r} was trained with algo.name={name!r}, "
-                          f"not a registered algorithm ({sorted(ALGORITHMS)})")
+        raise ConfigError(
+            f"checkpoint {str(path)!r} was trained with algo.name={name!r}, "
+            f"not a registered algorithm ({sorted(ALGORITHMS)})"
+        )
     cls = algorithm(name).config
     stored = {**stored, "algo": _known_fields(algo, cls)}
     try:

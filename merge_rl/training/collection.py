@@ -12,6 +12,7 @@ batch, and when a worker dies (killed, out of memory, SUMO crashed in it) it sto
 a :class:`SumoError` or, with ``collector.on_worker_failure=restart``, drops the lost batch and
 builds a fresh collector (new episode seeds) up to ``collector.max_restarts`` times.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -52,8 +53,11 @@ class _LivenessCheckedSharedMem(SharedMemWeightSyncScheme):
 
     def _wait_for_ack(self, worker_ids=None, timeout=None) -> None:
         procs = getattr(getattr(self, "context", None), "procs", None) or []
-        targets = list(self._ack_queues) if worker_ids is None else (
-            [worker_ids] if isinstance(worker_ids, int) else list(worker_ids))
+        targets = (
+            list(self._ack_queues)
+            if worker_ids is None
+            else ([worker_ids] if isinstance(worker_ids, int) else list(worker_ids))
+        )
         for i in targets:
             while True:
                 try:
@@ -61,8 +65,9 @@ class _LivenessCheckedSharedMem(SharedMemWeightSyncScheme):
                     break
                 except queue.Empty:
                     if i < len(procs) and not procs[i].is_alive():
-                        raise RuntimeError(f"At least one process failed: worker {i} "
-                                           f"(exit code {procs[i].exitcode}).") from None
+                        raise RuntimeError(
+                            f"At least one process failed: worker {i} (exit code {procs[i].exitcode})."
+                        ) from None
             if isinstance(ack, str) and ack.startswith("failed"):
                 raise RuntimeError(f"worker {i} could not apply the policy weights: {ack}")
 
@@ -77,8 +82,14 @@ def training_env_config(cfg: Config):
     return dataclasses.replace(cfg.env, merge_hold_share=cfg.collector.merge_hold_share)
 
 
-def make_collector(cfg: Config, actor, total_frames: int, iteration: int = 0, restart: int = 0,
-                   env_fn: Callable[[], EnvBase] | None = None):
+def make_collector(
+    cfg: Config,
+    actor,
+    total_frames: int,
+    iteration: int = 0,
+    restart: int = 0,
+    env_fn: Callable[[], EnvBase] | None = None,
+):
     """The collector of ``cfg.collector`` running ``actor`` for ``total_frames`` env steps on
     ``env_fn``'s envs (default: SUMO's ``MergeEnv`` of :func:`training_env_config`).
 
@@ -90,13 +101,25 @@ def make_collector(cfg: Config, actor, total_frames: int, iteration: int = 0, re
     if c.backend == CollectorBackend.ray:
         collector = _ray_collector(cfg, actor, env_fn, total_frames)
     elif c.workers == 1:
-        collector = Collector(env_fn(), actor, frames_per_batch=c.frames_per_batch, total_frames=total_frames,
-                              device=COLLECTOR_DEVICE, auto_register_policy_transforms=False)
+        collector = Collector(
+            env_fn(),
+            actor,
+            frames_per_batch=c.frames_per_batch,
+            total_frames=total_frames,
+            device=COLLECTOR_DEVICE,
+            auto_register_policy_transforms=False,
+        )
     else:
         _use_a_start_method_torchrl_knows()
-        collector = MultiSyncCollector([env_fn] * c.workers, actor, frames_per_batch=c.frames_per_batch,
-                                       total_frames=total_frames, cat_results="stack", device=COLLECTOR_DEVICE,
-                                       weight_sync_schemes={"policy": _LivenessCheckedSharedMem(atomic=False)})
+        collector = MultiSyncCollector(
+            [env_fn] * c.workers,
+            actor,
+            frames_per_batch=c.frames_per_batch,
+            total_frames=total_frames,
+            cat_results="stack",
+            device=COLLECTOR_DEVICE,
+            weight_sync_schemes={"policy": _LivenessCheckedSharedMem(atomic=False)},
+        )
     collector.set_seed(collector_seed(cfg, iteration, restart))
     return collector
 
@@ -136,10 +159,16 @@ def _ray_collector(cfg: Config, actor, env_fn: Callable, total_frames: int):
     try:
         check_ray_fit(c.workers, c.cpus_per_worker)
         collector = RayCollector(
-            [env_fn] * c.workers, actor, frames_per_batch=c.frames_per_batch, total_frames=total_frames,
-            collector_class=_RemoteCollector, collector_kwargs={"auto_register_policy_transforms": False},
-            sync=True, ray_init_config=init,
-            remote_configs={"num_cpus": c.cpus_per_worker, "memory": REMOTE_MEMORY})
+            [env_fn] * c.workers,
+            actor,
+            frames_per_batch=c.frames_per_batch,
+            total_frames=total_frames,
+            collector_class=_RemoteCollector,
+            collector_kwargs={"auto_register_policy_transforms": False},
+            sync=True,
+            ray_init_config=init,
+            remote_configs={"num_cpus": c.cpus_per_worker, "memory": REMOTE_MEMORY},
+        )
     finally:
         lease.release()  # the collector holds its own; on a refusal this shuts a Ray started here down
     collector.update_policy_weights_()  # the remote actors start from the learner's weights
@@ -158,19 +187,30 @@ def check_ray_fit(workers: int, cpus_per_worker: float) -> None:
     cpus, asked = total.get("CPU", 0.0), workers * cpus_per_worker
     if asked > cpus + 1e-9:
         fraction = floor2(cpus / workers)
-        hint = (f"lower collector.workers to {int(cpus // cpus_per_worker)}" if cpus >= cpus_per_worker
-                else "lower collector.workers")
+        hint = (
+            f"lower collector.workers to {int(cpus // cpus_per_worker)}"
+            if cpus >= cpus_per_worker
+            else "lower collector.workers"
+        )
         if fraction > 0:
             hint += f", or share CPUs with a fractional collector.cpus_per_worker={fraction:g}"
-        raise ConfigError(f"collector.workers x collector.cpus_per_worker = {workers} x {cpus_per_worker:g} = "
-                          f"{asked:g} CPUs do not fit the Ray cluster's {cpus:g} CPUs: {hint}")
+        raise ConfigError(
+            f"collector.workers x collector.cpus_per_worker = {workers} x {cpus_per_worker:g} = "
+            f"{asked:g} CPUs do not fit the Ray cluster's {cpus:g} CPUs: {hint}"
+        )
     memory, needed = total.get("memory", 0.0), workers * REMOTE_MEMORY
     if needed > memory:
-        raise ConfigError(f"collector.workers={workers} remote collectors need {needed / 1024**3:.0f} GiB of Ray "
-                          f"memory (1 GiB each), the Ray cluster has {memory / 1024**3:.1f} GiB: lower collector.workers")
+        raise ConfigError(
+            f"collector.workers={workers} remote collectors need {needed / 1024**3:.0f} GiB of Ray "
+            f"memory (1 GiB each), the Ray cluster has {memory / 1024**3:.1f} GiB: lower collector.workers"
+        )
     if asked > free.get("CPU", 0.0) + 1e-9:
-        print(f"warning: the Ray cluster lends {cpus - free.get('CPU', 0.0):g} of its {cpus:g} CPUs to other "
-              f"jobs; the {workers} remote collectors wait until {asked:g} are free", file=sys.stderr, flush=True)
+        print(
+            f"warning: the Ray cluster lends {cpus - free.get('CPU', 0.0):g} of its {cpus:g} CPUs to other "
+            f"jobs; the {workers} remote collectors wait until {asked:g} are free",
+            file=sys.stderr,
+            flush=True,
+        )
 
 
 def worker_failure(exc: BaseException) -> str | None:
@@ -185,16 +225,22 @@ def worker_failure(exc: BaseException) -> str | None:
     return None
 
 
-def batches(cfg: Config, actor, counters: dict, on_restart: Callable[[str], None] = print,
-            env_fn: Callable[[], EnvBase] | None = None) -> Iterator[TensorDictBase]:
+def batches(
+    cfg: Config,
+    actor,
+    counters: dict,
+    on_restart: Callable[[str], None] = print,
+    env_fn: Callable[[], EnvBase] | None = None,
+) -> Iterator[TensorDictBase]:
     """Training batches until ``collector.total_frames``; see the module docstring for failures.
 
     ``counters`` (``iteration``, ``frames``) are the loop's, read when a collector is (re)built.
     """
     c, restarts = cfg.collector, 0
     while c.total_frames - counters["frames"] >= c.frames_per_batch:
-        collector = make_collector(cfg, actor, c.total_frames - counters["frames"], counters["iteration"], restarts,
-                                   env_fn)
+        collector = make_collector(
+            cfg, actor, c.total_frames - counters["frames"], counters["iteration"], restarts, env_fn
+        )
         try:
             for batch in collector:
                 yield batch
@@ -206,8 +252,10 @@ def batches(cfg: Config, actor, counters: dict, on_restart: Callable[[str], None
                 raise
             if c.on_worker_failure == WorkerFailure.restart and restarts < c.max_restarts:
                 restarts += 1
-                on_restart(f"a collector worker died ({what}); restart {restarts} of {c.max_restarts} "
-                           f"at {counters['frames']} frames, the batch in progress is dropped")
+                on_restart(
+                    f"a collector worker died ({what}); restart {restarts} of {c.max_restarts} "
+                    f"at {counters['frames']} frames, the batch in progress is dropped"
+                )
                 continue
             raise SumoError(f"a collector worker died ({what} Its SUMO error, if any, is printed above.)") from exc
         finally:

@@ -2,6 +2,7 @@
 
 Pure functions of TensorDicts (and one small tracker), logged by :mod:`merge_rl.training.loop`.
 """
+
 from __future__ import annotations
 
 import torch
@@ -47,8 +48,9 @@ def batch_stats(batch: TensorDictBase) -> dict[str, float]:
     episode ends in the batch."""
     n = batch.get(("agents", "mask")).sum(-1)
     team = masked_mean(team_rewards(batch), n > 0)
-    return dict(team_reward=float(team), agents=float(n.float().mean()),
-                episodes=int(batch.get(("next", "done")).sum()))
+    return dict(
+        team_reward=float(team), agents=float(n.float().mean()), episodes=int(batch.get(("next", "done")).sum())
+    )
 
 
 def traffic_stats(batch: TensorDictBase) -> dict[str, float]:
@@ -60,9 +62,14 @@ def traffic_stats(batch: TensorDictBase) -> dict[str, float]:
     merges, failures = float(m["merges"].sum()), float(m["merge_failures"].sum())
     agent_steps = max(float(batch.get(("agents", "mask")).sum()), 1.0)
     terms = {k: float(v.sum()) / agent_steps for k, v in m.items() if k.startswith("reward_")}
-    return dict(merge_rate=merges / max(merges + failures, 1.0), collisions=float(m["collisions"].sum()),
-                emergency_brakes=float(m["emergency_brakes"].sum()), overflow=float(m["overflow"].sum()),
-                mean_speed=float(m["mean_speed"].mean()), **terms)  # reward_<term>: per agent-step
+    return dict(
+        merge_rate=merges / max(merges + failures, 1.0),
+        collisions=float(m["collisions"].sum()),
+        emergency_brakes=float(m["emergency_brakes"].sum()),
+        overflow=float(m["overflow"].sum()),
+        mean_speed=float(m["mean_speed"].mean()),
+        **terms,
+    )  # reward_<term>: per agent-step
 
 
 def team_rewards(batch: TensorDictBase) -> torch.Tensor:

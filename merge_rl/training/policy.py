@@ -1,4 +1,5 @@
 """Load a trained actor from a checkpoint for evaluation and deployment."""
+
 from __future__ import annotations
 
 from pathlib import Path

@@ -1,12 +1,13 @@
 """env.actions=cooperative on the real SUMO: masks, execution of each intent, the observation, the rules."""
+
 from __future__ import annotations
 
 import numpy as np
 import pytest
 import torch
 
-from merge_rl.config import ConfigError
 from merge_rl.composition import compose
+from merge_rl.config import ConfigError
 from merge_rl.envs import metrics_dict, reward
 from merge_rl.envs.merge_env import COOPERATIVE_ACTIONS
 from merge_rl.envs.observation import EGO_DIM, ObservationParams, leader_follower_view, merge_area_speed
@@ -19,6 +20,7 @@ def _constant(action: int):
     def policy(td):
         td["agents", "action"] = torch.full(td["agents", "mask"].shape, action, dtype=torch.long)
         return td
+
     return policy
 
 
@@ -125,10 +127,18 @@ def test_rules_zipper_and_courtesy_act_as_documented():
     nmask = torch.zeros(4, 4, dtype=torch.bool)
     nb[2, 2] = torch.tensor([5 / R, -0.2, -1.0, 0.0])  # a right-lane vehicle 5 m ahead, alongside
     nmask[2, 2] = True
-    legal = torch.tensor([[True, True, True, True], [True, True, True, True], [True, False, True, False],
-                          [True, False, True, False]])  # merged AVs: no lane to move over to (lane drop)
-    td = {"agents": {"ego": ego, "neighbours": nb, "neighbour_mask": nmask, "mask": torch.ones(4, dtype=torch.bool),
-                     "action_mask": legal}}
+    legal = torch.tensor(
+        [[True, True, True, True], [True, True, True, True], [True, False, True, False], [True, False, True, False]]
+    )  # merged AVs: no lane to move over to (lane drop)
+    td = {
+        "agents": {
+            "ego": ego,
+            "neighbours": nb,
+            "neighbour_mask": nmask,
+            "mask": torch.ones(4, dtype=torch.bool),
+            "action_mask": legal,
+        }
+    }
     from tensordict import TensorDict
 
     td = TensorDict(td, batch_size=[])

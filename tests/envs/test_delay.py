@@ -1,4 +1,5 @@
 """The delay ledger (every due vehicle's time loss + insertion delay), by hand and against SUMO's tripinfo."""
+
 from __future__ import annotations
 
 import xml.etree.ElementTree as ET
@@ -30,8 +31,9 @@ def test_waiting_vehicles_accrue_delay_until_inserted_then_their_time_loss_count
 @pytest.mark.parametrize("road", ["lane_drop", "lane_drop_3", "on_ramp"])
 def test_the_ledger_matches_sumos_tripinfo_and_counts_every_due_vehicle(make_env, tmp_path, road):
     tripinfo = tmp_path / "tripinfo.xml"
-    env = make_env([f"road={road}", "env.episode_s=240", "env.demand=high",
-                    f"env.sumo_extra_args=[--tripinfo-output,{tripinfo}]"])
+    env = make_env(
+        [f"road={road}", "env.episode_s=240", "env.demand=high", f"env.sumo_extra_args=[--tripinfo-output,{tripinfo}]"]
+    )
     env.set_seed(3)
     r = env.rollout(10**6, make_rule_policy("always_merge"), break_when_any_done=True)
     ledger, now = env.episode.delay, env.session.time
@@ -39,12 +41,17 @@ def test_the_ledger_matches_sumos_tripinfo_and_counts_every_due_vehicle(make_env
     summary = episode_summary(r["next", "metrics"], 240.0)
     m = metrics_dict(r["next", "metrics"])
     env.close()  # SUMO writes the tripinfo of the arrived vehicles
-    trips = {t.get("id"): float(t.get("timeLoss")) + float(t.get("departDelay"))
-             for t in ET.parse(tripinfo).getroot().iter("tripinfo")}
+    trips = {
+        t.get("id"): float(t.get("timeLoss")) + float(t.get("departDelay"))
+        for t in ET.parse(tripinfo).getroot().iter("tripinfo")
+    }
     assert len(trips) > 50
     diffs = [trips[v] - ours[v] for v in trips]
     # the ledger reads each vehicle's time loss once per decision step: an arrival's last interval is missing
-    assert all(-0.011 <= d <= env.config.action_interval_s + 0.011 for d in diffs), (min(diffs), max(diffs))  # tripinfo: 2 decimals
+    assert all(-0.011 <= d <= env.config.action_interval_s + 0.011 for d in diffs), (
+        min(diffs),
+        max(diffs),
+    )  # tripinfo: 2 decimals
     assert sum(diffs) / len(diffs) < 0.5
     # every vehicle due by the horizon is counted, those still on the road or waiting included
     assert m["due"].sum().item() == ledger.due == len(ours) > len(trips)

@@ -1,4 +1,5 @@
 """Integration tests of MergeEnv against the real SUMO (libsumo in-process, one env at a time)."""
+
 from __future__ import annotations
 
 import subprocess
@@ -165,8 +166,17 @@ def test_lc2013_matches_plain_sumo_run(make_env, tmp_path):
     route = env.route_file(seed)
     tripinfo = tmp_path / "trips.xml"
     end = m["sim_time"][-1].item()  # the last decision step may pass episode_s
-    cmd = [*env.session.command, "--route-files", str(route), "--seed", str(seed), "--end", str(end),
-           "--tripinfo-output", str(tripinfo)]
+    cmd = [
+        *env.session.command,
+        "--route-files",
+        str(route),
+        "--seed",
+        str(seed),
+        "--end",
+        str(end),
+        "--tripinfo-output",
+        str(tripinfo),
+    ]
     subprocess.run(cmd, check=True, capture_output=True)
     trips = ET.parse(tripinfo).getroot().findall("tripinfo")
     assert int(m["arrived"].sum()) == len(trips) > 20

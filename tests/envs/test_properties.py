@@ -1,5 +1,6 @@
 """Property-based tests over valid scenario configs: the env builds, its specs hold, and the agent
 masks stay consistent with SUMO's own vehicle list over a rollout (libsumo: one env at a time)."""
+
 from __future__ import annotations
 
 import math
@@ -18,16 +19,18 @@ from merge_rl.scenario import is_av
 APPROACH_EDGE = "approach"  # the lane-drop road's controlled edge
 
 # the demand level the env uses (env.demand=medium) gets a flow drawn from the whole valid range
-scenarios = st.fixed_dictionaries({
-    "env.max_agents": st.integers(1, 8),
-    "env.max_neighbours": st.integers(1, 6),
-    "env.neighbour_range_m": st.floats(2.0, 60.0),
-    "env.demand_levels_vph.medium": st.floats(0.0, 3000.0),
-    "env.av_share": st.floats(0.0, 1.0),
-    "env.right_lane_share": st.floats(0.0, 1.0),
-    "env.episode_s": st.floats(15.0, 45.0),
-    "seed": st.integers(0, 2**16),
-})
+scenarios = st.fixed_dictionaries(
+    {
+        "env.max_agents": st.integers(1, 8),
+        "env.max_neighbours": st.integers(1, 6),
+        "env.neighbour_range_m": st.floats(2.0, 60.0),
+        "env.demand_levels_vph.medium": st.floats(0.0, 3000.0),
+        "env.av_share": st.floats(0.0, 1.0),
+        "env.right_lane_share": st.floats(0.0, 1.0),
+        "env.episode_s": st.floats(15.0, 45.0),
+        "seed": st.integers(0, 2**16),
+    }
+)
 
 
 def _overrides(params: dict) -> list[str]:
@@ -38,17 +41,36 @@ def _overrides(params: dict) -> list[str]:
 
 
 EDGES = dict(  # the bounds of the ranges, besides what hypothesis draws
-    empty={"env.max_agents": 1, "env.max_neighbours": 1, "env.neighbour_range_m": 2.0,
-           "env.demand_levels_vph.medium": 0.0, "env.av_share": 0.0, "env.right_lane_share": 0.0,
-           "env.episode_s": 15.0, "seed": 0},
-    full={"env.max_agents": 8, "env.max_neighbours": 6, "env.neighbour_range_m": 60.0,
-          "env.demand_levels_vph.medium": 3000.0, "env.av_share": 1.0, "env.right_lane_share": 1.0,
-          "env.episode_s": 45.0, "seed": 1},
+    empty={
+        "env.max_agents": 1,
+        "env.max_neighbours": 1,
+        "env.neighbour_range_m": 2.0,
+        "env.demand_levels_vph.medium": 0.0,
+        "env.av_share": 0.0,
+        "env.right_lane_share": 0.0,
+        "env.episode_s": 15.0,
+        "seed": 0,
+    },
+    full={
+        "env.max_agents": 8,
+        "env.max_neighbours": 6,
+        "env.neighbour_range_m": 60.0,
+        "env.demand_levels_vph.medium": 3000.0,
+        "env.av_share": 1.0,
+        "env.right_lane_share": 1.0,
+        "env.episode_s": 45.0,
+        "seed": 1,
+    },
 )
 
 
-@settings(max_examples=8, deadline=None, database=None, derandomize=True,
-          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=8,
+    deadline=None,
+    database=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+)
 @given(params=scenarios)
 @example(params=EDGES["empty"])
 @example(params=EDGES["full"])

@@ -1,4 +1,5 @@
 """The reward's named terms on hand-built states (merge_rl.envs.reward; no SUMO)."""
+
 import numpy as np
 import pytest
 
@@ -9,8 +10,14 @@ from merge_rl.envs.observation import LocalView
 
 def view(local_speed, distance_m, merged):
     n = len(local_speed)
-    return LocalView(ego=np.zeros((n, 3)), neighbours=np.zeros((n, 1, 4)), neighbour_mask=np.zeros((n, 1), bool),
-                     local_speed=np.array(local_speed), distance_m=np.array(distance_m), merged=np.array(merged))
+    return LocalView(
+        ego=np.zeros((n, 3)),
+        neighbours=np.zeros((n, 1, 4)),
+        neighbour_mask=np.zeros((n, 1), bool),
+        local_speed=np.array(local_speed),
+        distance_m=np.array(distance_m),
+        merged=np.array(merged),
+    )
 
 
 def test_merge_term_matches_paper_formula():

@@ -1,4 +1,5 @@
 """SyntheticMergeEnv: specs, varying agent count, per-agent done and slot reuse, the reward rule."""
+
 import pytest
 import torch
 from tensordict import TensorDict

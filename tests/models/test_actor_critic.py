@@ -1,4 +1,5 @@
 """Actor and MA-POCA critic: masking, permutation, b_i == V alone, counterfactual baseline."""
+
 import pytest
 import torch
 from tensordict import TensorDict
@@ -51,8 +52,10 @@ def scramble_inactive(td, seed=1):
 def nets(request):
     """Every property below holds with the neighbour attention as wide as the rest or narrower."""
     torch.manual_seed(0)
-    return (make_actor(E, F, hidden=H, heads=4, neighbour_hidden=request.param),
-            make_critic(E, F, hidden=H, heads=4, neighbour_hidden=request.param))
+    return (
+        make_actor(E, F, hidden=H, heads=4, neighbour_hidden=request.param),
+        make_critic(E, F, hidden=H, heads=4, neighbour_hidden=request.param),
+    )
 
 
 def test_neighbour_hidden_sets_the_width_of_every_neighbour_attention():
@@ -130,9 +133,7 @@ def test_extra_padding_slots_do_not_change_actor_logits(nets):
     small = make_td(n=3, n_active=3)
     big = make_td(n=N, n_active=3)
     big["agents"][..., :3] = small["agents"]
-    torch.testing.assert_close(
-        actor(big)["agents", "logits"][:, :3], actor(small)["agents", "logits"]
-    )
+    torch.testing.assert_close(actor(big)["agents", "logits"][:, :3], actor(small)["agents", "logits"])
 
 
 def test_permuting_slots_permutes_outputs(nets):

@@ -1,4 +1,5 @@
 """Masked entity attention: masking, permutation, all-masked sets."""
+
 import torch
 
 from merge_rl.models.attention import EntityAttention, ObservationEncoder, masked_mean, run_layers

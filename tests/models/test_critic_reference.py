@@ -6,6 +6,7 @@ for every step, ``V = f(RSA({g(o_j)}), n/N)`` over its active agents, and for ev
 (``EntityAttention.forward``) and head. The critic's batched path (row-wise encoders once, sets
 assembled from pairwise logits, buckets of steps) must give the same values and gradients.
 """
+
 import pytest
 import torch
 
@@ -35,9 +36,9 @@ def reference_critic(critic: POCACritic, ego, neighbours, neighbour_mask, mask, 
         values.append(critic.head(torch.cat([pooled, frac])))
         b = torch.zeros(n_slots, 1)
         for i in range(n):
-            entities = torch.cat([obs_act[:i], obs[i:i + 1], obs_act[i + 1:]])
+            entities = torch.cat([obs_act[:i], obs[i : i + 1], obs_act[i + 1 :]])
             _, pooled_i = critic.agents(entities, every)
-            b = b.index_put((active[i:i + 1],), critic.head(torch.cat([pooled_i, frac]))[None])
+            b = b.index_put((active[i : i + 1],), critic.head(torch.cat([pooled_i, frac]))[None])
         baselines.append(b)
     return torch.stack(values), torch.stack(baselines)
 
@@ -106,7 +107,7 @@ def test_counterfactual_attention_equals_one_attend_per_set():
     own, other = att.project(x_own, mask), att.project(x_other, mask)
     pooled = att.attend_counterfactual(own, other, mask)  # [3, 5, H]
     for i in range(5):
-        mixed = [torch.cat([o[:, :i], w[:, i:i + 1], o[:, i + 1:]], 1) for w, o in zip(own, other)]
+        mixed = [torch.cat([o[:, :i], w[:, i : i + 1], o[:, i + 1 :]], 1) for w, o in zip(own, other)]
         _, ref = att.attend(*mixed, mask)
         torch.testing.assert_close(pooled[:, i], ref, rtol=1e-5, atol=1e-6)
 

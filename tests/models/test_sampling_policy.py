@@ -1,4 +1,5 @@
 """The lean rollout policy draws what the ProbabilisticActor draws, from the same parameters."""
+
 import pytest
 import torch
 from tensordict.nn import TensorDictModule

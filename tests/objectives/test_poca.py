@@ -1,4 +1,5 @@
 """POCALoss: TD(lambda) targets against hand computations, masking, PPO terms, gradients."""
+
 import math
 
 import pytest
@@ -73,9 +74,7 @@ def test_targets_leaver_bootstraps_from_group_and_reused_slot_does_not():
     #    G0 = 3 + .9*(.5*10 + .5*24.457875) = 18.50604375.
     # A: G1 = 1.5 + .9*20 = 19.5 (left: bootstrap from the group's V, not from C's return);
     #    G0 = 3 + .9*(.5*10 + .5*19.5) = 16.275. C: same as B at t=3,4. Empty slot: 0.
-    expected = torch.tensor(
-        [[16.275, 18.50604375], [19.5, 24.457875], [0.0, 31.0175], [41.15, 41.15], [47.0, 47.0]]
-    )
+    expected = torch.tensor([[16.275, 18.50604375], [19.5, 24.457875], [0.0, 31.0175], [41.15, 41.15], [47.0, 47.0]])
     torch.testing.assert_close(G, expected)
     torch.testing.assert_close(td["agents", "advantage"].squeeze(-1), expected)  # b = 0
     assert torch.equal(td["state_value"], torch.full((5, 1), -7.0))
@@ -85,8 +84,12 @@ def test_zone_empties_and_refills_no_absorbing_zero():
     # slot 0: vehicle A at t=0 leaves at t=0, the zone is empty at t=1, vehicle C arrives at t=2
     # and stays. V(s_{t+1}) = [6, 8, 10]: V(s_1) = 6 is the learned value of the empty zone.
     # gamma=.9, lambda=.5, summed group reward r = [1, 0, 2].
-    td = stub_td(mask=[[1], [0], [1]], reward=[[1.0], [50.0], [2.0]],
-                 agent_done=[[True], [False], [False]], next_v=[6.0, 8.0, 10.0])
+    td = stub_td(
+        mask=[[1], [0], [1]],
+        reward=[[1.0], [50.0], [2.0]],
+        agent_done=[[True], [False], [False]],
+        next_v=[6.0, 8.0, 10.0],
+    )
     loss = stub_loss()
     loss.compute_targets(td)
     G = td["agents", "value_target"].flatten()
@@ -119,8 +122,12 @@ def test_value_loss_trains_the_empty_zone_value():
 
 
 def test_reward_scale_scales_the_targets_and_own_plus_mean_adds_own_reward():
-    kw = dict(mask=[[1, 1], [1, 1]], reward=[[1.0, 3.0], [2.0, 0.0]],
-              agent_done=[[False, False], [False, False]], next_v=[0.0, 0.0])
+    kw = dict(
+        mask=[[1, 1], [1, 1]],
+        reward=[[1.0, 3.0], [2.0, 0.0]],
+        agent_done=[[False, False], [False, False]],
+        next_v=[0.0, 0.0],
+    )
     plain = stub_loss(group_reward="mean").compute_targets(stub_td(**kw))["agents", "value_target"]
     scaled = stub_loss(group_reward="mean", reward_scale=0.01).compute_targets(stub_td(**kw))
     # V' = 0: G1 = r1 = 1, G0 = 2 + .9*.5*1 = 2.45 for both slots; scaled by 0.01
@@ -182,15 +189,19 @@ def test_single_action_decisions_add_nothing_to_policy_loss_or_entropy():
     ],
 )
 def test_targets_truncation_bootstraps_termination_does_not(flags, expected):
-    td = stub_td(mask=[[1], [1], [1]], reward=[[1.0], [1.0], [1.0]],
-                 agent_done=[[False], [False], [False]], next_v=[10.0, 20.0, 30.0], **flags)
+    td = stub_td(
+        mask=[[1], [1], [1]],
+        reward=[[1.0], [1.0], [1.0]],
+        agent_done=[[False], [False], [False]],
+        next_v=[10.0, 20.0, 30.0],
+        **flags,
+    )
     G = stub_loss().compute_targets(td)["agents", "value_target"].flatten()
     torch.testing.assert_close(G, torch.tensor(expected))
 
 
 def test_targets_with_env_batch_dim_match_per_env():
-    kw = dict(mask=[[1], [1], [1]], reward=[[1.0], [1.0], [1.0]], agent_done=[[False]] * 3,
-              next_v=[10.0, 20.0, 30.0])
+    kw = dict(mask=[[1], [1], [1]], reward=[[1.0], [1.0], [1.0]], agent_done=[[False]] * 3, next_v=[10.0, 20.0, 30.0])
     a = stub_td(**kw, root_done=[False, True, False], root_term=[False, True, False])
     b = stub_td(**kw)
     both = stub_loss().compute_targets(torch.stack([a, b]))["agents", "value_target"]
@@ -207,8 +218,9 @@ def test_mean_group_reward_ignores_inactive_slots():
 
 def test_advantage_is_return_minus_baseline_standardised_over_active_slots():
     # G = 11 for both active slots; b = (10, 99, 13): raw A = (1, -2) -> standardised (1, -1)
-    kw = dict(mask=[[1, 0, 1]], reward=[[1.0, 50.0, 3.0]], agent_done=[[False] * 3], next_v=[10.0],
-              b=[10.0, 99.0, 13.0])
+    kw = dict(
+        mask=[[1, 0, 1]], reward=[[1.0, 50.0, 3.0]], agent_done=[[False] * 3], next_v=[10.0], b=[10.0, 99.0, 13.0]
+    )
     raw = stub_loss(group_reward="mean").compute_targets(stub_td(**kw))["agents", "advantage"]
     torch.testing.assert_close(raw.flatten(), torch.tensor([1.0, 0.0, -2.0]))
     std = stub_loss(group_reward="mean", normalize_advantage=True).compute_targets(stub_td(**kw))
@@ -225,20 +237,25 @@ def traj(batch=(6,), seed=0):
     def obs():
         mask = torch.rand(*batch, N, generator=g) > 0.3
         mask[..., 0] = True
-        return {"ego": torch.randn(*batch, N, E, generator=g),
-                "neighbours": torch.randn(*batch, N, K, F, generator=g),
-                "neighbour_mask": torch.rand(*batch, N, K, generator=g) > 0.5, "mask": mask,
-                "action_mask": torch.stack([torch.ones_like(mask), mask], -1)}
+        return {
+            "ego": torch.randn(*batch, N, E, generator=g),
+            "neighbours": torch.randn(*batch, N, K, F, generator=g),
+            "neighbour_mask": torch.rand(*batch, N, K, generator=g) > 0.5,
+            "mask": mask,
+            "action_mask": torch.stack([torch.ones_like(mask), mask], -1),
+        }
 
     nxt = obs()
-    nxt.update(reward=torch.randn(*batch, N, 1, generator=g),
-               done=torch.rand(*batch, N, 1, generator=g) > 0.8)
+    nxt.update(reward=torch.randn(*batch, N, 1, generator=g), done=torch.rand(*batch, N, 1, generator=g) > 0.8)
     nxt["terminated"] = nxt["done"].clone()
     z = torch.zeros(*batch, 1, dtype=torch.bool)
     return TensorDict(
-        {"agents": TensorDict(obs(), (*batch, N)),
-         "next": TensorDict({"agents": TensorDict(nxt, (*batch, N)), "done": z, "terminated": z,
-                             "truncated": z.clone()}, batch)},
+        {
+            "agents": TensorDict(obs(), (*batch, N)),
+            "next": TensorDict(
+                {"agents": TensorDict(nxt, (*batch, N)), "done": z, "terminated": z, "truncated": z.clone()}, batch
+            ),
+        },
         batch,
     )
 
@@ -266,9 +283,18 @@ def grads(loss):
 def test_loss_keys_and_finite_gradients(setup):
     loss, td = setup
     out = loss(td)
-    assert set(out.keys()) == {"loss_objective", "loss_critic", "loss_entropy", "entropy",
-                               "clip_fraction", "approx_kl", "explained_variance",
-                               "explained_variance_baseline", "loss_value", "loss_baseline"}
+    assert set(out.keys()) == {
+        "loss_objective",
+        "loss_critic",
+        "loss_entropy",
+        "entropy",
+        "clip_fraction",
+        "approx_kl",
+        "explained_variance",
+        "explained_variance_baseline",
+        "loss_value",
+        "loss_baseline",
+    }
     assert all(v.shape == () and torch.isfinite(v) for v in out.values())
     assert not any(out[k].requires_grad for k in ("entropy", "loss_value", "loss_baseline"))
     sum(out[k] for k in POCALoss.LOSS_TERMS).backward()
@@ -387,8 +413,13 @@ def test_targets_reuse_the_next_steps_value_and_match_a_fresh_value_pass():
     out_reuse = reuse.compute_targets(td.clone())
     hook.remove()
     assert calls == [18, 4]  # fresh: every next step; reuse: the steps before a reset and the last ones
-    keys = [("agents", "value_target"), ("agents", "advantage"), "empty_value_target", "state_value",
-            ("agents", "baseline")]
+    keys = [
+        ("agents", "value_target"),
+        ("agents", "advantage"),
+        "empty_value_target",
+        "state_value",
+        ("agents", "baseline"),
+    ]
     for key in keys:
         torch.testing.assert_close(out_reuse[key], out_fresh[key], rtol=1e-5, atol=1e-6)
     reuse.TARGET_CHUNK = 5

@@ -1,4 +1,5 @@
 """MAPPO / IPPO ablations: targets on the merge data, masking, a uniform train-loop interface."""
+
 import pytest
 import torch
 from tensordict import TensorDict
@@ -27,9 +28,13 @@ def hand_td():
             "next": TensorDict(
                 {
                     "agents": TensorDict(
-                        {"reward": torch.tensor([[1.0, 3.0], [100.0, 2.0]]).unsqueeze(-1), "done": done,
-                         "terminated": done.clone(), "mask": torch.tensor([[False, True], [False, True]]),
-                         "v": torch.tensor([[0.0, 7.0], [0.0, 8.0]]).unsqueeze(-1)},
+                        {
+                            "reward": torch.tensor([[1.0, 3.0], [100.0, 2.0]]).unsqueeze(-1),
+                            "done": done,
+                            "terminated": done.clone(),
+                            "mask": torch.tensor([[False, True], [False, True]]),
+                            "v": torch.tensor([[0.0, 7.0], [0.0, 8.0]]).unsqueeze(-1),
+                        },
                         (2, 2),
                     ),
                     "done": torch.zeros(2, 1, dtype=torch.bool),
@@ -45,8 +50,7 @@ def hand_td():
 @pytest.mark.parametrize("cls", [MergeMAPPOLoss, MergeIPPOLoss])
 def test_gae_targets_by_hand_with_group_reward_and_absorbing_leaver(cls):
     critic = TensorDictModule(_Pass(), [("agents", "v")], [("agents", "state_value")])
-    loss = cls(make_actor(E, F, hidden=H, heads=4), critic, gamma=0.9, lmbda=0.5,
-               normalize_advantage=False)
+    loss = cls(make_actor(E, F, hidden=H, heads=4), critic, gamma=0.9, lmbda=0.5, normalize_advantage=False)
     td = loss.compute_targets(hand_td())
     # mean group reward r = (2, 2). Slot 0 t0 terminated: target = r = 2.
     # Slot 1 t1: delta = 2 + .9*8 - 7 = 2.2; t0: delta = 2 + .9*7 - 6 = 2.3, A = 2.3 + .45*2.2 = 3.29
@@ -58,8 +62,14 @@ def test_gae_targets_by_hand_with_group_reward_and_absorbing_leaver(cls):
 
 def test_individual_reward_option():
     critic = TensorDictModule(_Pass(), [("agents", "v")], [("agents", "state_value")])
-    loss = MergeIPPOLoss(make_actor(E, F, hidden=H, heads=4), critic, gamma=0.9, lmbda=0.5,
-                         group_reward="none", normalize_advantage=False)
+    loss = MergeIPPOLoss(
+        make_actor(E, F, hidden=H, heads=4),
+        critic,
+        gamma=0.9,
+        lmbda=0.5,
+        group_reward="none",
+        normalize_advantage=False,
+    )
     td = loss.compute_targets(hand_td())
     torch.testing.assert_close(td["agents", "value_target"][0, 0, 0], torch.tensor(1.0))
 
@@ -70,18 +80,27 @@ def traj(batch=(2, 5), seed=0):
     def obs():
         mask = torch.rand(*batch, N, generator=g) > 0.3
         mask[..., 0] = True
-        return {"ego": torch.randn(*batch, N, E, generator=g),
-                "neighbours": torch.randn(*batch, N, K, F, generator=g),
-                "neighbour_mask": torch.rand(*batch, N, K, generator=g) > 0.5, "mask": mask,
-                "action_mask": torch.stack([torch.ones_like(mask), mask], -1)}
+        return {
+            "ego": torch.randn(*batch, N, E, generator=g),
+            "neighbours": torch.randn(*batch, N, K, F, generator=g),
+            "neighbour_mask": torch.rand(*batch, N, K, generator=g) > 0.5,
+            "mask": mask,
+            "action_mask": torch.stack([torch.ones_like(mask), mask], -1),
+        }
 
     nxt = obs()
     nxt.update(reward=torch.randn(*batch, N, 1, generator=g), done=torch.rand(*batch, N, 1, generator=g) > 0.8)
     nxt["terminated"] = nxt["done"].clone()
     z = torch.zeros(*batch, 1, dtype=torch.bool)
-    return TensorDict({"agents": TensorDict(obs(), (*batch, N)),
-                       "next": TensorDict({"agents": TensorDict(nxt, (*batch, N)), "done": z,
-                                           "terminated": z, "truncated": z}, batch)}, batch)
+    return TensorDict(
+        {
+            "agents": TensorDict(obs(), (*batch, N)),
+            "next": TensorDict(
+                {"agents": TensorDict(nxt, (*batch, N)), "done": z, "terminated": z, "truncated": z}, batch
+            ),
+        },
+        batch,
+    )
 
 
 def loss_and_rollout(factory):
@@ -138,8 +157,10 @@ def test_value_net_on_the_active_slots_equals_every_slot(centralised):
     active = net(ego, neighbours, neighbour_mask, mask)
     torch.testing.assert_close(active, every, atol=1e-6, rtol=1e-5)
     assert torch.all(active[~mask] == 0)
-    for a, b in zip(torch.autograd.grad(active.sum(), list(net.parameters()), allow_unused=True),
-                    torch.autograd.grad(every.sum(), list(net.parameters()), allow_unused=True)):
+    for a, b in zip(
+        torch.autograd.grad(active.sum(), list(net.parameters()), allow_unused=True),
+        torch.autograd.grad(every.sum(), list(net.parameters()), allow_unused=True),
+    ):
         if a is not None:
             torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-4)
     vmapped = torch.vmap(net)(*(x.unsqueeze(0) for x in (ego, neighbours, neighbour_mask, mask)))[0]

@@ -1,4 +1,5 @@
 """The algorithm registry: adding an algorithm is one module (here: this file) and one yaml."""
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -7,8 +8,8 @@ import pytest
 import torch
 
 import merge_rl
-from merge_rl.config import AlgoConfig, ConfigError
 from merge_rl.composition import compose
+from merge_rl.config import AlgoConfig, ConfigError
 from merge_rl.objectives import ALGORITHMS, IPPOConfig, MAPPOConfig, POCAConfig, POCALoss, register
 from merge_rl.objectives.ppo_baselines import MergeIPPOLoss, make_ippo_loss
 from merge_rl.objectives.registry import algo_config, build_learner, ppo_loss_kwargs
@@ -54,8 +55,17 @@ def test_a_bare_algo_config_becomes_its_algorithms_class_and_unknown_names_are_r
 
 
 def test_a_toy_algorithm_registered_here_composes_trains_one_smoke_iteration_and_loads(toy, tmp_path):
-    cfg = compose(["algo=toy_schema", "experiment=smoke", "collector.workers=1", "collector.total_frames=240",
-                   "logger.eval_every=0", "algo.toy_entropy_coeff=0.02", f"run_dir={tmp_path}"])
+    cfg = compose(
+        [
+            "algo=toy_schema",
+            "experiment=smoke",
+            "collector.workers=1",
+            "collector.total_frames=240",
+            "logger.eval_every=0",
+            "algo.toy_entropy_coeff=0.02",
+            f"run_dir={tmp_path}",
+        ]
+    )
     assert type(cfg.algo) is ToyConfig and cfg.algo.toy_entropy_coeff == 0.02
     out = train(cfg)
     assert out["history"]["loss"] and all(torch.isfinite(torch.tensor(out["history"]["loss"])))
@@ -75,8 +85,9 @@ def test_a_toy_algorithm_registered_here_composes_trains_one_smoke_iteration_and
 def test_poca_is_built_with_its_baseline_coefficient():
     from merge_rl.envs.synthetic import SyntheticMergeEnv
 
-    _, loss = build_learner(compose(["algo.baseline_coeff=0.25", "model.hidden=16", "model.heads=2"]),
-                            SyntheticMergeEnv(2, 4))
+    _, loss = build_learner(
+        compose(["algo.baseline_coeff=0.25", "model.hidden=16", "model.heads=2"]), SyntheticMergeEnv(2, 4)
+    )
     assert isinstance(loss, POCALoss) and float(loss.baseline_coeff) == 0.25
 
 

@@ -1,15 +1,15 @@
 """User-supplied SUMO files (road.net_file, env.route_file): broken ones are refused in one line
 naming the field, the path and what to fix, before any SUMO starts; good ones run on real SUMO."""
+
 from __future__ import annotations
 
 import xml.etree.ElementTree as ET
-from pathlib import Path
 
 import pytest
 import torch
 
-from merge_rl.config import ConfigError
 from merge_rl.composition import compose
+from merge_rl.config import ConfigError
 from merge_rl.scenario import preset_network
 
 
@@ -60,8 +60,11 @@ def files(tmp_path):
         lane = edge.find("lane")
         twin = ET.SubElement(edge, "lane", dict(lane.attrib, id="downstream_1", index="1"))
         twin.set("shape", "300.00,1.60 800.00,1.60")
-        ET.SubElement(root, "connection", {"from": "approach", "to": "downstream", "fromLane": "0", "toLane": "0",
-                                           "dir": "s", "state": "M"})
+        ET.SubElement(
+            root,
+            "connection",
+            {"from": "approach", "to": "downstream", "fromLane": "0", "toLane": "0", "dir": "s", "state": "M"},
+        )
         for c in root.findall("connection"):
             if c.get("from") == "approach" and c.get("fromLane") == "1":
                 c.set("toLane", "1")
@@ -108,12 +111,16 @@ BAD_FILES = [
     (["road.net_file={no_through_lane}"], ["road.routes[0] is not connected", "'approach'", "'downstream'"]),
     (["road.net_file={bad_length}"], ["road.net_file=", "is not a readable SUMO network"]),
     (["road.net_file={straight}"], ["road.net_file=", "no lane that ends or joins"]),
-    (["road.net_file={net}", "road.routes=[[approach,downstream],[approach]]"],
-     ["road.routes end on different edges", "same exit"]),
+    (
+        ["road.net_file={net}", "road.routes=[[approach,downstream],[approach]]"],
+        ["road.routes end on different edges", "same exit"],
+    ),
     (["road.net_file={net}", "road.routes=[[downstream,approach]]"], ["road.routes[0] is not connected"]),
     (["road.net_file={net}", "road.route_shares=[0.5,0.5]"], ["road.route_shares has 2 entries for 1 routes"]),
-    (["road.net_file={net}", "env.action_interval_s=12.5", "env.episode_s=30"],
-     ["env.action_interval_s must be <= 12 s", "lane 'approach_0' can merge"]),
+    (
+        ["road.net_file={net}", "env.action_interval_s=12.5", "env.episode_s=30"],
+        ["env.action_interval_s must be <= 12 s", "lane 'approach_0' can merge"],
+    ),
     (["env.route_file={missing}"], ["env.route_file=", "does not exist"]),
     (["env.route_file={garbage}"], ["env.route_file=", "is not valid XML"]),
     (["env.route_file={net}"], ["env.route_file=", "is not a SUMO route file", "<net>"]),

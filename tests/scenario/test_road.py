@@ -1,5 +1,6 @@
 """The Road read from SUMO networks: ending and joining lanes, merge points, sides, the route
 coordinate s (lane lengths, never x / y), and merges / move-overs executed in SUMO."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -8,8 +9,8 @@ import sumolib
 import torch
 from tensordict.nn import TensorDictModule
 
-from merge_rl.config import ConfigError
 from merge_rl.composition import compose
+from merge_rl.config import ConfigError
 from merge_rl.scenario import PRESET_ROUTES, build_road, preset_network
 from merge_rl.scenario.network import _connections, _edges, _nodes, build_plain
 
@@ -62,7 +63,8 @@ def test_a_bend_is_measured_along_the_lanes_not_in_x(tmp_path, monkeypatch):
         "nod": _nodes(("entry", 0, 0, ""), ("merge", 200, 150, ' radius="0"'), ("exit", 500, 150, "")),
         "edg": _edges(25.0, ("approach", "entry", "merge", 2), ("downstream", "merge", "exit", 1)).replace(
             'id="approach" from="entry" to="merge" numLanes="2"',
-            'id="approach" from="entry" to="merge" numLanes="2" shape="0,0 200,0 200,150"'),
+            'id="approach" from="entry" to="merge" numLanes="2" shape="0,0 200,0 200,150"',
+        ),
         "con": _connections(("approach", "downstream", 1, 0)),
     }
     net_file = build_plain(xml, "curved")
@@ -99,12 +101,15 @@ def test_a_bend_is_measured_along_the_lanes_not_in_x(tmp_path, monkeypatch):
 def test_a_junction_merge_is_a_joining_lane(tmp_path, monkeypatch):
     monkeypatch.setenv("MERGE_RL_CACHE", str(tmp_path))
     xml = {
-        "nod": _nodes(("entry", 0, 0, ""), ("ramp_entry", 100, -40, ""), ("join", 300, 0, ' radius="0"'),
-                      ("exit", 800, 0, "")),
-        "edg": _edges(25.0, ("motorway", "entry", "join", 2), ("ramp", "ramp_entry", "join", 1),
-                      ("downstream", "join", "exit", 2)),
-        "con": _connections(("motorway", "downstream", 0, 0), ("motorway", "downstream", 1, 1),
-                            ("ramp", "downstream", 0, 0)),
+        "nod": _nodes(
+            ("entry", 0, 0, ""), ("ramp_entry", 100, -40, ""), ("join", 300, 0, ' radius="0"'), ("exit", 800, 0, "")
+        ),
+        "edg": _edges(
+            25.0, ("motorway", "entry", "join", 2), ("ramp", "ramp_entry", "join", 1), ("downstream", "join", "exit", 2)
+        ),
+        "con": _connections(
+            ("motorway", "downstream", 0, 0), ("motorway", "downstream", 1, 1), ("ramp", "downstream", 0, 0)
+        ),
     }
     road = build_road(build_plain(xml, "junction"), [["motorway", "downstream"], ["ramp", "downstream"]])
     ramp, main0 = road.lanes["ramp_0"], road.lanes["motorway_0"]
@@ -117,8 +122,10 @@ def test_a_junction_merge_is_a_joining_lane(tmp_path, monkeypatch):
 BAD_ROADS = [
     (["road.routes=[[approach,nowhere]]"], "road.routes[0] names edge 'nowhere', which is not in the network"),
     (["road.routes=[[downstream,approach]]"], "road.routes[0] is not connected"),
-    (["road.preset=on_ramp", "road.routes=[[motorway,accel,downstream],[ramp,accel]]"],
-     "road.routes end on different edges"),
+    (
+        ["road.preset=on_ramp", "road.routes=[[motorway,accel,downstream],[ramp,accel]]"],
+        "road.routes end on different edges",
+    ),
     (["road.preset=on_ramp", "road.route_shares=[1.0]"], "road.route_shares has 1 entries for 2 routes"),
     (["road.approach_length_m=30"], "env.action_interval_s must be <= 1.2 s"),
 ]
@@ -137,8 +144,9 @@ class _AlwaysChange(torch.nn.Module):
 
 
 def test_on_ramp_merges_and_move_overs_happen_in_sumo_where_the_masks_allow(make_env):
-    env = make_env(["road=on_ramp", "scenario=cooperative", "env.av_share=1.0", "env.demand=medium",
-                    "env.episode_s=150"])
+    env = make_env(
+        ["road=on_ramp", "scenario=cooperative", "env.av_share=1.0", "env.demand=medium", "env.episode_s=150"]
+    )
     road = env.road
     env.set_seed(2)
     policy = TensorDictModule(_AlwaysChange(), in_keys=[("agents", "action_mask")], out_keys=[("agents", "action")])
@@ -187,9 +195,25 @@ def test_a_network_netconvert_drew_itself_with_sidewalks_runs_from_its_file_and_
     for ext in ("nod", "edg"):
         (tmp_path / f"r.{ext}.xml").write_text(xml[ext])
     net = tmp_path / "r.net.xml"
-    subprocess.run([sumo_binary("netconvert"), "--node-files", str(tmp_path / "r.nod.xml"), "--edge-files",
-                    str(tmp_path / "r.edg.xml"), "--sidewalks.guess", "true", "--sidewalks.guess.max-speed", "30",
-                    "--output-file", str(net), "--no-warnings", "true"], check=True, capture_output=True)
+    subprocess.run(
+        [
+            sumo_binary("netconvert"),
+            "--node-files",
+            str(tmp_path / "r.nod.xml"),
+            "--edge-files",
+            str(tmp_path / "r.edg.xml"),
+            "--sidewalks.guess",
+            "true",
+            "--sidewalks.guess.max-speed",
+            "30",
+            "--output-file",
+            str(net),
+            "--no-warnings",
+            "true",
+        ],
+        check=True,
+        capture_output=True,
+    )
     routes = "[[motorway,accel,downstream],[ramp,accel,downstream]]"
     cfg = compose([f"road.net_file={net}", f"road.routes={routes}", "scenario=cooperative", "env.episode_s=60"])
     road = cfg.env.road_model
@@ -216,14 +240,26 @@ def test_an_openstreetmap_on_ramp_runs_from_its_file_and_routes(tmp_path):
 
     osm = Path(__file__).parents[1] / "data" / "osm_on_ramp.osm"
     net = tmp_path / "osm.net.xml"
-    subprocess.run([sumo_binary("netconvert"), "--osm-files", str(osm), "-o", str(net), "--no-warnings", "true"],
-                   check=True, capture_output=True)
+    subprocess.run(
+        [sumo_binary("netconvert"), "--osm-files", str(osm), "-o", str(net), "--no-warnings", "true"],
+        check=True,
+        capture_output=True,
+    )
     routes = "[[100,101,102],[103,101,102]]"
     road = compose([f"road.net_file={net}", f"road.routes={routes}"]).env.road_model
     assert road.lanes["101_0"].kind == "ends" and road.lanes["101_0"].merge_dir == 1
     assert road.lanes["103_0"].merging and road.lanes["101_1"].move_dir == 1
-    rows = evaluate([f"road.net_file={net}", f"road.routes={routes}", "scenario=cooperative",
-                     "policies=[lc2013,always_merge,courtesy]", "seeds=[1000]", "demand=[medium]",
-                     "env.episode_s=120", f"out_dir={tmp_path / 'eval'}"])
+    rows = evaluate(
+        [
+            f"road.net_file={net}",
+            f"road.routes={routes}",
+            "scenario=cooperative",
+            "policies=[lc2013,always_merge,courtesy]",
+            "seeds=[1000]",
+            "demand=[medium]",
+            "env.episode_s=120",
+            f"out_dir={tmp_path / 'eval'}",
+        ]
+    )
     assert all(r["vehicles_arrived"] > 20 and r["collisions"] == 0 for r in rows)
     assert all(r["merge_success_rate"] > 0.9 for r in rows)

@@ -1,4 +1,5 @@
 """The road and the demand: built from parameters, reproducible from a seed."""
+
 from __future__ import annotations
 
 import xml.etree.ElementTree as ET
