@@ -40,9 +40,11 @@ def train(overrides: list[str] | None = None) -> dict:
 
     Without ``run_dir=...`` the run goes to ``runs/<timestamp>`` under the current directory.
     """
+    from merge_rl.training.loop import compose_unvalidated
     from merge_rl.training.loop import train as _train
 
-    return _train(compose(overrides))
+    # validated by train itself: a resumed run as merged with its stored config
+    return _train(compose_unvalidated(overrides), overrides=list(overrides or []))
 
 
 def load_policy(path, *, greedy: bool = True, which: str = "best"):

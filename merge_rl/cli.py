@@ -4,6 +4,7 @@ Composition errors (wrong type, unknown key) are Hydra's own readable messages; 
 from :mod:`merge_rl.config` are printed as one line, ``merge_rl: error: <field> ...``, with exit
 status 2 and no traceback, before any SUMO or worker process starts.
 """
+
 from __future__ import annotations
 
 import functools
@@ -18,15 +19,18 @@ from merge_rl.envs.sumo_session import SumoError
 from merge_rl.scenario.network import SumoNotFoundError
 
 
-def app(fn: Callable[[Config], object], config_name: str = "config") -> Callable[[], None]:
-    """``fn(cfg)`` as a Hydra app over ``conf/<config_name>.yaml`` (its schema's dataclasses)."""
+def app(fn: Callable[[Config], object], config_name: str = "config", validate: bool = True) -> Callable[[], None]:
+    """``fn(cfg)`` as a Hydra app over ``conf/<config_name>.yaml`` (its schema's dataclasses).
+
+    ``validate=False``: ``fn`` gets the composed DictConfig and validates it itself (training: a
+    resumed run's stored config comes first, the command line's overrides on top).
+    """
 
     @hydra.main(config_path=str(CONF_DIR), config_name=config_name, version_base=None)
     @functools.wraps(fn)
     def main(raw: DictConfig) -> object:
         try:
-            cfg = to_config(raw)
-            return fn(cfg)
+            return fn(to_config(raw) if validate else raw)
         except (ConfigError, TrainingError, SumoNotFoundError, SumoError) as exc:
             print(f"merge_rl: error: {exc}", file=sys.stderr)
             sys.exit(2)

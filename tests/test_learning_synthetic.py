@@ -2,17 +2,18 @@
 
 1. The "only one may go" game (SyntheticMergeEnv). The optimum is a team reward of 1.0 per step
 with an agent present (first-come-first-served); random play earns about 0.2 and a ticket-blind
-policy that only lowers its go-probability plateaus near 0.4. Budget: 48 iterations x 1024 env
-steps (32 envs x 32 steps, 6 slots), 4 epochs of 512-step minibatches, Adam 3e-3, hidden 32,
-gamma 0.9, lambda 0.9, entropy 0.01. Measured (shared, loaded 2-core CPU; "final" = mean team
-reward of the last 3 iterations): with timeout_penalty=1, max_wait=8 POCA reached 0.922 and
-0.916 (seeds 0, 1) after 48 iterations; after 40 iterations POCA 0.873 / 0.915 vs IPPO 0.919 /
-0.857 (seeds 0, 1, before a one-step slot-reuse fix). Without the timeout penalty both plateau
-near 0.4 for a seed-dependent time; after 40-48 iterations POCA 0.92 / 0.90 / 0.88 / 0.82 vs
-IPPO 0.82 / 0.83 / 0.82 / 0.91 (seeds 0-3). POCA's advantage is not visible on this game, so
-only POCA is trained here: on seed 1 it reached 0.861 in one later run and 0.969 in the next
-(about 65 s; the game's dynamics were checked bit-identical to the version that gave 0.916 above,
-so the spread comes from elsewhere); the test asserts 0.8, twice the ticket-blind plateau.
+policy that only lowers its go-probability plateaus near 0.4. Budget per seed: 26 iterations x
+1024 env steps (32 envs x 32 steps, 6 slots), 4 epochs of 512-step minibatches, Adam 3e-3, hidden
+32, gamma 0.9, lambda 0.9, entropy 0.01, constant lr (so a shorter run is the start of a longer
+one). Learning is not monotone: a policy near 0.95 now and then collapses for a few iterations (to
+0.25-0.7) and recovers, so the mean of the last 3 of 48 iterations swung 0.77-0.97 between seeds
+and between float roundings of one seed (learner_threads 1 and 2), and after 48 iterations POCA,
+IPPO and MAPPO all sit at 0.86-0.97. What separates them is how soon they first play the
+coordination: each seed's best 4-iteration mean within 26 iterations, median over three seeds,
+measured (shared, loaded 2-core CPU; any three of seeds 0-3, both roundings) POCA 0.891-0.908,
+IPPO 0.773-0.831, MAPPO 0.606-0.705 (one rounding); per run POCA 0.78-0.93, IPPO 0.74-0.84. The
+test asserts 0.86 on seeds 0-2: it fails for a learner without the counterfactual baseline
+(IPPO's independent critics, MAPPO's centralised V).
 
 2. The credit-assignment game (SyntheticCreditEnv: 32 slots, about 26 agents present, arriving
 and leaving; each agent should go iff its own gap is open; shared team reward = the fraction of
@@ -22,7 +23,7 @@ the other n - 1 agents' stochastic actions; MA-POCA's baseline b_i sees those ac
 removes them, IPPO's V_i(o_i) and MAPPO's V(o_1..o_n) do not. Budget: 30 iterations x 128 env
 steps (4 envs x 32 steps = 3840 steps, about 100k agent-steps), 4 epochs of 64-step minibatches,
 Adam 3e-3, grad clip 1, hidden 32, heads 2, gamma 0.5, lambda 0.5, entropy 0.01 (the defaults of
-benchmarks/synthetic_credit.py; its table is benchmarks/results/synthetic_credit.md). Measured
+experiments/synthetic_credit.py; its table is experiments/results/synthetic_credit.md). Measured
 (same loaded CPU, final team reward after 30 iterations, seeds 0 / 1 / 2):
 
     POCA   0.972 / 0.978 / 0.973   (about 45-50 s a run)
@@ -35,30 +36,59 @@ IPPO 0.964), as the argument predicts: it grows with the number of agents per st
 is equal env steps, not equal compute: given POCA's wall time (105 iterations, 45 s) IPPO reached
 0.975 too (first >= 0.95 at iteration 44, POCA at 15-23 on seeds 0-4). The test
 asserts POCA's optimum (margin 0.05) and a gap of at least 0.04 over IPPO on seed 0 (seeds 3, 4:
-POCA 0.975 / 0.981, IPPO 0.906 / 0.922, MAPPO 0.902 / 0.927). This test took 61 s and the whole
-file 133 s on the loaded CPU.
+POCA 0.975 / 0.981, IPPO 0.906 / 0.922, MAPPO 0.902 / 0.927). This test took 58 s and the whole
+file 197 s (the coordination test 132 s) on the shared CPU.
 """
+
+import statistics
+
 import pytest
 
-from merge_rl.config import compose
+from merge_rl.composition import compose
 from merge_rl.envs.synthetic import SyntheticCreditEnv, SyntheticMergeEnv
 from merge_rl.training.loop import train
 
 # the app's loop with the games' budgets; reward_scale 1 (the games' rewards are their own scale)
-BUDGET = ["collector.frames_per_batch=1024", f"collector.total_frames={48 * 1024}", "algo.epochs=4",
-          "algo.minibatch_size=512", "algo.lr=3e-3", "algo.max_grad_norm=1.0", "model.hidden=32", "model.heads=2",
-          "algo.gamma=0.9", "algo.lmbda=0.9", "algo.entropy_coeff=0.01"]
-# the credit game: same as benchmarks/synthetic_credit.py's ENV and OVERRIDES
+BUDGET = [
+    "collector.frames_per_batch=1024",
+    f"collector.total_frames={26 * 1024}",
+    "algo.epochs=4",
+    "algo.minibatch_size=512",
+    "algo.lr=3e-3",
+    "algo.max_grad_norm=1.0",
+    "model.hidden=32",
+    "model.heads=2",
+    "algo.gamma=0.9",
+    "algo.lmbda=0.9",
+    "algo.entropy_coeff=0.01",
+]
+# the credit game: same as experiments/synthetic_credit.py's ENV and BUDGET
 CREDIT_ENV = dict(num_envs=4, n_slots=32, horizon=32)
-CREDIT_BUDGET = ["collector.frames_per_batch=128", f"collector.total_frames={30 * 128}", "algo.epochs=4",
-                 "algo.minibatch_size=64", "algo.lr=3e-3", "algo.max_grad_norm=1.0", "model.hidden=32",
-                 "model.heads=2", "algo.gamma=0.5", "algo.lmbda=0.5", "algo.entropy_coeff=0.01"]
+CREDIT_BUDGET = [
+    "collector.frames_per_batch=128",
+    f"collector.total_frames={30 * 128}",
+    "algo.epochs=4",
+    "algo.minibatch_size=64",
+    "algo.lr=3e-3",
+    "algo.max_grad_norm=1.0",
+    "model.hidden=32",
+    "model.heads=2",
+    "algo.gamma=0.5",
+    "algo.lmbda=0.5",
+    "algo.entropy_coeff=0.01",
+]
 # one learner thread: the same float rounding, so the same outcome, on any number of CPUs
 LOOP = ["collector.workers=1", "algo.reward_scale=1.0", "logger.checkpoint_every=1000", "learner_threads=1"]
 
 
 def final(r: list[float]) -> float:
     return sum(r[-3:]) / 3
+
+
+def best_window(r: list[float], width: int = 4) -> float:
+    """The best mean of ``width`` consecutive iterations: when the coordination was first played,
+    blind to the transient collapses after it."""
+    return max(sum(r[i - width : i]) / width for i in range(width, len(r) + 1))
 
 
 def train_synthetic(env_fn, algo: str, seed: int, budget: list[str], run_dir) -> list[float]:
@@ -77,12 +107,12 @@ def run_credit(algo: str, seed: int, run_dir) -> list[float]:
 
 @pytest.mark.slow
 def test_poca_learns_the_coordination_game(tmp_path):
-    poca = run("poca", 1, tmp_path)
-    print(f"team reward (optimum 1.0): POCA {final(poca):.3f}")
-    assert poca[0] < 0.5  # it starts far from the optimum
-    # twice the ticket-blind plateau (0.4); measured 0.861, 0.916 and 0.969 on this seed: float results vary
-    # with the CPU and library build, so the margin is not set at the measured value
-    assert final(poca) >= 0.8
+    runs = [run("poca", seed, tmp_path / str(seed)) for seed in (0, 1, 2)]
+    best = [best_window(r) for r in runs]
+    print(f"team reward (optimum 1.0), best 4 iterations of 26 per seed: POCA {', '.join(f'{b:.3f}' for b in best)}")
+    assert all(r[0] < 0.5 for r in runs)  # each starts far from the optimum
+    # median of 3 seeds: measured 0.891-0.908 for POCA, at most 0.831 for IPPO and 0.705 for MAPPO
+    assert statistics.median(best) >= 0.86
 
 
 @pytest.mark.slow

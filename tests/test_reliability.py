@@ -6,9 +6,11 @@ Training runs go to subprocesses (libsumo: one simulation per process). The bad-
 adds to tests/test_config.py (11 range + 5 compose + 4 CLI cases), tests/test_evaluate.py and the
 broken SUMO files of tests/scenario/test_custom_files.py (19 cases).
 """
+
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -23,7 +25,8 @@ from torchrl.checkpoint import Checkpoint, GlobalRNGState
 from torchrl.collectors import Collector
 
 import merge_rl
-from merge_rl.config import ConfigError, compose
+from merge_rl.composition import compose
+from merge_rl.config import ConfigError
 from merge_rl.envs import MergeEnv
 from merge_rl.envs.sumo_session import SumoError
 from merge_rl.envs.synthetic import SyntheticMergeEnv
@@ -36,8 +39,7 @@ FPB = 240  # experiment=smoke frames per batch
 
 
 def _train(run_dir, *overrides, timeout=300):
-    return subprocess.run([*TRAIN, f"run_dir={run_dir}", *overrides], capture_output=True, text=True,
-                          timeout=timeout)
+    return subprocess.run([*TRAIN, f"run_dir={run_dir}", *overrides], capture_output=True, text=True, timeout=timeout)
 
 
 def _steps(run_dir, name="loss_objective"):
@@ -47,6 +49,12 @@ def _steps(run_dir, name="loss_objective"):
 
 def _counters(path):
     return Checkpoint.manifest(path)["metadata"]["counters"]
+
+
+def _config_yaml(run_dir):
+    from omegaconf import OmegaConf
+
+    return OmegaConf.to_container(OmegaConf.load(Path(run_dir) / "config.yaml"))
 
 
 def _wait_rows(proc, run_dir, n, timeout=240):
@@ -111,16 +119,27 @@ BAD_COMPOSE = [
 
 # sizes and rates beyond what the road or any machine can hold: (overrides, start of the one-line message)
 BAD_BOUNDS = [
-    (["env.max_agents=121"], "env.max_agents must be <= 120, the cars that fit bumper to bumper on the road's zone lanes"),
+    (
+        ["env.max_agents=121"],
+        "env.max_agents must be <= 120, the cars that fit bumper to bumper on the road's zone lanes",
+    ),
     (["road.approach_length_m=100", "env.max_agents=41"], "env.max_agents must be <= 40,"),
-    (["env.max_neighbours=8"], "env.max_neighbours must be <= 7, the other cars that fit bumper to bumper within +-8 m on 2 lanes"),
+    (
+        ["env.max_neighbours=8"],
+        "env.max_neighbours must be <= 7, the other cars that fit bumper to bumper within +-8 m on 2 lanes",
+    ),
     (["env.neighbour_range_m=20", "env.max_neighbours=18"], "env.max_neighbours must be <= 17,"),
     (["env.demand_levels_vph.high=6000"], "env.demand_levels_vph.high must be <= 5538 veh/h, what the 2 entry lanes"),
-    (["env.speed_limit_mps=10", "env.demand=low", "env.demand_levels_vph.low=4200"],
-     "env.demand_levels_vph.low must be <= 4114 veh/h, what the 2 entry lanes take at 10 m/s"),
+    (
+        ["env.speed_limit_mps=10", "env.demand=low", "env.demand_levels_vph.low=4200"],
+        "env.demand_levels_vph.low must be <= 4114 veh/h, what the 2 entry lanes take at 10 m/s",
+    ),
     (["env.step_length_s=0.0005", "env.action_interval_s=0.002"], "env.step_length_s must be >= 0.001 s"),
     (["env.step_length_s=2", "env.action_interval_s=4"], "env.step_length_s must be <= the drivers' reaction time tau"),
-    (["env.action_interval_s=15"], "env.action_interval_s must be <= 12 s, the time to cross the 300 m along which lane 'approach_0' can merge"),
+    (
+        ["env.action_interval_s=15"],
+        "env.action_interval_s must be <= 12 s, the time to cross the 300 m along which lane 'approach_0' can merge",
+    ),
     (["env.episode_s=1"], "env.episode_s must be >= env.action_interval_s=1.5"),
     (["env.episode_s=1e12"], "env.episode_s must be shorter: one episode of 666666666667 decisions is"),
     (["env.flow_segment_s=1e-9"], "env.flow_segment_s must be >= env.step_length_s=0.25"),
@@ -128,15 +147,27 @@ BAD_BOUNDS = [
     (["env.reward.merge_threshold_m=301"], "env.reward.merge_threshold_m must be <= 300 m, the road's approach"),
     (["env.stuck_distance_m=400"], "env.stuck_distance_m must be <= 300 m, the road's approach"),
     (["road=on_ramp", "env.max_agents=300"], "env.max_agents must be <= 253, the cars that fit"),
-    (["road=lane_drop_3", "env.max_neighbours=12"], "env.max_neighbours must be <= 11, the other cars that fit bumper to bumper within +-8 m on 3 lanes"),
+    (
+        ["road=lane_drop_3", "env.max_neighbours=12"],
+        "env.max_neighbours must be <= 11, the other cars that fit bumper to bumper within +-8 m on 3 lanes",
+    ),
     (["learner_threads=0"], "learner_threads must be null or an integer > 0"),
     (["logger.best_by=validation", "logger.eval_seeds=[]"], "logger.eval_seeds must name at least one seed"),
     (["collector.workers=1000000"], "collector.workers must be <= "),
-    (["collector.frames_per_batch=1000000000", "collector.total_frames=1000000000"],
-     "collector.frames_per_batch is too large for this machine's "),
+    (
+        ["collector.frames_per_batch=1000000000", "collector.total_frames=1000000000"],
+        "collector.frames_per_batch is too large for this machine's ",
+    ),
     (["model.hidden=1000000", "model.heads=1"], "model.hidden is too large for this machine's "),
-    (["collector.frames_per_batch=10000000", "collector.total_frames=10000000", "algo.minibatch_size=10000000",
-      "model.hidden=256"], "algo.minibatch_size is too large for this machine's "),
+    (
+        [
+            "collector.frames_per_batch=10000000",
+            "collector.total_frames=10000000",
+            "algo.minibatch_size=10000000",
+            "model.hidden=256",
+        ],
+        "algo.minibatch_size is too large for this machine's ",
+    ),
     (["algo.minibatch_size=4096"], "algo.minibatch_size must be <= collector.frames_per_batch=2048"),
     (["collector.total_frames=1000"], "collector.total_frames must be >= collector.frames_per_batch=2048"),
 ]
@@ -157,8 +188,16 @@ def test_evaluation_workers_beyond_the_machines_memory_are_refused():
 
 def test_the_largest_accepted_sizes_compose():
     """The bounds sit exactly at the road's capacity: its edge is accepted."""
-    cfg = compose(["env.max_agents=120", "env.max_neighbours=7", "env.demand_levels_vph.high=5538",
-                   "env.action_interval_s=12", "env.step_length_s=1", "env.reward.merge_threshold_m=300"])
+    cfg = compose(
+        [
+            "env.max_agents=120",
+            "env.max_neighbours=7",
+            "env.demand_levels_vph.high=5538",
+            "env.action_interval_s=12",
+            "env.step_length_s=1",
+            "env.reward.merge_threshold_m=300",
+        ]
+    )
     assert cfg.env.max_agents == 120 and cfg.env.steps_per_action == 12
 
 
@@ -247,8 +286,9 @@ def test_a_stored_field_this_code_lacks_is_dropped_where_it_cannot_matter(small_
 
 
 def _cli(*overrides):
-    return subprocess.run([sys.executable, "-m", "merge_rl.train", *overrides], capture_output=True,
-                          text=True, timeout=180)
+    return subprocess.run(
+        [sys.executable, "-m", "merge_rl.train", *overrides], capture_output=True, text=True, timeout=180
+    )
 
 
 @pytest.fixture
@@ -260,20 +300,62 @@ def cli_cases(small_run, tmp_path):
         "nonexistent": (["resume=/nonexistent/run"], ["resume", "not found"], 2),
         "file": ([f"resume={junk}"], ["resume:", "neither a checkpoint nor a folder"], 2),
         "empty_dir": ([f"resume={tmp_path / 'empty'}"], ["resume: no checkpoint found"], 2),
-        "other_model": (["experiment=smoke", "model.hidden=16", f"resume={small_run}"],
-                        ["resume:", "model.hidden=32 (this run: 16)"], 2),
-        "other_algo": (["experiment=smoke", "algo=mappo", f"resume={small_run}"],
-                       ["resume:", "algo.name='poca' (this run: 'mappo')"], 2),
+        "other_model": (
+            ["experiment=smoke", "model.hidden=16", f"resume={small_run}"],
+            ["resume:", "model.hidden=32 (this run: 16)"],
+            2,
+        ),
+        "other_algo": (
+            ["experiment=smoke", "algo=mappo", f"resume={small_run}"],
+            ["resume:", "algo.name='poca' (this run: 'mappo')"],
+            2,
+        ),
+        "other_max_agents": (
+            [f"resume={small_run}", "env.max_agents=8"],
+            ["resume:", "env.max_agents=16 (this run: 8)"],
+            2,
+        ),
+        "other_actions": (
+            [f"resume={small_run}", "scenario=cooperative"],
+            ["resume:", "env.actions='merge' (this run: 'cooperative')"],
+            2,
+        ),
+        "sumo_refuses_extra_args": (
+            ["experiment=smoke", "env.sumo_extra_args=[--bogus-option]"],
+            [
+                "env.sumo_extra_args=[--bogus-option]: SUMO refused them: ",
+                "No option with the name 'bogus-option' exists.",
+            ],
+            2,
+        ),
         "unknown_group_option": (["algo=sac"], ["algo/sac", "poca"], 1),
         "bad_enum": (["env.control=human"], ["env.control", "lc2013"], 1),
         "bad_range": (["model.heads=3"], ["model.heads must be an integer > 0 dividing model.hidden=64"], 2),
-        "missing_net_file": (["road.net_file=/nonexistent/road.net.xml"],
-                             ["road.net_file='/nonexistent/road.net.xml' does not exist"], 2),
+        "missing_net_file": (
+            ["road.net_file=/nonexistent/road.net.xml"],
+            ["road.net_file='/nonexistent/road.net.xml' does not exist"],
+            2,
+        ),
     }
 
 
-@pytest.mark.parametrize("case", ["nonexistent", "file", "empty_dir", "other_model", "other_algo",
-                                  "unknown_group_option", "bad_enum", "bad_range", "missing_net_file"])
+@pytest.mark.parametrize(
+    "case",
+    [
+        "nonexistent",
+        "file",
+        "empty_dir",
+        "other_model",
+        "other_algo",
+        "other_max_agents",
+        "other_actions",
+        "sumo_refuses_extra_args",
+        "unknown_group_option",
+        "bad_enum",
+        "bad_range",
+        "missing_net_file",
+    ],
+)
 def test_cli_refuses_bad_input_in_a_line_without_traceback(cli_cases, small_run, case):
     overrides, expected, code = cli_cases[case]
     config_before = (small_run / "config.yaml").read_text()
@@ -288,6 +370,46 @@ def test_cli_refuses_bad_input_in_a_line_without_traceback(cli_cases, small_run,
     assert (small_run / "config.yaml").read_text() == config_before
 
 
+def test_resume_takes_the_runs_stored_config_with_the_overrides_on_top(small_run):
+    """Not the defaults: the run's own budget, batch, workers and model; an override on top, checked
+    against the run's batch size (960 frames would be refused against the default batch of 2048)."""
+    from merge_rl.training.loop import compose_unvalidated, resumed_config
+
+    plain = [f"resume={small_run}"]
+    cfg, changed = resumed_config(compose_unvalidated(plain), plain)
+    assert changed == [] and cfg.resume == str(small_run)
+    assert (cfg.collector.total_frames, cfg.collector.frames_per_batch, cfg.collector.workers) == (480, FPB, 1)
+    assert (cfg.model.hidden, cfg.logger.eval_every, cfg.env.episode_s) == (32, 0, 90.0)
+    extended = [*plain, "collector.total_frames=960"]
+    cfg, changed = resumed_config(compose_unvalidated(extended), extended)
+    assert changed == ["collector.total_frames=960"] and cfg.collector.total_frames == 960
+    assert cfg.collector.frames_per_batch == FPB and cfg.model.hidden == 32
+    # a Config without its override list (the Python API): the fields that differ from the defaults
+    cfg, changed = resumed_config(compose([*extended, "experiment=smoke", "collector.workers=1"]), None)
+    assert cfg.collector.total_frames == 960 and "collector.total_frames=960" in changed
+
+
+def test_a_resume_override_extends_the_run(small_run, tmp_path):
+    run_dir = tmp_path / "run"
+    shutil.copytree(small_run, run_dir)  # the shared run stays as it is
+    proc = subprocess.run(
+        [sys.executable, "-m", "merge_rl.train", f"resume={run_dir}", f"collector.total_frames={3 * FPB}"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert (
+        f"resume: continuing {run_dir} with its stored config (overrides: collector.total_frames={3 * FPB})"
+        in proc.stdout
+    ), proc.stdout[-2000:]
+    assert _steps(run_dir) == [FPB, 2 * FPB, 3 * FPB]
+    assert _counters(resolve_checkpoint(run_dir, "latest")) == {"iteration": 3, "frames": 3 * FPB}
+    saved = _config_yaml(run_dir)
+    assert saved["collector"]["total_frames"] == 3 * FPB and saved["collector"]["workers"] == 1
+    assert saved["model"]["hidden"] == 32
+
+
 # --------------------------------------------------------------------------------------------
 # 6. determinism
 # --------------------------------------------------------------------------------------------
@@ -297,8 +419,17 @@ def test_same_seed_and_config_give_identical_single_worker_training(small_run, t
     proc = _train(other, *DETERMINISM)
     assert proc.returncode == 0, proc.stderr[-3000:]
     names = sorted(p.stem for p in (small_run / "scalars").glob("*.csv") if not p.stem.endswith("_s"))
-    assert {"loss_objective", "loss_critic", "loss_entropy", "loss", "grad_norm_actor", "grad_norm_critic", "team_reward",
-            "decision_share", "policy_kl"} <= set(names)
+    assert {
+        "loss_objective",
+        "loss_critic",
+        "loss_entropy",
+        "loss",
+        "grad_norm_actor",
+        "grad_norm_critic",
+        "team_reward",
+        "decision_share",
+        "policy_kl",
+    } <= set(names)
     for name in names:  # every logged number except wall-clock timings (collect_s, optimise_s)
         a = (small_run / "scalars" / f"{name}.csv").read_text()
         assert a == (other / "scalars" / f"{name}.csv").read_text(), name
@@ -322,9 +453,13 @@ def test_same_seed_and_config_give_identical_single_worker_training(small_run, t
 @pytest.mark.slow
 def test_kill9_loses_at_most_one_interval_and_resume_restores_the_last_checkpoint(tmp_path, monkeypatch, capsys):
     run_dir = tmp_path / "run"
-    proc = subprocess.Popen([*TRAIN, f"run_dir={run_dir}", "collector.total_frames=24000",
-                             "logger.checkpoint_every=2"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                            text=True)
+    total = 5 * FPB
+    proc = subprocess.Popen(
+        [*TRAIN, f"run_dir={run_dir}", f"collector.total_frames={total}", "logger.checkpoint_every=2"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         _wait_rows(proc, run_dir, 3)  # iterations 1-3 logged; checkpoint at iteration 2 only
     finally:
@@ -359,14 +494,19 @@ def test_kill9_loses_at_most_one_interval_and_resume_restores_the_last_checkpoin
     assert resolve_checkpoint(run_dir, "best") in set(ckpts.iterdir()) - {truncated}
     assert not Checkpoint.is_checkpoint(truncated)
 
-    # resume: one more iteration; logs continue without gap or duplicate
-    proc = subprocess.run([*TRAIN, f"resume={run_dir}", f"collector.total_frames={frames + FPB}"],
-                          capture_output=True, text=True, timeout=300)
+    # resume with no override: the run's own config, to its own total_frames; logs continue without
+    # gap or duplicate
+    proc = subprocess.run(
+        [sys.executable, "-m", "merge_rl.train", f"resume={run_dir}"], capture_output=True, text=True, timeout=600
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
+    assert f"resume: continuing {run_dir} with its stored config (overrides: none)" in proc.stdout
     for name in ("loss_objective", "team_reward", "merge_rate", "lr"):
-        assert _steps(run_dir, name) == list(range(FPB, frames + FPB + 1, FPB)), name
+        assert _steps(run_dir, name) == list(range(FPB, total + 1, FPB)), name
     resumed = resolve_checkpoint(run_dir, "latest")
-    assert _counters(resumed) == {"iteration": frames // FPB + 1, "frames": frames + FPB}
+    assert _counters(resumed) == {"iteration": total // FPB, "frames": total}
+    saved = _config_yaml(run_dir)
+    assert saved["collector"]["total_frames"] == total and saved["logger"]["checkpoint_every"] == 2
 
     # the resumed learner state is the checkpoint's: parameters, optimiser, scheduler, counters, RNG
     created = []
@@ -377,19 +517,19 @@ def test_kill9_loses_at_most_one_interval_and_resume_restores_the_last_checkpoin
             created.append(self)
 
     monkeypatch.setattr(torch.optim, "Adam", RecordingAdam)
-    cfg = compose(["experiment=smoke", "logger.eval_every=0", f"resume={run_dir}",
-                   f"collector.total_frames={frames + FPB}"])
+    cfg = compose(["experiment=smoke", "logger.eval_every=0", f"resume={run_dir}", f"collector.total_frames={total}"])
     from merge_rl.training.loop import train
 
     out = train(cfg)  # nothing left to train: returns right after loading
     assert out["final"] == {}
-    assert f"{frames + FPB} of {frames + FPB} frames already trained" in capsys.readouterr().out
+    assert f"{total} of {total} frames already trained" in capsys.readouterr().out
     rng_after_resume = torch.get_rng_state()
     opt = created[0]
     _, ref_loss = build_learner(cfg, MergeEnv(cfg.env))
     ref_opt = torch.optim.Adam(ref_loss.parameters())
     Checkpoint(loss=ref_loss, optimiser=ref_opt, rng=GlobalRNGState()).load(
-        resumed, components=["loss", "optimiser", "rng"])
+        resumed, components=["loss", "optimiser", "rng"]
+    )
     assert torch.equal(rng_after_resume, torch.get_rng_state())
     params = opt.param_groups[0]["params"]
     ref_params = list(ref_loss.parameters())
@@ -468,8 +608,15 @@ def test_vehicles_teleported_by_sumo_free_their_slots(make_env):
 
     APPROACH_EDGE = "approach"  # the lane-drop road's controlled edge
 
-    env = make_env(["env.episode_s=120", "env.av_share=1.0", "env.right_lane_share=0.8",
-                    "env.time_to_teleport_s=5", "env.demand=high"])
+    env = make_env(
+        [
+            "env.episode_s=120",
+            "env.av_share=1.0",
+            "env.right_lane_share=0.8",
+            "env.time_to_teleport_s=5",
+            "env.demand=high",
+        ]
+    )
     env.set_seed(8)
     td, policy, api = env.reset(), make_rule_policy("keep_lane"), None
     teleported_in_slot = 0
@@ -489,8 +636,9 @@ def test_vehicles_teleported_by_sumo_free_their_slots(make_env):
                 assert slot not in on_ending_lane or events["teleports"] > 0
         mask = nxt["agents", "mask"]
         in_zone = {v for v, r in road.items() if is_av(v) and r == APPROACH_EDGE}
-        assert {env.slots.vehicle_of[i] for i in torch.nonzero(mask).flatten().tolist()} == \
-            in_zone - env.episode.overflow
+        assert {
+            env.slots.vehicle_of[i] for i in torch.nonzero(mask).flatten().tolist()
+        } == in_zone - env.episode.overflow
         td = nxt.exclude("metrics")
     assert teleported_in_slot > 0
 
@@ -498,12 +646,15 @@ def test_vehicles_teleported_by_sumo_free_their_slots(make_env):
 @pytest.mark.slow
 def test_a_killed_collector_worker_stops_training_cleanly_with_the_last_checkpoint(tmp_path):
     run_dir = tmp_path / "run"
-    proc = subprocess.Popen([*TRAIN, f"run_dir={run_dir}", "collector.total_frames=24000"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [*TRAIN, f"run_dir={run_dir}", "collector.total_frames=24000"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         _wait_rows(proc, run_dir, 1)
-        workers = [k for k in _children(proc.pid)
-                   if b"spawn_main" in Path(f"/proc/{k}/cmdline").read_bytes()]
+        workers = [k for k in _children(proc.pid) if b"spawn_main" in Path(f"/proc/{k}/cmdline").read_bytes()]
         assert len(workers) == 2, workers  # collector.workers=2 (the other child: the resource tracker)
         os.kill(workers[-1], signal.SIGKILL)
         killed = time.time()
@@ -543,14 +694,14 @@ def test_checkpoint_files_are_fsynced_before_the_rename_and_the_rename_after(tmp
     optimiser = torch.optim.Adam(model.parameters())
     rotation = CheckpointRotation(tmp_path / "checkpoints", keep_last=2)
     saved = rotation.save(DurableCheckpoint(model=model, optimiser=optimiser), step=7)
-    (i, (_, stage, dst)), = [(i, e) for i, e in enumerate(events) if e[0] == "replace" and e[2] == str(saved)]
+    ((i, (_, stage, dst)),) = [(i, e) for i, e in enumerate(events) if e[0] == "replace" and e[2] == str(saved)]
     synced_before = {e[1] for e in events[:i] if e[0] == "fsync"}
     files = [f for f in saved.rglob("*")]
     assert any(f.is_file() for f in files)
     for f in files:  # every file and folder of the checkpoint, under its staging name
         assert str(Path(stage) / f.relative_to(saved)) in synced_before, f
     assert stage in synced_before
-    assert ("fsync", str(saved.parent)) in events[i + 1:]  # the rename itself
+    assert ("fsync", str(saved.parent)) in events[i + 1 :]  # the rename itself
     fresh = torch.nn.Linear(3, 2)
     DurableCheckpoint(model=fresh).load(saved, components=["model"])
     assert torch.equal(fresh.weight, model.weight) and torch.equal(fresh.bias, model.bias)
@@ -577,13 +728,21 @@ def test_pushing_weights_to_a_dead_worker_raises_instead_of_hanging():
 def test_a_killed_collector_worker_is_replaced_with_on_worker_failure_restart(tmp_path):
     run_dir = tmp_path / "run"
     total = 8 * FPB
-    proc = subprocess.Popen([*TRAIN, f"run_dir={run_dir}", f"collector.total_frames={total}",
-                             "collector.on_worker_failure=restart", "collector.max_restarts=1"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [
+            *TRAIN,
+            f"run_dir={run_dir}",
+            f"collector.total_frames={total}",
+            "collector.on_worker_failure=restart",
+            "collector.max_restarts=1",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         _wait_rows(proc, run_dir, 1)
-        workers = [k for k in _children(proc.pid)
-                   if b"spawn_main" in Path(f"/proc/{k}/cmdline").read_bytes()]
+        workers = [k for k in _children(proc.pid) if b"spawn_main" in Path(f"/proc/{k}/cmdline").read_bytes()]
         assert len(workers) == 2, workers
         os.kill(workers[0], signal.SIGKILL)
         _, err = proc.communicate(timeout=300)
@@ -677,9 +836,21 @@ def test_repeated_numerical_faults_stop_training_with_a_message(tmp_path):
     import sys
 
     run_dir = tmp_path / "run"
-    proc = subprocess.run([sys.executable, "-m", "merge_rl.train", "experiment=smoke", f"run_dir={run_dir}",
-                           "algo.entropy_coeff=1e39", "algo.max_faulty_iterations=2", "logger.eval_every=0"],
-                          capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "merge_rl.train",
+            "experiment=smoke",
+            f"run_dir={run_dir}",
+            "algo.entropy_coeff=1e39",
+            "algo.max_faulty_iterations=2",
+            "logger.eval_every=0",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert proc.returncode == 2, proc.stderr[-2000:]
     assert "non-finite loss or gradient in 2 consecutive iterations" in proc.stderr
     assert "Traceback" not in proc.stderr

@@ -1,4 +1,5 @@
 """The smoke preset trains end to end on SUMO; checkpoints round-trip; resume continues."""
+
 from __future__ import annotations
 
 import subprocess
@@ -9,17 +10,21 @@ import torch
 from torchrl.checkpoint import Checkpoint
 
 import merge_rl
-from merge_rl.config import compose
+from merge_rl.composition import compose
 from merge_rl.envs import MergeEnv
-from merge_rl.training.checkpoints import resolve_checkpoint
 from merge_rl.objectives import build_learner
+from merge_rl.training.checkpoints import resolve_checkpoint
 
 
 @pytest.fixture(scope="module")
 def smoke_run(tmp_path_factory):
     run_dir = tmp_path_factory.mktemp("smoke")
-    proc = subprocess.run([sys.executable, "-m", "merge_rl.train", "experiment=smoke", f"run_dir={run_dir}"],
-                          capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(
+        [sys.executable, "-m", "merge_rl.train", "experiment=smoke", f"run_dir={run_dir}"],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     return run_dir
 
@@ -70,8 +75,19 @@ def test_checkpoint_round_trip_restores_parameters_optimiser_and_counters(smoke_
 
 
 def test_resume_continues_counters_and_logs_without_duplicates(smoke_run):
-    proc = subprocess.run([sys.executable, "-m", "merge_rl.train", "experiment=smoke", f"resume={smoke_run}",
-                           "collector.total_frames=960"], capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "merge_rl.train",
+            "experiment=smoke",
+            f"resume={smoke_run}",
+            "collector.total_frames=960",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     steps = [int(r.split(",")[0]) for r in (smoke_run / "scalars" / "loss_objective.csv").read_text().splitlines()]
     assert steps == [240, 480, 720, 960]
@@ -99,8 +115,16 @@ def test_sigterm_writes_a_final_checkpoint_and_resume_continues(tmp_path):
     import time
 
     run_dir = tmp_path / "run"
-    args = [sys.executable, "-m", "merge_rl.train", "experiment=smoke", f"run_dir={run_dir}",
-            "collector.total_frames=24000", "logger.checkpoint_every=1000", "logger.eval_every=0"]
+    args = [
+        sys.executable,
+        "-m",
+        "merge_rl.train",
+        "experiment=smoke",
+        f"run_dir={run_dir}",
+        "collector.total_frames=24000",
+        "logger.checkpoint_every=1000",
+        "logger.eval_every=0",
+    ]
     proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     scalars = run_dir / "scalars" / "loss_objective.csv"
     deadline = time.time() + 300
@@ -113,8 +137,12 @@ def test_sigterm_writes_a_final_checkpoint_and_resume_continues(tmp_path):
     latest = resolve_checkpoint(run_dir, "latest")  # written on SIGTERM (checkpoint_every is 1000)
     frames = Checkpoint.manifest(latest)["metadata"]["counters"]["frames"]
     assert frames >= 480 and frames % 240 == 0
-    proc = subprocess.run([*args[:-3], f"resume={run_dir}", f"collector.total_frames={frames + 240}",
-                           "logger.eval_every=0"], capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(
+        [*args[:-3], f"resume={run_dir}", f"collector.total_frames={frames + 240}", "logger.eval_every=0"],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     steps = [int(r.split(",")[0]) for r in scalars.read_text().splitlines()]
     assert steps == list(range(240, frames + 241, 240))
@@ -137,9 +165,21 @@ def test_tensorboard_logger_writes_an_events_file_that_tensorboard_reads_back(tm
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     run_dir = tmp_path / "tb"
-    proc = subprocess.run([sys.executable, "-m", "merge_rl.train", "experiment=smoke", "logger.backend=tensorboard",
-                           "logger.eval_every=0", "collector.total_frames=480", f"run_dir={run_dir}"],
-                          capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "merge_rl.train",
+            "experiment=smoke",
+            "logger.backend=tensorboard",
+            "logger.eval_every=0",
+            "collector.total_frames=480",
+            f"run_dir={run_dir}",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert list(run_dir.glob("events.out.tfevents.*")), sorted(p.name for p in run_dir.iterdir())
     events = EventAccumulator(str(run_dir))
@@ -152,8 +192,9 @@ def test_tensorboard_logger_writes_an_events_file_that_tensorboard_reads_back(tm
     assert [e.value for e in events.Scalars("lr")] == pytest.approx([lr, lr])  # lr_schedule=constant
 
 
-@pytest.mark.parametrize("backend,install", [("tensorboard", "pip install tensorboard"),
-                                             ("wandb", 'pip install -e ".[wandb]"')])
+@pytest.mark.parametrize(
+    "backend,install", [("tensorboard", "pip install tensorboard"), ("wandb", 'pip install -e ".[wandb]"')]
+)
 def test_a_logger_whose_package_is_missing_is_refused_with_the_pip_line(monkeypatch, backend, install):
     import importlib.util
 
@@ -171,14 +212,21 @@ TIMINGS = ("collect_s.csv", "optimise_s.csv", "validate_s.csv", "wall_s.csv")
 def _scalars(run_dir, up_to: int = 720):
     """The run's scalar CSVs without timings, rows up to step ``up_to`` (another test of this module
     resumes the shared smoke run for one more iteration)."""
-    return {p.name: "".join(f"{row}\n" for row in p.read_text().split() if int(row.split(",")[0]) <= up_to)
-            for p in (run_dir / "scalars").iterdir() if p.name not in TIMINGS}
+    return {
+        p.name: "".join(f"{row}\n" for row in p.read_text().split() if int(row.split(",")[0]) <= up_to)
+        for p in (run_dir / "scalars").iterdir()
+        if p.name not in TIMINGS
+    }
 
 
 def test_validation_scores_every_checkpoint_without_changing_training(smoke_run, tmp_path):
     run_dir = tmp_path / "run"
-    proc = subprocess.run([sys.executable, "-m", "merge_rl.train", "experiment=smoke", f"run_dir={run_dir}",
-                           "logger.best_by=validation"], capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(
+        [sys.executable, "-m", "merge_rl.train", "experiment=smoke", f"run_dir={run_dir}", "logger.best_by=validation"],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     ours, plain = _scalars(run_dir), _scalars(smoke_run)
     validation = {k for k in ours if k.startswith("validation_")}
@@ -235,9 +283,20 @@ def test_training_on_the_on_ramp_stores_its_road_and_its_checkpoint_acts_there(t
     from merge_rl.training.checkpoints import checkpoint_config
 
     run_dir = tmp_path / "on_ramp"
-    proc = subprocess.run([sys.executable, "-m", "merge_rl.train", "road=on_ramp", "experiment=smoke",
-                           "collector.total_frames=480", f"run_dir={run_dir}"], capture_output=True, text=True,
-                          timeout=600)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "merge_rl.train",
+            "road=on_ramp",
+            "experiment=smoke",
+            "collector.total_frames=480",
+            f"run_dir={run_dir}",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     cfg = checkpoint_config(resolve_checkpoint(run_dir, "latest"))
     assert cfg.road.preset == cfg.env.road.preset == "on_ramp"

@@ -9,12 +9,18 @@ departs, to ``VEHICLE_VARS``; the simulation itself is subscribed to the per-ste
 (departed, arrived, colliding, teleporting). ``advance(n)`` steps SUMO ``n`` times and returns the
 events of those steps; ``vehicles()`` returns the latest ``{id: {var: value}}``.
 """
+
 from __future__ import annotations
 
+import dataclasses
+import functools
 import os
+import subprocess
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from merge_rl.errors import ConfigError
 from merge_rl.scenario.network import sumo_binary
 
 # TraCI variable ids (traci/constants.py); kept here so the module imports without SUMO.
@@ -67,27 +73,75 @@ def sumo_command(opts: SumoOptions) -> list[str]:
     binary = sumo_binary("sumo-gui" if opts.gui else "sumo")
     return [
         binary,
-        "--net-file", opts.net_file,
-        "--step-length", str(opts.step_length_s),
-        "--time-to-teleport", str(opts.time_to_teleport_s),
+        "--net-file",
+        opts.net_file,
+        "--step-length",
+        str(opts.step_length_s),
+        "--time-to-teleport",
+        str(opts.time_to_teleport_s),
         # physical contact only
-        "--collision.mingap-factor", "0",
-        "--collision.action", opts.collision_action,
-        "--collision.check-junctions", "true",
+        "--collision.mingap-factor",
+        "0",
+        "--collision.action",
+        opts.collision_action,
+        "--collision.check-junctions",
+        "true",
         # SUMO's emergency-braking statistic counts decelerations >= threshold * emergencyDecel (9 m/s^2)
-        "--emergencydecel.warning-threshold", str(opts.emergency_decel_mps2 / 9.0),
-        "--no-step-log", "true",
-        "--no-warnings", "true",
-        "--duration-log.disable", "true",
+        "--emergencydecel.warning-threshold",
+        str(opts.emergency_decel_mps2 / 9.0),
+        "--no-step-log",
+        "true",
+        "--no-warnings",
+        "true",
+        "--duration-log.disable",
+        "true",
         *opts.extra_args,
     ]
+
+
+@functools.lru_cache(maxsize=32)
+def check_sumo_args(opts: SumoOptions, timeout_s: float = 30.0) -> None:
+    """Run the ``sumo`` binary once on ``opts``' command line (an empty route file, the per-episode
+    options included) so that ``extra_args`` it refuses are one error before any worker starts,
+    not "Could not parse commandline options." from every worker's first reset. Raises
+    :class:`merge_rl.errors.ConfigError` naming ``env.sumo_extra_args`` and SUMO's own reason;
+    cached, so repeated checks of the same options cost nothing."""
+    with tempfile.TemporaryDirectory(prefix="merge_rl_check_") as tmp:
+        routes = Path(tmp) / "empty.rou.xml"
+        routes.write_text("<routes/>\n")
+        cmd = [*sumo_command(dataclasses.replace(opts, gui=False)), "--route-files", str(routes), "--seed", "0"]
+        try:
+            proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s, stdin=subprocess.DEVNULL)
+        except subprocess.TimeoutExpired:  # it parsed the options and simulates: accepted
+            return
+    if proc.returncode != 0:
+        raise ConfigError(
+            f"env.sumo_extra_args=[{', '.join(opts.extra_args)}]: SUMO refused them: "
+            f"{sumo_error_line(proc.stderr + proc.stdout) or f'exit status {proc.returncode}'}"
+        )
+
+
+def sumo_error_line(output: str) -> str:
+    """SUMO's own reason in its output, on one line ("" if none): its ``Error:`` messages with their
+    continuation lines, without the generic "Could not parse commandline options."."""
+    lines, keep = [], False
+    for line in output.splitlines():
+        if line.startswith("Error: "):
+            keep, line = True, line[len("Error: ") :]
+        elif line.startswith(("Warning: ", "Quitting")) or not line.startswith(" "):
+            keep = False
+        text = line.strip()
+        if keep and text and text not in ("Could not parse commandline options.", "Possible synonymes:"):
+            lines.append(text)
+    return " ".join(lines)
 
 
 class SumoSession:
     """A lazily started SUMO, reloaded (not restarted) between episodes."""
 
-    def __init__(self, options: SumoOptions, backend: str = "libsumo",
-                 depart_lane_change_modes: dict[str, int] | None = None) -> None:
+    def __init__(
+        self, options: SumoOptions, backend: str = "libsumo", depart_lane_change_modes: dict[str, int] | None = None
+    ) -> None:
         self.options = options
         # id prefix -> lane-change mode applied in the very step a vehicle departs, before
         # SUMO's own model can act on it (e.g. {"av.": 512})
