@@ -766,7 +766,7 @@ def synthetic_batch():
     torch.manual_seed(0)
     env = SyntheticMergeEnv(8, 4, seed=0)
     actor, loss = build_learner(compose(["model.hidden=16", "model.heads=2", "algo.reward_scale=1.0"]), env)
-    collector = Collector(env, actor, frames_per_batch=64, total_frames=64)
+    collector = Collector(env, actor, frames_per_batch=64, total_frames=64, auto_register_policy_transforms=False)
     batch = next(iter(collector))
     collector.shutdown()
     loss.compute_targets(batch)
