@@ -294,19 +294,20 @@ class MergeEnv(EnvBase):
         counts = self._count_step(now)
         # one vectorised pass over the AVs that need an observation (next) or a reward (acting)
         rows = nxt + [(s, v) for s, v in leaving if v in road.index]
+        row_vehicles = [road.index[v] for _, v in rows]  # their rows in the road arrays (next ones first)
         view = self._view(
             road.x,
             road.speed,
             road.lane,
             road.av,
-            [road.index[v] for _, v in rows],
+            row_vehicles,
             self.obs_params,
             with_gaps=True,
             merged=~road.merging,
             merge_s=road.merge_s,
             adjacent=road.adjacent,
         )
-        agents = self._observation(view, nxt, road)
+        agents = self._observation(view, nxt, road, row_vehicles)
         agents["reward"], reward_sums = self._reward(view, rows, acting, ev, counts)
         agent_done = np.zeros((self.n_slots, 1), bool)
         agent_done[[s for s, _ in leaving]] = True
@@ -429,8 +430,9 @@ class MergeEnv(EnvBase):
             return np.inf
         return float(rng.uniform(0.0, self.config.reward.merge_threshold_m))
 
-    def _observation(self, view: LocalView, nxt, road: "_Road") -> dict[str, np.ndarray]:
-        """The ``("agents", ...)`` observation arrays of the AVs acting next (``view``'s first rows)."""
+    def _observation(self, view: LocalView, nxt, road: "_Road", row_vehicles) -> dict[str, np.ndarray]:
+        """The ``("agents", ...)`` observation arrays of the AVs acting next (``view``'s first rows;
+        ``row_vehicles``: the road-array index of each of ``view``'s rows)."""
         N, K, cfg = self.n_slots, self.config.max_neighbours, self.config
         out = {
             "ego": np.zeros((N, self.ego_dim), np.float32),
@@ -454,7 +456,7 @@ class MergeEnv(EnvBase):
             out["mask"][sl] = True
             out["target_gaps"][sl] = view.target_gaps[:n]
             self.episode.speed[sl] = view.ego[:n, 0] * self.config.speed_limit_mps
-            change = road.change[[road.index[v] for _, v in nxt]]
+            change = road.change[row_vehicles[:n]]
             self.episode.change_dir[sl] = change
             # a merge request only from a merging lane with a lane to merge into (and, for a held AV,
             # within its hold distance); with the cooperative set, a move over where the road has one
