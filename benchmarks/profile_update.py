@@ -186,12 +186,18 @@ def main(argv=None) -> None:
 
     import torch
 
+    from merge_rl.objectives.poca import decision_mask
+
     torch.set_num_threads(1)
     cfg, batch, loss, optimiser, buffer = setup(a.batch, a.overrides)
     mask = batch["agents", "mask"]
+    n = mask.sum(-1, keepdim=True)  # a counterfactual set holds the step's n active agents: n pairs
+    chooses = decision_mask(batch)
+    every, decided = int((mask * n).sum()), int((chooses * n).sum())
     print(
         f"batch {tuple(batch.shape)}, slots {mask.shape[-1]}, agents/step {mask.sum(-1).float().mean():.2f}, "
-        f"epochs {cfg.algo.epochs}, minibatch {cfg.algo.minibatch_size}"
+        f"epochs {cfg.algo.epochs}, minibatch {cfg.algo.minibatch_size}; counterfactual pairs: {every} for every "
+        f"active agent, {decided} for the deciding ones ({decided / max(every, 1):.0%})"
     )
     if a.cmd == "time":
         for _ in range(a.repeats):  # fresh weights each time: the same work

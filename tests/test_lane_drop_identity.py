@@ -1,7 +1,9 @@
 """On the lane-drop road, reading the geometry from the :class:`~merge_rl.scenario.road.Road` changes
-nothing: the evaluation rows (every column) and the smoke-training scalars equal the reference
-recorded by the code that hard-wired that road (``tests/data/lane_drop_reference.json``: every
-policy at seeds 1000-1001, medium and high demand; single-worker smoke runs, 480 steps)."""
+nothing: the evaluation rows (every column) equal the reference recorded by the code that hard-wired
+that road (``tests/data/lane_drop_reference.json``: every policy at seeds 1000-1001, medium and high
+demand). The smoke-training scalars (single-worker smoke runs, 480 steps) equal the reference recorded
+by the current learner: a change of the learner that moves them is re-recorded on purpose with
+``python tests/test_lane_drop_identity.py --record-smoke``, and says in its commit what moved."""
 
 from __future__ import annotations
 
@@ -35,9 +37,7 @@ def _rows(text: str) -> list[tuple[float, float]]:
     return [(float(a), float(b)) for a, b in csv.reader(io.StringIO(text)) if a and a[0].isdigit()]
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("scenario", list(SCENARIOS))
-def test_smoke_training_scalars_equal_the_reference(scenario, tmp_path):
+def smoke_run(scenario: str, run_dir: Path) -> None:
     proc = subprocess.run(
         [
             sys.executable,
@@ -47,13 +47,19 @@ def test_smoke_training_scalars_equal_the_reference(scenario, tmp_path):
             *SCENARIOS[scenario],
             "collector.workers=1",
             "collector.total_frames=480",
-            f"run_dir={tmp_path}",
+            f"run_dir={run_dir}",
         ],
         capture_output=True,
         text=True,
         timeout=600,
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scenario", list(SCENARIOS))
+def test_smoke_training_scalars_equal_the_reference(scenario, tmp_path):
+    smoke_run(scenario, tmp_path)
     reference = REFERENCE["smoke"][scenario]
     for name, text in reference.items():
         got = _rows((tmp_path / "scalars" / f"{name}.csv").read_text())
@@ -61,3 +67,15 @@ def test_smoke_training_scalars_equal_the_reference(scenario, tmp_path):
         assert [s for s, _ in got] == [s for s, _ in want], name
         for (_, a), (_, b) in zip(got, want):  # equal here; the tolerance absorbs another CPU's float rounding
             assert math.isclose(a, b, rel_tol=1e-4, abs_tol=1e-7) or (math.isnan(a) and math.isnan(b)), (name, a, b)
+
+
+if __name__ == "__main__" and sys.argv[1:] == ["--record-smoke"]:
+    import tempfile
+
+    path = Path(__file__).parent / "data" / "lane_drop_reference.json"
+    for scenario in SCENARIOS:
+        with tempfile.TemporaryDirectory() as tmp:
+            smoke_run(scenario, Path(tmp))
+            names = REFERENCE["smoke"][scenario]
+            REFERENCE["smoke"][scenario] = {n: (Path(tmp) / "scalars" / f"{n}.csv").read_text() for n in names}
+    path.write_text(json.dumps(REFERENCE, indent=1) + "\n")

@@ -170,8 +170,12 @@ class EntityAttention(nn.Module):
         out = torch.where(keep, out, torch.zeros_like(out))
         return out, masked_mean(out, mask)
 
-    def attend_counterfactual(self, own, other, mask: torch.Tensor) -> torch.Tensor:
+    def attend_counterfactual(self, own, other, mask: torch.Tensor, sets: torch.Tensor | None = None) -> torch.Tensor:
         """Pooled outputs ``[B, S, H]`` of the ``S`` sets ``X_i = {own_i} + {other_j : j != i}``.
+
+        ``sets`` ``[B, S]`` (bool): compute only these sets' outputs and return them ``[P, H]``, in
+        the order of ``sets.nonzero()`` (the baselines an update uses: a set's ``O(S H)`` pair work
+        is spent only where it is asked for).
 
         ``own`` and ``other`` are :meth:`project` outputs ``[B, S, ...]`` of the same ``S``
         entities, ``mask`` ``[B, S]`` the active ones. Row ``i`` is ``attend(*X_i, mask)[1]``
@@ -212,8 +216,11 @@ class EntityAttention(nn.Module):
         att_own = wq @ vhT + torch.diagonal(wq, dim1=-2, dim2=-1).unsqueeze(-1) * (vgT - vhT)
         x_own = hg + run_layers(self.proj, att_own.transpose(1, 2).flatten(-2))  # [B, i, H]
         pooled = run_layers(self.norm, x_own) * (mask / count[:, None]).unsqueeze(-1).to(hg.dtype)
+        if sets is not None:
+            bb, ii = sets.nonzero(as_tuple=True)  # the asked-for sets, row-major
+            pooled_sets = pooled[bb, ii]
         if size == 1:
-            return pooled
+            return pooled if sets is None else pooled_sets
 
         # other queries j != i: row j of the other-other logits with key i replaced by own_i
         logits = (torch.einsum("bjhd,blhd->bhjl", qh, kh) * scale).masked_fill(~key_ok, low)  # [B, heads, j, l]
@@ -245,14 +252,23 @@ class EntityAttention(nn.Module):
         p_i = torch.einsum("bhikd,ghd->bihkg", torch.stack([vhT, vgT], -2), w)  # [B, i, heads, 2, H]
         terms = 2 * heads
         val_j = torch.cat([p_j.reshape(rows, size, terms, hidden), (hh + self.proj.bias).unsqueeze(-2)], -2)
-        coef_j = torch.cat(
-            [coef_j.permute(0, 3, 2, 1, 4).reshape(rows, size, size, terms), coef_j.new_ones(rows, size, size, 1)], -1
-        )  # [B, j, i, 2 heads + 1]
-        x = coef_i.permute(0, 2, 3, 1, 4).reshape(rows, size, size, terms) @ p_i.reshape(rows, size, terms, hidden) + (
-            coef_j @ val_j
-        ).transpose(1, 2)  # [B, i, j, H]: residual + projected attention
-        weights = (valid.squeeze(1) / count[:, None, None]).to(x.dtype)  # [B, i, j]
-        return pooled + (weights.unsqueeze(-2) @ run_layers(self.norm, x)).squeeze(-2)
+        weights = (valid.squeeze(1) / count[:, None, None]).to(hg.dtype)  # [B, i, j]
+        if sets is None:
+            coef_j = torch.cat(
+                [coef_j.permute(0, 3, 2, 1, 4).reshape(rows, size, size, terms), coef_j.new_ones(rows, size, size, 1)],
+                -1,
+            )  # [B, j, i, 2 heads + 1]
+            x = coef_i.permute(0, 2, 3, 1, 4).reshape(rows, size, size, terms) @ p_i.reshape(
+                rows, size, terms, hidden
+            ) + (coef_j @ val_j).transpose(1, 2)  # [B, i, j, H]: residual + projected attention
+            return pooled + (weights.unsqueeze(-2) @ run_layers(self.norm, x)).squeeze(-2)
+        # the same, for the asked-for sets (b, i) only: [P, j, ...]
+        n_sets = len(bb)
+        coef_i = coef_i.permute(0, 2, 3, 1, 4)[bb, ii].reshape(n_sets, size, terms)
+        coef_j = coef_j.permute(0, 2, 3, 1, 4)[bb, ii].reshape(n_sets, size, terms)
+        coef_j = torch.cat([coef_j, coef_j.new_ones(n_sets, size, 1)], -1)  # [P, j, 2 heads + 1]
+        x = coef_i @ p_i[bb, ii].reshape(n_sets, terms, hidden) + (coef_j.unsqueeze(-2) @ val_j[bb]).squeeze(-2)
+        return pooled_sets + (weights[bb, ii].unsqueeze(-2) @ run_layers(self.norm, x)).squeeze(-2)
 
 
 class ObservationEncoder(nn.Module):

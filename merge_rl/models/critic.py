@@ -19,21 +19,26 @@ import torch
 from tensordict.nn import TensorDictModule
 from torch import nn
 
-from merge_rl.models.actor import ACTOR_IN_KEYS
+from merge_rl.models.actor import ACTION_MASK_KEY, ACTOR_IN_KEYS
 from merge_rl.models.attention import EntityAttention, ObservationEncoder, run_layers
 
-#: Input keys of :class:`POCACritic`: the actor's keys plus the actions.
-CRITIC_IN_KEYS = [*ACTOR_IN_KEYS, ("agents", "action")]
+#: Input keys of :class:`POCACritic`: the actor's keys, the actions and the legal actions.
+CRITIC_IN_KEYS = [*ACTOR_IN_KEYS, ("agents", "action"), ACTION_MASK_KEY]
 
 
 class POCACritic(nn.Module):
     """Group value and per-agent baselines over ``N`` agent slots.
 
     Inputs: ``ego [*B, N, E]``, ``neighbours [*B, N, K, F]``, ``neighbour_mask [*B, N, K]``,
-    ``mask [*B, N]`` (active slots), ``action`` int64 ``[*B, N]``.
+    ``mask [*B, N]`` (active slots), ``action`` int64 ``[*B, N]``, optionally ``action_mask``
+    ``[*B, N, A]`` (legal actions).
     Outputs of :meth:`forward`: ``V [*B, 1]`` (with no agent active: the learned value of an
     empty zone, one number) and
     ``b [*B, N, 1]`` (zero in inactive slots). Inactive slots never affect active outputs.
+    ``b_i`` is the reference of agent i's policy-gradient term, and an agent with one legal action
+    has none: given ``action_mask``, ``b`` is computed for the agents with a choice only (0 for the
+    others; they stay in every other agent's set). At the default scenario that skips ~80% of the
+    counterfactual sets (merged AVs drive on with one legal action).
     """
 
     def __init__(
@@ -107,9 +112,12 @@ class POCACritic(nn.Module):
         """``V(s)`` ``[*B, 1]``."""
         return self._compute(ego, neighbours, neighbour_mask, mask, None)[0]
 
-    def forward(self, ego, neighbours, neighbour_mask, mask, action) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(V [*B, 1], b [*B, N, 1])``."""
-        return self._compute(ego, neighbours, neighbour_mask, mask, action)
+    def forward(
+        self, ego, neighbours, neighbour_mask, mask, action, action_mask=None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(V [*B, 1], b [*B, N, 1])``; ``b`` only where an active agent has a choice if ``action_mask``."""
+        chooses = None if action_mask is None else mask & (action_mask.sum(-1) > 1)
+        return self._compute(ego, neighbours, neighbour_mask, mask, action, chooses)
 
     def _entities(self, x: torch.Tensor, ids: torch.Tensor) -> tuple[torch.Tensor, ...]:
         """The agent attention's entities ``x [M, H]`` projected row by row, then gathered into
@@ -123,8 +131,8 @@ class POCACritic(nn.Module):
         """One bucket's ``(h, q, k, v)`` ``[b, n, ...]`` (as :meth:`EntityAttention.project`)."""
         return (h.view(b, n, -1), *qkv.view(b, n, 3, self.agents.heads, -1).unbind(2))
 
-    def _compute(self, ego, neighbours, neighbour_mask, mask, action):
-        """``V`` and, with ``action``, ``b``. Everything per agent (the two encoders and the agent
+    def _compute(self, ego, neighbours, neighbour_mask, mask, action, chooses=None):
+        """``V`` and, with ``action``, ``b`` (of the ``chooses`` slots only, if given). Everything per agent (the two encoders and the agent
         attention's projections) runs once on the ``M`` active (step, slot) pairs of the call, then
         one gather lays them out as sets: per bucket of steps (:attr:`bucket_pairs`), each step cut
         to the bucket's ``n`` most active slots, active first (the critic is permutation invariant
@@ -132,6 +140,7 @@ class POCACritic(nn.Module):
         gradient)."""
         lead, n_slots = mask.shape[:-1], mask.shape[-1]
         flat_mask = mask.reshape(-1, n_slots)
+        flat_chooses = flat_mask if chooses is None else chooses.reshape(-1, n_slots)
         rows = flat_mask.shape[0]
         if rows == 0:
             empty = ego.new_zeros(*lead, 1)
@@ -145,8 +154,8 @@ class POCACritic(nn.Module):
         for idx in order.split(self._bucket_sizes(counts[order])):
             n = max(int(counts[idx[-1]]), 1)  # the bucket's most active step (sorted)
             index = active_first[idx, :n]
-            buckets.append((idx, n, index, flat_mask[idx].gather(1, index)))
-        ids = torch.cat([flat_id[idx].gather(1, index).flatten() for idx, _, index, _ in buckets])
+            buckets.append((idx, n, index, flat_mask[idx].gather(1, index), flat_chooses[idx].gather(1, index)))
+        ids = torch.cat([flat_id[idx].gather(1, index).flatten() for idx, _, index, _, _ in buckets])
 
         ego, neighbours, neighbour_mask = ego[mask], neighbours[mask], neighbour_mask[mask]  # [M, ...]
         own = self._entities(self.obs_encoder.rows(ego, neighbours, neighbour_mask), ids)
@@ -155,26 +164,29 @@ class POCACritic(nn.Module):
             other = self._entities(
                 self.obs_action_encoder.rows(torch.cat([ego, onehot], -1), neighbours, neighbour_mask), ids
             )
-        sizes = [len(idx) * n for idx, n, _, _ in buckets]
+        sizes = [len(idx) * n for idx, n, _, _, _ in buckets]
         own = [t.split(sizes) for t in own]
         other = [t.split(sizes) for t in other] if action is not None else None
-        pooled_v, pooled_b = [], []  # per bucket: [b, H] and the active agents' [a, H]
-        for k, (idx, n, index, m) in enumerate(buckets):
+        pooled_v, pooled_b = [], []  # per bucket: [b, H] and the choosing agents' [a, H]
+        for k, (idx, n, index, m, c) in enumerate(buckets):
             g = self._unpack(own[0][k], own[1][k], len(idx), n)
             pooled_v.append(self.agents.attend(*g, m)[1])
             if action is not None:
                 # Agent i's set: entity j is g(o_i) if j == i else h(o_j, a_j), for every active i at once
                 o = self._unpack(other[0][k], other[1][k], len(idx), n)
-                pooled_b.append(self.agents.attend_counterfactual(g, o, m)[m])  # [a, H]
+                if chooses is None:
+                    pooled_b.append(self.agents.attend_counterfactual(g, o, m)[m])  # [a, H]
+                else:
+                    pooled_b.append(self.agents.attend_counterfactual(g, o, m, sets=c))
         # the head once over every bucket's outputs, back in row order
         inverse = torch.empty_like(order)
         inverse[order] = torch.arange(rows, device=order.device)
         value = self._pooled_head(torch.cat(pooled_v)[inverse], counts.unsqueeze(-1), n_slots).reshape(*lead, 1)
         if action is None:
             return value, None
-        # the active agents' baselines, in the buckets' order, scattered to their (row, slot)
-        slot = torch.cat([index[m] for _, _, index, m in buckets])
-        row = torch.cat([idx.unsqueeze(-1).expand_as(m)[m] for idx, _, _, m in buckets])
+        # the choosing agents' baselines, in the buckets' order, scattered to their (row, slot)
+        slot = torch.cat([index[c] for _, _, index, _, c in buckets])
+        row = torch.cat([idx.unsqueeze(-1).expand_as(c)[c] for idx, _, _, _, c in buckets])
         b = self._pooled_head(torch.cat(pooled_b), counts[row].unsqueeze(-1), n_slots)
         baseline = b.new_zeros(rows, n_slots, 1).index_put((row, slot), b)
         return value, baseline.reshape(*lead, n_slots, 1)

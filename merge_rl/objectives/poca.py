@@ -15,7 +15,10 @@ Reinforcement Learning", arXiv:2111.05992), as in ML-Agents' ``poca`` trainer.
   (``("agents","action_mask")``). A decision with one legal action (a merged AV) adds nothing
   to the policy loss or the entropy; its agent stays in the group for the critic and reward.
 * Loss: PPO clipped surrogate + ``critic_coeff * (L_V + baseline_coeff * L_b)``
-  ``- entropy_coeff * H``; ``V`` and ``b`` regress on the same ``G`` with optional value clipping.
+  ``- entropy_coeff * H``; ``V`` and ``b`` regress on the same ``G`` with optional value clipping,
+  ``V`` over the active slots, ``b`` over the decisions: a baseline is only ever used as the
+  reference of a decision's advantage, so the critic computes it only there (the legal actions
+  are among its inputs) and an agent without a choice costs no counterfactual set.
 """
 
 from __future__ import annotations
@@ -106,8 +109,8 @@ class POCALoss(LossModule):
         normalize_advantage: standardise ``A`` over active slots in :meth:`compute_targets`.
         loss_critic_type: ``"l2"`` (MSE, as ML-Agents), ``"l1"`` or ``"smooth_l1"``.
 
-    Masking: critic terms are reduced over the active slots (``("agents","mask")``) and the
-    empty steps; policy and entropy terms over the decisions (:func:`decision_mask`).
+    Masking: the value term is reduced over the active slots (``("agents","mask")``) and the
+    empty steps; the baseline, policy and entropy terms over the decisions (:func:`decision_mask`).
     ``loss_value``/``loss_baseline`` in the output are detached diagnostics already inside
     ``loss_critic``: summing every ``loss_*`` entry gives the right gradient, but log the total
     as the sum of :attr:`LOSS_TERMS`.
@@ -324,8 +327,8 @@ class POCALoss(LossModule):
         Computes the targets first (treating the last batch dim as time) if ``advantage`` is
         missing. Returns ``loss_objective``, ``loss_critic``, ``loss_entropy`` (scalars with
         grad) and detached ``entropy`` (over decisions), ``clip_fraction``, ``approx_kl``,
-        ``explained_variance`` (of ``V``) and ``explained_variance_baseline`` (of ``b``) w.r.t.
-        ``G`` over active slots, ``loss_value``, ``loss_baseline``. ``V`` regresses on every
+        ``explained_variance`` (of ``V``, over active slots) and ``explained_variance_baseline`` (of
+        ``b``, over decisions) w.r.t. ``G``, ``loss_value``, ``loss_baseline``. ``V`` regresses on every
         active ``G_i`` and, at steps with no active agent, on ``empty_value_target``.
         """
         k, td = self.tensor_keys, tensordict
@@ -354,13 +357,14 @@ class POCALoss(LossModule):
         per_empty = self._critic_term(value, old_v, empty_target, empty)
         n_value = m.sum() + empty.sum()
         loss_value = (per_slot.sum() + per_empty.sum()) / n_value.clamp_min(1)
-        loss_baseline = masked_mean(self._critic_term(baseline, td.get(k.baseline), target, m), m)
+        d = decisions.unsqueeze(-1)
+        loss_baseline = masked_mean(self._critic_term(baseline, td.get(k.baseline), target, d), d)
 
         with torch.no_grad():
             clip_fraction = masked_mean(((ratio - 1).abs() > eps).to(ratio.dtype), decisions)
             approx_kl = masked_mean((ratio - 1) - log_ratio, decisions)  # Schulman's k3 estimator
             explained_variance = explained_var(value_slots, target, m)
-            explained_variance_baseline = explained_var(baseline, target, m)
+            explained_variance_baseline = explained_var(baseline, target, d)
         return TensorDict(
             {
                 "loss_objective": -masked_mean(surrogate, decisions),
