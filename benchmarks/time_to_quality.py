@@ -2,6 +2,18 @@
 
     python benchmarks/time_to_quality.py --overrides experiment=cooperative --eval-overrides scenario=cooperative \\
         --chunk 10 --budget-s 3600 --out runs/ttq_s0 --seed 0
+    python benchmarks/time_to_quality.py --bar decisive --overrides --out runs/ttq_default_s0 --seed 0
+
+``--bar decisive`` (the merge action set: the default scenario, ``make train``'s): one training run
+as the user starts it (``python -m merge_rl.train`` with ``--overrides``, its own total frames),
+timed from the command's start to its end (what a user waits for, the install excluded). Its bar is
+a decisive policy where it matters: P(merge) >= 0.9 on the probe of :mod:`merge_rl.training.probe`
+(a ``keep_lane`` drive's queue states within ``d`` of the lane end). The curve comes from the run's
+own scalars (``probe_p_merge`` on ``logger.probe_seeds``, ``entropy`` over the batch's decisions,
+over ``wall_s``); the verdict from the final checkpoint's probe on the held-out ``--seeds``, at each
+``--demand`` level. Writes ``<out>/time_to_quality.csv`` / ``.png`` and ``<out>/verdict.json``.
+
+The default bar (``--bar delay``):
 
 Trains in chunks of ``--chunk`` iterations (``python -m merge_rl.train ... resume=<run>``: the same
 run folder, counters, optimiser and RNG carried over), and after each chunk scores the latest
@@ -88,8 +100,18 @@ def main(argv=None) -> None:
         "hazard per decision, whose argmax never merges), greedy otherwise",
     )
     p.add_argument("--out", type=Path, default=Path("runs/time_to_quality"))
+    p.add_argument(
+        "--bar",
+        default="delay",
+        choices=["delay", "decisive"],
+        help="delay: --ratio x the best rule's --metric (chunked training); decisive: P(merge) >= 0.9 on the "
+        "keep-lane probe (one run, merge action set)",
+    )
     a = p.parse_args(argv)
     a.out.mkdir(parents=True, exist_ok=True)
+    if a.bar == "decisive":
+        decisive(a)
+        return
     cfg = compose([*a.overrides, f"seed={a.seed}"])
     fpb = cfg.collector.frames_per_batch
     eval_overrides = a.eval_overrides
@@ -145,6 +167,88 @@ def main(argv=None) -> None:
         print(f"bar met after {met_at['wall_s']:.0f} s of training ({met_at['frames']} env steps)")
     else:
         print(f"bar not met within {train_s:.0f} s of training ({frames} env steps)")
+
+
+def decisive(a) -> None:
+    """``--bar decisive``: one timed run, its probe curve, the final policy's probe on held-out seeds."""
+    import json
+
+    import torch
+
+    from merge_rl.envs import MergeEnv
+    from merge_rl.training.policy import load_policy
+    from merge_rl.training.probe import DECISIVE, keep_lane_states, merge_probe
+
+    cfg = compose([*a.overrides, f"seed={a.seed}"])
+    if cfg.env.actions.value != "merge":
+        sys.exit("--bar decisive needs the merge action set (env.actions=merge)")
+    run = a.out / "run"
+    cmd = [sys.executable, "-m", "merge_rl.train", *a.overrides, f"seed={a.seed}", f"run_dir={run}"]
+    t0 = time.perf_counter()
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+    command_s = time.perf_counter() - t0
+
+    def column(name):
+        path = run / "scalars" / f"{name}.csv"
+        return {int(f): float(v) for f, v in csv.reader(path.open())} if path.is_file() else {}
+
+    wall, probe, decisive_share, entropy = (column(n) for n in ("wall_s", "probe_p_merge", "probe_decisive", "entropy"))
+    rows = [
+        {
+            "frames": f,
+            "wall_s": round(wall[f], 1),
+            "probe_p_merge": probe.get(f),
+            "probe_decisive": decisive_share.get(f),
+            "entropy": entropy.get(f),
+        }
+        for f in sorted(wall)
+    ]
+    met = next((r for r in rows if r["probe_p_merge"] is not None and r["probe_p_merge"] >= DECISIVE), None)
+    torch.set_num_threads(1)
+    actor = load_policy(run, greedy=False, which="latest")
+    held_out = {}
+    for level in a.demand:
+        env = MergeEnv(compose([*a.overrides, f"env.demand={level}"]).env)
+        try:
+            states = keep_lane_states(env, a.seeds, cfg.env.reward.merge_threshold_m)
+        finally:
+            env.close()
+        held_out[level] = merge_probe(actor, states)
+    verdict = {
+        "command": " ".join(["python -m merge_rl.train", *a.overrides, f"seed={a.seed}"]),
+        "command_s": round(command_s, 1),
+        "train_wall_s": rows[-1]["wall_s"] if rows else None,
+        "frames": rows[-1]["frames"] if rows else 0,
+        "probe_met_at": met,
+        "held_out_seeds": a.seeds,
+        "held_out": held_out,
+        "decisive": all(h.get("probe_p_merge", 0.0) >= DECISIVE for h in held_out.values()),
+    }
+    with open(a.out / "time_to_quality.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]) if rows else ["frames"])
+        writer.writeheader()
+        writer.writerows(rows)
+    (a.out / "verdict.json").write_text(json.dumps(verdict, indent=2))
+    _plot_probe(rows, a.out)
+    print(json.dumps(verdict, indent=2))
+
+
+def _plot_probe(rows, out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    minutes = [r["wall_s"] / 60 for r in rows]
+    for key, label in (("probe_p_merge", "P(merge) on the probe"), ("entropy", "entropy over decisions [nats]")):
+        ax.plot(minutes, [r[key] for r in rows], "o-", ms=3, label=label)
+    ax.axhline(0.9, color="grey", ls=":", lw=0.8)
+    ax.set_xlabel("training wall-clock [min]")
+    ax.set_ylim(0, 1.02)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "time_to_quality.png", dpi=120)
 
 
 def _plot(rows, a, best, best_rule) -> None:

@@ -12,8 +12,9 @@ In one run, each variant in its own fresh process, one after the other, per regi
   3.3 agents per step against 2.5 without, at a rate within noise of the evaluation env's);
 - ``env_eval``: the same without the holds (the evaluation's env), reported alongside as
   ``collect_ratio_eval_env`` / ``train_ratio_eval_env``;
-- ``env_parallel``: ``W`` such processes at once (``W`` = the config's workers), their rates summed:
-  what this machine gives ``W`` envs that do nothing else, the ceiling of any ``W``-worker collection;
+- ``env_parallel``, the concurrent reference: ``W`` such processes started together (``W`` = the
+  config's workers), their rates summed: what this machine gives ``W`` envs that do nothing else,
+  measured in every round beside the other variants, the ceiling of any ``W``-worker collection;
 - ``collect``: training's collection alone (:func:`merge_rl.training.collection.batches`: the config's
   collector and workers, the attention actor in the loop, the weight push before every batch);
 - ``collect_free``: the same collection with the ``env`` variant's random draw as the policy
@@ -23,10 +24,11 @@ In one run, each variant in its own fresh process, one after the other, per regi
 - ``train``: the full loop (``python -m merge_rl.train``, no evaluation), timed by its own
   ``collect_s`` / ``optimise_s`` scalars, the first iteration (worker start) left out.
 
-Reported: env steps (decisions) per wall second and the ratios ``collect / (workers x env)`` and
-``train / (workers x env)`` (also against ``env_eval``), ``parallel_ceiling = env_parallel / (workers x env)`` (how
-far ``W`` processes scale on this machine at all) and ``collect / env_parallel``, the share of
-training time spent optimising, and the load average.
+Reported: env steps (decisions) per wall second; against the concurrent reference the ratios
+``collect_vs_concurrent``, ``collect_free_vs_concurrent`` and ``train_vs_concurrent`` (the targets'
+measure); against ``W`` times one env alone ``collect / (workers x env)`` and ``train / (workers x env)``
+(also against ``env_eval``); ``parallel_ceiling = env_parallel / (workers x env)`` (how far ``W``
+processes scale on this machine at all); the share of training time spent optimising; the load average.
 Regimes: ``default`` (the default config), ``many_agents`` (``env.av_share=1.0
 env.demand=high env.max_agents=64``: ~17 agents per step) and ``cooperative`` (``scenario=cooperative``:
 every AV acts, 60 % AVs at 1.2x the merge's capacity, 48 slots) and ``cooperative_experiment``
@@ -285,15 +287,21 @@ def main(argv=None) -> None:
     def ratios(row: dict, env: dict, parallel: dict, env_eval: dict) -> dict:
         base = row["collect"]["workers"] * env["steps_per_s"]
         base_eval = row["collect"]["workers"] * env_eval["steps_per_s"]
+        concurrent = parallel["steps_per_s"]
         if "collect_free" in row:
-            row = {**row, "collect_free_ratio": row["collect_free"]["steps_per_s"] / base}
+            row = {
+                **row,
+                "collect_free_ratio": row["collect_free"]["steps_per_s"] / base,
+                "collect_free_vs_concurrent": row["collect_free"]["steps_per_s"] / concurrent,
+            }
         return {
             **row,
+            "collect_vs_concurrent": row["collect"]["steps_per_s"] / concurrent,
+            "train_vs_concurrent": row["train"]["steps_per_s"] / concurrent,
             "collect_ratio": row["collect"]["steps_per_s"] / base,
             "train_ratio": row["train"]["steps_per_s"] / base,
             "collect_ratio_eval_env": row["collect"]["steps_per_s"] / base_eval,
             "train_ratio_eval_env": row["train"]["steps_per_s"] / base_eval,
-            "collect_vs_parallel": row["collect"]["steps_per_s"] / parallel["steps_per_s"],
         }
 
     results = {"load_average_start": os.getloadavg()[0]}
@@ -339,11 +347,11 @@ def main(argv=None) -> None:
 
     print(f"\nload average {results['load_average_start']:.2f} -> {results['load_average_end']:.2f}")
     print(
-        "| regime | agents/step | env steps/s (1 env) | eval env steps/s | W envs at once / (W x env) | workers | "
-        "collect steps/s | train steps/s | collect / (W x env) | train / (W x env) | collect / (W x eval env) | "
-        "train / (W x eval env) | collect / (W envs at once) | optimise share | free collect / (W x env) |"
+        "| regime | agents/step | env steps/s (1 env) | concurrent ref. steps/s (W envs at once) | "
+        "concurrent / (W x env) | workers | collect steps/s | train steps/s | collect / concurrent | "
+        "free collect / concurrent | train / concurrent | collect / (W x env) | train / (W x env) | optimise share |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for regime in a.regimes:
         for label, r in (
             (regime, results[regime]),
@@ -352,14 +360,14 @@ def main(argv=None) -> None:
         ):
             if r is None:
                 continue
-            env = results[regime]["env"]
+            env, ref = results[regime]["env"], results[regime]
             print(
                 f"| {label} | {env['agents_per_step']:.1f} | {env['steps_per_s']:.0f} | "
-                f"{results[regime]['env_eval']['steps_per_s']:.0f} | {results[regime]['parallel_ceiling']:.2f} | "
+                f"{ref['env_parallel']['steps_per_s']:.0f} | {ref['parallel_ceiling']:.2f} | "
                 f"{r['collect']['workers']} | {r['collect']['steps_per_s']:.0f} | {r['train']['steps_per_s']:.0f} | "
-                f"{r['collect_ratio']:.2f} | {r['train_ratio']:.2f} | {r['collect_ratio_eval_env']:.2f} | "
-                f"{r['train_ratio_eval_env']:.2f} | {r['collect_vs_parallel']:.2f} | "
-                f"{r['train']['optimise_share']:.2f} | {results[regime]['collect_free_ratio']:.2f} |"
+                f"{r['collect_vs_concurrent']:.2f} | {ref['collect_free_vs_concurrent']:.2f} | "
+                f"{r['train_vs_concurrent']:.2f} | {r['collect_ratio']:.2f} | {r['train_ratio']:.2f} | "
+                f"{r['train']['optimise_share']:.2f} |"
             )
     if a.json:
         a.json.write_text(json.dumps(results, indent=2))

@@ -29,6 +29,7 @@ from omegaconf import DictConfig, OmegaConf
 from merge_rl.envs.observation import OBSERVATIONS
 from merge_rl.errors import ConfigError, TrainingError  # noqa: F401 - re-exported: merge_rl.config.ConfigError
 from merge_rl.limits import check_collector, check_env, check_local_workers, check_training
+from merge_rl.scenario.drivers import DriversConfig
 from merge_rl.scenario.files import ScenarioFileError, check_routes
 from merge_rl.scenario.network import PRESET_ROUTES, preset_network
 from merge_rl.scenario.road import Road, RoadError, build_road
@@ -270,6 +271,8 @@ class EnvConfig:
     reward: RewardConfig = field(default_factory=RewardConfig)
     # the road: the top-level `road` group (conf/config.yaml sets env.road: ${road}); None: road=lane_drop
     road: Any = None
+    # the human drivers: the top-level `drivers` group (env.drivers: ${drivers}); None: drivers=krauss
+    drivers: Any = None
 
     def __post_init__(self) -> None:
         if self.road is None or isinstance(self.road, RoadConfig):
@@ -278,12 +281,21 @@ class EnvConfig:
             self.road = RoadConfig(**self.road)
         elif not isinstance(self.road, RoadConfig):
             self.road = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(RoadConfig), self.road))
+        if isinstance(self.drivers, dict):  # None: drivers=krauss; a DriversConfig validates itself
+            self.drivers = DriversConfig(**self.drivers)
+        elif self.drivers is not None and not isinstance(self.drivers, DriversConfig):
+            self.drivers = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(DriversConfig), self.drivers))
         self.validate()
 
     @property
     def road_model(self) -> Road:
         """The :class:`~merge_rl.scenario.road.Road` of ``road`` (built once per network and routes)."""
         return (self.road or _DEFAULT_ROAD).validate(self.speed_limit_mps)
+
+    @property
+    def drivers_config(self) -> DriversConfig:
+        """The human drivers of ``drivers`` (None: ``drivers=krauss``, SUMO's Krauss defaults)."""
+        return self.drivers or DriversConfig()
 
     @property
     def flow_vph(self) -> float:
@@ -573,6 +585,9 @@ class LoggerConfig:
     eval_every: int = 10  # iterations between greedy evaluations on eval_seeds (0 = never)
     eval_seeds: list[int] = field(default_factory=lambda: [900, 901])  # held out from training
     best_by: BestBy = BestBy.episode_reward  # validation: checkpoints ranked on eval_seeds (see BestBy)
+    # a keep_lane drive on each seed (held out from training) gives the fixed probe of queue states whose
+    # P(merge) is logged after every update (merge_rl/training/probe.py; merge action set only; [] = none)
+    probe_seeds: list[int] = field(default_factory=lambda: [910])
 
     def __post_init__(self) -> None:
         _one_of("logger.backend", self.backend, LoggerBackend)
@@ -609,6 +624,9 @@ class Config:
     # the road group (road=lane_drop | lane_drop_3 | on_ramp, road.net_file=..., road.routes=...): the env's
     # road (env.road); None: env.road as given
     road: Optional[RoadConfig] = None
+    # the drivers group (drivers=krauss | krauss_calibrated, drivers.params.accel=...): the env's human
+    # drivers (env.drivers); None: env.drivers as given
+    drivers: Optional[DriversConfig] = None
     env: EnvConfig = field(default_factory=EnvConfig)
     algo: AlgoConfig = field(default_factory=AlgoConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
@@ -625,6 +643,7 @@ class Config:
 
     def __post_init__(self) -> None:
         sync_road(self)
+        sync_drivers(self)
         _check(
             self.learner_threads is None or (isinstance(self.learner_threads, int) and self.learner_threads > 0),
             "learner_threads",
@@ -643,6 +662,17 @@ def sync_road(cfg) -> None:
         cfg.env.validate()
     else:
         cfg.env.road = cfg.road
+
+
+def sync_drivers(cfg) -> None:
+    """The top-level ``drivers`` group is the env's human drivers, as ``road`` is its road."""
+    if cfg.drivers is None:
+        cfg.drivers = cfg.env.drivers
+    elif cfg.drivers != cfg.env.drivers:
+        cfg.env.drivers = cfg.drivers
+        cfg.env.validate()
+    else:
+        cfg.env.drivers = cfg.drivers
 
 
 def register_configs() -> None:
@@ -723,6 +753,7 @@ class EvalConfig:
     """
 
     road: Optional[RoadConfig] = None  # the road group, the env's road (see Config.road)
+    drivers: Optional[DriversConfig] = None  # the drivers group, the env's human drivers (see Config.drivers)
     env: EnvConfig = field(default_factory=EnvConfig)
     # names from policy_names(), in table order; None = every policy the scenario's action set supports
     policies: Optional[list[str]] = None
@@ -749,6 +780,7 @@ class EvalConfig:
 
     def validate(self) -> None:
         sync_road(self)
+        sync_drivers(self)
         if self.policies is None:
             self.policies = default_policies(self.env)
             shipped = default_checkpoint(self.env)

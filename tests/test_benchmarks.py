@@ -80,10 +80,10 @@ def test_training_throughput_measures_all_three_variants(tmp_path):
     # W = 1 here: the parallel ceiling is one more env process measured alone
     assert result["env_parallel"]["processes"] == 1 and len(result["env_parallel"]["per_process"]) == 1
     assert abs(result["parallel_ceiling"] - result["env_parallel"]["steps_per_s"] / result["env"]["steps_per_s"]) < 1e-9
-    assert (
-        abs(result["collect_vs_parallel"] - result["collect"]["steps_per_s"] / result["env_parallel"]["steps_per_s"])
-        < 1e-9
-    )
+    # the concurrent reference: collection, free collection and full training against it
+    concurrent = result["env_parallel"]["steps_per_s"]
+    for key, variant in (("collect", "collect"), ("collect_free", "collect_free"), ("train", "train")):
+        assert abs(result[f"{key}_vs_concurrent"] - result[variant]["steps_per_s"] / concurrent) < 1e-9
     assert "| default |" in proc.stdout
 
 

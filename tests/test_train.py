@@ -36,6 +36,9 @@ def test_smoke_training_writes_config_metrics_checkpoints_and_curve(smoke_run):
     for name in ("episode_reward", "merge_rate", "collect_s", "optimise_s", "explained_variance"):
         assert (smoke_run / "scalars" / f"{name}.csv").is_file(), name
     assert (smoke_run / "learning_curve.png").stat().st_size > 1000
+    # the keep-lane probe's P(merge) after every update: near the uniform policy's 0.5 this early
+    probe = [r.split(",") for r in (smoke_run / "scalars" / "probe_p_merge.csv").read_text().splitlines()]
+    assert [int(f) for f, _ in probe] == [240, 480, 720] and all(0.3 < float(v) < 0.7 for _, v in probe)
     # greedy evaluation on the held-out seed every 3 iterations (experiment=smoke)
     evals = (smoke_run / "scalars" / "eval_mean_travel_time_s.csv").read_text().splitlines()
     assert [int(r.split(",")[0]) for r in evals] == [720] and float(evals[0].split(",")[1]) > 0

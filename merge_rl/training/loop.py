@@ -84,6 +84,7 @@ from merge_rl.training.diagnostics import (
     team_rewards,
     traffic_stats,
 )
+from merge_rl.training.probe import keep_lane_states, merge_probe
 
 #: ``learner_threads=None``: this process's CPUs, at most torch's default at import (it honours
 #: OMP_NUM_THREADS, which launchers such as Ray set per job), so that parallel jobs on one machine
@@ -152,6 +153,7 @@ def train(
         print(f"nothing to do: {counters['frames']} of {c.total_frames} frames already trained")
         return {"run_dir": str(run_dir), "final": {}, "history": {}}
     buffer = make_buffer(c.frames_per_batch, a.minibatch_size)
+    probe = probe_states(cfg) if env_fn is None else None
     episodes, score, record, faulty, history = EpisodeTracker(), None, {}, 0, defaultdict(list)
     steps_per_episode = cfg.env.episode_s / cfg.env.action_interval_s
 
@@ -184,6 +186,7 @@ def train(
                 collect_s=collect_s,
                 optimise_s=time.perf_counter() - t0,
                 lr=scheduler.get_last_lr()[0],
+                **merge_probe(actor, probe),
             )
             if finished:
                 record["episode_reward"] = sum(finished) / len(finished)
@@ -368,6 +371,25 @@ def log_iteration(logger, bar, history: dict, record: dict, counters: dict, fram
     bar.set_postfix(**postfix)
 
 
+def side_env(cfg: Config) -> MergeEnv:
+    """An env of ``cfg.env`` beside training's collection: TraCI when the collector runs in this
+    process (it holds the one libsumo), libsumo otherwise."""
+    in_process = cfg.collector.backend == "local" and cfg.collector.workers == 1
+    return MergeEnv(dataclasses.replace(cfg.env, backend=Backend.traci if in_process else Backend.libsumo))
+
+
+def probe_states(cfg: Config) -> TensorDictBase | None:
+    """The fixed probe of :mod:`merge_rl.training.probe` on ``cfg.logger.probe_seeds`` (None: no probe)."""
+    if not cfg.logger.probe_seeds or cfg.env.actions != ActionSet.merge:
+        return None
+    env = side_env(cfg)
+    try:
+        with torch.random.fork_rng():  # training's own draws untouched
+            return keep_lane_states(env, cfg.logger.probe_seeds, cfg.env.reward.merge_threshold_m)
+    finally:
+        env.close()
+
+
 def _eval_episodes(policy, cfg: Config, seeded: bool) -> list[TensorDictBase]:
     """One episode of ``policy`` per seed of ``cfg.logger.eval_seeds`` (held out from training),
     without gradients; ``seeded``: torch seeded by each seed for the policy's draws, the caller's
@@ -375,8 +397,7 @@ def _eval_episodes(policy, cfg: Config, seeded: bool) -> list[TensorDictBase]:
 
     TraCI when the collector runs in this process (it holds the one libsumo), libsumo otherwise.
     """
-    in_process = cfg.collector.backend == "local" and cfg.collector.workers == 1
-    env = MergeEnv(dataclasses.replace(cfg.env, backend=Backend.traci if in_process else Backend.libsumo))
+    env = side_env(cfg)
     episodes = []
     try:
         with torch.no_grad(), torch.random.fork_rng():
