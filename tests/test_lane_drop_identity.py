@@ -47,6 +47,7 @@ def smoke_run(scenario: str, run_dir: Path) -> None:
             *SCENARIOS[scenario],
             "collector.workers=1",
             "collector.total_frames=480",
+            "learner_threads=1",  # the update's float rounding depends on the thread count
             f"run_dir={run_dir}",
         ],
         capture_output=True,

@@ -86,10 +86,34 @@ from merge_rl.training.diagnostics import (
 )
 from merge_rl.training.probe import keep_lane_states, merge_probe
 
-#: ``learner_threads=None``: this process's CPUs, at most torch's default at import (it honours
+#: ``learner_threads=None``: at most this process's CPUs, at most torch's default at import (it honours
 #: OMP_NUM_THREADS, which launchers such as Ray set per job), so that parallel jobs on one machine
-#: do not oversubscribe it; read once, before any ``train`` call sets the threads to 1.
+#: do not oversubscribe it; read once, before any ``train`` call sets the threads to 1. Of those, the
+#: ones no other process is running on when an update starts (:func:`idle_cpus`).
 DEFAULT_LEARNER_THREADS = min(len(os.sched_getaffinity(0)), torch.get_num_threads())
+
+
+def idle_cpus(limit: int, samples: int = 3) -> int:
+    """How many of ``limit`` CPUs no other thread is running on now: ``limit`` minus the runnable
+    threads other than this one (``/proc/loadavg``'s running count, the largest of a few samples
+    1 ms apart), at least 1; ``limit`` where Linux's count is not available.
+
+    Why: torch's intra-op threads meet at a barrier after every operation, and the update runs
+    thousands of small ones; with a thread whose CPU another process holds, each barrier waits for a
+    scheduler time slice. Measured on 2 cores with one other busy process (a recorded default batch,
+    ``benchmarks/profile_update.py``'s phase): 2 threads 41-58 s, 1 thread 3.2 s; on the idle machine
+    2 threads beat 1 (cooperative update 8.9 vs 12.2 s per iteration).
+    """
+    try:
+        running = 0
+        for i in range(samples):
+            if i:
+                time.sleep(0.001)
+            with open("/proc/loadavg") as f:
+                running = max(running, int(f.read().split()[3].split("/")[0]))
+    except (OSError, ValueError, IndexError):
+        return limit
+    return max(1, min(limit, limit - (running - 1)))
 
 
 def train(
@@ -120,7 +144,7 @@ def train(
         check_sumo_extra_args(cfg.env)  # SUMO refuses them in every worker, with a traceback, otherwise
     # One thread while the SUMO workers run (on 2 shared cores intra-op threads then cost more than
     # they give); `learner_threads` while optimising, when the workers wait for the next batch.
-    learner_threads = cfg.learner_threads or DEFAULT_LEARNER_THREADS
+    learner_threads = cfg.learner_threads  # None: the idle ones of DEFAULT_LEARNER_THREADS, per update
     torch.set_num_threads(1)
     torch.manual_seed(cfg.seed)
     c, a = cfg.collector, cfg.algo
@@ -167,8 +191,10 @@ def train(
         for batch in stream:
             collect_s = time.perf_counter() - t_collect
             t0 = time.perf_counter()
-            with torch_threads(learner_threads):  # the workers wait meanwhile: their cores are free
+            threads = learner_threads or idle_cpus(DEFAULT_LEARNER_THREADS)
+            with torch_threads(threads):  # the workers wait meanwhile: their cores are free
                 record = learn(loss, optimiser, buffer, batch, actor, a)
+            record["learner_threads"] = threads
             faulty = faulty + 1 if record["skipped_steps"] > 0 else 0
             if faulty >= a.max_faulty_iterations:  # repeated numerical faults: stop, keep the last good state
                 raise TrainingError(
