@@ -15,6 +15,12 @@ In one run, each variant in its own fresh process, one after the other, per regi
 - ``env_parallel``, the concurrent reference: ``W`` such processes started together (``W`` = the
   config's workers), their rates summed: what this machine gives ``W`` envs that do nothing else,
   measured in every round beside the other variants, the ceiling of any ``W``-worker collection;
+- ``collect_free_concurrent``: ``W`` processes started together, each running TorchRL's in-process
+  ``Collector`` with that random draw as the policy over one env (``frames_per_batch / W`` steps per
+  batch), rates summed: the concurrent reference plus the collector's per-step bookkeeping, without
+  ``MultiSyncCollector``'s processes, shared-memory batches and barrier. So ``collect_free_concurrent /
+  concurrent`` is what the rollout bookkeeping costs and ``collect_free / collect_free_concurrent`` what
+  the multi-process collector costs on top;
 - ``collect``: training's collection alone (:func:`merge_rl.training.collection.batches`: the config's
   collector and workers, the attention actor in the loop, the weight push before every batch);
 - ``collect_free``: the same collection with the ``env`` variant's random draw as the policy
@@ -230,6 +236,7 @@ def main(argv=None) -> None:
     if a.variant:
         overrides = [*REGIMES[a.regime], *a.overrides, *a.extra]
         fn = {
+            "collect_free_single": lambda: measure_collect(overrides, a.steps, free=True),
             "env": lambda: measure_env(overrides, a.steps),
             "env_eval": lambda: measure_env(overrides, a.steps, workers_env=False),
             "collect": lambda: measure_collect(overrides, a.steps),
@@ -269,19 +276,20 @@ def main(argv=None) -> None:
         print(f"{regime:12s} {variant:8s} {label}{out}", flush=True)
         return out
 
-    def measure_parallel(regime: str, workers: int) -> dict:
-        """``workers`` env variants started together; their summed rate."""
-        cmd = variant_cmd(regime, "env")
+    def measure_parallel(regime: str, workers: int, variant: str = "env", extra: list[str] = ()) -> dict:
+        """``workers`` processes of ``variant`` started together; their summed rate."""
+        cmd = variant_cmd(regime, variant, extra=extra)
         procs = [
             subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for _ in range(workers)
         ]
         outs = [p.communicate() for p in procs]
+        name = "env_parallel" if variant == "env" else f"{variant} x{workers}"
         for p, (_, err) in zip(procs, outs):
             if p.returncode:
-                sys.exit(f"{regime}/env_parallel failed:\n{err[-3000:]}")
+                sys.exit(f"{regime}/{name} failed:\n{err[-3000:]}")
         rates = [json.loads(out.strip().splitlines()[-1])["steps_per_s"] for out, _ in outs]
         out = {"steps_per_s": sum(rates), "processes": workers, "per_process": rates}
-        print(f"{regime:12s} env_parallel {out}", flush=True)
+        print(f"{regime:12s} {name} {out}", flush=True)
         return out
 
     def ratios(row: dict, env: dict, parallel: dict, env_eval: dict) -> dict:
@@ -327,6 +335,14 @@ def main(argv=None) -> None:
             {},
         )
         row["collect_free"] = measure(regime, "collect_free")  # the collector alone: the ceiling of collect
+        # W in-process collectors at once: the rollout bookkeeping without the multi-process collector
+        per_worker = compose_batch(regime, a.overrides) // workers
+        single = ["collector.workers=1", f"collector.frames_per_batch={per_worker}"]
+        row["collect_free_concurrent"] = measure_parallel(regime, workers, "collect_free_single", single)
+        row["bookkeeping_vs_concurrent"] = row["collect_free_concurrent"]["steps_per_s"] / parallel["steps_per_s"]
+        row["multisync_vs_in_process"] = (
+            row["collect_free"]["steps_per_s"] / row["collect_free_concurrent"]["steps_per_s"]
+        )
         for variant in ("collect", "train"):
             if a.baseline:  # alternately: the baseline first, then this code
                 old[variant] = measure(regime, variant, a.baseline)
@@ -349,9 +365,10 @@ def main(argv=None) -> None:
     print(
         "| regime | agents/step | env steps/s (1 env) | concurrent ref. steps/s (W envs at once) | "
         "concurrent / (W x env) | workers | collect steps/s | train steps/s | collect / concurrent | "
-        "free collect / concurrent | train / concurrent | collect / (W x env) | train / (W x env) | optimise share |"
+        "free collect / concurrent | train / concurrent | collect / (W x env) | train / (W x env) | optimise share | "
+        "W free in-process collectors / concurrent | free MultiSync / W free in-process collectors |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for regime in a.regimes:
         for label, r in (
             (regime, results[regime]),
@@ -367,7 +384,8 @@ def main(argv=None) -> None:
                 f"{r['collect']['workers']} | {r['collect']['steps_per_s']:.0f} | {r['train']['steps_per_s']:.0f} | "
                 f"{r['collect_vs_concurrent']:.2f} | {ref['collect_free_vs_concurrent']:.2f} | "
                 f"{r['train_vs_concurrent']:.2f} | {r['collect_ratio']:.2f} | {r['train_ratio']:.2f} | "
-                f"{r['train']['optimise_share']:.2f} |"
+                f"{r['train']['optimise_share']:.2f} | {ref['bookkeeping_vs_concurrent']:.2f} | "
+                f"{ref['multisync_vs_in_process']:.2f} |"
             )
     if a.json:
         a.json.write_text(json.dumps(results, indent=2))
@@ -386,6 +404,13 @@ def median_of(rounds: list[dict]) -> dict:
         else:
             out[key] = value
     return out
+
+
+def compose_batch(regime: str, overrides: list[str]) -> int:
+    """The regime's ``collector.frames_per_batch`` (over all workers)."""
+    from merge_rl.composition import compose
+
+    return compose([*REGIMES[regime], *overrides]).collector.frames_per_batch
 
 
 def compose_workers(regime: str, overrides: list[str]) -> int:

@@ -84,6 +84,11 @@ def test_training_throughput_measures_all_three_variants(tmp_path):
     concurrent = result["env_parallel"]["steps_per_s"]
     for key, variant in (("collect", "collect"), ("collect_free", "collect_free"), ("train", "train")):
         assert abs(result[f"{key}_vs_concurrent"] - result[variant]["steps_per_s"] / concurrent) < 1e-9
+    # W in-process collectors at once: between the concurrent reference and the multi-process collector
+    single = result["collect_free_concurrent"]
+    assert single["processes"] == 1 and single["steps_per_s"] > 0
+    assert abs(result["bookkeeping_vs_concurrent"] - single["steps_per_s"] / concurrent) < 1e-9
+    assert abs(result["multisync_vs_in_process"] - result["collect_free"]["steps_per_s"] / single["steps_per_s"]) < 1e-9
     assert "| default |" in proc.stdout
 
 
