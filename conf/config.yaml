@@ -2,15 +2,17 @@
 defaults:
   - schema
   - road: lane_drop
+  - drivers: krauss
   - scenario: default
   - algo: poca
   - collector: local
   - _self_
   - experiment: null
 
-# the road group is the env's road
+# the road group is the env's road, the drivers group its human drivers
 env:
   road: ${road}
+  drivers: ${drivers}
 
 hydra:
   run:

@@ -3,12 +3,14 @@
 defaults:
   - evaluate_schema
   - road: lane_drop
+  - drivers: krauss
   - scenario: default
   - _self_
 
-# the road group is the env's road
+# the road group is the env's road, the drivers group its human drivers
 env:
   road: ${road}
+  drivers: ${drivers}
 
 hydra:
   run:

@@ -13,7 +13,10 @@ and ``K`` neighbours, observation and next observation, actions, log-probabiliti
 about ``26 h^2`` parameters at width ``h`` (MAPPO / IPPO about 20 h^2).
 
 The road: the generated demand's vehicle types are SUMO's passenger defaults (length 5 m, minGap
-2.5 m, Krauss tau 1 s; ``merge_rl/scenario/demand.py`` sets none of them).
+2.5 m, Krauss tau 1 s; ``merge_rl/scenario/demand.py`` sets none of them), except what the human
+drivers (``env.drivers``, :mod:`merge_rl.scenario.drivers`) set: of theirs, the bounds read tau, the
+shorter of theirs and the AVs' 1 s (a shorter headway both takes more cars per entry lane and needs
+shorter SUMO steps).
 """
 
 from __future__ import annotations
@@ -73,11 +76,18 @@ def road_neighbours(neighbour_range_m: float, lanes: int = 2) -> int:
     return lanes * (int(2 * neighbour_range_m // VEHICLE_LENGTH_M) + 1) - 1
 
 
-def entry_capacity_vph(speed_limit_mps: float, lanes: int = 2) -> float:
+def drivers_tau_s(env) -> float:
+    """The shortest desired time headway tau of the generated vehicles: the AVs' (SUMO's default) and
+    the human drivers' (``env.drivers``; None: SUMO's default)."""
+    drivers = getattr(env, "drivers", None)
+    return TAU_S if drivers is None else min(TAU_S, drivers.tau_s)
+
+
+def entry_capacity_vph(speed_limit_mps: float, lanes: int = 2, tau_s: float = TAU_S) -> float:
     """Vehicles per hour ``lanes`` entry lanes can take at the speed limit: SUMO inserts each lane's
     vehicles ``tau + (length + minGap) / v`` seconds apart (Krauss' safe headway)."""
     v = speed_limit_mps
-    return lanes * 3600.0 * v / (v * TAU_S + VEHICLE_LENGTH_M + MIN_GAP_M)
+    return lanes * 3600.0 * v / (v * tau_s + VEHICLE_LENGTH_M + MIN_GAP_M)
 
 
 def frame_bytes(max_agents: int, max_neighbours: int) -> int:
@@ -114,17 +124,17 @@ def _refuse(name: str, msg: str, value) -> None:
 
 def check_env(env, road, prefix: str = "env") -> None:
     """Rates and sizes of :class:`~merge_rl.config.EnvConfig` against its ``road`` and the machine."""
-    L, v = road.approach_length_m, env.speed_limit_mps
+    L, v, tau = road.approach_length_m, env.speed_limit_mps, drivers_tau_s(env)
     if env.step_length_s < SUMO_MIN_STEP_S:
         _refuse(
             f"{prefix}.step_length_s",
             f"must be >= {SUMO_MIN_STEP_S} s (SUMO keeps time in milliseconds)",
             env.step_length_s,
         )
-    if env.step_length_s > TAU_S:
+    if env.step_length_s > tau:
         _refuse(
             f"{prefix}.step_length_s",
-            f"must be <= the drivers' reaction time tau = {TAU_S:g} s (longer "
+            f"must be <= the drivers' reaction time tau = {tau:g} s (longer "
             "SUMO steps make Krauss car-following collide)",
             env.step_length_s,
         )
@@ -182,13 +192,13 @@ def check_env(env, road, prefix: str = "env") -> None:
                 env.max_neighbours,
             )
         entries = len(road.entry_lanes)
-        cap = entry_capacity_vph(v, entries)
+        cap = entry_capacity_vph(v, entries, tau)
         for level, vph in env.demand_levels_vph.items():
             if vph > cap:
                 _refuse(
                     f"{prefix}.demand_levels_vph.{level}",
                     f"must be <= {cap:.0f} veh/h, what the {entries} entry "
-                    f"lanes take at {v:g} m/s (one car per {TAU_S:g} s + {VEHICLE_LENGTH_M + MIN_GAP_M:g} m / v "
+                    f"lanes take at {v:g} m/s (one car per {tau:g} s + {VEHICLE_LENGTH_M + MIN_GAP_M:g} m / v "
                     "per lane)",
                     vph,
                 )

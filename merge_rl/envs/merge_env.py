@@ -229,7 +229,9 @@ class MergeEnv(EnvBase):
         self._ensure_session()
         if self.config.route_file:
             return Path(self.config.route_file)
-        return write_routes(self.demand, seed, self._workdir / f"routes_{seed}.rou.xml", self.road)
+        return write_routes(
+            self.demand, seed, self._workdir / f"routes_{seed}.rou.xml", self.road, self.config.drivers_config
+        )
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         session = self._ensure_session()

@@ -19,6 +19,8 @@ from typing import Sequence
 
 import numpy as np
 
+from merge_rl.scenario.drivers import DriversConfig, hdv_vtype_xml
+
 AV_PREFIX = "av."
 HDV_PREFIX = "hdv."
 
@@ -85,20 +87,31 @@ def sample_departures(
     return out
 
 
-def write_routes(spec: DemandSpec, seed: int, path: Path, road) -> Path:
+def write_routes(
+    spec: DemandSpec,
+    seed: int,
+    path: Path,
+    road,
+    drivers: DriversConfig | None = None,
+    departures: Sequence[tuple[float, int, bool]] | None = None,
+) -> Path:
     """Write the SUMO route file of episode ``seed`` on ``road`` (a :class:`~merge_rl.scenario.road.Road`)
-    to ``path`` (vehicle ids ``av.N`` / ``hdv.N``)."""
+    to ``path`` (vehicle ids ``av.N`` / ``hdv.N``), the humans driven by ``drivers`` (None: ``krauss``).
+    ``departures`` (``(time_s, entry, is_av)``, as :func:`sample_departures` returns) replace the
+    sampled ones, e.g. a demand that ramps up."""
     route_ids = ["main"] if len(road.routes) == 1 else [f"route{k}" for k in range(len(road.routes))]
     lines = [
         "<routes>",
-        # Krauss car-following for everyone; HDVs and AVs share SUMO's LC2013 model, whose
-        # decisions the env switches off for AVs with lane-change mode 512.
-        f'  <vType id="hdv" carFollowModel="Krauss" laneChangeModel="LC2013" maxSpeed="{spec.speed_limit_mps}" color="200,200,200"/>',
+        # the humans' car-following model is theirs (merge_rl.scenario.drivers), the AVs' Krauss; both
+        # share SUMO's LC2013 model, whose decisions the env switches off for AVs with lane-change mode 512.
+        f"  {hdv_vtype_xml(drivers, spec.speed_limit_mps)}",
         f'  <vType id="av" carFollowModel="Krauss" laneChangeModel="LC2013" maxSpeed="{spec.speed_limit_mps}" color="255,40,40"/>',
         *(f'  <route id="{rid}" edges="{" ".join(r)}"/>' for rid, r in zip(route_ids, road.routes)),
     ]
     shares = entry_shares(road.entry_lanes, road.route_shares, spec.merging_lane_share)
-    for n, (t, entry, av) in enumerate(sample_departures(spec, seed, shares)):
+    if departures is None:
+        departures = sample_departures(spec, seed, shares)
+    for n, (t, entry, av) in enumerate(departures):
         route, lane, _ = road.entry_lanes[entry]
         vid = f"{AV_PREFIX if av else HDV_PREFIX}{n}"
         vtype = "av" if av else "hdv"

@@ -112,6 +112,15 @@ def _road_from_env(stored: dict) -> dict:
     return {**stored, "env": env, "road": dict(road)}
 
 
+def _drivers_default(stored: dict) -> dict:
+    """A stored config without ``drivers`` was trained among SUMO's Krauss defaults: ``drivers=krauss``."""
+    env = stored.get("env")
+    if "drivers" in stored or not isinstance(env, dict) or env.get("drivers") is not None:
+        return stored
+    krauss = {"name": "krauss", "car_follow_model": "Krauss", "params": {}}
+    return {**stored, "env": {**env, "drivers": dict(krauss)}, "drivers": dict(krauss)}
+
+
 def _observation_from_actions(stored: dict) -> dict:
     """A stored config without ``env.observation`` saw what its action set implied: the cooperative
     set the leader / follower view, the merge set the local one."""
@@ -130,7 +139,7 @@ def checkpoint_config(path: Path) -> Config:
     shape neither the weights nor what the policy sees, :data:`LENIENT_GROUPS`) are dropped; an
     unknown ``env`` or ``model`` field is refused.
     """
-    stored = _known_fields(_observation_from_actions(_road_from_env(stored_config(path))), Config)
+    stored = _known_fields(_drivers_default(_observation_from_actions(_road_from_env(stored_config(path)))), Config)
     for group, cls in LENIENT_GROUPS.items():
         if isinstance(stored.get(group), dict):
             stored[group] = _known_fields(stored[group], cls)

@@ -532,7 +532,10 @@ def resumed_config(cfg: Config | DictConfig, overrides: list[str] | None) -> tup
     changed = [
         f"{k}={_show(merged[k])}"
         for k in sorted(merged)
-        if not _under(k, "env.road") and k not in RUN_FIELDS and merged[k] != theirs.get(k)
+        if not _under(k, "env.road")
+        and not _under(k, "env.drivers")
+        and k not in RUN_FIELDS
+        and merged[k] != theirs.get(k)
     ]
     schema = OmegaConf.merge(OmegaConf.structured(Config), {"algo": OmegaConf.structured(type(stored.algo))})
     return to_config(OmegaConf.merge(schema, _nested(merged))), changed
@@ -613,7 +616,12 @@ def _overridden_keys(ours: dict, overrides: list[str] | None) -> set[str]:
             keys |= {k for k in set(option) | set(defaults) if option.get(k) != defaults.get(k)} - set(RUN_FIELDS)
             continue
         keys.add(key)
-        for a, b in (("road", "env.road"), ("env.road", "road")):
+        for a, b in (
+            ("road", "env.road"),
+            ("env.road", "road"),
+            ("drivers", "env.drivers"),
+            ("env.drivers", "drivers"),
+        ):
             if _under(key, a):
                 keys.add(b + key[len(a) :])
     return keys
