@@ -526,7 +526,9 @@ class CollectorConfig:
     backend: CollectorBackend = CollectorBackend.local
     workers: int = 2  # SUMO processes: local worker processes, or Ray remote collectors
     frames_per_batch: int = 2048  # env steps per iteration, over all workers
-    total_frames: int = 200_000  # env steps of the whole run
+    # env steps of the whole run: the default scenario's main command (`make train`) is decisive within it
+    # on 3 of 3 seeds (P(merge) >= 0.9 on held-out keep-lane probes; docs/throughput.md#time-to-quality)
+    total_frames: int = 61_440
     on_worker_failure: WorkerFailure = WorkerFailure.stop
     max_restarts: int = 3  # restarts allowed over the whole run with on_worker_failure=restart
     cpus_per_worker: float = 1.0  # ray: CPUs reserved per remote collector

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import importlib.util
+import json
 from pathlib import Path
 
 import pytest
@@ -44,3 +45,34 @@ def test_time_to_quality_trains_in_chunks_scores_each_and_writes_csv_and_plot(tm
     assert all(r["policy"] == "trained" for r in rows)  # greedy: the smoke preset is the paper's binary task
     assert (tmp_path / "time_to_quality.png").is_file()
     assert "bar not met" in capsys.readouterr().out  # a ratio of 0.01 cannot be met
+
+
+@pytest.mark.slow
+def test_time_to_quality_decisive_times_one_run_and_scores_its_policy_on_held_out_probes(tmp_path, capsys):
+    spec = importlib.util.spec_from_file_location("ttq", ROOT / "benchmarks" / "time_to_quality.py")
+    ttq = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(ttq)
+    ttq.main(
+        [
+            "--bar",
+            "decisive",
+            "--overrides",
+            "experiment=smoke",
+            "collector.total_frames=480",
+            "--seeds",
+            "1000",
+            "--demand",
+            "medium",
+            "--out",
+            str(tmp_path),
+        ]
+    )
+    rows = list(csv.DictReader(open(tmp_path / "time_to_quality.csv")))
+    assert [int(r["frames"]) for r in rows] == [240, 480]  # the run's own scalars, one row per iteration
+    assert all(0 < float(r["probe_p_merge"]) < 1 for r in rows)
+    verdict = json.loads((tmp_path / "verdict.json").read_text())
+    assert verdict["frames"] == 480 and verdict["command_s"] >= verdict["train_wall_s"] > 0
+    held_out = verdict["held_out"]["medium"]
+    assert held_out["probe_decisions"] > 0 and 0 < held_out["probe_p_merge"] < 1
+    assert verdict["decisive"] is False  # two smoke iterations are far from decisive
+    assert (tmp_path / "time_to_quality.png").is_file()

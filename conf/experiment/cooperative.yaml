@@ -8,6 +8,7 @@ defaults:
 
 collector:
   merge_hold_share: 0.0
+  total_frames: 200000  # its own budget (the default scenario's main command needs fewer)
 logger:
   # the best checkpoint by the team return on 4 held-out seeds, scored at every checkpoint (~3 s per
   # 5 iterations), the same traffic for each: training's episodes are random draws of a fluctuating
