@@ -12,6 +12,7 @@ a decisive policy where it matters: P(merge) >= 0.9 on the probe of :mod:`merge_
 own scalars (``probe_p_merge`` on ``logger.probe_seeds``, ``entropy`` over the batch's decisions,
 over ``wall_s``); the verdict from the final checkpoint's probe on the held-out ``--seeds``, at each
 ``--demand`` level. Writes ``<out>/time_to_quality.csv`` / ``.png`` and ``<out>/verdict.json``.
+``--plot-runs CSV ... --out FIG.png`` draws several such runs' probe curves in one figure.
 
 The default bar (``--bar delay``):
 
@@ -107,7 +108,11 @@ def main(argv=None) -> None:
         help="delay: --ratio x the best rule's --metric (chunked training); decisive: P(merge) >= 0.9 on the "
         "keep-lane probe (one run, merge action set)",
     )
+    p.add_argument("--plot-runs", nargs="+", type=Path, default=None, help=argparse.SUPPRESS)
     a = p.parse_args(argv)
+    if a.plot_runs:
+        plot_runs(a.plot_runs, a.out)
+        return
     a.out.mkdir(parents=True, exist_ok=True)
     if a.bar == "decisive":
         decisive(a)
@@ -231,6 +236,30 @@ def decisive(a) -> None:
     (a.out / "verdict.json").write_text(json.dumps(verdict, indent=2))
     _plot_probe(rows, a.out)
     print(json.dumps(verdict, indent=2))
+
+
+def plot_runs(csvs: list[Path], out: Path) -> None:
+    """The probe's P(merge) and the entropy over decisions of several ``--bar decisive`` runs."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (left, right) = plt.subplots(1, 2, figsize=(10, 3.6), sharex=True)
+    for i, path in enumerate(csvs):
+        rows = list(csv.DictReader(path.open()))
+        minutes = [float(r["wall_s"]) / 60 for r in rows]
+        left.plot(minutes, [float(r["probe_p_merge"]) for r in rows], "o-", ms=2.5, color=f"C{i}", label=path.stem)
+        right.plot(minutes, [float(r["entropy"]) for r in rows], "o-", ms=2.5, color=f"C{i}", label=path.stem)
+    left.axhline(0.9, color="grey", ls=":", lw=0.8)
+    left.set_ylabel("P(merge) on the keep-lane probe")
+    right.set_ylabel("entropy over decisions [nats]")
+    for ax in (left, right):
+        ax.set_xlabel("training wall-clock [min]")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=120)
 
 
 def _plot_probe(rows, out: Path) -> None:
