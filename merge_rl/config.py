@@ -645,8 +645,7 @@ class Config:
     learner_threads: Optional[int] = None
 
     def __post_init__(self) -> None:
-        sync_road(self)
-        sync_drivers(self)
+        sync_env_groups(self)
         _check(
             self.learner_threads is None or (isinstance(self.learner_threads, int) and self.learner_threads > 0),
             "learner_threads",
@@ -656,23 +655,18 @@ class Config:
         check_training(self)  # batch vs minibatch vs run, and their memory on this machine
 
 
-def sync_road(cfg) -> None:
-    """The top-level ``road`` group is the env's road: one object, validated with the env."""
-    if cfg.road is None:
-        cfg.road = cfg.env.road
-    elif cfg.road != cfg.env.road:
-        cfg.env.road = cfg.road
-        cfg.env.validate()
-    else:
-        cfg.env.road = cfg.road
-
-
-def sync_drivers(cfg) -> None:
-    """The top-level ``drivers`` group is the env's human drivers, as ``road`` is its road."""
-    if cfg.drivers is None:
-        cfg.drivers = cfg.env.drivers
-    elif cfg.drivers != cfg.env.drivers:
-        cfg.env.drivers = cfg.drivers
+def sync_env_groups(cfg) -> None:
+    """The top-level ``road`` and ``drivers`` groups are the env's road and human drivers: one object
+    each, validated with the env (a command-line override may have changed either copy)."""
+    for name in ("road", "drivers"):
+        ours, envs = getattr(cfg, name), getattr(cfg.env, name)
+        if ours is None:
+            setattr(cfg, name, envs)
+        elif ours != envs:
+            setattr(cfg.env, name, ours)
+            cfg.env.validate()
+        else:
+            setattr(cfg.env, name, ours)
         cfg.env.validate()
     else:
         cfg.env.drivers = cfg.drivers
@@ -782,8 +776,7 @@ class EvalConfig:
         self.validate()
 
     def validate(self) -> None:
-        sync_road(self)
-        sync_drivers(self)
+        sync_env_groups(self)
         if self.policies is None:
             self.policies = default_policies(self.env)
             shipped = default_checkpoint(self.env)

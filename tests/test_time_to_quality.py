@@ -12,12 +12,17 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def benchmark():
+    """``benchmarks/time_to_quality.py`` as a module (the scripts are no package)."""
+    spec = importlib.util.spec_from_file_location("ttq", ROOT / "benchmarks" / "time_to_quality.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 @pytest.mark.slow
 def test_time_to_quality_trains_in_chunks_scores_each_and_writes_csv_and_plot(tmp_path, capsys):
-    spec = importlib.util.spec_from_file_location("ttq", ROOT / "benchmarks" / "time_to_quality.py")
-    ttq = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(ttq)
-    ttq.main(
+    benchmark().main(
         [
             "--overrides",
             "experiment=smoke",
@@ -49,10 +54,7 @@ def test_time_to_quality_trains_in_chunks_scores_each_and_writes_csv_and_plot(tm
 
 @pytest.mark.slow
 def test_time_to_quality_decisive_times_one_run_and_scores_its_policy_on_held_out_probes(tmp_path, capsys):
-    spec = importlib.util.spec_from_file_location("ttq", ROOT / "benchmarks" / "time_to_quality.py")
-    ttq = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(ttq)
-    ttq.main(
+    benchmark().main(
         [
             "--bar",
             "decisive",
