@@ -150,3 +150,16 @@ def test_loss_and_gradients_for_the_decisions_equal_the_every_baseline_reference
     assert g.keys() == g_ref.keys() and g
     for name in g_ref:
         torch.testing.assert_close(g[name], g_ref[name], msg=name)
+
+
+def test_a_batch_where_nobody_chooses_has_zero_baselines_and_finite_gradients():
+    torch.manual_seed(0)
+    critic = POCACritic(E, F, H, 4, 2)
+    a = batch()["agents"]
+    a["action_mask"][..., 1] = False  # every agent has one legal action
+    v, b = critic(
+        a["ego"], a["neighbours"], a["neighbour_mask"], a["mask"], torch.zeros_like(a["mask"]).long(), a["action_mask"]
+    )
+    assert (b == 0).all() and torch.isfinite(v).all()
+    (v.sum() + b.sum()).backward()
+    assert all(p.grad is None or torch.isfinite(p.grad).all() for p in critic.parameters())
