@@ -245,7 +245,8 @@ def test_a_file_or_folder_that_is_not_a_checkpoint_is_refused(tmp_path):
 # --------------------------------------------------------------------------------------------
 # a small single-worker run: the checkpoint for the config-mismatch cases and determinism run A
 # --------------------------------------------------------------------------------------------
-DETERMINISM = ["collector.workers=1", "collector.total_frames=480"]
+# one learner thread: the update's float rounding depends on the thread count, which by default follows the load
+DETERMINISM = ["collector.workers=1", "collector.total_frames=480", "learner_threads=1"]
 
 
 @pytest.fixture(scope="module")

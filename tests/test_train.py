@@ -20,7 +20,8 @@ from merge_rl.training.checkpoints import resolve_checkpoint
 def smoke_run(tmp_path_factory):
     run_dir = tmp_path_factory.mktemp("smoke")
     proc = subprocess.run(
-        [sys.executable, "-m", "merge_rl.train", "experiment=smoke", f"run_dir={run_dir}"],
+        # one learner thread: the update's rounding depends on the thread count, which by default follows the load
+        [sys.executable, "-m", "merge_rl.train", "experiment=smoke", f"run_dir={run_dir}", "learner_threads=1"],
         capture_output=True,
         text=True,
         timeout=600,
@@ -225,7 +226,15 @@ def _scalars(run_dir, up_to: int = 720):
 def test_validation_scores_every_checkpoint_without_changing_training(smoke_run, tmp_path):
     run_dir = tmp_path / "run"
     proc = subprocess.run(
-        [sys.executable, "-m", "merge_rl.train", "experiment=smoke", f"run_dir={run_dir}", "logger.best_by=validation"],
+        [
+            sys.executable,
+            "-m",
+            "merge_rl.train",
+            "experiment=smoke",
+            f"run_dir={run_dir}",
+            "logger.best_by=validation",
+            "learner_threads=1",
+        ],
         capture_output=True,
         text=True,
         timeout=600,
