@@ -48,6 +48,13 @@ def queue_delay(departures: list[float], capacity_vph: float, free_flow_s: float
     return statistics.fmean(delays) if delays else 0.0
 
 
+def episode_departures(env, level: str, seeds: list[int]) -> list[list[float]]:
+    """Every vehicle's departure time [s] in the env's episode of each seed at demand ``level``."""
+    spec = demand_spec(dataclasses.replace(env, demand=level))  # the env's own episodes: its spec and seeds
+    shares = entry_shares(env.road_model.entry_lanes, env.road_model.route_shares, spec.merging_lane_share)
+    return [[t for t, _, _ in sample_departures(spec, episode_seed(s, 0), shares)] for s in seeds]
+
+
 def capacity_for(
     target_s: float,
     seeds_departures: list[list[float]],
@@ -113,9 +120,7 @@ def main(argv=None) -> None:
     print("|---" * (len(a.capacities) + 4) + "|")
     for level in a.demand:
         flow = env.demand_levels_vph[level]
-        spec = demand_spec(dataclasses.replace(env, demand=level))  # the env's own episodes: its spec and seeds
-        shares = entry_shares(road.entry_lanes, road.route_shares, spec.merging_lane_share)  # as write_routes
-        departures = [[t for t, _, _ in sample_departures(spec, episode_seed(s, 0), shares)] for s in a.seeds]
+        departures = episode_departures(env, level, a.seeds)
         by_capacity = {
             c: statistics.fmean(queue_delay(d, c, free_flow_s, env.episode_s) for d in departures) for c in a.capacities
         }

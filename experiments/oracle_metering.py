@@ -20,7 +20,9 @@ last ``window_m`` of both approach lanes and the first 50 m downstream) is below
 every AV at least ``from_m`` from the merge point eases off (``lanes=both``), or only those in the
 ending lane (``lanes=ending``);
 with ``hold_mps`` > 0 only while faster than that (a variable speed limit held by the AVs upstream)
-instead of slowing further at every decision.
+instead of slowing further at every decision. With ``move_over_m`` > 0, AVs in a continuing lane
+within that of the merge point move over, away from the lane the mergers come into, where the road
+has a lane to move to (``lane_drop_3``, ``on_ramp``; the env makes the move over legal only there).
 Scored through the evaluation's env and metrics (``run_job``'s rollout) on the rule sweep's tuning
 seeds, next to ``zipper`` at the same ``zipper_m`` values and ``lc2013`` on the same seeds.
 
@@ -70,6 +72,7 @@ class OracleMeter(nn.Module):
         road: Road,
         hold_mps: float = 0.0,
         speed_limit_mps: float = 25.0,
+        move_over_m: float = 0.0,
     ) -> None:
         super().__init__()
         if lanes not in ("both", "ending"):
@@ -78,6 +81,7 @@ class OracleMeter(nn.Module):
         self.zipper, self.upstream = zipper_m / length, from_m / length
         self.trigger_mps, self.lanes, self.window_m, self.road = trigger_mps, lanes, window_m, road
         self.hold = hold_mps / speed_limit_mps  # ego feature 0: speed / speed limit
+        self.move_over = move_over_m / length  # 0: never
         merge = road.merge_points[0]
         self.lo, self.hi = merge - window_m, merge + MERGE_AREA_DOWNSTREAM_M
         # the lanes whose s range meets the merge area, upstream first; SUMO's 0.1 m stand-ins for
@@ -99,17 +103,27 @@ class OracleMeter(nn.Module):
         ]
         return statistics.fmean(speeds) if speeds else None
 
-    def forward(self, ego: torch.Tensor) -> torch.Tensor:
+    def forward(self, ego: torch.Tensor, action_mask: torch.Tensor) -> torch.Tensor:
         speed = self.merge_area_speed()
         slow = speed is not None and speed < self.trigger_mps
         ending = ego[..., 2] < 0.5  # ego feature 2: in the continuing lane (merged)
         merge = ending & (ego[..., 1] <= self.zipper)  # ego feature 1: distance to the merge / approach length
+        # the move-over courtesy: a continuing-lane AV near the merge leaves the lane mergers come into,
+        # where the road has a lane to move to (the env makes the move over legal there only)
+        move = ~ending & (ego[..., 1] <= self.move_over) & action_mask[..., 1] & (self.move_over > 0)
         ease = (ego[..., 1] >= self.upstream) & (ending if self.lanes == "ending" else torch.ones_like(ending)) & slow
         ease &= ego[..., 0] > self.hold
-        return merge.long() + 2 * ease.long()  # 0 keep, 1 merge, 2 keep + ease off, 3 merge + ease off
+        return (merge | move).long() + 2 * ease.long()  # 0 keep, 1 change lane, 2 keep + ease off, 3 both
 
 
-def _rows(cfg, module: TensorDictModule | None) -> list[dict]:
+def oracle_module(oracle: OracleMeter) -> TensorDictModule:
+    """The oracle as a policy of the env's TensorDict."""
+    return TensorDictModule(
+        oracle, in_keys=[("agents", "ego"), ("agents", "action_mask")], out_keys=[("agents", "action")]
+    )
+
+
+def episode_rows(cfg, module: TensorDictModule | None) -> list[dict]:
     """Every job's episode rows: the jobs' own policies (rules) or ``module`` in their env."""
     rows = []
     for job in make_jobs(cfg):
@@ -159,6 +173,13 @@ def main(argv=None) -> None:
         default=[0.0],
         help="ease off only while faster than this (0: at every triggered decision)",
     )
+    p.add_argument(
+        "--move-over-m",
+        type=float,
+        nargs="+",
+        default=[0.0],
+        help="continuing-lane AVs within this of the merge move over where the road has a lane to (0: never)",
+    )
     p.add_argument("--overrides", nargs="*", default=[], help="further evaluation overrides")
     p.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results")
     p.add_argument("--suffix", default="", help="appended to the output files' stem (oracle_metering<suffix>.md)")
@@ -186,19 +207,25 @@ def main(argv=None) -> None:
 
     env = cfg("zipper").env
     load_start, wall0 = os.getloadavg()[0], time.perf_counter()
-    rules = {"lc2013": summarise(_rows(cfg("lc2013"), None), a.demand)}
+    rules = {"lc2013": summarise(episode_rows(cfg("lc2013"), None), a.demand)}
     for z in a.zipper_m:
-        rules[f"zipper {z:g} m"] = summarise(_rows(cfg("zipper", f"rules.zipper_m={z}"), None), a.demand)
+        rules[f"zipper {z:g} m"] = summarise(episode_rows(cfg("zipper", f"rules.zipper_m={z}"), None), a.demand)
     settings, episodes = [], []
-    grid = itertools.product(a.zipper_m, a.lanes, a.trigger_mps, a.from_m, a.window_m, a.hold_mps)
-    for z, lanes, trigger, from_m, window, hold in grid:
-        module = TensorDictModule(
-            OracleMeter(z, from_m, trigger, lanes, window, env.road_model, hold, env.speed_limit_mps),
-            in_keys=[("agents", "ego")],
-            out_keys=[("agents", "action")],
+    grid = itertools.product(a.zipper_m, a.lanes, a.trigger_mps, a.from_m, a.window_m, a.hold_mps, a.move_over_m)
+    for z, lanes, trigger, from_m, window, hold, move in grid:
+        module = oracle_module(
+            OracleMeter(z, from_m, trigger, lanes, window, env.road_model, hold, env.speed_limit_mps, move)
         )
-        params = dict(zipper_m=z, lanes=lanes, trigger_mps=trigger, from_m=from_m, window_m=window, hold_mps=hold)
-        rows = _rows(cfg("zipper"), module)
+        params = dict(
+            zipper_m=z,
+            lanes=lanes,
+            trigger_mps=trigger,
+            from_m=from_m,
+            window_m=window,
+            hold_mps=hold,
+            move_over_m=move,
+        )
+        rows = episode_rows(cfg("zipper"), module)
         episodes.append(rows)
         settings.append({"params": params, "levels": summarise(rows, a.demand)})
         print(params, {lv: round(v["mean_delay_s"], 2) for lv, v in settings[-1]["levels"].items()}, flush=True)
@@ -247,13 +274,13 @@ def main(argv=None) -> None:
     md += [f"| {name} | {cells(levels)} |" for name, levels in rules.items()]
     md += [
         "",
-        "| zipper_m | lanes | trigger [m/s] | from [m] | window [m] | hold [m/s] " + head,
-        "|---" * (6 + len(a.demand)) + "|",
+        "| zipper_m | lanes | trigger [m/s] | from [m] | window [m] | hold [m/s] | move over [m] " + head,
+        "|---" * (7 + len(a.demand)) + "|",
     ]
     md += [
         f"| {s['params']['zipper_m']:g} | {s['params']['lanes']} | {s['params']['trigger_mps']:g} | "
         f"{s['params']['from_m']:g} | {s['params']['window_m']:g} | {s['params']['hold_mps']:g} | "
-        f"{cells(s['levels'])} |"
+        f"{s['params']['move_over_m']:g} | {cells(s['levels'])} |"
         for s in settings
     ]
     if best:

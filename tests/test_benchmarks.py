@@ -503,4 +503,52 @@ def test_oracle_metering_never_triggered_is_zipper(tmp_path):
     best = min(s["levels"]["high"]["mean_delay_s"] for s in r["settings"])
     best_rule = min(v["high"]["mean_delay_s"] for v in r["rules"].values())
     assert abs(r["best_ratio"]["high"] - best / best_rule) < 1e-12
-    assert "| 150 | both | 0 | 150 | 100 | 0 |" in (tmp_path / "oracle_metering.md").read_text()
+    assert "| 150 | both | 0 | 150 | 100 | 0 | 0 |" in (tmp_path / "oracle_metering.md").read_text()
+
+
+def test_headroom_cell_joins_rules_oracle_and_bound(tmp_path):
+    headroom = script("benchmarks", "headroom")
+    base = headroom.cell_overrides("lane_drop", "krauss", 0.6, 2500.0, [1.0])
+    assert "+env.demand_levels_vph.x100=2500" in base
+    assert not headroom.has_move_over(base)  # one continuing lane: nowhere to move over to
+    assert headroom.has_move_over(headroom.cell_overrides("lane_drop_3", "krauss", 0.6, 4600.0, [1.0]))
+    args = ["--roads", "lane_drop_3", "--drivers", "krauss", "--av-shares", "0.6", "--levels", "1.0"]
+    args += ["--tuning-seeds", "2000", "--heldout-seeds", "1000", "1001", "--rules", "lc2013", "zipper"]
+    args += [
+        "--tag",
+        "tiny",
+        "--out",
+        str(tmp_path),
+        "--figure",
+        str(tmp_path / "h.png"),
+        "--overrides",
+        "env.episode_s=60",
+    ]
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "headroom.py"), *args],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        cwd=ROOT,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    cell = json.loads((tmp_path / "tiny" / "lane_drop_3__krauss__av0.6.json").read_text())
+    assert cell["levels"]["x100"]["demand_vph"] == round(headroom.capacities("lane_drop_3", "krauss")["discharge_vph"])
+    assert {t["params"]["move_over_m"] for t in cell["tried"]["oracle"]} == {0.0, 150.0}  # the courtesy is swept
+    assert len(cell["tried"]["zipper"]) == len(headroom.rule_sweep.GRIDS["zipper"]["zipper_m"])
+    r = cell["heldout"]["x100"]
+    delays = {p: v["mean_delay_s"] for p, v in r["policies"].items()}
+    assert set(delays) == {"lc2013", "zipper", "oracle"} and all(v["n"] == 2 for v in r["policies"].values())
+    assert r["best_rule"] == min(("lc2013", "zipper"), key=delays.get)  # chosen on the held-out seeds
+    assert abs(r["headroom"] - (1 - delays["oracle"] / delays[r["best_rule"]])) < 1e-9
+    episodes = [e for e in cell["heldout_episodes"] if e["policy"] == "oracle"]
+    assert sorted(e["seed"] for e in episodes) == [1000, 1001]
+    assert abs(sum(e["mean_delay_s"] for e in episodes) / 2 - delays["oracle"]) < 1e-9
+    assert 0 <= r["bound_max_flow_s"] <= r["bound_discharge_s"]  # a faster server never queues longer
+    table = (tmp_path / "headroom_tiny.md").read_text()
+    assert "| lane_drop_3 | krauss | 0.6 | 4,621 (1.0) |" in table and "Held-out seeds 1000-1001" in table
+    assert (tmp_path / "h.png").stat().st_size > 0
+    again = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "headroom.py"), *args], capture_output=True, text=True, cwd=ROOT
+    )
+    assert again.returncode == 0 and "done already" in again.stdout  # a written cell is not recomputed

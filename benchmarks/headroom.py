@@ -1,0 +1,422 @@
+"""What any policy can win on a road: the queue bound, the tuned rules and an oracle, side by side.
+
+    python benchmarks/headroom.py [--roads lane_drop on_ramp lane_drop_3] [--drivers krauss krauss_calibrated]
+                                  [--av-shares 0.3 0.6] [--levels 0.9 1.0 1.1]
+                                  [--tuning-seeds 2000 2001 2002] [--heldout-seeds 1000 ... 1009]
+                                  [--oracle-grid coarse|full] [--tag screen] [--out benchmarks/results/headroom]
+                                  [--figure PATH] [--table-only]
+
+Why: a learned policy can only beat the best rule by what the road and its drivers leave to win.
+Before anything is trained for a bar, each cell (road x drivers x AV share) is scored three ways at
+demand levels that are multiples of that road's measured queue discharge with those drivers (the
+constant-overload discharge of ``experiments/bottleneck_capacity.py``, read from
+``experiments/results/drivers_calibration.json``):
+
+- the **queue bound** (``experiments/delay_bound.py``'s FIFO point queue on the episodes' exact
+  departures): the queueing delay alone if the merge discharged at the measured queue discharge,
+  and if it held the maximum flow before breakdown for ever; their difference over the best rule's
+  delay is what preventing the capacity drop wins at most, all else equal (the capacity-drop bound);
+- every **rule**, each tuned by its sweep's grid (``experiments/rule_sweep.py``'s ``GRIDS``, plus
+  ``lc2013``) per level on the tuning seeds;
+- the **oracle** (``experiments/oracle_metering.py``'s ``OracleMeter``: it reads SUMO's whole state
+  every decision; zipper merging, easing off upstream while the merge area is slow and, where the
+  road has a lane to move to, the move-over courtesy), its grid tuned per level the same way.
+
+Scenario ``cooperative`` (every AV acts; team delay reward) on the ``road``, ``drivers`` and
+``env.av_share`` of the cell. With ``--heldout-seeds`` the tuned settings (each rule's and the
+oracle's best per level) are scored again on those seeds; the best rule per level is then the one
+with the lowest held-out mean delay (the choice favours the rules). Headroom = 1 - oracle / best
+rule, with the paired 95% interval of oracle - best rule over the seeds (same traffic).
+
+Each cell is written to ``<out>/<tag>/<road>__<drivers>__av<share>.json`` as soon as it is done
+(a rerun skips cells already there unless ``--force``); the table of every cell of the tag
+(``<out>/headroom_<tag>.md`` and ``.json``) and its figure (``--figure``) are rebuilt from those
+files, so two processes may split the cells between them and ``--table-only`` joins them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "experiments"))  # the analyses this table joins (scripts, not a package)
+
+import delay_bound  # noqa: E402
+import oracle_metering  # noqa: E402
+import rule_sweep  # noqa: E402
+
+from merge_rl.evaluation.evaluate import compose_eval  # noqa: E402
+from merge_rl.evaluation.stats import mean_ci95, paired_comparison  # noqa: E402
+
+SCENARIO = "cooperative"
+CAPACITY_FILE = ROOT / "experiments" / "results" / "drivers_calibration.json"
+RULE_GRIDS = {"lc2013": {}, **rule_sweep.GRIDS}
+ORACLE_GRIDS = {  # OracleMeter's parameters; move_over_m is swept only where the road has a lane to move to
+    "coarse": dict(
+        zipper_m=[150, 300],
+        lanes=["both", "ending"],
+        trigger_mps=[10, 14],
+        from_m=[100, 250],
+        window_m=[150],
+        hold_mps=[0],
+        move_over_m=[0, 150],
+    ),
+    "full": dict(
+        zipper_m=[100, 150, 300],
+        lanes=["both", "ending"],
+        trigger_mps=[10, 12, 14, 16],
+        from_m=[100, 200, 250],
+        window_m=[60, 150],
+        hold_mps=[0],
+        move_over_m=[0, 150],
+    ),
+}
+METRICS = ("mean_delay_s", "throughput_vph", "collisions", "emergency_brakes")
+
+
+def level_name(factor: float) -> str:
+    """``x100`` for 1.0x the discharge: a key of ``env.demand_levels_vph`` (no dot: Hydra nests those)."""
+    return f"x{round(100 * factor):03d}"
+
+
+def capacities(road: str, drivers: str) -> dict[str, float]:
+    """The measured queue discharge and pre-breakdown maximum [veh/h] of ``road`` with ``drivers``."""
+    cells = json.loads(CAPACITY_FILE.read_text())["cells"]
+    key = f"{drivers}/{road}"
+    if key not in cells:
+        raise SystemExit(
+            f"no capacity measured for {key} in {CAPACITY_FILE.relative_to(ROOT)}; measure it first: "
+            f"python experiments/bottleneck_capacity.py --drivers {drivers} --road {road}"
+        )
+    c = cells[key]
+    return {
+        "discharge_vph": c["queue_discharge_constant_overload_vph"]["mean"],
+        "max_pre_breakdown_vph": c["max_pre_breakdown_vph"]["mean"],
+        "drop_pct": c["drop_pct"]["mean"],
+    }
+
+
+def cell_overrides(road: str, drivers: str, av_share: float, discharge: float, factors: list[float]) -> list[str]:
+    return [
+        f"scenario={SCENARIO}",
+        f"road={road}",
+        f"drivers={drivers}",
+        f"env.av_share={av_share}",
+        *(f"+env.demand_levels_vph.{level_name(f)}={f * discharge:.0f}" for f in factors),
+    ]
+
+
+def settings(grid: dict[str, list]) -> list[dict]:
+    return [dict(zip(grid, values)) for values in itertools.product(*grid.values())]
+
+
+def run(base: list[str], policy: str, params: dict, seeds: list[int], levels: list[str]) -> list[dict]:
+    """Episode rows of a rule (``policy``, ``params`` its ``rules.*``) or of the oracle (``policy="oracle"``)."""
+    extra = [] if policy == "oracle" else [f"rules.{k}={v}" for k, v in params.items()]
+    cfg = compose_eval(
+        [
+            *base,
+            f"policies=[{'zipper' if policy == 'oracle' else policy}]",
+            f"seeds=[{','.join(map(str, seeds))}]",
+            f"demand=[{','.join(levels)}]",
+            *extra,
+        ]
+    )
+    module = None
+    if policy == "oracle":
+        env = cfg.env
+        module = oracle_metering.oracle_module(
+            oracle_metering.OracleMeter(
+                road=env.road_model, speed_limit_mps=env.speed_limit_mps, **{k: v for k, v in params.items()}
+            )
+        )
+    return [{"policy": policy, "params": params, **r} for r in oracle_metering.episode_rows(cfg, module)]
+
+
+def mean_delay(rows: list[dict], level: str) -> float:
+    return statistics.fmean(r["mean_delay_s"] for r in rows if r["demand"] == level)
+
+
+def has_move_over(base: list[str]) -> bool:
+    road = compose_eval(base).env.road_model
+    return any(lane.move_dir != 0 for lane in road.lanes.values())
+
+
+def tune(base: list[str], seeds: list[int], levels: list[str], oracle_grid: dict, rules: list[str]) -> dict:
+    """Every setting of every rule and of the oracle on the tuning seeds; the best per (policy, level)."""
+    grids = {rule: settings(RULE_GRIDS[rule]) if RULE_GRIDS[rule] else [{}] for rule in rules}
+    if not has_move_over(base):
+        oracle_grid = {**oracle_grid, "move_over_m": [0]}
+    grids["oracle"] = settings(oracle_grid)
+    tried, best = {}, {}
+    for policy, points in grids.items():
+        tried[policy] = []
+        for params in points:
+            params = {k: v if isinstance(v, str) else float(v) for k, v in params.items()}
+            rows = run(base, policy, params, seeds, levels)
+            tried[policy].append(
+                {"params": params, "delay_s": {lv: mean_delay(rows, lv) for lv in levels}, "rows": rows}
+            )
+        best[policy] = {}
+        for lv in levels:
+            b = min(tried[policy], key=lambda t: t["delay_s"][lv])
+            best[policy][lv] = {"params": b["params"], "rows": [r for r in b["rows"] if r["demand"] == lv]}
+        print(
+            f"  {policy}: "
+            + ", ".join(
+                f"{lv} {mean_delay(best[policy][lv]['rows'], lv):.2f} s {best[policy][lv]['params']}" for lv in levels
+            ),
+            flush=True,
+        )
+    return {
+        "tried": {p: [{"params": t["params"], "delay_s": t["delay_s"]} for t in ts] for p, ts in tried.items()},
+        "best": best,
+    }
+
+
+def heldout(base: list[str], seeds: list[int], levels: list[str], best: dict) -> dict:
+    """Each policy's tuned setting per level, scored on ``seeds``: ``{policy: {level: rows}}``."""
+    return {
+        policy: {lv: run(base, policy, per_level[lv]["params"], seeds, [lv]) for lv in levels}
+        for policy, per_level in best.items()
+    }
+
+
+def compare(rows_by_policy: dict[str, list[dict]], level: str, bound: dict) -> dict:
+    """One level of a cell: the best rule, the oracle, the bounds and the headroom with its paired interval."""
+    table = [{**r, "policy": p} for p, rows in rows_by_policy.items() for r in rows]
+    rules = [p for p in rows_by_policy if p != "oracle"]
+    best_rule = min(rules, key=lambda p: statistics.fmean(r["mean_delay_s"] for r in rows_by_policy[p]))
+    c = paired_comparison(table, "oracle", metric="mean_delay_s", reference=best_rule)
+    stats = {
+        p: {m: statistics.fmean(float(r[m]) for r in rows) for m in METRICS} | {"n": len(rows)}
+        for p, rows in rows_by_policy.items()
+    }
+    best = stats[best_rule]["mean_delay_s"]
+    lo, hi = c["diff_ci95"]
+    return {
+        "best_rule": best_rule,
+        "best_rule_params": rows_by_policy[best_rule][0]["params"],
+        "oracle_params": rows_by_policy["oracle"][0]["params"],
+        "policies": stats,
+        "oracle_minus_best_s": c["diff_mean"],
+        "oracle_minus_best_ci95": [lo, hi],
+        "headroom": 1 - c["policy_mean"] / c["reference_mean"],
+        # the interval of the difference, as a share of the best rule's mean delay
+        "headroom_ci95": [-hi / best, -lo / best],
+        "bound_discharge_s": bound["discharge"],
+        "bound_max_flow_s": bound["max_flow"],
+        # preventing the capacity drop at best: the queue at the discharge shrinks to the queue at the
+        # pre-breakdown maximum, everything else about the best rule's delay stays
+        "bound_headroom": (bound["discharge"] - bound["max_flow"]) / best,
+    }
+
+
+def bounds(base: list[str], seeds: list[int], levels: list[str], cap: dict) -> dict:
+    env = compose_eval(base).env
+    free_flow_s = env.road_model.merge_points[0] / env.speed_limit_mps
+    out = {}
+    for lv in levels:
+        departures = delay_bound.episode_departures(env, lv, seeds)
+        out[lv] = {
+            key: statistics.fmean(delay_bound.queue_delay(d, cap[c], free_flow_s, env.episode_s) for d in departures)
+            for key, c in (("discharge", "discharge_vph"), ("max_flow", "max_pre_breakdown_vph"))
+        }
+    return out
+
+
+def run_cell(road: str, drivers: str, av_share: float, a) -> dict:
+    cap = capacities(road, drivers)
+    base = cell_overrides(road, drivers, av_share, cap["discharge_vph"], a.levels) + a.overrides
+    levels = [level_name(f) for f in a.levels]
+    wall0, cpu0 = time.perf_counter(), time.process_time()
+    tuned = tune(base, a.tuning_seeds, levels, ORACLE_GRIDS[a.oracle_grid], a.rules)
+    cost = {"tuning_wall_s": time.perf_counter() - wall0, "tuning_cpu_s": time.process_time() - cpu0}
+    cell = {
+        "road": road,
+        "drivers": drivers,
+        "av_share": av_share,
+        "capacity": cap,
+        "levels": {level_name(f): {"factor": f, "demand_vph": round(f * cap["discharge_vph"])} for f in a.levels},
+        "tuning_seeds": a.tuning_seeds,
+        "heldout_seeds": a.heldout_seeds,
+        "oracle_grid": a.oracle_grid,
+        "rules": a.rules,
+        "overrides": base,
+        "tried": tuned["tried"],
+        "tuning": {},
+        "heldout": {},
+    }
+    b = bounds(base, a.tuning_seeds, levels, cap)
+    for lv in levels:
+        cell["tuning"][lv] = compare({p: per[lv]["rows"] for p, per in tuned["best"].items()}, lv, b[lv])
+    if a.heldout_seeds:
+        wall1, cpu1 = time.perf_counter(), time.process_time()
+        rows = heldout(base, a.heldout_seeds, levels, tuned["best"])
+        cost.update(heldout_wall_s=time.perf_counter() - wall1, heldout_cpu_s=time.process_time() - cpu1)
+        b = bounds(base, a.heldout_seeds, levels, cap)
+        for lv in levels:
+            cell["heldout"][lv] = compare({p: per[lv] for p, per in rows.items()}, lv, b[lv])
+        cell["heldout_episodes"] = [
+            {k: r[k] for k in ("policy", "demand", "seed", *METRICS)}
+            for per in rows.values()
+            for rs in per.values()
+            for r in rs
+        ]
+    cell["cost"] = cost | {"load_average_end": os.getloadavg()[0]}
+    return cell
+
+
+def cell_path(out: Path, tag: str, road: str, drivers: str, av_share: float) -> Path:
+    return out / tag / f"{road}__{drivers}__av{av_share:g}.json"
+
+
+def _pct(x: float) -> str:
+    return f"{100 * x:.1f}"
+
+
+def table(cells: list[dict], phase: str) -> list[str]:
+    """Markdown rows of every (cell, level) of ``phase`` ("tuning" or "heldout")."""
+    head = (
+        "| road | drivers | AV share | demand [veh/h] (x discharge) | best rule (setting) | best rule delay [s] | "
+        "oracle delay [s] | headroom [%] (95% paired) | bound: queue at discharge / at max flow [s] | "
+        "capacity-drop bound [%] | throughput best rule / oracle [veh/h] | collisions / e-brakes oracle | cost [s] |"
+    )
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    for c in cells:
+        for lv, r in c[phase].items():
+            level = c["levels"][lv]
+            br, orc = r["policies"][r["best_rule"]], r["policies"]["oracle"]
+            setting = ", ".join(
+                f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}" for k, v in r["best_rule_params"].items()
+            )
+            lo, hi = r["headroom_ci95"]
+            cost = c["cost"].get(f"{phase}_wall_s", float("nan"))
+            lines.append(
+                f"| {c['road']} | {c['drivers']} | {c['av_share']:g} | {level['demand_vph']:,} ({level['factor']:.1f}) | "
+                f"{r['best_rule']}{f' ({setting})' if setting else ''} | {br['mean_delay_s']:.2f} | "
+                f"{orc['mean_delay_s']:.2f} | **{_pct(r['headroom'])}** ({_pct(lo)} to {_pct(hi)}) | "
+                f"{r['bound_discharge_s']:.2f} / {r['bound_max_flow_s']:.2f} | {_pct(r['bound_headroom'])} | "
+                f"{br['throughput_vph']:.0f} / {orc['throughput_vph']:.0f} | "
+                f"{orc['collisions']:g} / {orc['emergency_brakes']:g} | {cost:.0f} |"
+            )
+    return lines
+
+
+def write_table(out: Path, tag: str, figure: Path | None) -> None:
+    cells = [json.loads(p.read_text()) for p in sorted((out / tag).glob("*.json"))]
+    if not cells:
+        raise SystemExit(f"no cells in {out / tag}")
+    md = [f"## Headroom ({tag})", ""]
+    for phase, seeds_key in (("heldout", "heldout_seeds"), ("tuning", "tuning_seeds")):
+        done = [c for c in cells if c[phase]]
+        if done:
+            seeds = sorted({s for c in done for s in c[seeds_key]})
+            md += [
+                f"### {'Held-out' if phase == 'heldout' else 'Tuning'} seeds {seeds[0]}-{seeds[-1]} ({len(seeds)})",
+                "",
+            ]
+            md += table(done, phase) + [""]
+    md += [
+        "Headroom = 1 - oracle / best rule (mean delay), its interval the paired 95% t-interval of oracle - best "
+        "rule over the seeds as a share of the best rule's delay; capacity-drop bound = (queue delay at the "
+        "discharge - queue delay at the maximum flow before breakdown) / best rule: what preventing the capacity "
+        "drop would win at most if nothing else about the best rule's delay changed. Cost: wall-clock of the phase for the cell on one core. Generated by "
+        "`benchmarks/headroom.py`.",
+        "",
+    ]
+    (out / f"headroom_{tag}.md").write_text("\n".join(md))
+    summary = [
+        {k: c[k] for k in ("road", "drivers", "av_share", "capacity", "levels", "cost")}
+        | {
+            ph: {lv: {k: v for k, v in r.items() if k != "policies"} for lv, r in c[ph].items()}
+            for ph in ("tuning", "heldout")
+        }
+        for c in cells
+    ]
+    (out / f"headroom_{tag}.json").write_text(json.dumps(summary, indent=2) + "\n")
+    print("\n".join(md))
+    if figure:
+        plot(cells, figure)
+
+
+def plot(cells: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    phase = "heldout" if any(c["heldout"] for c in cells) else "tuning"
+    cells = [c for c in cells if c[phase]]
+    fig, ax = plt.subplots(figsize=(max(6, 0.9 * len(cells) + 2), 4))
+    levels = sorted({lv for c in cells for lv in c[phase]})
+    width = 0.8 / len(levels)
+    for k, lv in enumerate(levels):
+        xs, ys, errs, bound = [], [], [[], []], []
+        for i, c in enumerate(cells):
+            if lv not in c[phase]:
+                continue
+            r = c[phase][lv]
+            xs.append(i + (k - (len(levels) - 1) / 2) * width)
+            ys.append(100 * r["headroom"])
+            errs[0].append(100 * (r["headroom"] - r["headroom_ci95"][0]))
+            errs[1].append(100 * (r["headroom_ci95"][1] - r["headroom"]))
+            bound.append(100 * r["bound_headroom"])
+        factor = cells[0]["levels"].get(lv, {}).get("factor", lv)
+        ax.bar(xs, ys, width, yerr=errs, capsize=2, label=f"oracle, {factor}x discharge")
+        ax.scatter(xs, bound, marker="_", s=120, color="k", zorder=3, label="capacity-drop bound" if k == 0 else None)
+    ax.axhline(15, color="r", ls="--", lw=1, label="15%")
+    ax.axhline(0, color="k", lw=0.5)
+    ax.set_xticks(range(len(cells)))
+    ax.set_xticklabels([f"{c['road']}\n{c['drivers']}\nAV {c['av_share']:g}" for c in cells], fontsize=7)
+    ax.set_ylabel("headroom over the best rule [%]")
+    ax.set_title(
+        f"What any policy can win: oracle vs tuned rules ({'held-out' if phase == 'heldout' else 'tuning'} seeds)"
+    )
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--roads", nargs="+", default=["lane_drop", "on_ramp", "lane_drop_3"])
+    p.add_argument("--drivers", nargs="+", default=["krauss", "krauss_calibrated"])
+    p.add_argument("--av-shares", type=float, nargs="+", default=[0.3, 0.6])
+    p.add_argument("--levels", type=float, nargs="+", default=[0.9, 1.0, 1.1], help="multiples of the discharge")
+    p.add_argument("--tuning-seeds", type=int, nargs="+", default=[2000, 2001, 2002])
+    p.add_argument("--heldout-seeds", type=int, nargs="*", default=[], help="e.g. 1000 ... 1009; none: tuning only")
+    p.add_argument("--rules", nargs="+", default=list(RULE_GRIDS), choices=list(RULE_GRIDS), help="rules to tune")
+    p.add_argument("--oracle-grid", choices=list(ORACLE_GRIDS), default="coarse")
+    p.add_argument("--overrides", nargs="*", default=[], help="further evaluation overrides (every cell)")
+    p.add_argument("--tag", default="screen", help="the cells' folder under --out and the table's name")
+    p.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "headroom")
+    p.add_argument("--figure", type=Path, default=None)
+    p.add_argument("--force", action="store_true", help="recompute cells already written")
+    p.add_argument("--table-only", action="store_true", help="only rebuild the table and figure from the cells")
+    a = p.parse_args(argv)
+    if not a.table_only:
+        for road, drivers, av in itertools.product(a.roads, a.drivers, a.av_shares):
+            path = cell_path(a.out, a.tag, road, drivers, av)
+            if path.exists() and not a.force:
+                print(f"{path.relative_to(a.out)}: done already", flush=True)
+                continue
+            print(f"{road} x {drivers} x AV {av:g}: tuning on {a.tuning_seeds}", flush=True)
+            cell = run_cell(road, drivers, av, a)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_suffix(".tmp")
+            tmp.write_text(json.dumps(cell, indent=1) + "\n")
+            tmp.replace(path)  # a cell file is whole or absent
+    write_table(a.out, a.tag, a.figure)
+
+
+if __name__ == "__main__":
+    main()
