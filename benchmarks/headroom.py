@@ -3,8 +3,8 @@
     python benchmarks/headroom.py [--roads lane_drop on_ramp lane_drop_3] [--drivers krauss krauss_calibrated]
                                   [--av-shares 0.3 0.6] [--levels 0.9 1.0 1.1]
                                   [--tuning-seeds 2000 2001 2002] [--heldout-seeds 1000 ... 1009]
-                                  [--oracle-grid coarse|full] [--tag screen] [--out benchmarks/results/headroom]
-                                  [--figure PATH] [--table-only]
+                                  [--grid coarse|full] [--tag screen] [--out benchmarks/results/headroom]
+                                  [--tuned-from TAG] [--figure PATH] [--table-only]
 
 Why: a learned policy can only beat the best rule by what the road and its drivers leave to win.
 Before anything is trained for a bar, each cell (road x drivers x AV share) is scored three ways at
@@ -16,8 +16,9 @@ constant-overload discharge of ``experiments/bottleneck_capacity.py``, read from
   departures): the queueing delay alone if the merge discharged at the measured queue discharge,
   and if it held the maximum flow before breakdown for ever; their difference over the best rule's
   delay is what preventing the capacity drop wins at most, all else equal (the capacity-drop bound);
-- every **rule**, each tuned by its sweep's grid (``experiments/rule_sweep.py``'s ``GRIDS``, plus
-  ``lc2013``) per level on the tuning seeds;
+- every **rule**, each tuned by its sweep's grid (``--grid full``: ``experiments/rule_sweep.py``'s
+  ``GRIDS``, plus ``lc2013``; ``coarse``: a subset of each, for a screen of many cells) per level on
+  the tuning seeds;
 - the **oracle** (``experiments/oracle_metering.py``'s ``OracleMeter``: it reads SUMO's whole state
   every decision; zipper merging, easing off upstream while the merge area is slow and, where the
   road has a lane to move to, the move-over courtesy), its grid tuned per level the same way.
@@ -27,6 +28,9 @@ Scenario ``cooperative`` (every AV acts; team delay reward) on the ``road``, ``d
 oracle's best per level) are scored again on those seeds; the best rule per level is then the one
 with the lowest held-out mean delay (the choice favours the rules). Headroom = 1 - oracle / best
 rule, with the paired 95% interval of oracle - best rule over the seeds (same traffic).
+
+``--tuned-from TAG`` skips the tuning: each cell takes its levels and tuned settings from TAG's cell
+(a screen on a few tuning seeds, say) and is only scored on the held-out seeds.
 
 Each cell is written to ``<out>/<tag>/<road>__<drivers>__av<share>.json`` as soon as it is done
 (a rerun skips cells already there unless ``--force``); the table of every cell of the tag
@@ -57,10 +61,18 @@ from merge_rl.evaluation.stats import paired_comparison  # noqa: E402
 
 SCENARIO = "cooperative"
 CAPACITY_FILE = ROOT / "experiments" / "results" / "drivers_calibration.json"
-RULE_GRIDS = {"lc2013": {}, **rule_sweep.GRIDS}
+RULE_GRIDS = {  # the rule sweep's grids (full) and a subset of each for a screen of many cells (coarse)
+    "full": {"lc2013": {}, **rule_sweep.GRIDS},
+    "coarse": {
+        "lc2013": {},
+        "zipper": {"zipper_m": [100, 150, 200, 300]},
+        "gap_acceptance": {"gap_headway_s": [0.5, 1.0, 1.5]},
+        "courtesy": {"courtesy_gap_m": [5, 10], "courtesy_distance_m": [150, 300]},
+    },
+}
 ORACLE_GRIDS = {  # OracleMeter's parameters; move_over_m is swept only where the road has a lane to move to
     "coarse": dict(
-        zipper_m=[150, 300],
+        zipper_m=[150],
         lanes=["both", "ending"],
         trigger_mps=[10, 14],
         from_m=[100, 250],
@@ -149,9 +161,10 @@ def has_move_over(base: list[str]) -> bool:
     return any(lane.move_dir != 0 for lane in road.lanes.values())
 
 
-def tune(base: list[str], seeds: list[int], levels: list[str], oracle_grid: dict, rules: list[str]) -> dict:
+def tune(base: list[str], seeds: list[int], levels: list[str], grid: str, rules: list[str]) -> dict:
     """Every setting of every rule and of the oracle on the tuning seeds; the best per (policy, level)."""
-    grids = {rule: settings(RULE_GRIDS[rule]) if RULE_GRIDS[rule] else [{}] for rule in rules}
+    grids = {rule: settings(RULE_GRIDS[grid][rule]) if RULE_GRIDS[grid][rule] else [{}] for rule in rules}
+    oracle_grid = ORACLE_GRIDS[grid]
     if not has_move_over(base):
         oracle_grid = {**oracle_grid, "move_over_m": [0]}
     grids["oracle"] = settings(oracle_grid)
@@ -233,33 +246,50 @@ def bounds(base: list[str], seeds: list[int], levels: list[str], cap: dict) -> d
 
 
 def run_cell(road: str, drivers: str, av_share: float, a) -> dict:
+    """One cell: tuned on the tuning seeds (or the settings of ``--tuned-from``'s cell), then held out."""
     cap = capacities(road, drivers)
-    base = cell_overrides(road, drivers, av_share, cap["discharge_vph"], a.levels) + a.overrides
-    levels = [level_name(f) for f in a.levels]
-    wall0, cpu0 = time.perf_counter(), time.process_time()
-    tuned = tune(base, a.tuning_seeds, levels, ORACLE_GRIDS[a.oracle_grid], a.rules)
-    cost = {"tuning_wall_s": time.perf_counter() - wall0, "tuning_cpu_s": time.process_time() - cpu0}
-    cell = {
-        "road": road,
-        "drivers": drivers,
-        "av_share": av_share,
-        "capacity": cap,
-        "levels": {level_name(f): {"factor": f, "demand_vph": round(f * cap["discharge_vph"])} for f in a.levels},
-        "tuning_seeds": a.tuning_seeds,
-        "heldout_seeds": a.heldout_seeds,
-        "oracle_grid": a.oracle_grid,
-        "rules": a.rules,
-        "overrides": base,
-        "tried": tuned["tried"],
-        "tuning": {},
-        "heldout": {},
-    }
-    b = bounds(base, a.tuning_seeds, levels, cap)
-    for lv in levels:
-        cell["tuning"][lv] = compare({p: per[lv]["rows"] for p, per in tuned["best"].items()}, lv, b[lv])
+    if a.tuned_from:
+        source = cell_path(a.out, a.tuned_from, road, drivers, av_share)
+        if not source.exists():
+            raise SystemExit(f"{source}: no tuned cell to take the settings from (run --tag {a.tuned_from} first)")
+        cell = json.loads(source.read_text())
+        factors = [v["factor"] for v in cell["levels"].values()]
+        base = cell_overrides(road, drivers, av_share, cap["discharge_vph"], factors) + a.overrides
+        levels = list(cell["levels"])
+        best = {  # the same choice as tune's: the first lowest mean delay of the grid per level
+            policy: {lv: {"params": min(tried, key=lambda t: t["delay_s"][lv])["params"]} for lv in levels}
+            for policy, tried in cell["tried"].items()
+        }
+        cost = {k: v for k, v in cell["cost"].items() if k.startswith("tuning")}
+        cell.update(tuned_from=a.tuned_from, heldout_seeds=a.heldout_seeds, heldout={}, overrides=base)
+    else:
+        base = cell_overrides(road, drivers, av_share, cap["discharge_vph"], a.levels) + a.overrides
+        levels = [level_name(f) for f in a.levels]
+        wall0, cpu0 = time.perf_counter(), time.process_time()
+        tuned = tune(base, a.tuning_seeds, levels, a.grid, a.rules)
+        cost = {"tuning_wall_s": time.perf_counter() - wall0, "tuning_cpu_s": time.process_time() - cpu0}
+        best = tuned["best"]
+        cell = {
+            "road": road,
+            "drivers": drivers,
+            "av_share": av_share,
+            "capacity": cap,
+            "levels": {level_name(f): {"factor": f, "demand_vph": round(f * cap["discharge_vph"])} for f in a.levels},
+            "tuning_seeds": a.tuning_seeds,
+            "heldout_seeds": a.heldout_seeds,
+            "grid": a.grid,
+            "rules": a.rules,
+            "overrides": base,
+            "tried": tuned["tried"],
+            "tuning": {},
+            "heldout": {},
+        }
+        b = bounds(base, a.tuning_seeds, levels, cap)
+        for lv in levels:
+            cell["tuning"][lv] = compare({p: per[lv]["rows"] for p, per in best.items()}, lv, b[lv])
     if a.heldout_seeds:
         wall1, cpu1 = time.perf_counter(), time.process_time()
-        rows = heldout(base, a.heldout_seeds, levels, tuned["best"])
+        rows = heldout(base, a.heldout_seeds, levels, best)
         cost.update(heldout_wall_s=time.perf_counter() - wall1, heldout_cpu_s=time.process_time() - cpu1)
         b = bounds(base, a.heldout_seeds, levels, cap)
         for lv in levels:
@@ -394,12 +424,18 @@ def main(argv=None) -> None:
     p.add_argument("--levels", type=float, nargs="+", default=[0.9, 1.0, 1.1], help="multiples of the discharge")
     p.add_argument("--tuning-seeds", type=int, nargs="+", default=[2000, 2001, 2002])
     p.add_argument("--heldout-seeds", type=int, nargs="*", default=[], help="e.g. 1000 ... 1009; none: tuning only")
-    p.add_argument("--rules", nargs="+", default=list(RULE_GRIDS), choices=list(RULE_GRIDS), help="rules to tune")
-    p.add_argument("--oracle-grid", choices=list(ORACLE_GRIDS), default="coarse")
+    p.add_argument("--rules", nargs="+", default=list(RULE_GRIDS["full"]), choices=list(RULE_GRIDS["full"]))
+    p.add_argument("--grid", choices=list(ORACLE_GRIDS), default="coarse", help="the rules' and the oracle's grids")
     p.add_argument("--overrides", nargs="*", default=[], help="further evaluation overrides (every cell)")
     p.add_argument("--tag", default="screen", help="the cells' folder under --out and the table's name")
     p.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "headroom")
     p.add_argument("--figure", type=Path, default=None)
+    p.add_argument(
+        "--tuned-from",
+        default=None,
+        metavar="TAG",
+        help="take each cell's tuned settings (and levels) from the cells of TAG instead of tuning; with --heldout-seeds",
+    )
     p.add_argument("--force", action="store_true", help="recompute cells already written")
     p.add_argument("--table-only", action="store_true", help="only rebuild the table and figure from the cells")
     a = p.parse_args(argv)

@@ -535,7 +535,7 @@ def test_headroom_cell_joins_rules_oracle_and_bound(tmp_path):
     cell = json.loads((tmp_path / "tiny" / "lane_drop_3__krauss__av0.6.json").read_text())
     assert cell["levels"]["x100"]["demand_vph"] == round(headroom.capacities("lane_drop_3", "krauss")["discharge_vph"])
     assert {t["params"]["move_over_m"] for t in cell["tried"]["oracle"]} == {0.0, 150.0}  # the courtesy is swept
-    assert len(cell["tried"]["zipper"]) == len(headroom.rule_sweep.GRIDS["zipper"]["zipper_m"])
+    assert len(cell["tried"]["zipper"]) == len(headroom.RULE_GRIDS["coarse"]["zipper"]["zipper_m"])
     r = cell["heldout"]["x100"]
     delays = {p: v["mean_delay_s"] for p, v in r["policies"].items()}
     assert set(delays) == {"lc2013", "zipper", "oracle"} and all(v["n"] == 2 for v in r["policies"].values())
@@ -552,3 +552,12 @@ def test_headroom_cell_joins_rules_oracle_and_bound(tmp_path):
         [sys.executable, str(ROOT / "benchmarks" / "headroom.py"), *args], capture_output=True, text=True, cwd=ROOT
     )
     assert again.returncode == 0 and "done already" in again.stdout  # a written cell is not recomputed
+    reuse = [*args[: args.index("--tag")], "--tag", "reused", "--tuned-from", "tiny", "--out", str(tmp_path)]
+    reuse += ["--overrides", "env.episode_s=60"]
+    again = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "headroom.py"), *reuse], capture_output=True, text=True, cwd=ROOT
+    )
+    assert again.returncode == 0, again.stderr[-3000:]
+    reused = json.loads((tmp_path / "reused" / "lane_drop_3__krauss__av0.6.json").read_text())
+    assert reused["tuned_from"] == "tiny" and reused["tried"] == cell["tried"]  # no tuning of its own
+    assert reused["heldout"] == cell["heldout"]  # the same settings on the same seeds: the same episodes
