@@ -12,10 +12,11 @@ demand levels that are multiples of that road's measured queue discharge with th
 constant-overload discharge of ``experiments/bottleneck_capacity.py``, read from
 ``experiments/results/drivers_calibration.json``):
 
-- the **queue bound** (``experiments/delay_bound.py``'s FIFO point queue on the episodes' exact
-  departures): the queueing delay alone if the merge discharged at the measured queue discharge,
-  and if it held the maximum flow before breakdown for ever; their difference over the best rule's
-  delay is what preventing the capacity drop wins at most, all else equal (the capacity-drop bound);
+- the **bound**: ``lc2013``'s delay at 0.5x the discharge (free flow, no queue: the time lost to
+  the desired-speed spread, insertion and merging) plus ``experiments/delay_bound.py``'s FIFO point
+  queue on the episodes' exact departures at the maximum flow before breakdown (a merge that never
+  breaks down). The same queue at the measured discharge (a merge broken down throughout) is
+  reported beside it;
 - every **rule**, each tuned by its sweep's grid (``--grid full``: ``experiments/rule_sweep.py``'s
   ``GRIDS``, plus ``lc2013``; ``coarse``: a subset of each, for a screen of many cells) per level on
   the tuning seeds;
@@ -81,15 +82,16 @@ ORACLE_GRIDS = {  # OracleMeter's parameters; move_over_m is swept only where th
         move_over_m=[0, 150],
     ),
     "full": dict(
-        zipper_m=[100, 150, 300],
+        zipper_m=[100, 150, 200],
         lanes=["both", "ending"],
-        trigger_mps=[10, 12, 14, 16],
-        from_m=[100, 200, 250],
-        window_m=[60, 150],
+        trigger_mps=[8, 10, 12],
+        from_m=[100, 250],
+        window_m=[150],
         hold_mps=[0],
         move_over_m=[0, 150],
     ),
 }
+FREE_FLOW = 0.5  # x the discharge: no queue; lc2013's delay there is the delay that is not queueing
 METRICS = ("mean_delay_s", "throughput_vph", "collisions", "emergency_brakes")
 
 
@@ -121,7 +123,7 @@ def cell_overrides(road: str, drivers: str, av_share: float, discharge: float, f
         f"road={road}",
         f"drivers={drivers}",
         f"env.av_share={av_share}",
-        *(f"+env.demand_levels_vph.{level_name(f)}={f * discharge:.0f}" for f in factors),
+        *(f"+env.demand_levels_vph.{level_name(f)}={f * discharge:.0f}" for f in sorted({FREE_FLOW, *factors})),
     ]
 
 
@@ -224,11 +226,13 @@ def compare(rows_by_policy: dict[str, list[dict]], level: str, bound: dict) -> d
         "headroom": 1 - c["policy_mean"] / c["reference_mean"],
         # the interval of the difference, as a share of the best rule's mean delay
         "headroom_ci95": [-hi / best, -lo / best],
-        "bound_discharge_s": bound["discharge"],
-        "bound_max_flow_s": bound["max_flow"],
-        # preventing the capacity drop at best: the queue at the discharge shrinks to the queue at the
-        # pre-breakdown maximum, everything else about the best rule's delay stays
-        "bound_headroom": (bound["discharge"] - bound["max_flow"]) / best,
+        "queue_at_discharge_s": bound["discharge"],
+        "queue_at_max_flow_s": bound["max_flow"],
+        "free_flow_delay_s": bound["free_flow"],
+        # no policy queues less than a merge that never breaks down, nor loses less time outside the queue
+        # than vehicles do at half the demand
+        "bound_s": bound["max_flow"] + bound["free_flow"],
+        "bound_headroom": 1 - (bound["max_flow"] + bound["free_flow"]) / best,
     }
 
 
@@ -242,6 +246,9 @@ def bounds(base: list[str], seeds: list[int], levels: list[str], cap: dict) -> d
             key: statistics.fmean(delay_bound.queue_delay(d, cap[c], free_flow_s, env.episode_s) for d in departures)
             for key, c in (("discharge", "discharge_vph"), ("max_flow", "max_pre_breakdown_vph"))
         }
+    free = run(base, "lc2013", {}, seeds, [level_name(FREE_FLOW)])
+    for lv in levels:
+        out[lv]["free_flow"] = statistics.fmean(r["mean_delay_s"] for r in free)
     return out
 
 
@@ -316,8 +323,8 @@ def table(cells: list[dict], phase: str) -> list[str]:
     """Markdown rows of every (cell, level) of ``phase`` ("tuning" or "heldout")."""
     head = (
         "| road | drivers | AV share | demand [veh/h] (x discharge) | best rule (setting) | best rule delay [s] | "
-        "oracle delay [s] | headroom [%] (95% paired) | bound: queue at discharge / at max flow [s] | "
-        "capacity-drop bound [%] | throughput best rule / oracle [veh/h] | collisions / e-brakes oracle | cost [s] |"
+        "oracle delay [s] | headroom [%] (95% paired) | bound [s]: free flow + queue at max flow (queue at "
+        "discharge) | bound headroom [%] | throughput best rule / oracle [veh/h] | collisions / e-brakes oracle | cost [s] |"
     )
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for c in cells:
@@ -333,7 +340,8 @@ def table(cells: list[dict], phase: str) -> list[str]:
                 f"| {c['road']} | {c['drivers']} | {c['av_share']:g} | {level['demand_vph']:,} ({level['factor']:.1f}) | "
                 f"{r['best_rule']}{f' ({setting})' if setting else ''} | {br['mean_delay_s']:.2f} | "
                 f"{orc['mean_delay_s']:.2f} | **{_pct(r['headroom'])}** ({_pct(lo)} to {_pct(hi)}) | "
-                f"{r['bound_discharge_s']:.2f} / {r['bound_max_flow_s']:.2f} | {_pct(r['bound_headroom'])} | "
+                f"{r['free_flow_delay_s']:.2f} + {r['queue_at_max_flow_s']:.2f} ({r['queue_at_discharge_s']:.2f}) | "
+                f"{_pct(r['bound_headroom'])} | "
                 f"{br['throughput_vph']:.0f} / {orc['throughput_vph']:.0f} | "
                 f"{orc['collisions']:g} / {orc['emergency_brakes']:g} | {cost:.0f} |"
             )
@@ -356,9 +364,10 @@ def write_table(out: Path, tag: str, figure: Path | None) -> None:
             md += table(done, phase) + [""]
     md += [
         "Headroom = 1 - oracle / best rule (mean delay), its interval the paired 95% t-interval of oracle - best "
-        "rule over the seeds as a share of the best rule's delay; capacity-drop bound = (queue delay at the "
-        "discharge - queue delay at the maximum flow before breakdown) / best rule: what preventing the capacity "
-        "drop would win at most if nothing else about the best rule's delay changed. Cost: wall-clock of the phase for the cell on one core. Generated by "
+        "rule over the seeds as a share of the best rule's delay. Bound: lc2013's delay at 0.5x the discharge "
+        "(free flow: no queue) plus the point queue's delay at the maximum flow before breakdown (a merge that never "
+        "breaks down), on the same seeds; bound headroom = 1 - bound / best rule. The queue at the discharge (a merge "
+        "broken down throughout) is shown for reference. Cost: wall-clock of the phase for the cell on one core. Generated by "
         "`benchmarks/headroom.py`.",
         "",
     ]
@@ -401,7 +410,7 @@ def plot(cells: list[dict], path: Path) -> None:
             bound.append(100 * r["bound_headroom"])
         factor = cells[0]["levels"].get(lv, {}).get("factor", lv)
         ax.bar(xs, ys, width, yerr=errs, capsize=2, label=f"oracle, {factor}x discharge")
-        ax.scatter(xs, bound, marker="_", s=120, color="k", zorder=3, label="capacity-drop bound" if k == 0 else None)
+        ax.scatter(xs, bound, marker="_", s=120, color="k", zorder=3, label="bound" if k == 0 else None)
     ax.axhline(15, color="r", ls="--", lw=1, label="15%")
     ax.axhline(0, color="k", lw=0.5)
     ax.set_xticks(range(len(cells)))

@@ -22,7 +22,9 @@ ending lane (``lanes=ending``);
 with ``hold_mps`` > 0 only while faster than that (a variable speed limit held by the AVs upstream)
 instead of slowing further at every decision. With ``move_over_m`` > 0, AVs in a continuing lane
 within that of the merge point move over, away from the lane the mergers come into, where the road
-has a lane to move to (``lane_drop_3``, ``on_ramp``; the env makes the move over legal only there).
+has a lane to move to (``lane_drop_3``, ``on_ramp``; the env makes the move over legal only there)
+while a merger is just ahead of them in the adjacent lane (within ``move_over_gap_m``, bumper gap:
+the ``courtesy`` rule's trigger, without its easing off).
 Scored through the evaluation's env and metrics (``run_job``'s rollout) on the rule sweep's tuning
 seeds, next to ``zipper`` at the same ``zipper_m`` values and ``lc2013`` on the same seeds.
 
@@ -54,6 +56,7 @@ from merge_rl.envs import MergeEnv
 from merge_rl.envs.observation import MERGE_AREA_DOWNSTREAM_M
 from merge_rl.evaluation.evaluate import compose_eval, make_jobs, run_job
 from merge_rl.evaluation.summary import episode_summary
+from merge_rl.policies.rules import ADJACENT_LEADER
 from merge_rl.scenario.road import Road
 
 SCENARIO = "cooperative"
@@ -73,6 +76,8 @@ class OracleMeter(nn.Module):
         hold_mps: float = 0.0,
         speed_limit_mps: float = 25.0,
         move_over_m: float = 0.0,
+        move_over_gap_m: float = 10.0,
+        neighbour_range_m: float = 100.0,
     ) -> None:
         super().__init__()
         if lanes not in ("both", "ending"):
@@ -82,6 +87,7 @@ class OracleMeter(nn.Module):
         self.trigger_mps, self.lanes, self.window_m, self.road = trigger_mps, lanes, window_m, road
         self.hold = hold_mps / speed_limit_mps  # ego feature 0: speed / speed limit
         self.move_over = move_over_m / length  # 0: never
+        self.move_over_gap = move_over_gap_m / neighbour_range_m  # neighbour feature 0: bumper gap / range
         merge = road.merge_points[0]
         self.lo, self.hi = merge - window_m, merge + MERGE_AREA_DOWNSTREAM_M
         # the lanes whose s range meets the merge area, upstream first; SUMO's 0.1 m stand-ins for
@@ -103,14 +109,20 @@ class OracleMeter(nn.Module):
         ]
         return statistics.fmean(speeds) if speeds else None
 
-    def forward(self, ego: torch.Tensor, action_mask: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self, ego: torch.Tensor, neighbours: torch.Tensor, neighbour_mask: torch.Tensor, action_mask: torch.Tensor
+    ) -> torch.Tensor:
         speed = self.merge_area_speed()
         slow = speed is not None and speed < self.trigger_mps
         ending = ego[..., 2] < 0.5  # ego feature 2: in the continuing lane (merged)
         merge = ending & (ego[..., 1] <= self.zipper)  # ego feature 1: distance to the merge / approach length
-        # the move-over courtesy: a continuing-lane AV near the merge leaves the lane mergers come into,
-        # where the road has a lane to move to (the env makes the move over legal there only)
-        move = ~ending & (ego[..., 1] <= self.move_over) & action_mask[..., 1] & (self.move_over > 0)
+        # the move-over courtesy (the courtesy rule's trigger): a continuing-lane AV near the merge with a
+        # merger just ahead in the adjacent lane leaves the lane it comes into, where the road has a lane
+        # to move to (the env makes the move over legal there only)
+        lead = neighbours[..., ADJACENT_LEADER, :]
+        alongside = neighbour_mask[..., ADJACENT_LEADER] & (lead[..., 0] >= 0) & (lead[..., 0] <= self.move_over_gap)
+        move = ~ending & alongside & (lead[..., 2] != 0) & (ego[..., 1] <= self.move_over) & action_mask[..., 1]
+        move &= self.move_over > 0
         ease = (ego[..., 1] >= self.upstream) & (ending if self.lanes == "ending" else torch.ones_like(ending)) & slow
         ease &= ego[..., 0] > self.hold
         return (merge | move).long() + 2 * ease.long()  # 0 keep, 1 change lane, 2 keep + ease off, 3 both
@@ -118,9 +130,8 @@ class OracleMeter(nn.Module):
 
 def oracle_module(oracle: OracleMeter) -> TensorDictModule:
     """The oracle as a policy of the env's TensorDict."""
-    return TensorDictModule(
-        oracle, in_keys=[("agents", "ego"), ("agents", "action_mask")], out_keys=[("agents", "action")]
-    )
+    keys = [("agents", k) for k in ("ego", "neighbours", "neighbour_mask", "action_mask")]
+    return TensorDictModule(oracle, in_keys=keys, out_keys=[("agents", "action")])
 
 
 def episode_rows(cfg, module: TensorDictModule | None) -> list[dict]:
@@ -214,7 +225,19 @@ def main(argv=None) -> None:
     grid = itertools.product(a.zipper_m, a.lanes, a.trigger_mps, a.from_m, a.window_m, a.hold_mps, a.move_over_m)
     for z, lanes, trigger, from_m, window, hold, move in grid:
         module = oracle_module(
-            OracleMeter(z, from_m, trigger, lanes, window, env.road_model, hold, env.speed_limit_mps, move)
+            OracleMeter(
+                z,
+                from_m,
+                trigger,
+                lanes,
+                window,
+                env.road_model,
+                hold,
+                env.speed_limit_mps,
+                move,
+                10.0,
+                env.neighbour_range_m,
+            )
         )
         params = dict(
             zipper_m=z,

@@ -509,7 +509,7 @@ def test_oracle_metering_never_triggered_is_zipper(tmp_path):
 def test_headroom_cell_joins_rules_oracle_and_bound(tmp_path):
     headroom = script("benchmarks", "headroom")
     base = headroom.cell_overrides("lane_drop", "krauss", 0.6, 2500.0, [1.0])
-    assert "+env.demand_levels_vph.x100=2500" in base
+    assert "+env.demand_levels_vph.x100=2500" in base and "+env.demand_levels_vph.x050=1250" in base
     assert not headroom.has_move_over(base)  # one continuing lane: nowhere to move over to
     assert headroom.has_move_over(headroom.cell_overrides("lane_drop_3", "krauss", 0.6, 4600.0, [1.0]))
     args = ["--roads", "lane_drop_3", "--drivers", "krauss", "--av-shares", "0.6", "--levels", "1.0"]
@@ -544,7 +544,8 @@ def test_headroom_cell_joins_rules_oracle_and_bound(tmp_path):
     episodes = [e for e in cell["heldout_episodes"] if e["policy"] == "oracle"]
     assert sorted(e["seed"] for e in episodes) == [1000, 1001]
     assert abs(sum(e["mean_delay_s"] for e in episodes) / 2 - delays["oracle"]) < 1e-9
-    assert 0 <= r["bound_max_flow_s"] <= r["bound_discharge_s"]  # a faster server never queues longer
+    assert 0 <= r["queue_at_max_flow_s"] <= r["queue_at_discharge_s"]  # a faster server never queues longer
+    assert r["bound_s"] == r["queue_at_max_flow_s"] + r["free_flow_delay_s"] and r["free_flow_delay_s"] > 0
     table = (tmp_path / "headroom_tiny.md").read_text()
     assert "| lane_drop_3 | krauss | 0.6 | 4,621 (1.0) |" in table and "Held-out seeds 1000-1001" in table
     assert (tmp_path / "h.png").stat().st_size > 0
