@@ -21,8 +21,10 @@ constant-overload discharge of ``experiments/bottleneck_capacity.py``, read from
   ``GRIDS``, plus ``lc2013``; ``coarse``: a subset of each, for a screen of many cells) per level on
   the tuning seeds;
 - the **oracle** (``experiments/oracle_metering.py``'s ``OracleMeter``: it reads SUMO's whole state
-  every decision; zipper merging, easing off upstream while the merge area is slow and, where the
-  road has a lane to move to, the move-over courtesy), its grid tuned per level the same way.
+  every decision and eases AVs off upstream while the merge area is slow; its lane changes either
+  zipper merges plus, where the road has a lane to move to, the move-over courtesy, or SUMO's
+  LC2013's, ``merging=lc2013``: metering on top of the ``lc2013`` rule), its grid tuned per level
+  the same way.
 
 Scenario ``cooperative`` (every AV acts; team delay reward) on the ``road``, ``drivers`` and
 ``env.av_share`` of the cell. With ``--heldout-seeds`` the tuned settings (each rule's and the
@@ -73,18 +75,20 @@ RULE_GRIDS = {  # the rule sweep's grids (full) and a subset of each for a scree
 }
 ORACLE_GRIDS = {  # OracleMeter's parameters; move_over_m is swept only where the road has a lane to move to
     "coarse": dict(
+        merging=["zipper", "lc2013"],
         zipper_m=[150],
         lanes=["both", "ending"],
-        trigger_mps=[10, 14],
+        trigger_mps=[10, 14, 18],  # under lc2013 the merge area rarely drops below 15 m/s
         from_m=[100, 250],
         window_m=[150],
         hold_mps=[0],
         move_over_m=[0, 150],
     ),
     "full": dict(
+        merging=["zipper", "lc2013"],
         zipper_m=[100, 150, 200],
         lanes=["both", "ending"],
-        trigger_mps=[8, 10, 12],
+        trigger_mps=[8, 10, 12, 14, 16, 18],
         from_m=[100, 250],
         window_m=[150],
         hold_mps=[0],
@@ -128,16 +132,27 @@ def cell_overrides(road: str, drivers: str, av_share: float, discharge: float, f
 
 
 def settings(grid: dict[str, list]) -> list[dict]:
-    return [dict(zip(grid, values)) for values in itertools.product(*grid.values())]
+    out = []
+    for values in itertools.product(*grid.values()):
+        point = dict(zip(grid, values))
+        if point.get("merging") == "lc2013":  # LC2013 makes the lane changes: the zipper and move-over are moot
+            point.update(zipper_m=0, move_over_m=0)
+        if point not in out:
+            out.append(point)
+    return out
 
 
 def run(base: list[str], policy: str, params: dict, seeds: list[int], levels: list[str]) -> list[dict]:
     """Episode rows of a rule (``policy``, ``params`` its ``rules.*``) or of the oracle (``policy="oracle"``)."""
     extra = [] if policy == "oracle" else [f"rules.{k}={v}" for k, v in params.items()]
+    env_of = policy
+    if policy == "oracle":  # the env of the rule whose lane changes it takes: zipper's (the env's) or lc2013's
+        params = dict(params)
+        env_of = params.pop("merging", "zipper")
     cfg = compose_eval(
         [
             *base,
-            f"policies=[{'zipper' if policy == 'oracle' else policy}]",
+            f"policies=[{env_of}]",
             f"seeds=[{','.join(map(str, seeds))}]",
             f"demand=[{','.join(levels)}]",
             *extra,
@@ -151,7 +166,10 @@ def run(base: list[str], policy: str, params: dict, seeds: list[int], levels: li
                 road=env.road_model, speed_limit_mps=env.speed_limit_mps, **{k: v for k, v in params.items()}
             )
         )
-    return [{"policy": policy, "params": params, **r} for r in oracle_metering.episode_rows(cfg, module)]
+    rows = oracle_metering.episode_rows(cfg, module)
+    return [
+        {"policy": policy, "params": dict(params, merging=env_of) if policy == "oracle" else params, **r} for r in rows
+    ]
 
 
 def mean_delay(rows: list[dict], level: str) -> float:

@@ -44,7 +44,7 @@ class Backend(str, Enum):
 
 class Control(str, Enum):
     rl = "rl"  # AVs: lane-change mode 512, lane changes only on the policy's request
-    lc2013 = "lc2013"  # AVs handed back to SUMO's own LC2013 model (baseline)
+    lc2013 = "lc2013"  # AVs' lane changes handed back to SUMO's LC2013 (baseline); cooperative ease-off still acts
 
 
 class ActionSet(str, Enum):

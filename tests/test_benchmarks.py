@@ -534,7 +534,10 @@ def test_headroom_cell_joins_rules_oracle_and_bound(tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     cell = json.loads((tmp_path / "tiny" / "lane_drop_3__krauss__av0.6.json").read_text())
     assert cell["levels"]["x100"]["demand_vph"] == round(headroom.capacities("lane_drop_3", "krauss")["discharge_vph"])
-    assert {t["params"]["move_over_m"] for t in cell["tried"]["oracle"]} == {0.0, 150.0}  # the courtesy is swept
+    oracles = [t["params"] for t in cell["tried"]["oracle"]]
+    assert {p["move_over_m"] for p in oracles if p["merging"] == "zipper"} == {0.0, 150.0}  # the courtesy is swept
+    on_lc2013 = [p for p in oracles if p["merging"] == "lc2013"]  # metering on top of LC2013's lane changes
+    assert on_lc2013 and all(p["zipper_m"] == p["move_over_m"] == 0 for p in on_lc2013)
     assert len(cell["tried"]["zipper"]) == len(headroom.RULE_GRIDS["coarse"]["zipper"]["zipper_m"])
     r = cell["heldout"]["x100"]
     delays = {p: v["mean_delay_s"] for p, v in r["policies"].items()}

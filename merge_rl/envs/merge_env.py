@@ -14,7 +14,9 @@ holds a slot of ``("agents", ...)``. Its action (``env.actions``):
   one that merges, the *move over* away from it (where the road has a lane there; SUMO changes
   only when it is safe), the courtesy that LC2013's drivers show and mode 512 switches off. The
   observation is the leader and follower in the own and the adjacent lane
-  (:func:`~merge_rl.envs.observation.leader_follower_view`).
+  (:func:`~merge_rl.envs.observation.leader_follower_view`). With ``env.control=lc2013`` SUMO's
+  LC2013 makes every AV lane change and the lane intent is ignored, but the ease-off intent still
+  acts (the ``lc2013`` rule never eases off; an oracle that meters on top of LC2013 does).
 
 Keys:
 
@@ -257,13 +259,13 @@ class MergeEnv(EnvBase):
     # -- step ----------------------------------------------------------------------------
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         cfg, session = self.config, self.session
-        if self._rl:
+        if self._rl or self.cooperative:  # under env.control=lc2013 only the ease-off intent acts
             action = tensordict.get(("agents", "action")).numpy()
             ep = self.episode
             legal, change = ep.merge_legal, ep.change_dir
             for slot, vid in self.slots.occupied():
                 a = int(action[slot])
-                if a % 2 == 1 and legal[slot]:  # a merge (or move-over) request; an illegal one is ignored
+                if self._rl and a % 2 == 1 and legal[slot]:  # a merge (or move-over) request; illegal: ignored
                     session.request_lane_change(vid, int(change[slot]), cfg.action_interval_s)
                 if not self.cooperative:
                     continue

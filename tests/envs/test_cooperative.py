@@ -191,3 +191,18 @@ def test_merge_broadcast_appends_the_merge_area_speed_to_every_ego(make_env):
 def test_merge_broadcast_must_lie_within_the_approach():
     with pytest.raises(ConfigError, match="env.merge_broadcast_m must be 0"):
         compose(["scenario=cooperative", "env.merge_broadcast_m=400"])
+
+
+def test_under_lc2013_the_ease_off_intent_acts_and_the_lane_intent_does_not(make_env):
+    """env.control=lc2013: SUMO changes lanes; an oracle may still meter on top (the lc2013 rule never eases)."""
+    speeds = {}
+    for action in (0, 1, 2):
+        env = make_env([*COOP, "env.control=lc2013", "env.av_share=1.0", "env.demand=low"])
+        env.set_seed(6)
+        r = env.rollout(40, _constant(action), break_when_any_done=False)
+        mask = r["next", "agents", "mask"]
+        speeds[action] = (r["next", "agents", "ego"][..., 0][mask].mean().item(), r["next", "agents", "ego"].clone())
+        assert action != 2 or env.episode.easing
+        env.close()
+    assert torch.equal(speeds[0][1], speeds[1][1])  # a lane-change request changes nothing: LC2013 decides
+    assert speeds[2][0] < speeds[0][0] - 0.1  # easing off slows the AVs down
