@@ -473,7 +473,14 @@ def main(argv=None) -> None:
             if path.exists() and not a.force:
                 print(f"{path.relative_to(a.out)}: done already", flush=True)
                 continue
-            print(f"{road} x {drivers} x AV {av:g}: tuning on {a.tuning_seeds}", flush=True)
+            if a.tuned_from and not cell_path(a.out, a.tuned_from, road, drivers, av).exists():
+                print(f"{road} x {drivers} x AV {av:g}: not in {a.tuned_from}, skipped", flush=True)
+                continue
+            print(
+                f"{road} x {drivers} x AV {av:g}: "
+                + (f"tuned in {a.tuned_from}" if a.tuned_from else f"tuning on {a.tuning_seeds}"),
+                flush=True,
+            )
             cell = run_cell(road, drivers, av, a)
             path.parent.mkdir(parents=True, exist_ok=True)
             tmp = path.with_suffix(".tmp")
