@@ -522,7 +522,7 @@ def test_headroom_cell_joins_rules_oracle_and_bound(tmp_path):
         "--figure",
         str(tmp_path / "h.png"),
         "--overrides",
-        "env.episode_s=60",
+        "env.episode_s=30",
     ]
     proc = subprocess.run(
         [sys.executable, str(ROOT / "benchmarks" / "headroom.py"), *args],
@@ -557,7 +557,7 @@ def test_headroom_cell_joins_rules_oracle_and_bound(tmp_path):
     )
     assert again.returncode == 0 and "done already" in again.stdout  # a written cell is not recomputed
     reuse = [*args[: args.index("--tag")], "--tag", "reused", "--tuned-from", "tiny", "--out", str(tmp_path)]
-    reuse += ["--overrides", "env.episode_s=60"]
+    reuse += ["--overrides", "env.episode_s=30"]
     again = subprocess.run(
         [sys.executable, str(ROOT / "benchmarks" / "headroom.py"), *reuse], capture_output=True, text=True, cwd=ROOT
     )
