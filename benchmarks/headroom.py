@@ -163,7 +163,10 @@ def run(base: list[str], policy: str, params: dict, seeds: list[int], levels: li
         env = cfg.env
         module = oracle_metering.oracle_module(
             oracle_metering.OracleMeter(
-                road=env.road_model, speed_limit_mps=env.speed_limit_mps, **{k: v for k, v in params.items()}
+                road=env.road_model,
+                speed_limit_mps=env.speed_limit_mps,
+                neighbour_range_m=env.neighbour_range_m,
+                **params,
             )
         )
     rows = oracle_metering.episode_rows(cfg, module)
