@@ -408,6 +408,9 @@ def write_table(out: Path, tag: str, figure: Path | None) -> None:
         plot(cells, figure)
 
 
+FLOOR_PCT = -30  # the figure's lowest headroom; a cell further down is labelled with its value
+
+
 def plot(cells: list[dict], path: Path) -> None:
     import matplotlib
 
@@ -416,7 +419,7 @@ def plot(cells: list[dict], path: Path) -> None:
 
     phase = "heldout" if any(c["heldout"] for c in cells) else "tuning"
     cells = [c for c in cells if c[phase]]
-    fig, ax = plt.subplots(figsize=(max(6, 0.9 * len(cells) + 2), 4))
+    fig, ax = plt.subplots(figsize=(max(6, 0.9 * len(cells) + 2), 4.5))
     levels = sorted({lv for c in cells for lv in c[phase]})
     width = 0.8 / len(levels)
     for k, lv in enumerate(levels):
@@ -432,7 +435,13 @@ def plot(cells: list[dict], path: Path) -> None:
             bound.append(100 * r["bound_headroom"])
         factor = cells[0]["levels"].get(lv, {}).get("factor", lv)
         ax.bar(xs, ys, width, yerr=errs, capsize=2, label=f"oracle, {factor}x discharge")
+        for x, y in zip(xs, ys):
+            if y < FLOOR_PCT:  # off the axis: its value written at the floor
+                ax.annotate(
+                    f"{y:.0f}%", (x, FLOOR_PCT), xytext=(0, 2), textcoords="offset points", ha="center", fontsize=6
+                )
         ax.scatter(xs, bound, marker="_", s=120, color="k", zorder=3, label="bound" if k == 0 else None)
+    ax.set_ylim(FLOOR_PCT, 60)
     ax.axhline(15, color="r", ls="--", lw=1, label="15%")
     ax.axhline(0, color="k", lw=0.5)
     ax.set_xticks(range(len(cells)))
