@@ -395,6 +395,28 @@ class GroupReward(str, Enum):
     mean = "mean"  # the mean of the active agents' rewards, shared by all (default)
     sum = "sum"  # their sum
     own_plus_mean = "own_plus_mean"  # each agent's own reward plus the mean (ML-Agents' POCA)
+    none = "none"  # each agent's own reward alone (MAPPO / IPPO: POCA's group value needs a group reward)
+
+
+class Leavers(str, Enum):
+    """What an agent that leaves the zone gets as its last target (MAPPO / IPPO; POCA bootstraps it
+    from the group value). ``merge_rl.objectives.ppo_baselines`` describes each."""
+
+    group_value = "group_value"  # bootstrapped from the value of the state it left (POCA's rule)
+    team_return = "team_return"  # the team's return goes on until the episode ends (Yu et al. 2022)
+    absorbing = "absorbing"  # a zero bootstrap: its return stops when it leaves
+
+
+class Advantage(str, Enum):
+    """POCA's advantage reference (``algo.advantage``)."""
+
+    counterfactual = "counterfactual"  # A_i = G_i - b_i(s, a_-i), MA-POCA's counterfactual baseline
+    group_value = "group_value"  # A_i = G_i - V(s): the ablation without the baseline
+
+
+class CriticLoss(str, Enum):
+    l2 = "l2"  # mean squared error (ML-Agents, TorchRL's default)
+    smooth_l1 = "smooth_l1"  # Huber (MAPPO's reference code, delta 1 on the normalised target under value_norm)
 
 
 class LRSchedule(str, Enum):
@@ -425,6 +447,10 @@ class AlgoConfig:
     clip_value: Optional[float] = None  # value-clip radius (None: off; targets are O(1) after reward_scale)
     max_grad_norm: float = 0.5  # gradient-norm clip, applied to actor and critic separately
     group_reward: GroupReward = GroupReward.mean
+    # the critic's targets and predictions scaled by running statistics of the targets (TorchRL's
+    # PopArtValueNorm, the normaliser of MAPPO's reference code) before the regression loss
+    value_norm: bool = False
+    critic_loss: CriticLoss = CriticLoss.l2
     reward_scale: Optional[float] = None  # factor on rewards before the targets; None = 1 - gamma
     lr_schedule: LRSchedule = LRSchedule.constant
     max_faulty_iterations: int = 3  # consecutive iterations with skipped (non-finite) steps before stopping
@@ -458,6 +484,10 @@ class AlgoConfig:
                 self.name,
             )
         _one_of(f"{prefix}.group_reward", self.group_reward, GroupReward)
+        _one_of(f"{prefix}.critic_loss", self.critic_loss, CriticLoss)
+        _check(isinstance(self.value_norm, bool), f"{prefix}.value_norm", "must be true or false", self.value_norm)
+        if self.clip_value is not None:
+            _positive(f"{prefix}.clip_value", self.clip_value)
         _one_of(f"{prefix}.lr_schedule", self.lr_schedule, LRSchedule)
         if self.reward_scale is not None:
             _positive(f"{prefix}.reward_scale", self.reward_scale)

@@ -29,15 +29,17 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
+from torchrl.modules.value_norm import PopArtValueNorm
 from torchrl.objectives import LossModule
 from torchrl.objectives.utils import distance_loss
 
-from merge_rl.config import AlgoConfig, ConfigError, ModelConfig
+from merge_rl.config import Advantage, AlgoConfig, ConfigError, GroupReward, ModelConfig, _one_of
 from merge_rl.models.actor import ACTION_MASK_KEY
 from merge_rl.models.critic import POCACritic, make_critic, make_value_module
 from merge_rl.objectives.registry import EnvDims, ppo_loss_kwargs, register
 
 GROUP_REWARDS = ("mean", "sum", "own_plus_mean")
+ADVANTAGES = ("counterfactual", "group_value")
 
 
 def masked_mean(x: torch.Tensor, mask: torch.Tensor, dim: int | None = None) -> torch.Tensor:
@@ -157,10 +159,19 @@ class POCALoss(LossModule):
         reward_scale: float = 1.0,
         normalize_advantage: bool = True,
         loss_critic_type: str = "l2",
+        value_norm: bool = False,
+        advantage: str = "counterfactual",
     ) -> None:
         if group_reward not in GROUP_REWARDS:
             raise ValueError(f"group_reward must be one of {GROUP_REWARDS}, got {group_reward!r}")
+        if advantage not in ADVANTAGES:
+            raise ValueError(f"advantage must be one of {ADVANTAGES}, got {advantage!r}")
         super().__init__()
+        #: "counterfactual": A_i = G_i - b_i(s, a_-i); "group_value": A_i = G_i - V(s) (the ablation
+        #: without the counterfactual baseline: the same critic, targets and baseline regression)
+        self.advantage = advantage
+        #: TorchRL's PopArtValueNorm: V and b regress in units of the targets' running statistics
+        self.value_norm = PopArtValueNorm(shape=1) if value_norm else None
         value_is_critics = value_network is None
         if value_network is None:
             if not isinstance(getattr(critic, "module", None), POCACritic):
@@ -302,7 +313,10 @@ class POCALoss(LossModule):
         returns = returns.unsqueeze(-1)
         empty_target = group_returns(group, next_value, root_cut, discount, self.lmbda).unsqueeze(-1)
         decisions = decision_mask(td, k.mask)
-        advantage = torch.where(decisions.unsqueeze(-1), returns - baseline, 0)
+        reference = baseline if self.advantage == "counterfactual" else value.unsqueeze(-2).expand_as(baseline)
+        advantage = torch.where(decisions.unsqueeze(-1), returns - reference, 0)
+        if self.value_norm is not None and mask.any():
+            self.value_norm.update(returns[mask])
         if self.normalize_advantage:
             advantage = masked_standardize(advantage, decisions)
         td.set(k.value_target, returns)
@@ -315,6 +329,9 @@ class POCALoss(LossModule):
     # --------------------------------------------------------------------- loss
     def _critic_term(self, pred, old, target, mask) -> torch.Tensor:
         """Elementwise (optionally value-clipped) regression loss, ``[..., N, 1]``."""
+        if self.value_norm is not None:
+            norm = self.value_norm.normalize
+            pred, old, target = norm(pred), norm(old), norm(target)
         loss = distance_loss(target, pred, loss_function=self.loss_critic_type)
         if self.clip_value is not None:
             clipped = old + (pred - old).clamp(-self.clip_value, self.clip_value)
@@ -397,9 +414,18 @@ class POCAConfig(AlgoConfig):
 
     name: str = "poca"
     baseline_coeff: float = 0.5  # weight of the counterfactual baseline's regression in the critic loss
+    # the advantage's reference: the counterfactual baseline b_i(s, a_-i) (MA-POCA) or the group value
+    # V(s) (the ablation without the baseline: the same critic, targets and baseline regression)
+    advantage: Advantage = Advantage.counterfactual
 
     def validate(self, prefix: str = "algo") -> None:
         super().validate(prefix)
+        _one_of(f"{prefix}.advantage", self.advantage, Advantage)
+        if GroupReward(self.group_reward) == GroupReward.none:
+            raise ConfigError(
+                f"{prefix}.group_reward=none is for algo=mappo / algo=ippo: POCA's group value needs a group "
+                f"reward ({', '.join(GROUP_REWARDS)}), got 'none'"
+            )
         if not isinstance(self.baseline_coeff, (int, float)) or not torch.isfinite(
             torch.tensor(float(self.baseline_coeff))
         ):
@@ -411,7 +437,13 @@ def build_poca_loss(actor: TensorDictModule, algo: POCAConfig, dims: EnvDims, mo
     critic = make_critic(
         dims.ego_dim, dims.neighbour_dim, model.hidden, model.heads, dims.n_actions, model.neighbour_hidden
     )
-    return POCALoss(actor, critic, baseline_coeff=algo.baseline_coeff, **ppo_loss_kwargs(algo))
+    return POCALoss(
+        actor,
+        critic,
+        baseline_coeff=algo.baseline_coeff,
+        advantage=Advantage(algo.advantage).value,
+        **ppo_loss_kwargs(algo),
+    )
 
 
 register(POCAConfig, build_poca_loss)

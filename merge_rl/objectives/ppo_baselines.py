@@ -2,22 +2,36 @@
 
 ``MAPPOLoss`` (Yu et al. 2022) gets a centralised per-agent value (each agent's value attends over
 all active agents' observations); ``IPPOLoss`` (de Witt et al. 2020) an independent one (own
-observation only). Both keep TorchRL's clipped objective and ``MultiAgentGAE``; this module adds
-what the merge data needs, so the train loop treats all algorithms alike
-(``loss.compute_targets(td)``, then ``loss(minibatch)``):
+observation only). Both keep TorchRL's clipped objective and value loss (with its
+``value_norm`` hook); this module adds what the merge data needs, so the train loop treats all
+algorithms alike (``loss.compute_targets(td)``, then ``loss(minibatch)``):
 
 * Reward: by default the same group reward as POCA (mean of the active agents' rewards, shared
-  by all), so the ablation changes only the critic and the credit of leavers;
-  ``group_reward="none"`` uses each agent's own reward.
-* Dones: an agent's trajectory ends when it leaves (``("agents","done")``) or the episode ends
-  (root ``done``); its bootstrap is zero at ``("agents","terminated")`` or root ``terminated``,
-  the absorbing-state treatment that MA-POCA's posthumous credit replaces (Cohen et al. 2021).
+  by all), so the ablation changes only the critic; ``group_reward="none"`` uses each agent's
+  own reward.
+* Targets: per-slot TD(lambda) returns of each agent's value (the same ``gamma``/``lmbda`` as
+  POCA). An agent that leaves the zone (``("agents","done")``) is handled by ``leavers``:
+
+  - ``"group_value"`` (default; POCA's rule, Cohen et al. 2021): it bootstraps from the value of
+    the state it left, the mean of the values of the agents still there;
+  - ``"team_return"`` (Yu et al. 2022's code keeps a departed agent out of the loss while the team
+    reward goes on until the episode ends): its last decision's target is its reward plus the
+    team's discounted TD(lambda) return from there on (the mean reward of the agents present,
+    bootstrapped from the mean of their values);
+  - ``"absorbing"``: a zero bootstrap, the absorbing state that posthumous credit replaces; under
+    a negative team reward an agent then gains by leaving sooner, whatever it costs the others.
+
+  Where the zone is empty no agent's value exists: the team return runs through the empty steps
+  (lambda 1) and is cut with a zero bootstrap only at the batch's end. Zero bootstrap at root
+  ``terminated`` (the env only truncates).
 * Masking: reductions over ``loss_mask_key = ("agents","mask")``; advantages standardised over
   the decisions of the whole batch (active slots with >= 2 legal actions) in
   :meth:`compute_targets` and 0 elsewhere (TorchRL's own standardisation would include empty
   slots). With the actor's ``MaskedCategorical`` a single-action decision has ratio 1 and
-  entropy 0, so it adds no gradient to the policy or entropy terms (it does dilute their mean). TorchRL's diagnostics (``clip_fraction``, ``kl_approx``, ...) are
-  unmasked means.
+  entropy 0, so it adds no gradient to the policy or entropy terms (it does dilute their mean).
+  ``value_norm``: TorchRL's ``PopArtValueNorm``, its statistics updated once per batch on the
+  active slots' targets (TorchRL's hook would count the padding). TorchRL's diagnostics
+  (``clip_fraction``, ``kl_approx``, ...) are unmasked means.
 """
 
 from __future__ import annotations
@@ -28,13 +42,46 @@ from dataclasses import dataclass
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule
+from torchrl.modules.value_norm import PopArtValueNorm
 from torchrl.objectives.multiagent import IPPOLoss, MAPPOLoss
-from torchrl.objectives.utils import ValueEstimators
 
-from merge_rl.config import AlgoConfig, ModelConfig
+from merge_rl.config import AlgoConfig, Leavers, ModelConfig, _one_of
 from merge_rl.models import make_agent_value_network
 from merge_rl.objectives.poca import decision_mask, masked_mean, masked_standardize
 from merge_rl.objectives.registry import EnvDims, ppo_loss_kwargs, register
+
+LEAVERS = tuple(m.value for m in Leavers)
+
+
+def per_slot_returns(reward, value_next, mask, next_mask, leaving, root_cut, discount, lmbda, leavers):
+    """TD(lambda) targets ``[*B, T, N]`` of per-agent values (time = dim -2; module docstring).
+
+    ``reward`` ``[*B, T, N]`` (what each slot's agent gets at ``t``), ``value_next`` ``V_i(s_{t+1})``
+    ``[*B, T, N]``, ``mask`` / ``next_mask`` the active slots at ``t`` / ``t+1``, ``leaving`` the
+    slots whose agent left at ``t``, ``root_cut`` ``[*B, T]`` the episode's or batch's end,
+    ``discount`` ``[*B, T]`` (``gamma``, 0 where the episode terminated). Returns ``(G, team)``:
+    the slots' targets (0 in inactive slots) and the team's return ``[*B, T]``.
+    """
+    team_reward = torch.where(mask, reward, 0).sum(-1) / mask.sum(-1).clamp_min(1)
+    present = next_mask.any(-1)
+    team_value = torch.where(next_mask, value_next, 0).sum(-1) / next_mask.sum(-1).clamp_min(1)
+    returns = torch.zeros_like(reward)
+    team = torch.zeros_like(team_reward)
+    g_next, t_next = torch.zeros_like(reward[..., 0, :]), torch.zeros_like(team_reward[..., 0])
+    for t in reversed(range(reward.shape[-2])):
+        cut = root_cut[..., t]
+        # the state the agents move to, as the team sees it: its agents' mean value, or (zone empty)
+        # the team's return through the empty steps, 0 at the batch's end
+        u = torch.where(present[..., t], team_value[..., t], torch.where(cut, 0, t_next))
+        team_boot = torch.where(cut, u, (1 - lmbda) * u + lmbda * t_next)
+        v1 = value_next[..., t, :]
+        own = torch.where(cut.unsqueeze(-1), v1, (1 - lmbda) * v1 + lmbda * g_next)
+        leave = {"group_value": u, "team_return": team_boot, "absorbing": torch.zeros_like(u)}[leavers]
+        boot = torch.where(leaving[..., t, :], leave.unsqueeze(-1), own)
+        g_next = torch.where(mask[..., t, :], reward[..., t, :] + discount[..., t, None] * boot, 0)
+        t_next = team_reward[..., t] + discount[..., t] * team_boot
+        returns[..., t, :], team[..., t] = g_next, t_next
+    return returns, team
 
 
 class _MergeTargets:
@@ -55,10 +102,14 @@ class _MergeTargets:
         critic_coeff: float = 0.5,
         clip_value: float | None = None,
         loss_critic_type: str = "l2",
+        leavers: str = "group_value",
+        value_norm: bool = False,
         **kwargs,
     ) -> None:
         if group_reward not in ("mean", "sum", "none", "own_plus_mean"):
             raise ValueError(f"group_reward must be 'mean', 'sum', 'own_plus_mean' or 'none', got {group_reward!r}")
+        if leavers not in LEAVERS:
+            raise ValueError(f"leavers must be one of {LEAVERS}, got {leavers!r}")
         super().__init__(
             actor,
             critic,
@@ -69,57 +120,85 @@ class _MergeTargets:
             loss_critic_type=loss_critic_type,
             normalize_advantage=False,
             log_explained_variance=False,
+            value_norm=PopArtValueNorm(shape=1) if value_norm else None,
             **kwargs,
         )
         self.group_reward, self.standardize_advantage = group_reward, normalize_advantage
-        self.reward_scale = float(reward_scale)
+        self.reward_scale, self.leavers = float(reward_scale), leavers
+        self.target_gamma, self.target_lmbda = float(gamma), float(lmbda)
         self.loss_mask_key = ("agents", "mask")
         self.set_keys(
             value=("agents", "state_value"),
             advantage=("agents", "advantage"),
             value_target=("agents", "value_target"),
-            reward=("agents", "gae_reward"),
-            done=("agents", "gae_done"),
-            terminated=("agents", "gae_terminated"),
         )
-        # deactivate_vmap: TorchRL then calls the value net on the steps and their next steps one after
-        # the other instead of under vmap, so it can skip the padding slots (AgentValueNet)
-        self.make_value_estimator(ValueEstimators.MAGAE, gamma=gamma, lmbda=lmbda, deactivate_vmap=True)
+
+    def _values(self, td: TensorDictBase) -> torch.Tensor:
+        """The critic's ``V_i`` ``[*B, T, N]`` on ``td`` with the current (detached) parameters."""
+        params = self._cached_critic_network_params_detached
+        with params.to_module(self.critic_network) if self.functional else contextlib.nullcontext():
+            out = self.critic_network(td.select(*self.critic_network.in_keys))
+        return out.get(self.tensor_keys.value).squeeze(-1)
 
     @torch.no_grad()
     def compute_targets(self, tensordict: TensorDictBase) -> TensorDictBase:
-        """GAE targets (time = last batch dim) from the env keys of the POCA data contract.
+        """Targets (time = last batch dim) from the env keys of the POCA data contract.
 
-        Writes ``("next","agents","gae_reward"|"gae_done"|"gae_terminated")`` ``[*B, T, N, 1]``,
-        then ``("agents","state_value"|"value_target"|"advantage")`` ``[*B, T, N, 1]``.
+        Writes ``("agents","state_value"|"value_target"|"advantage")`` ``[*B, T, N, 1]``.
         """
         td, nxt = tensordict, tensordict.get("next")
-        mask = td.get(("agents", "mask"))
-        reward = torch.where(mask.unsqueeze(-1), nxt.get(("agents", "reward")), 0) * self.reward_scale
+        if td.batch_dims < 1:
+            raise ValueError("compute_targets needs a time dimension (the last batch dim)")
+        mask, next_mask = td.get(("agents", "mask")), nxt.get(("agents", "mask"))
+        reward = torch.where(mask, nxt.get(("agents", "reward")).squeeze(-1), 0) * self.reward_scale
         if self.group_reward != "none":
-            group = reward.sum(-2, keepdim=True)
+            group = reward.sum(-1, keepdim=True)
             if self.group_reward != "sum":
-                group = group / mask.sum(-1)[..., None, None].clamp_min(1)
+                group = group / mask.sum(-1, keepdim=True).clamp_min(1)
             reward = group.expand_as(reward) + (reward if self.group_reward == "own_plus_mean" else 0)
-        false = torch.zeros_like(reward[..., 0, :], dtype=torch.bool)
-        root = {key: nxt.get(key, default=false).unsqueeze(-2) for key in ("done", "terminated")}
-        nxt.set(("agents", "gae_reward"), reward)
-        nxt.set(("agents", "gae_done"), nxt.get(("agents", "done")) | root["done"])
-        nxt.set(("agents", "gae_terminated"), nxt.get(("agents", "terminated")) | root["terminated"])
-        self.value_estimator(
-            td,
-            params=self._cached_critic_network_params_detached,
-            target_params=self.target_critic_network_params,
+        false = torch.zeros(td.shape, dtype=torch.bool, device=td.device)
+        root = {k: nxt.get(k, default=false.unsqueeze(-1)).squeeze(-1) for k in ("done", "terminated", "truncated")}
+        root_cut = root["done"] | root["truncated"]
+        root_cut[..., -1] = True
+        value, value_next = self._values(td), self._values(nxt)
+        leaving = nxt.get(("agents", "done")).squeeze(-1) & mask
+        returns, _ = per_slot_returns(
+            reward,
+            value_next,
+            mask,
+            next_mask,
+            leaving,
+            root_cut,
+            self.target_gamma * (~root["terminated"]).to(reward.dtype),
+            self.target_lmbda,
+            self.leavers,
         )
+        if self.value_norm is not None and mask.any():
+            self.value_norm.update(returns[mask].unsqueeze(-1))
         key, decisions = self.tensor_keys.advantage, decision_mask(td)
-        advantage = torch.where(decisions.unsqueeze(-1), td.get(key), 0)
+        advantage = torch.where(decisions, returns - value, 0).unsqueeze(-1)
+        td.set(self.tensor_keys.value, value.unsqueeze(-1))
+        td.set(self.tensor_keys.value_target, returns.unsqueeze(-1))
         td.set(key, masked_standardize(advantage, decisions) if self.standardize_advantage else advantage)
         return td
+
+    def _critic_loss_inputs(self, target_return, state_value, old_state_value):
+        """Normalised by ``value_norm``'s statistics, updated in :meth:`compute_targets` only."""
+        if self.value_norm is None:
+            return target_return, state_value, old_state_value
+        norm = self.value_norm.normalize
+        return (
+            norm(target_return.detach()),
+            norm(state_value),
+            None if old_state_value is None else norm(old_state_value),
+        )
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """TorchRL's loss terms, plus ``approx_kl``, ``explained_variance`` (of the value w.r.t. its
         target over active slots) and ``entropy`` over the decisions as in :class:`POCALoss`;
-        non-scalar ``ESS`` dropped."""
+        non-scalar ``ESS`` dropped. Computes the targets first if ``advantage`` is missing."""
+        if tensordict.get(self.tensor_keys.advantage, None) is None:
+            tensordict = self.compute_targets(tensordict.clone(False))
         out = super().forward(tensordict)
         out.set("approx_kl", out.get("kl_approx"))
         out.exclude("ESS", inplace=True)
@@ -187,6 +266,11 @@ class MAPPOConfig(AlgoConfig):
     """MAPPO (``conf/algo/mappo.yaml``): the shared PPO settings, a centralised value per agent."""
 
     name: str = "mappo"
+    leavers: Leavers = Leavers.group_value  # an agent leaving the zone: see merge_rl.objectives.ppo_baselines
+
+    def validate(self, prefix: str = "algo") -> None:
+        super().validate(prefix)
+        _one_of(f"{prefix}.leavers", self.leavers, Leavers)
 
 
 @dataclass
@@ -194,6 +278,11 @@ class IPPOConfig(AlgoConfig):
     """IPPO (``conf/algo/ippo.yaml``): the shared PPO settings, an independent value per agent."""
 
     name: str = "ippo"
+    leavers: Leavers = Leavers.group_value  # an agent leaving the zone: see merge_rl.objectives.ppo_baselines
+
+    def validate(self, prefix: str = "algo") -> None:
+        super().validate(prefix)
+        _one_of(f"{prefix}.leavers", self.leavers, Leavers)
 
 
 def build_mappo_loss(actor: TensorDictModule, algo: MAPPOConfig, dims: EnvDims, model: ModelConfig):
@@ -204,6 +293,7 @@ def build_mappo_loss(actor: TensorDictModule, algo: MAPPOConfig, dims: EnvDims, 
         model.hidden,
         model.heads,
         model.neighbour_hidden,
+        leavers=Leavers(algo.leavers).value,
         **ppo_loss_kwargs(algo),
     )
 
@@ -216,6 +306,7 @@ def build_ippo_loss(actor: TensorDictModule, algo: IPPOConfig, dims: EnvDims, mo
         model.hidden,
         model.heads,
         model.neighbour_hidden,
+        leavers=Leavers(algo.leavers).value,
         **ppo_loss_kwargs(algo),
     )
 

@@ -19,7 +19,7 @@ from tensordict.nn import TensorDictModule
 from torchrl.envs import EnvBase
 from torchrl.objectives import LossModule
 
-from merge_rl.config import AlgoConfig, Config, ConfigError, GroupReward, ModelConfig
+from merge_rl.config import AlgoConfig, Config, ConfigError, CriticLoss, GroupReward, ModelConfig
 from merge_rl.models import make_actor
 
 
@@ -97,6 +97,8 @@ def ppo_loss_kwargs(algo: AlgoConfig) -> dict:
         clip_value=algo.clip_value,
         group_reward=GroupReward(algo.group_reward).value,
         reward_scale=algo.effective_reward_scale,
+        value_norm=bool(algo.value_norm),
+        loss_critic_type=CriticLoss(algo.critic_loss).value,
     )
 
 

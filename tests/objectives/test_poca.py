@@ -426,3 +426,30 @@ def test_targets_reuse_the_next_steps_value_and_match_a_fresh_value_pass():
     chunked = reuse.compute_targets(td.clone())
     for key in keys:
         torch.testing.assert_close(chunked[key], out_fresh[key], rtol=1e-5, atol=1e-6)
+
+
+def test_without_the_counterfactual_baseline_the_advantage_is_the_return_minus_the_group_value():
+    # G = 11 for both active slots; V(s_t) = -7 (stub_td), b = (10, 99, 13): A = G - V = 18 for both
+    kw = dict(
+        mask=[[1, 0, 1]], reward=[[1.0, 50.0, 3.0]], agent_done=[[False] * 3], next_v=[10.0], b=[10.0, 99.0, 13.0]
+    )
+    td = stub_loss(group_reward="mean", advantage="group_value").compute_targets(stub_td(**kw))
+    torch.testing.assert_close(td["agents", "advantage"].flatten(), torch.tensor([18.0, 0.0, 18.0]))
+    torch.testing.assert_close(td["agents", "value_target"].flatten(), torch.tensor([11.0, 0.0, 11.0]))
+    with pytest.raises(ValueError, match="advantage must be one of"):
+        stub_loss(advantage="none")
+
+
+def test_value_norm_regresses_in_units_of_the_targets_running_statistics(setup):
+    loss, td = setup
+    normed = POCALoss(loss.actor_network, loss.critic_network, clip_value=None, value_norm=True)
+    td = normed.compute_targets(td.exclude(("agents", "advantage")))
+    stats = normed.value_norm
+    G = td["agents", "value_target"][td["agents", "mask"]]
+    torch.testing.assert_close(stats.normalize(G).mean(), torch.tensor(0.0), atol=1e-4, rtol=0)  # one update
+    out = normed(td)
+    crit = normed.critic_network(td.clone())
+    m = td["agents", "mask"]
+    z = stats.normalize
+    lv = masked_mean((z(td["agents", "value_target"]) - z(crit["state_value"].unsqueeze(-2))) ** 2, m)
+    torch.testing.assert_close(out["loss_value"], lv)

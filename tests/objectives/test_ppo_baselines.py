@@ -48,16 +48,81 @@ def hand_td():
 
 
 @pytest.mark.parametrize("cls", [MergeMAPPOLoss, MergeIPPOLoss])
-def test_gae_targets_by_hand_with_group_reward_and_absorbing_leaver(cls):
+@pytest.mark.parametrize(
+    "leavers, leaver_target",
+    [
+        # slot 0 leaves at t0; the state it left holds slot 1 alone, V = 7 there
+        ("group_value", 2 + 0.9 * 7),  # r + gamma V(state left)
+        # r + gamma ((1 - lmbda) V(state left) + lmbda T_1), the team's return T_1 = 2 + .9 * 8 = 9.2
+        ("team_return", 2 + 0.9 * (0.5 * 7 + 0.5 * 9.2)),
+        ("absorbing", 2.0),  # its return stops when it leaves
+    ],
+)
+def test_targets_by_hand_with_group_reward_under_each_leaver_rule(cls, leavers, leaver_target):
     critic = TensorDictModule(_Pass(), [("agents", "v")], [("agents", "state_value")])
-    loss = cls(make_actor(E, F, hidden=H, heads=4), critic, gamma=0.9, lmbda=0.5, normalize_advantage=False)
+    loss = cls(
+        make_actor(E, F, hidden=H, heads=4), critic, gamma=0.9, lmbda=0.5, normalize_advantage=False, leavers=leavers
+    )
     td = loss.compute_targets(hand_td())
-    # mean group reward r = (2, 2). Slot 0 t0 terminated: target = r = 2.
-    # Slot 1 t1: delta = 2 + .9*8 - 7 = 2.2; t0: delta = 2 + .9*7 - 6 = 2.3, A = 2.3 + .45*2.2 = 3.29
+    # mean group reward r = (2, 2). Slot 1 t1 (batch end): 2 + .9*8 = 9.2; t0: 2 + .9*(.5*7 + .5*9.2) = 9.29
     target = td["agents", "value_target"].squeeze(-1)
-    torch.testing.assert_close(target[0], torch.tensor([2.0, 9.29]))
-    torch.testing.assert_close(target[1, 1], torch.tensor(9.2))
-    torch.testing.assert_close(td["agents", "advantage"].squeeze(-1)[0], torch.tensor([-3.0, 3.29]))
+    torch.testing.assert_close(target[0], torch.tensor([leaver_target, 9.29]))
+    torch.testing.assert_close(target[1], torch.tensor([0.0, 9.2]))
+    torch.testing.assert_close(td["agents", "advantage"].squeeze(-1)[0], torch.tensor([leaver_target - 5, 3.29]))
+    torch.testing.assert_close(td["agents", "state_value"].squeeze(-1), torch.tensor([[5.0, 6.0], [0.0, 7.0]]))
+
+
+def test_a_leaver_into_an_empty_zone_takes_the_teams_return_through_the_empty_steps():
+    # slot 0 alone leaves at t0, the zone is empty at t1, a new agent enters at t2 (value 4 there),
+    # the batch ends at t2 with next value 6; rewards (scaled) t0: 1, t2: 3 (t1: none, no agent)
+    mask = torch.tensor([[True], [False], [True]])
+    td = TensorDict(
+        {
+            "agents": TensorDict({"mask": mask, "v": torch.tensor([[5.0], [0.0], [4.0]]).unsqueeze(-1)}, (3, 1)),
+            "next": TensorDict(
+                {
+                    "agents": TensorDict(
+                        {
+                            "reward": torch.tensor([[1.0], [9.0], [3.0]]).unsqueeze(-1),
+                            "done": torch.tensor([[True], [False], [False]]).unsqueeze(-1),
+                            "mask": torch.tensor([[False], [True], [True]]),
+                            "v": torch.tensor([[0.0], [4.0], [6.0]]).unsqueeze(-1),
+                        },
+                        (3, 1),
+                    ),
+                    "done": torch.zeros(3, 1, dtype=torch.bool),
+                    "terminated": torch.zeros(3, 1, dtype=torch.bool),
+                },
+                [3],
+            ),
+        },
+        [3],
+    )
+    critic = TensorDictModule(_Pass(), [("agents", "v")], [("agents", "state_value")])
+    for leavers, expected in [
+        # t1 -> t2: the zone at t2 holds the new agent (V 4); T_2 = 3 + .9*6 = 8.4, T_1 = 0 + .9*(.5*4 + .5*8.4)
+        # = 5.58; the state slot 0 left (t1) is empty: its value is T_1 (lambda 1 through the empty step)
+        ("group_value", 1 + 0.9 * 5.58),
+        ("team_return", 1 + 0.9 * 5.58),
+        ("absorbing", 1.0),
+    ]:
+        loss = MergeMAPPOLoss(
+            make_actor(E, F, hidden=H, heads=4),
+            critic,
+            gamma=0.9,
+            lmbda=0.5,
+            normalize_advantage=False,
+            leavers=leavers,
+        )
+        out = loss.compute_targets(td.clone())
+        torch.testing.assert_close(out["agents", "value_target"][0, 0, 0], torch.tensor(expected))
+        torch.testing.assert_close(out["agents", "value_target"][2, 0, 0], torch.tensor(8.4))
+
+
+def test_an_unknown_leaver_rule_is_refused():
+    critic = TensorDictModule(_Pass(), [("agents", "v")], [("agents", "state_value")])
+    with pytest.raises(ValueError, match="leavers must be one of"):
+        MergeMAPPOLoss(make_actor(E, F, hidden=H, heads=4), critic, leavers="vanish")
 
 
 def test_individual_reward_option():
@@ -69,9 +134,22 @@ def test_individual_reward_option():
         lmbda=0.5,
         group_reward="none",
         normalize_advantage=False,
+        leavers="absorbing",
     )
     td = loss.compute_targets(hand_td())
-    torch.testing.assert_close(td["agents", "value_target"][0, 0, 0], torch.tensor(1.0))
+    # own rewards: slot 0 gets 1 and leaves; slot 1 gets 3 then 2: 3 + .9*(.5*7 + .5*(2 + .9*8))
+    torch.testing.assert_close(td["agents", "value_target"][0, :, 0], torch.tensor([1.0, 10.29]))
+
+
+def test_group_reward_none_is_reachable_from_the_config_for_the_baselines_only():
+    from merge_rl.composition import compose
+    from merge_rl.config import ConfigError
+
+    assert compose(["algo=mappo", "algo.group_reward=none"]).algo.group_reward == "none"
+    with pytest.raises(ConfigError, match="algo.group_reward=none is for algo=mappo"):
+        compose(["algo.group_reward=none"])
+    with pytest.raises(Exception, match="algo.leavers"):  # Hydra refuses a value outside the enum
+        compose(["algo=ippo", "algo.leavers=vanish"])
 
 
 def traj(batch=(2, 5), seed=0):
@@ -168,13 +246,28 @@ def test_value_net_on_the_active_slots_equals_every_slot(centralised):
 
 
 @pytest.mark.parametrize("factory", [make_mappo_loss, make_ippo_loss])
-def test_targets_without_vmap_equal_torchrls_vmapped_ones(factory):
-    """compute_targets calls the value net outside vmap (``deactivate_vmap``): TorchRL's vmapped
-    call gives the same targets."""
+def test_absorbing_leavers_give_torchrls_multiagent_gae_targets(factory):
+    """``leavers="absorbing"`` is TorchRL's ``MultiAgentGAE`` with a leaver's slot terminated: the
+    same targets on the active slots (data where an active agent that does not leave is active
+    at the next step and the next observation is the following step's, as in the env's data)."""
+    from torchrl.objectives.utils import ValueEstimators
+
     _, loss, td = loss_and_rollout(factory)
-    assert loss.value_estimator.deactivate_vmap
+    for key in ("ego", "neighbours", "neighbour_mask", "mask", "action_mask"):
+        td["next", "agents", key][:, :-1] = td["agents", key][:, 1:]  # batch [2, T]
+    mask, done = td["agents", "mask"], td["next", "agents", "done"]
+    done |= (mask & ~td["next", "agents", "mask"]).unsqueeze(-1)
+    td["next", "agents", "terminated"] = done.clone()
+    loss.leavers = "absorbing"
     ours = loss.compute_targets(td.clone())
-    loss.value_estimator.deactivate_vmap = False
-    theirs = loss.compute_targets(td.clone())
-    for key in ("state_value", "value_target", "advantage"):
-        torch.testing.assert_close(ours["agents", key], theirs["agents", key], atol=1e-5, rtol=1e-4)
+    gae = td.clone()
+    reward = gae["next", "agents", "reward"] * loss.reward_scale
+    group = torch.where(mask.unsqueeze(-1), reward, 0).sum(-2, keepdim=True) / mask.sum(-1)[..., None, None]
+    gae["next", "agents", "gae_reward"] = group.expand_as(reward)
+    gae["next", "agents", "gae_done"] = done
+    gae["next", "agents", "gae_terminated"] = done.clone()
+    loss.set_keys(reward=("agents", "gae_reward"), done=("agents", "gae_done"), terminated=("agents", "gae_terminated"))
+    loss.make_value_estimator(ValueEstimators.MAGAE, gamma=loss.target_gamma, lmbda=loss.target_lmbda)
+    loss.value_estimator(gae)
+    for key in ("state_value", "value_target"):
+        torch.testing.assert_close(ours["agents", key][mask], gae["agents", key][mask], atol=1e-5, rtol=1e-4)
