@@ -47,7 +47,7 @@ def train(overrides: list[str] | None = None) -> dict:
     return _train(compose_unvalidated(overrides), overrides=list(overrides or []))
 
 
-def load_policy(path, *, greedy: bool = True, which: str = "best"):
+def load_policy(path, *, greedy: bool = True, which: str = "chosen"):
     """The trained actor of a checkpoint or run folder (see :func:`merge_rl.training.policy.load_policy`)."""
     from merge_rl.training.policy import load_policy as _load
 

@@ -414,6 +414,12 @@ class Advantage(str, Enum):
     group_value = "group_value"  # A_i = G_i - V(s): the ablation without the baseline
 
 
+class CheckpointChoice(str, Enum):
+    chosen = "chosen"  # the latest, unless an earlier one is better by a paired interval (training.checkpoints)
+    best = "best"  # the highest score of logger.best_by
+    latest = "latest"
+
+
 class CriticLoss(str, Enum):
     l2 = "l2"  # mean squared error (ML-Agents, TorchRL's default)
     smooth_l1 = "smooth_l1"  # Huber (MAPPO's reference code, delta 1 on the normalised target under value_norm)
@@ -788,6 +794,9 @@ class EvalConfig:
     # for `trained`: checkpoint file or run folder; None = <repo>/pretrained/poca (pretrained/cooperative
     # with env.actions=cooperative)
     checkpoint: Optional[str] = None
+    # which checkpoint of a run folder: chosen (the latest unless an earlier one is better by a paired
+    # interval on the validation seeds; one line says which and why), best (by logger.best_by) or latest
+    which: CheckpointChoice = CheckpointChoice.chosen
     seeds: list[int] = field(default_factory=lambda: list(range(1000, 1010)))  # held out (training uses small seeds)
     demand: list[str] = field(default_factory=lambda: ["low", "medium", "high"])  # keys of env.demand_levels_vph
     episodes: int = 1  # episodes per (policy, demand, seed); env.set_seed(seed) once, then consecutive episodes
@@ -807,6 +816,7 @@ class EvalConfig:
 
     def validate(self) -> None:
         sync_env_groups(self)
+        _one_of("which", self.which, CheckpointChoice)
         if self.policies is None:
             self.policies = default_policies(self.env)
             shipped = default_checkpoint(self.env)

@@ -46,7 +46,15 @@ from omegaconf import OmegaConf
 from tqdm.auto import tqdm
 
 from merge_rl.composition import compose
-from merge_rl.config import TRAINED_POLICIES, ConfigError, EnvConfig, EvalConfig, RuleConfig, default_checkpoint
+from merge_rl.config import (
+    TRAINED_POLICIES,
+    CheckpointChoice,
+    ConfigError,
+    EnvConfig,
+    EvalConfig,
+    RuleConfig,
+    default_checkpoint,
+)
 from merge_rl.envs import MergeEnv
 from merge_rl.evaluation.plotting import comparison_chart, time_space_diagram
 from merge_rl.evaluation.summary import HEADLINE_KEYS, SUMMARY_KEYS, aggregate, episode_summary
@@ -90,7 +98,7 @@ def checkpoint_path(cfg: EvalConfig) -> Path:
             f"checkpoint: {what} {str(path)!r} does not exist; pass checkpoint=PATH (a checkpoint "
             "or run folder) or leave `trained` out of policies"
         )
-    return resolve_checkpoint(path)
+    return resolve_checkpoint(path, CheckpointChoice(cfg.which).value)
 
 
 def checkpoint_env(path: Path) -> EnvConfig:

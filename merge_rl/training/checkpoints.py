@@ -54,12 +54,54 @@ class DurableCheckpoint(Checkpoint):
         fsync_path(destination.parent)  # the rename
 
 
-def resolve_checkpoint(path: str | Path, which: str = "best", field: str = "checkpoint") -> Path:
+#: the per-seed validation returns a checkpoint's metadata holds under ``logger.best_by=validation``
+VALIDATION_RETURNS = "validation_returns"
+WHICH = ("chosen", "best", "latest")
+
+
+def choose_checkpoint(folder: Path) -> tuple[Path, str]:
+    """``(checkpoint, why)``: the latest checkpoint of ``folder``, unless an earlier one scored
+    better on the same validation seeds by a paired 95% t-interval of the per-seed returns that
+    lies above zero (the seeds' traffic is the same for every checkpoint, so pairing removes it).
+
+    Where checkpoints differ by noise alone the latest is kept: the policy a run ends with, not the
+    luckiest draw. Without per-seed validation scores (``logger.best_by=episode_reward``: training's
+    episodes meet other traffic at every checkpoint, so their scores cannot be paired) the latest.
+    """
+    from merge_rl.evaluation.stats import mean_ci95  # scipy is imported lazily there
+
+    rotation = CheckpointRotation(folder, keep_last=1, keep_best=("episode_reward", "max"))
+    latest = rotation.latest()
+    if latest is None:
+        raise FileNotFoundError(folder)
+    step = lambda p: Checkpoint.manifest(p).get("metadata", {}).get("counters", {}).get("frames", "?")  # noqa: E731
+    scores = {p: Checkpoint.manifest(p).get("metadata", {}).get(VALIDATION_RETURNS) for p in rotation.checkpoints()}
+    ours = scores.get(latest)
+    if not ours:
+        return latest, f"the latest (step {step(latest)}): its run holds no per-seed validation scores to compare"
+    earlier = {p: s for p, s in scores.items() if p != latest and s and len(s) == len(ours)}
+    if not earlier:
+        return latest, f"the latest (step {step(latest)}): no earlier checkpoint scored on the same seeds"
+    best = max(earlier, key=lambda p: sum(earlier[p]))
+    diff, half = mean_ci95(b - a for a, b in zip(ours, earlier[best]))
+    interval = f"return {diff:+.3g}, 95% CI ({diff - half:+.3g}, {diff + half:+.3g}) over {len(ours)} validation seeds"
+    if half == half and diff - half > 0:  # NaN half width (one seed) never switches
+        return best, f"step {step(best)}, better than the latest (step {step(latest)}) by a paired {interval}"
+    return latest, (
+        f"the latest (step {step(latest)}): the best earlier one (step {step(best)}) is not better by a paired {interval}"
+    )
+
+
+def resolve_checkpoint(path: str | Path, which: str = "chosen", field: str = "checkpoint") -> Path:
     """A checkpoint path from a checkpoint, a run folder or its ``checkpoints/`` folder.
 
-    ``which``: ``"best"`` (highest episode reward, the default) or ``"latest"``; ``field`` names
-    the option in the error message when nothing is found.
+    ``which``: ``"chosen"`` (the default; :func:`choose_checkpoint`, with one line saying which and
+    why), ``"best"`` (the highest score of ``logger.best_by``: noise where checkpoints differ by
+    noise alone) or ``"latest"``; ``field`` names the option in the error message when nothing is
+    found.
     """
+    if which not in WHICH:
+        raise ConfigError(f"which must be one of {WHICH}, got {which!r}")
     path = Path(path)
     if Checkpoint.is_checkpoint(path):
         return path
@@ -67,11 +109,14 @@ def resolve_checkpoint(path: str | Path, which: str = "best", field: str = "chec
     if not folder.is_dir():  # a file that is not a checkpoint (torchrl would raise NotADirectoryError)
         raise ConfigError(f"{field}: {str(path)!r} is neither a checkpoint nor a folder holding checkpoints")
     rotation = CheckpointRotation(folder, keep_last=1, keep_best=("episode_reward", "max"))
-    found = rotation.best() if which == "best" else rotation.latest()
-    found = found or rotation.latest()
-    if found is None:
+    if rotation.latest() is None:
         raise ConfigError(f"{field}: no checkpoint found at {str(path)!r}")
-    return found
+    if which == "chosen":
+        found, why = choose_checkpoint(folder)
+        print(f"{field}: {found} chosen, {why}")
+        return found
+    found = rotation.best() if which == "best" else rotation.latest()
+    return found or rotation.latest()
 
 
 def stored_config(path: Path) -> dict:

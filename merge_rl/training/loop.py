@@ -71,6 +71,7 @@ from merge_rl.models import rollout_policy
 from merge_rl.objectives import build_learner
 from merge_rl.training.checkpoints import (
     CHECKPOINTS,
+    VALIDATION_RETURNS,
     DurableCheckpoint,
     checkpoint_config,
     resolve_checkpoint,
@@ -224,9 +225,12 @@ def train(
                 record.update(evaluate_greedy(actor, cfg))
             last = counters["frames"] + c.frames_per_batch > c.total_frames
             save = counters["iteration"] % cfg.logger.checkpoint_every == 0 or last
+            per_seed = None
             if save and validating:  # the checkpoint about to be written, scored on the validation seeds
                 t0 = time.perf_counter()
-                record.update(validate(actor, cfg), validate_s=time.perf_counter() - t0)
+                scored = validate(actor, cfg)
+                per_seed = scored.pop(VALIDATION_RETURNS)
+                record.update(scored, validate_s=time.perf_counter() - t0)
                 score = record["validation_return"]
             record["wall_s"] = time.perf_counter() - start
             log_iteration(logger, bar, history, record, counters, batch.numel())
@@ -238,6 +242,7 @@ def train(
                         "counters": dict(counters),
                         "episode_reward": score,
                         "scored_by": BestBy(cfg.logger.best_by).value,
+                        **({VALIDATION_RETURNS: per_seed} if per_seed else {}),
                     },
                 )
             t_collect = time.perf_counter()
@@ -449,7 +454,7 @@ def evaluate_greedy(actor, cfg: Config) -> dict[str, float]:
 def validate(actor, cfg: Config) -> dict[str, float]:
     """The checkpoint score of ``logger.best_by=validation``: ``validation_return``, the mean team
     return per episode on ``cfg.logger.eval_seeds`` (the quantity training maximises), plus
-    ``validation_mean_delay_s``. The policy acts as the evaluation's default trained policy does:
+    ``validation_mean_delay_s`` and the per-seed returns (``validation_returns``). The policy acts as the evaluation's default trained policy does:
     sampling under ``env.actions=cooperative`` (``trained_sampled``), greedy otherwise; the draws are
     seeded by each seed, so every checkpoint meets the same traffic and random stream."""
     sampled = cfg.env.actions == ActionSet.cooperative
@@ -458,7 +463,11 @@ def validate(actor, cfg: Config) -> dict[str, float]:
         episodes = _eval_episodes(rollout_policy(actor), cfg, seeded=True)
     returns = [float(team_rewards(r).sum()) for r in episodes]
     delays = [episode_summary(r.get(("next", "metrics")), cfg.env.episode_s)["mean_delay_s"] for r in episodes]
-    return {"validation_return": sum(returns) / len(returns), "validation_mean_delay_s": sum(delays) / len(delays)}
+    return {
+        "validation_return": sum(returns) / len(returns),
+        "validation_mean_delay_s": sum(delays) / len(delays),
+        VALIDATION_RETURNS: returns,  # per seed, in the checkpoint's metadata: the paired choice of a checkpoint
+    }
 
 
 def check_sumo_extra_args(env: EnvConfig) -> None:

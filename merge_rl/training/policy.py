@@ -13,13 +13,15 @@ from merge_rl.objectives import build_learner
 from merge_rl.training.checkpoints import checkpoint_config, resolve_checkpoint
 
 
-def load_policy(path: str | Path, *, greedy: bool = True, which: str = "best"):
+def load_policy(path: str | Path, *, greedy: bool = True, which: str = "chosen"):
     """The trained actor of ``path`` (checkpoint or run folder) as a TensorDict module.
 
     It reads the env's ``("agents", ...)`` observation keys and writes ``("agents","action")``;
     greedy (argmax) by default, sampling with ``greedy=False`` (an explicit
     ``set_exploration_type`` context, as collectors set, takes precedence). The model is rebuilt from the
-    config stored in the checkpoint, so no config needs to be passed.
+    config stored in the checkpoint, so no config needs to be passed. ``which`` picks a run's
+    checkpoint (:func:`~merge_rl.training.checkpoints.resolve_checkpoint`: ``"chosen"``, ``"best"``,
+    ``"latest"``).
     """
     ckpt_path = resolve_checkpoint(path, which)
     cfg = checkpoint_config(ckpt_path)
