@@ -250,8 +250,9 @@ def test_validation_scores_every_checkpoint_without_changing_training(smoke_run,
         meta = Checkpoint.manifest(ckpt)["metadata"]
         assert meta["scored_by"] == "validation"
         assert meta["episode_reward"] == pytest.approx(scores[meta["counters"]["frames"]])
-        assert len(meta["validation_returns"]) == 2  # per seed (logger.eval_seeds [900, 901])
-        assert sum(meta["validation_returns"]) / 2 == pytest.approx(meta["episode_reward"])
+        per_seed = meta["validation_returns"]  # one per logger.eval_seeds seed
+        assert len(per_seed) == len(compose(["experiment=smoke"]).logger.eval_seeds)
+        assert sum(per_seed) / len(per_seed) == pytest.approx(meta["episode_reward"])
     best = max(scores, key=lambda step: (scores[step], step))
     assert Checkpoint.manifest(resolve_checkpoint(run_dir, "best"))["metadata"]["counters"]["frames"] == best
 
