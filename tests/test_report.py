@@ -109,3 +109,17 @@ def test_paired_comparison_with_the_best_rule_or_a_named_reference():
         paired_comparison(table, "nope", demand="high")
     with pytest.raises(ValueError, match="shares seeds"):
         paired_comparison(table, "trained_sampled", demand="high", reference="missing")
+
+
+def test_across_seeds_gives_rliables_iqm_and_probability_of_improvement_with_intervals():
+    from merge_rl.evaluation.stats import across_seeds
+
+    # [runs, tasks]: x is better than y on every run and task; z equals y
+    x = [[1.0, 2.0], [1.5, 2.5], [1.2, 2.2], [9.0, 9.0]]
+    y = [[0.5, 1.0], [0.6, 1.2], [0.4, 0.9], [0.5, 1.1]]
+    out = across_seeds({"x": x, "y": y, "z": y}, [("x", "y"), ("z", "y")], reps=200)
+    point, lo, hi = out["iqm"]["x"]
+    assert point == pytest.approx(2.05)  # the mean of the middle half of the 8 scores: 1.5, 2.0, 2.2, 2.5
+    assert lo <= point <= hi
+    assert out["improvement"]["x > y"] == (1.0, 1.0, 1.0)
+    assert out["improvement"]["z > y"][0] == pytest.approx(0.5)  # ties count half

@@ -84,3 +84,40 @@ def paired_comparison(
         "diff_ci95": (d_mean - d_half, d_mean + d_half),
         "by_seed": {policy: ours, ref: candidates[ref]},
     }
+
+
+def across_seeds(
+    scores: Mapping[str, Sequence[Sequence[float]]],
+    pairs: Sequence[tuple[str, str]] = (),
+    *,
+    reps: int = 2000,
+    seed: int = 0,
+) -> dict:
+    """The field's across-seed summary (Agarwal et al. 2021, ``rliable``): per algorithm the
+    interquartile mean of its ``[runs, tasks]`` scores (higher is better) with a stratified
+    bootstrap 95% interval, and for each ``(x, y)`` of ``pairs`` the probability that a run of
+    ``x`` beats one of ``y`` on a task, with its interval. Returns ``{"iqm": {name: (point, lo,
+    hi)}, "improvement": {"x > y": (point, lo, hi)}}``."""
+    import warnings
+
+    import numpy as np
+    from rliable import library as rly
+    from rliable import metrics
+
+    def triple(point, ci) -> tuple[float, float, float]:
+        lo, hi = np.ravel(ci)[:2]
+        return float(np.ravel(point)[0]), float(lo), float(hi)
+
+    arrays = {k: np.asarray(v, dtype=float) for k, v in scores.items()}
+    state = np.random.RandomState(seed)
+    with warnings.catch_warnings():  # arch's notice that RandomState will give way to Generator
+        warnings.simplefilter("ignore", FutureWarning)
+        point, ci = rly.get_interval_estimates(arrays, metrics.aggregate_iqm, reps=reps, random_state=state)
+        out = {"iqm": {k: triple(point[k], ci[k]) for k in arrays}, "improvement": {}}
+        if pairs:
+            paired = {f"{x} > {y}": (arrays[x], arrays[y]) for x, y in pairs}
+            p_point, p_ci = rly.get_interval_estimates(
+                paired, metrics.probability_of_improvement, reps=reps, random_state=state
+            )
+            out["improvement"] = {k: triple(p_point[k], p_ci[k]) for k in paired}
+    return out
