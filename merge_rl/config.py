@@ -220,7 +220,13 @@ def _mtime(path: str) -> float:
 
 @functools.lru_cache(maxsize=32)
 def _cached_road(net: str, mtime: float, routes, shares, zone_downstream_m: float) -> Road:
-    return build_road(net, routes, shares, zone_downstream_m)
+    road = build_road(net, routes, shares, zone_downstream_m)
+    if road.unreached:  # once per road and process (cached): worth knowing, not an error
+        lanes = ", ".join(repr(x) for x in road.unreached)
+        print(
+            f"merge_rl: info: lanes {lanes} of the route edges are reached by no route: not the road's", file=sys.stderr
+        )
+    return road
 
 
 @dataclass

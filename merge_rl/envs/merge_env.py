@@ -73,6 +73,9 @@ MERGE_ACTIONS = ("keep", "merge")
 COOPERATIVE_ACTIONS = ("keep", "merge", "keep_ease_off", "merge_ease_off")  # index = lane + 2 * ease
 RL_LANE_CHANGE_MODE = 512  # no own lane-change decisions; TraCI requests respect safety gaps
 DEFAULT_LANE_CHANGE_MODE = 1621  # SUMO's default (LC2013 decides)
+# off merging lanes, where routes split or lanes lead off them: SUMO's strategic changes (to keep the
+# route, e.g. onto an off-ramp) unless a TraCI request says otherwise; requests keep safety gaps
+ROUTE_LANE_CHANGE_MODE = 513
 
 METRICS = (
     "sim_time",  # simulation time at the end of the step [s]
@@ -294,6 +297,8 @@ class MergeEnv(EnvBase):
         road = self._read_road(ev, now)
         self.episode.road = road  # the latest read, for callbacks (evaluation's trajectory recorder)
         merges, failures = self._count_merges(ev, road)
+        if self._rl and self.road.route_lane_changes:
+            self._keep_routes(road)
         acting, leaving, nxt, overflow = self._update_slots(road)
         counts = self._count_step(now)
         # one vectorised pass over the AVs that need an observation (next) or a reward (acting)
@@ -386,6 +391,16 @@ class MergeEnv(EnvBase):
                 else:
                     merges += 1
         return merges, failures
+
+    def _keep_routes(self, road: "_Road") -> None:
+        """AVs off merging lanes change lanes for their route themselves (an exit, a diverge): the
+        merge stays the policy's, keeping the route SUMO's."""
+        kept, overflow = self.episode.route_kept, self.episode.overflow
+        for i in np.flatnonzero(road.av & ~road.merging).tolist():
+            vid = road.ids[i]
+            if vid not in kept and vid not in overflow:  # an overflowing AV has all of LC2013 already
+                kept.add(vid)
+                self.session.set_lane_change_mode(vid, ROUTE_LANE_CHANGE_MODE)
 
     def _update_slots(self, road: "_Road"):
         """Acting at t -> continuing or leaving (left the zone or vanished); then new AVs take slots.
@@ -599,6 +614,7 @@ class _Episode:
         self.hold_m = np.full(n_slots, np.inf)  # a merge is legal within this distance of the merge point
         self.rng = np.random.default_rng([seed, 7])  # draws the holds (its own stream: demand untouched)
         self.overflow: set[str] = set()  # AVs that found no slot (left to SUMO)
+        self.route_kept: set[str] = set()  # AVs off merging lanes that keep their route themselves
         self.right_unmerged: set[str] = set()  # vehicles on the ending lane, not merged yet
         self.depart_time: dict[str, float] = {}
         self.delay = delay or DelayLedger({})  # every due vehicle's delay (envs/delay.py)

@@ -1,15 +1,23 @@
 """The road as data: a frozen :class:`Road` read with sumolib from any SUMO network and its routes.
 
-Everything that reads geometry reads it here: which lanes *end* (no onward connection along their
-route) or *join* (two lanes feed one successor lane: a junction merge), the merge points, the
-lane change that merges (toward the lane that continues, either side) or moves over (away from a
-merging lane), the controlled zone, and the route coordinate ``s``: the distance along the
-routes, from lane positions and lane lengths, never x / y. Routes converge: ``s`` is aligned on
-their shared exit and shifted so that the furthest entry is 0; an edge's lanes share one ``s``
-(a lane's position is scaled to the mean lane length of its edge, so a bend's inner and outer
-lanes line up). A connection through a junction adds its internal lane's length, except SUMO's
-0.1 m stand-in for a zero-length connection, which counts 0 (so a straight road's ``s`` is its
-lane lengths' sum).
+Everything that reads geometry reads it here: which lanes *end* (no onward connection along
+their routes) or *join* (two lanes feed one successor lane: a junction merge), the merge points, the
+lane change that merges or moves over (away from a merging lane), the controlled zone, and the
+route coordinate ``s``: the distance along the routes, from lane positions and lane lengths, never
+x / y. Routes may join (several entries) and split (different exits); ``s`` is aligned along every
+pair of consecutive route edges from the first route's exit and shifted so that the furthest entry
+is 0; an edge's lanes share one ``s`` (a lane's position is scaled to the mean lane length of its
+edge, so a bend's inner and outer lanes line up). A connection through a junction adds its
+internal lane's length, except SUMO's 0.1 m stand-in for a zero-length connection, which counts 0
+(so a straight road's ``s`` is its lane lengths' sum).
+
+A route's vehicles can be on its first edge's lanes that do not leave it, on the lanes connections
+lead into from those, and on lanes beside those that carry the route on; a lane of a route edge
+that no route reaches is not the road's (:attr:`Road.unreached`). A lane whose onward connections
+all leave the routes is an *exit*, not a merge: its vehicles keep their route by SUMO's own lane
+changes. Merges come in stages: a lane merges toward the nearest lane of its edge that outlasts it
+(one that continues, or one that merges later), so a two-lane ramp narrowing to one, or a 4 -> 2 -> 1
+lane drop, merges lane by lane, each stage with its own merge point.
 
 ``lateral`` numbers the lanes across the road, 0 the rightmost of any edge, equal along a
 connection: the observation's lane offsets. A lane that must merge (it ends or joins, or feeds
@@ -60,7 +68,7 @@ class Lane:
     length: float  # counted length along the route [m]
     scale: float  # s = s0 + lane position x scale
     lateral: int  # lane across the road, 0 = rightmost of any edge
-    kind: str  # "ends" | "joins" | "continues" | "internal"
+    kind: str  # "ends" | "joins" | "exit" (leads only off the routes) | "continues" | "internal"
     merging: bool  # must still merge (ends / joins, or leads to such a lane)
     merge_s: float  # s of the merge point its vehicles drive toward
     in_zone: bool  # AVs on it are agents
@@ -85,6 +93,8 @@ class Road:
     entry_lanes: tuple[tuple[int, int, bool], ...] = ()  # (route, lane index on its first edge, merging)
     table: np.ndarray = field(default=None, repr=False)  # [lanes, LANE_COLUMNS] float64
     lane_row: Mapping[str, int] = field(default_factory=dict, repr=False)  # lane id -> row of table
+    unreached: tuple[str, ...] = ()  # lanes of route edges that no route's vehicle can be on (not the road's)
+    route_lane_changes: bool = False  # routes split or a lane leads off them: keeping a route takes lane changes
 
     @property
     def zone_lanes(self) -> list[Lane]:
@@ -157,10 +167,8 @@ def build_road(
     net = read_network(net_file)
     routes = tuple(tuple(str(e) for e in r) for r in routes)
     _check_routes(net, routes)
-    if route_shares is None:
-        counts = [len(car_lanes(net.getEdge(r[0]))) for r in routes]
-        shares = tuple(c / sum(counts) for c in counts)
-    else:
+    shares = None  # by entry lanes (the builder counts them)
+    if route_shares is not None:
         if len(route_shares) != len(routes):
             raise RoadError(
                 f"road.route_shares has {len(route_shares)} entries for {len(routes)} routes: give one per route"
@@ -173,11 +181,11 @@ def build_road(
 
 def _check_routes(net, routes) -> None:
     if not routes:
-        raise RoadError("road.routes is empty: give at least one route, a list of edge ids from an entry to the exit")
+        raise RoadError("road.routes is empty: give at least one route, a list of edge ids from an entry to an exit")
     edges = sorted(e.getID() for e in net.getEdges(withInternal=False))
     for k, route in enumerate(routes):
         if not route:
-            raise RoadError(f"road.routes[{k}] is empty: give the edge ids from an entry to the exit")
+            raise RoadError(f"road.routes[{k}] is empty: give the edge ids from an entry to an exit")
         for e in route:
             if not net.hasEdge(e) or e.startswith(":"):
                 near = ", ".join(edges[:12]) + (", ..." if len(edges) > 12 else "")
@@ -185,87 +193,120 @@ def _check_routes(net, routes) -> None:
         for a, b in zip(route, route[1:]):
             if net.getEdge(b) not in net.getEdge(a).getOutgoing():
                 raise RoadError(f"road.routes[{k}] is not connected: no lane of edge {a!r} leads to edge {b!r}")
-    exits = {r[-1] for r in routes}
-    if len(exits) > 1:
-        raise RoadError(
-            f"road.routes end on different edges {sorted(exits)}: every route must end on the same exit edge"
-        )
+        if len(set(route)) < len(route):
+            raise RoadError(f"road.routes[{k}] passes an edge twice: give a route without a loop")
 
 
 class _Builder:
-    """One pass over the routes' edges, from the exit upstream (see the module docstring)."""
+    """One pass over the routes' edges, from the exits upstream (see the module docstring)."""
 
     def __init__(self, net, net_file, routes, shares, zone_downstream_m):
         self.net, self.net_file, self.routes, self.shares = net, net_file, routes, shares
         self.zone_downstream_m = zone_downstream_m
-        self.next_edge: dict[str, str | None] = {}
+        self.succ: dict[str, list[str]] = {}  # edge -> the edges routes take after it (several: a diverge)
+        self.ends_here: set[str] = {r[-1] for r in routes}  # some route leaves the network at its end
         for r in routes:
             for a, b in zip(r, (*r[1:], None)):
-                if self.next_edge.setdefault(a, b) != b:
-                    raise RoadError(
-                        f"edge {a!r} leads to {self.next_edge[a]!r} on one route and to {b!r} on "
-                        "another: routes may join but not split"
-                    )
-        # edges from the exit upstream: each after every edge it leads to
+                nxt = self.succ.setdefault(a, [])
+                if b is not None and b not in nxt:
+                    nxt.append(b)
+        depth: dict[str, int] = {}
+
+        def hops(e: str, path: tuple = ()) -> int:  # the most edges from e to an exit
+            if e in path:
+                raise RoadError(f"road.routes form a loop through edge {e!r}: routes may join and split, not loop")
+            if e not in depth:
+                depth[e] = 1 + max((hops(n, (*path, e)) for n in self.succ[e]), default=-1)
+            return depth[e]
+
+        # edges from the exits upstream: each after every edge it leads to
         self.order: list[str] = []
-        seen = set()
         for r in routes:
             for e in reversed(r):
-                if e not in seen:
-                    seen.add(e)
+                if e not in self.order:
                     self.order.append(e)
-        self.order.sort(key=self._hops_to_exit)
+        self.order.sort(key=hops)
 
-    def _hops_to_exit(self, edge: str) -> int:
-        n, e = 0, edge
-        while self.next_edge.get(e) is not None:
-            e, n = self.next_edge[e], n + 1
-        return n
-
-    def _conns(self, lane, to_edge: str | None):
-        if to_edge is None:
-            return []
+    def _conns(self, lane, to_edges, reached=None):
+        """``lane``'s connections into car lanes of ``to_edges`` (and of ``reached`` lanes, if given)."""
         return [
             c
             for c in lane.getOutgoing()
-            if c.getToLane().getEdge().getID() == to_edge and c.getToLane().allows("passenger")
+            if c.getToLane().getEdge().getID() in to_edges
+            and c.getToLane().allows("passenger")
+            and (reached is None or c.getToLane().getID() in reached)
         ]
+
+    def _reach(self) -> list[set[str]]:
+        """Per route, the lanes its vehicles can be on: its first edge's lanes that do not leave it, the
+        lanes connections lead into from those, and lanes beside them that carry the route on."""
+        out = []
+        for r in self.routes:
+            mine: set[str] = set()
+            here: set[str] = set()
+            for k, e in enumerate(r):
+                nxt = r[k + 1] if k + 1 < len(r) else None
+                lanes = car_lanes(self.net.getEdge(e))
+                on = {x.getID() for x in lanes if nxt is None or self._conns(x, (nxt,))}  # lead on along r
+                if k == 0:
+                    here = {
+                        x.getID()
+                        for x in lanes
+                        if x.getID() in on or not any(c.getToLane().allows("passenger") for c in x.getOutgoing())
+                    }
+                else:
+                    here = {c.getToLane().getID() for lid in here for c in self._conns(self.net.getLane(lid), (e,))}
+                grown = True
+                while grown:  # lane changes onto lanes that carry the route on
+                    grown = False
+                    for i, x in enumerate(lanes):
+                        near = {y.getID() for y in lanes[max(0, i - 1) : i + 2]}
+                        if x.getID() not in here and x.getID() in on and near & here:
+                            here.add(x.getID())
+                            grown = True
+                mine |= here
+            out.append(mine)
+        return out
 
     def road(self) -> Road:
         net = self.net
-        # -- s: edge starts, from the exit upstream
-        s0: dict[str, float] = {}
-        for e in self.order:
-            nxt = self.next_edge[e]
-            edge = net.getEdge(e)
-            if nxt is None:
-                s0[e] = 0.0
-                continue
+        reach = self._reach()
+        reached = set().union(*reach)
+        lanes_of = {e: [x for x in car_lanes(net.getEdge(e)) if x.getID() in reached] for e in self.order}
+        unreached = tuple(x.getID() for e in self.order for x in car_lanes(net.getEdge(e)) if x.getID() not in reached)
+        # -- s: edge starts, aligned along every pair of consecutive route edges from the first exit
+        length = {e: _edge_length(net.getEdge(e)) for e in self.order}
+        pairs = [(e, n) for e in self.order for n in self.succ[e]]
+
+        def gap(e: str, n: str) -> float:  # the mean internal length from e into n
             vias = [
                 _counted(net.getLane(c.getViaLaneID()).getLength()) if c.getViaLaneID() else 0.0
-                for lane in car_lanes(edge)
-                for c in self._conns(lane, nxt)
+                for lane in car_lanes(net.getEdge(e))
+                for c in self._conns(lane, (n,))
             ]
-            gap = float(np.mean(vias)) if vias else 0.0
-            s0[e] = s0[nxt] - gap - _edge_length(edge)
+            return float(np.mean(vias)) if vias else 0.0
+
+        s0 = _align({self.routes[0][-1]: 0.0}, pairs, lambda e, n: -(gap(e, n) + length[e]))
         shift = -min(s0.values())
         s0 = {e: v + shift for e, v in s0.items()}
-        # -- lane kinds: ends / joins / continues
+        # -- lane kinds: ends / joins / exit / continues
         feeders: dict[str, list] = {}  # successor lane id -> lanes of route edges that connect into it
         for e in self.order:
-            for lane in car_lanes(net.getEdge(e)):
-                for c in self._conns(lane, self.next_edge[e]):
+            for lane in lanes_of[e]:
+                for c in self._conns(lane, self.succ[e], reached):
                     feeders.setdefault(c.getToLane().getID(), []).append((lane, c))
         kind: dict[str, str] = {}
         join_side: dict[str, int] = {}
+        join_edge: dict[str, str] = {}
         for e in self.order:
-            for lane in car_lanes(net.getEdge(e)):
-                if self.next_edge[e] is None:
-                    kind[lane.getID()] = "continues"
-                elif not self._conns(lane, self.next_edge[e]):
-                    kind[lane.getID()] = "ends"
+            for lane in lanes_of[e]:
+                on_it = [r for r, mine in zip(self.routes, reach) if lane.getID() in mine]
+                if self._conns(lane, self.succ[e], reached) or all(r[-1] == e for r in on_it):
+                    kind[lane.getID()] = "continues"  # onward, or where every route on it arrives
+                elif any(c.getToLane().allows("passenger") for c in lane.getOutgoing()):
+                    kind[lane.getID()] = "exit"  # it leads off the routes: not a merge
                 else:
-                    kind.setdefault(lane.getID(), "continues")
+                    kind[lane.getID()] = "ends"
         for target, fed in feeders.items():
             if len(fed) < 2:
                 continue
@@ -281,6 +322,7 @@ class _Builder:
             for lane, c in fed:
                 if lane is not main[0]:
                     kind[lane.getID()] = "joins"
+                    join_edge[lane.getID()] = c.getToLane().getEdge().getID()
                     same_edge = lane.getEdge() is main[0].getEdge()
                     join_side[lane.getID()] = (
                         (1 if lane.getIndex() < main[0].getIndex() else -1)
@@ -292,78 +334,89 @@ class _Builder:
                 "has no lane that ends or joins another on any route: there is no merge to control "
                 "(a merge is a lane without onward connection, or two lanes feeding one)"
             )
-        # -- merging lanes and their merge points, from the exit upstream
+        # -- merging lanes and their merge points, from the exits upstream
         merging: dict[str, bool] = {}
         merge_s: dict[str, float] = {}
         for e in self.order:
-            edge, nxt = net.getEdge(e), self.next_edge[e]
-            for lane in car_lanes(edge):
-                lid, conns = lane.getID(), self._conns(lane, nxt)
+            for lane in lanes_of[e]:
+                lid, conns = lane.getID(), self._conns(lane, self.succ[e], reached)
                 if kind[lid] == "ends":
-                    merging[lid], merge_s[lid] = True, s0[e] + _edge_length(edge)
+                    merging[lid], merge_s[lid] = True, s0[e] + length[e]
                 elif kind[lid] == "joins":
-                    merging[lid], merge_s[lid] = True, s0[nxt]
-                elif conns and all(merging.get(c.getToLane().getID(), False) for c in conns):
+                    merging[lid], merge_s[lid] = True, s0[join_edge[lid]]
+                elif kind[lid] != "exit" and conns and all(merging[c.getToLane().getID()] for c in conns):
                     merging[lid] = True  # leads only to a lane that must merge
                     merge_s[lid] = min(merge_s[c.getToLane().getID()] for c in conns)
                 else:
                     merging[lid] = False
         points = sorted({round(v, 6) for lid, v in merge_s.items() if kind[lid] in ("ends", "joins")})
         for e in self.order:
-            for lane in car_lanes(net.getEdge(e)):
+            for lane in lanes_of[e]:
                 if not merging[lane.getID()]:
                     ahead = [m for m in points if m >= s0[e] - 1e-6]
                     merge_s[lane.getID()] = ahead[0] if ahead else points[-1]
-        # -- lateral numbering, from the exit upstream
-        base: dict[str, int] = {}
-        for e in self.order:
-            edge, nxt = net.getEdge(e), self.next_edge[e]
-            if nxt is None:
-                base[e] = 0
-                continue
-            lateral_of = {}
-            for lane in car_lanes(edge):
-                for c in self._conns(lane, nxt):
-                    t = c.getToLane()
-                    lat = base[nxt] + t.getIndex()
-                    if kind[lane.getID()] == "joins" and lane.getEdge() is not t.getEdge():
-                        lat -= join_side[lane.getID()]
-                        if any(kind[x.getID()] == "continues" for x in car_lanes(edge)):
+
+        # -- lateral numbering, aligned along the route edges from the first exit
+        def offset(e: str, n: str) -> int:  # lateral of e's lane 0 minus n's, by vote of the connections
+            votes: dict[int, int] = {}
+            edge_continues = any(kind[x.getID()] == "continues" for x in lanes_of[e])
+            for lane in lanes_of[e]:
+                for c in self._conns(lane, (n,), reached):
+                    d = c.getToLane().getIndex() - lane.getIndex()
+                    if kind[lane.getID()] == "joins":
+                        d -= join_side[lane.getID()]
+                        if edge_continues:
                             continue  # an edge with a continuing lane is placed by it
-                    lateral_of.setdefault(lat - lane.getIndex(), 0)
-                    lateral_of[lat - lane.getIndex()] += 1
-            base[e] = max(lateral_of, key=lateral_of.get) if lateral_of else base[nxt]
-        low = min(base[e] + min(x.getIndex() for x in car_lanes(net.getEdge(e))) for e in base)
+                    votes[d] = votes.get(d, 0) + 1
+            return max(votes, key=votes.get) if votes else 0
+
+        base = _align({self.routes[0][-1]: 0}, pairs, offset)
+        low = min(base[e] + min(x.getIndex() for x in lanes_of[e]) for e in base)
         base = {e: b - low for e, b in base.items()}  # lateral 0: the rightmost car lane
         # -- merge and move-over directions
         merge_dir: dict[str, int] = {}
         move_dir: dict[str, int] = {}
         beside: dict[str, int] = {}  # continuing lane -> side (+1 left / -1 right) of a merging lane beside it
         for e in self.order:
-            edge, nxt = net.getEdge(e), self.next_edge[e]
-            lanes = car_lanes(edge)
+            lanes = lanes_of[e]
             at = {x.getIndex(): x for x in lanes}
             for lane in lanes:
                 lid, i = lane.getID(), lane.getIndex()
-                if merging[lid]:
-                    cont = [x.getIndex() for x in lanes if not merging[x.getID()]]
-                    merge_dir[lid] = int(np.sign(min(cont, key=lambda j: (abs(j - i), j)) - i)) if cont else 0
+                if merging[lid]:  # toward the nearest lane that outlasts it: continues, or merges later
+                    on = [
+                        x
+                        for x in lanes
+                        if kind[x.getID()] != "exit"
+                        and (not merging[x.getID()] or merge_s[x.getID()] > merge_s[lid] + 1e-6)
+                    ]
+                    to = min(on, key=lambda x: (abs(x.getIndex() - i), merging[x.getID()], x.getIndex()), default=None)
+                    merge_dir[lid] = int(np.sign(to.getIndex() - i)) if to is not None else 0
+                    if to is None and kind[lid] == "ends":
+                        raise RoadError(
+                            f"has lane {lid!r} ending {lane.getLength():.0f} m along edge {e!r} (no connection "
+                            f"onward along the routes) with no lane of that edge beside it that continues or "
+                            "ends later: its vehicles have nowhere to merge (connect it to the next edge, or "
+                            "give the edge a lane that goes on)"
+                        )
+                    continue
+                if kind[lid] == "exit":
+                    beside[lid], move_dir[lid] = 0, 0
                     continue
                 side = next((d for d in (-1, 1) if i + d in at and merging[at[i + d].getID()]), 0)
                 if side == 0:  # a joining lane feeds its successor (a junction merge): that side
                     joined = [
                         -join_side[x.getID()]
-                        for c in self._conns(lane, nxt)
+                        for c in self._conns(lane, self.succ[e], reached)
                         for x, _ in feeders.get(c.getToLane().getID(), [])
                         if kind[x.getID()] == "joins"
                     ]
                     side = joined[0] if joined else 0
                 if side == 0:  # beside a merging lane further on?
-                    ahead = [beside.get(c.getToLane().getID(), 0) for c in self._conns(lane, nxt)]
+                    ahead = [beside.get(c.getToLane().getID(), 0) for c in self._conns(lane, self.succ[e], reached)]
                     side = next((d for d in ahead if d), 0)
                 beside[lid] = side
                 away = i - side
-                ok = side != 0 and away in at and not merging[at[away].getID()]
+                ok = side != 0 and away in at and not merging[at[away].getID()] and kind[at[away].getID()] != "exit"
                 move_dir[lid] = -side if ok else 0
         sides = [merge_dir[lid] for lid in merge_dir if kind[lid] == "ends" and merge_dir[lid]]
         sides += list(join_side.values())
@@ -372,9 +425,7 @@ class _Builder:
         zone_end = points[-1] + self.zone_downstream_m
         lanes_out: dict[str, Lane] = {}
         for e in self.order:
-            edge, nxt = net.getEdge(e), self.next_edge[e]
-            length = _edge_length(edge)
-            for lane in car_lanes(edge):
+            for lane in lanes_of[e]:
                 lid = lane.getID()
                 lat = base[e] + lane.getIndex()
                 if merging[lid]:
@@ -386,8 +437,8 @@ class _Builder:
                     e,
                     lane.getIndex(),
                     s0[e],
-                    length,
-                    length / lane.getLength(),
+                    length[e],
+                    length[e] / lane.getLength(),
                     lat,
                     kind[lid],
                     merging[lid],
@@ -397,8 +448,8 @@ class _Builder:
                     move_dir.get(lid, 0),
                     adjacent,
                 )
-                for c in self._conns(lane, nxt):  # the internal lanes of its connections
-                    via, start = c.getViaLaneID(), s0[e] + length
+                for c in self._conns(lane, self.succ[e], reached):  # the internal lanes of its connections
+                    via, start = c.getViaLaneID(), s0[e] + length[e]
                     while via:
                         v = net.getLane(via)
                         counted = _counted(v.getLength())
@@ -434,8 +485,12 @@ class _Builder:
         entries = []
         for k, r in enumerate(self.routes):
             for lane in car_lanes(net.getEdge(r[0])):
-                entries.append((k, lane.getIndex(), merging[lane.getID()]))
-        exit_edge = self.routes[0][-1]
+                if lane.getID() in reach[k]:
+                    entries.append((k, lane.getIndex(), merging[lane.getID()]))
+        shares = self.shares
+        if shares is None:  # by entry lanes
+            counts = [sum(1 for k2, _, _ in entries if k2 == k) for k in range(len(self.routes))]
+            shares = tuple(c / sum(counts) for c in counts)
         first = min((lane for lane in lanes_out.values() if lane.kind in ("ends", "joins")), key=lambda x: x.merge_s)
         merge_xy = tuple(float(c) for c in net.getEdge(first.edge).getToNode().getCoord()[:2])
         rows = list(lanes_out)
@@ -443,18 +498,20 @@ class _Builder:
         return Road(
             net_file=self.net_file,
             routes=self.routes,
-            route_shares=self.shares,
+            route_shares=shares,
             lanes=lanes_out,
             merge_points=tuple(points),
             zone_end_s=zone_end,
             approach_length_m=approach,
-            length_m=s0[exit_edge] + _edge_length(net.getEdge(exit_edge)),
+            length_m=max(s0[e] + length[e] for e in self.ends_here),
             merge_side=merge_side,
             merge_xy=merge_xy,
             merge_sections=sections,
             entry_lanes=tuple(entries),
             table=table,
             lane_row={lid: i for i, lid in enumerate(rows)},
+            unreached=unreached,
+            route_lane_changes=any(len(n) > 1 for n in self.succ.values()) or "exit" in kind.values(),
         )
 
     def _merge_section(self, lane_id: str, lanes: dict[str, Lane]) -> float:
@@ -471,8 +528,23 @@ class _Builder:
                 if x.kind != "internal"
                 and x.merging
                 and x.merge_s == lane.merge_s
-                and self.next_edge.get(x.edge) == lane.edge
+                and lane.edge in self.succ.get(x.edge, ())
                 and any(c.getToLane().getID() == lid for c in self.net.getLane(x.id).getOutgoing())
             ]
             frontier.update(x.id for x in up if x.merge_dir)
         return total
+
+
+def _align(known: dict, pairs, delta) -> dict:
+    """Values per edge from ``known`` along ``pairs`` ``(e, n)`` of consecutive route edges, where
+    ``value[e] = value[n] + delta(e, n)``: each edge from the first neighbour that has one."""
+    out = dict(known)
+    grown = True
+    while grown:
+        grown = False
+        for e, n in pairs:
+            if n in out and e not in out:
+                out[e], grown = out[n] + delta(e, n), True
+            elif e in out and n not in out:
+                out[n], grown = out[e] - delta(e, n), True
+    return out

@@ -111,10 +111,7 @@ BAD_FILES = [
     (["road.net_file={no_through_lane}"], ["road.routes[0] is not connected", "'approach'", "'downstream'"]),
     (["road.net_file={bad_length}"], ["road.net_file=", "is not a readable SUMO network"]),
     (["road.net_file={straight}"], ["road.net_file=", "no lane that ends or joins"]),
-    (
-        ["road.net_file={net}", "road.routes=[[approach,downstream],[approach]]"],
-        ["road.routes end on different edges", "same exit"],
-    ),
+    (["road.net_file={net}", "road.routes=[[approach,downstream,approach]]"], ["road.routes[0] is not connected"]),
     (["road.net_file={net}", "road.routes=[[downstream,approach]]"], ["road.routes[0] is not connected"]),
     (["road.net_file={net}", "road.route_shares=[0.5,0.5]"], ["road.route_shares has 2 entries for 1 routes"]),
     (

@@ -124,7 +124,7 @@ BAD_ROADS = [
     (["road.routes=[[downstream,approach]]"], "road.routes[0] is not connected"),
     (
         ["road.preset=on_ramp", "road.routes=[[motorway,accel,downstream],[ramp,accel]]"],
-        "road.routes end on different edges",
+        "has no lane that ends or joins",  # the ramp's vehicles arrive on the acceleration lane
     ),
     (["road.preset=on_ramp", "road.route_shares=[1.0]"], "road.route_shares has 1 entries for 2 routes"),
     (["road.approach_length_m=30"], "env.action_interval_s must be <= 1.2 s"),

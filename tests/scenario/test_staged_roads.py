@@ -1,0 +1,220 @@
+"""Roads with merges in stages, exits and diverging routes, each drawn with netconvert and driven
+in SUMO by every rule: lanes that merge into a lane that merges later, lanes no route reaches,
+lanes that leave the routes (exits, not merges) and routes that leave at an off-ramp."""
+
+from __future__ import annotations
+
+import pytest
+
+from merge_rl.composition import compose
+from merge_rl.config import ConfigError
+from merge_rl.scenario import build_road
+from merge_rl.scenario.network import _connections, _edges, _nodes, build_plain
+
+MERGE_RULES = "[lc2013,always_merge,zipper,gap_acceptance,random,keep_lane]"
+
+
+@pytest.fixture(autouse=True)
+def _cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("MERGE_RL_CACHE", str(tmp_path / "cache"))
+
+
+def _rows(tmp_path, net, routes: str, *extra: str, policies: str = MERGE_RULES):
+    from merge_rl.evaluation.evaluate import evaluate
+
+    return evaluate(
+        [
+            f"road.net_file={net}",
+            f"road.routes={routes}",
+            f"policies={policies}",
+            "seeds=[1000]",
+            "demand=[high]",
+            "env.episode_s=90",
+            "env.av_share=0.5",
+            f"out_dir={tmp_path / 'eval'}",
+            *extra,
+        ]
+    )
+
+
+def _safe(rows) -> dict:
+    by = {r["policy"]: r for r in rows}
+    assert all(r["collisions"] == 0 and r["vehicles_arrived"] > 10 for r in rows), rows
+    return by
+
+
+def two_stage_ramp() -> dict[str, str]:
+    """A two-lane ramp whose right lane ends after 200 m (the ramp narrows to one lane), then a
+    one-lane ramp into an acceleration lane of 200 m beside a two-lane motorway."""
+    return {
+        "nod": _nodes(
+            ("entry", 0, 0, ""),
+            ("ramp_entry", 0, -40, ""),
+            ("narrow", 200, -40, ' radius="0"'),
+            ("join", 400, 0, ' radius="0"'),
+            ("accel_end", 600, 0, ' radius="0"'),
+            ("exit", 1000, 0, ""),
+        ),
+        "edg": _edges(
+            25.0,
+            ("motorway", "entry", "join", 2),
+            ("ramp2", "ramp_entry", "narrow", 2),
+            ("ramp1", "narrow", "join", 1),
+            ("accel", "join", "accel_end", 3),
+            ("downstream", "accel_end", "exit", 2),
+        ),
+        "con": _connections(
+            ("ramp2", "ramp1", 1, 0),
+            ("ramp1", "accel", 0, 0),
+            ("motorway", "accel", 0, 1),
+            ("motorway", "accel", 1, 2),
+            ("accel", "downstream", 1, 0),
+            ("accel", "downstream", 2, 1),
+        ),
+    }
+
+
+RAMP_ROUTES = "[[motorway,accel,downstream],[ramp2,ramp1,accel,downstream]]"
+
+
+def test_a_two_lane_ramp_narrowing_to_one_merges_in_two_stages(tmp_path):
+    net = build_plain(two_stage_ramp(), "two_stage")
+    road = build_road(net, [["motorway", "accel", "downstream"], ["ramp2", "ramp1", "accel", "downstream"]])
+    r0, r1, accel = road.lanes["ramp2_0"], road.lanes["ramp2_1"], road.lanes["accel_0"]
+    assert r0.kind == "ends" and r0.merge_dir == 1  # into the ramp's other lane, which merges later
+    assert r1.merging and r1.merge_dir == 0 and r1.merge_s == accel.merge_s  # nothing beside it but r0
+    assert r0.merge_s == pytest.approx(200.0) and accel.merge_s > r0.merge_s
+    assert road.merge_points == pytest.approx((r0.merge_s, accel.merge_s))
+    assert road.merge_sections["ramp2_0"] == pytest.approx(r0.length) and road.merge_sections["accel_0"] > 150
+    by = _safe(_rows(tmp_path, net, RAMP_ROUTES, "road.route_shares=[0.6,0.4]"))
+    for name in ("lc2013", "always_merge", "zipper", "gap_acceptance"):
+        assert by[name]["merge_success_rate"] > 0.95, (name, by[name])
+    assert by["keep_lane"]["merge_success_rate"] < by["always_merge"]["merge_success_rate"]
+
+
+def test_a_lane_ending_beside_one_that_merges_at_the_same_point_is_refused_naming_it(tmp_path):
+    """A two-lane ramp whose right lane ends where its left lane joins the motorway's right lane,
+    through a zero-length connection: the left lane merges as soon as the right one ends."""
+    import xml.etree.ElementTree as ET
+
+    xml = {
+        "nod": _nodes(
+            ("ramp_entry", 0, 0, ""), ("entry", 0, 80, ""), ("join", 300, 0, ' radius="0"'), ("exit", 800, 0, "")
+        ),
+        "edg": _edges(
+            25.0, ("ramp", "ramp_entry", "join", 2), ("motorway", "entry", "join", 3), ("downstream", "join", "exit", 3)
+        ),
+        "con": _connections(*(("motorway", "downstream", i, i) for i in range(3)), ("ramp", "downstream", 1, 0)),
+    }
+    tree = ET.parse(build_plain(xml, "nowhere"))
+    via = next(c.get("via") for c in tree.getroot().iter("connection") if c.get("from") == "ramp")
+    next(x for x in tree.getroot().iter("lane") if x.get("id") == via).set("length", "0.10")
+    net = tmp_path / "nowhere.net.xml"
+    tree.write(net)
+    with pytest.raises(ConfigError) as info:
+        compose([f"road.net_file={net}", "road.routes=[[motorway,downstream],[ramp,downstream]]"])
+    msg = str(info.value)
+    assert "lane 'ramp_0' ending" in msg and "nowhere to merge" in msg and "\n" not in msg, msg
+    assert "action_interval_s" not in msg
+
+
+def lane_drop_421() -> dict[str, str]:
+    """Four lanes whose two right ones end after 300 m, two lanes whose right one ends 200 m on, one lane."""
+    return {
+        "nod": _nodes(
+            ("entry", 0, 0, ""), ("a", 300, 0, ' radius="0"'), ("b", 500, 0, ' radius="0"'), ("exit", 900, 0, "")
+        ),
+        "edg": _edges(25.0, ("four", "entry", "a", 4), ("two", "a", "b", 2), ("one", "b", "exit", 1)),
+        "con": _connections(("four", "two", 2, 0), ("four", "two", 3, 1), ("two", "one", 1, 0)),
+    }
+
+
+def test_a_four_two_one_lane_drop_merges_each_lane_toward_the_next_inward(tmp_path):
+    net = build_plain(lane_drop_421(), "drop421")
+    road = build_road(net, [["four", "two", "one"]])
+    lanes = road.lanes
+    assert [lanes[f"four_{i}"].kind for i in range(4)] == ["ends", "ends", "continues", "continues"]
+    assert [lanes[f"four_{i}"].merge_dir for i in range(4)] == [1, 1, 1, 0]
+    assert [lanes[f"four_{i}"].merging for i in range(4)] == [True, True, True, False]
+    assert lanes["four_0"].merge_s == pytest.approx(300.0) and lanes["four_2"].merge_s == pytest.approx(500.0)
+    assert lanes["two_0"].kind == "ends" and lanes["two_0"].merge_dir == 1
+    assert road.merge_points == pytest.approx((300.0, 500.0))
+    by = _safe(_rows(tmp_path, net, "[[four,two,one]]", "env.max_agents=32"))
+    for name in ("lc2013", "always_merge", "zipper"):
+        assert by[name]["merge_success_rate"] > 0.95, (name, by[name])
+
+
+def exit_road(feed_exit: bool) -> dict[str, str]:
+    """A two-lane road that gains an exit lane on the right (to an off-ramp) for 200 m, then a lane drop."""
+    conns = [("m1", "m2", 0, 1), ("m1", "m2", 1, 2), ("m2", "off", 0, 0), ("m2", "m3", 1, 0), ("m2", "m3", 2, 1)]
+    conns += [("m3", "m4", 1, 0)]
+    if feed_exit:
+        conns.insert(0, ("m1", "m2", 0, 0))
+    return {
+        "nod": _nodes(
+            ("entry", 0, 0, ""),
+            ("gain", 300, 0, ' radius="0"'),
+            ("gore", 500, 0, ' radius="0"'),
+            ("off_end", 700, -60, ""),
+            ("drop", 800, 0, ' radius="0"'),
+            ("exit", 1200, 0, ""),
+        ),
+        "edg": _edges(
+            25.0,
+            ("m1", "entry", "gain", 2),
+            ("m2", "gain", "gore", 3),
+            ("off", "gore", "off_end", 1),
+            ("m3", "gore", "drop", 2),
+            ("m4", "drop", "exit", 1),
+        ),
+        "con": _connections(*conns),
+    }
+
+
+THROUGH = ["m1", "m2", "m3", "m4"]
+
+
+def test_a_lane_that_leaves_the_routes_is_an_exit_not_a_merge(tmp_path):
+    net = build_plain(exit_road(feed_exit=True), "exit_lane")
+    road = build_road(net, [THROUGH])
+    exit_lane = road.lanes["m2_0"]
+    assert exit_lane.kind == "exit" and not exit_lane.merging and exit_lane.merge_dir == 0
+    assert road.lanes["m2_1"].move_dir == 0  # never away into the exit
+    assert road.merge_points == pytest.approx((800.0,), abs=5) and road.route_lane_changes
+    _safe(_rows(tmp_path, net, "[[m1,m2,m3,m4]]"))
+
+
+def test_a_lane_no_route_reaches_is_not_the_roads(tmp_path, capsys):
+    net = build_plain(exit_road(feed_exit=False), "unreached")
+    cfg = compose([f"road.net_file={net}", "road.routes=[[m1,m2,m3,m4]]"])
+    road = cfg.env.road_model
+    assert (
+        road.unreached == ("m2_0",) and "m2_0" not in road.lanes and road.merge_points == pytest.approx((800.0,), abs=5)
+    )
+    err = capsys.readouterr().err
+    assert err.count("merge_rl: info:") == 1 and "'m2_0'" in err and "no route" in err, err
+    cfg.env.road_model  # noqa: B018 - built once: no second line
+    assert "merge_rl: info:" not in capsys.readouterr().err
+    _safe(_rows(tmp_path, net, "[[m1,m2,m3,m4]]", policies="[lc2013,always_merge]"))
+
+
+def test_a_route_can_leave_at_an_off_ramp_with_its_share(tmp_path, make_env):
+    net = build_plain(exit_road(feed_exit=True), "off_ramp")
+    routes = [THROUGH, ["m1", "m2", "off"]]
+    road = build_road(net, routes, [0.7, 0.3])
+    assert road.lanes["m2_0"].kind == "continues" and road.route_shares == pytest.approx((0.7, 0.3))
+    assert road.merge_points == pytest.approx((800.0,), abs=5) and road.length_m == pytest.approx(1200.0, abs=5)
+    assert [e[0] for e in road.entry_lanes] == [0, 0, 1, 1]
+    over = [f"road.net_file={net}", "road.routes=[[m1,m2,m3,m4],[m1,m2,off]]", "road.route_shares=[0.7,0.3]"]
+    by = _safe(_rows(tmp_path, net, "[[m1,m2,m3,m4],[m1,m2,off]]", "road.route_shares=[0.7,0.3]"))
+    assert all(r["teleports"] == 0 for r in by.values()), by
+    # the AVs routed to the off-ramp reach it (their route's lane change is SUMO's)
+    env = make_env([*over, "env.av_share=1.0", "env.demand=high", "env.episode_s=90"])
+    env.set_seed(0)
+    td = env.reset()
+    off_avs = set()
+    for _ in range(55):
+        td["agents", "action"] = td["agents", "action_mask"][..., 1].long()
+        td = env.step(td)["next"]
+        off_avs |= {v for v in env.session.api.edge.getLastStepVehicleIDs("off") if v.startswith("av.")}
+    assert len(off_avs) > 5
