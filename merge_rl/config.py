@@ -144,7 +144,7 @@ class RoadConfig:
     :mod:`merge_rl.scenario.road` reads the merge from the network itself.
     """
 
-    preset: str = "lane_drop"  # a generated road: lane_drop | lane_drop_3 | on_ramp (its network unless net_file)
+    preset: str = "lane_drop"  # a generated road: lane_drop | lane_drop_3 | on_ramp | bottleneck (unless net_file)
     net_file: Optional[str] = None  # any SUMO .net.xml instead of the preset's network
     # edge ids from each entry to the exit (one exit); None: the preset's. Any: numeric ids (OpenStreetMap's way
     # ids) parse as numbers on the command line and are read back as strings
@@ -155,12 +155,16 @@ class RoadConfig:
     downstream_length_m: float = 500.0  # preset: the section after the merge point [m]
     ramp_length_m: float = 200.0  # on_ramp: the ramp before it joins the motorway [m]
     accel_length_m: float = 200.0  # on_ramp: the acceleration lane, from the join to its end [m]
+    middle_length_m: float = 280.0  # bottleneck: the two-lane section between its zipper junctions [m]
+    speed_mps: Optional[float] = None  # preset: the lanes' speed limit [m/s]; None: env.speed_limit_mps
 
     def validate(self, speed_limit_mps: float, prefix: str = "road") -> Road:
         """Check the fields, build (or reuse) the :class:`Road`; a bad road is one :class:`ConfigError`."""
         _check(self.preset in PRESET_ROUTES, f"{prefix}.preset", f"must be one of {sorted(PRESET_ROUTES)}", self.preset)
-        for name in ("approach_length_m", "downstream_length_m", "ramp_length_m", "accel_length_m"):
+        for name in ("approach_length_m", "downstream_length_m", "ramp_length_m", "accel_length_m", "middle_length_m"):
             _positive(f"{prefix}.{name}", getattr(self, name))
+        if self.speed_mps is not None:
+            _positive(f"{prefix}.speed_mps", self.speed_mps)
         _finite(f"{prefix}.zone_downstream_m", self.zone_downstream_m)
         _check(self.zone_downstream_m >= 0, f"{prefix}.zone_downstream_m", "must be >= 0", self.zone_downstream_m)
         if self.net_file is not None:
@@ -178,9 +182,10 @@ class RoadConfig:
                     self.preset,
                     self.approach_length_m,
                     self.downstream_length_m,
-                    speed_limit_mps,
+                    speed_limit_mps if self.speed_mps is None else self.speed_mps,
                     self.ramp_length_m,
                     self.accel_length_m,
+                    self.middle_length_m,
                 )
             )
         if self.routes is not None:

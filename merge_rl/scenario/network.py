@@ -11,6 +11,10 @@ network, preset or not, with sumolib. The presets (``conf/road/<name>.yaml``):
   (``ramp_length_m``) meet at node ``join``; the ramp continues as the right lane of ``accel``
   (three lanes, ``accel_length_m``), an acceleration lane that ends at node ``accel_end``; then
   ``downstream`` (two lanes).
+- ``bottleneck``: Flow's BottleneckNetwork, merges in stages: edge ``four`` (four lanes,
+  ``approach_length_m``), a zipper junction into ``two`` (two lanes, ``middle_length_m``), another
+  into ``one`` (one lane, ``downstream_length_m``); lane i feeds lane i // 2, so every lane but the
+  left one joins another (two lanes feed one) at a junction.
 """
 
 from __future__ import annotations
@@ -29,6 +33,7 @@ PRESET_ROUTES: dict[str, list[list[str]]] = {
     "lane_drop": [["approach", "downstream"]],
     "lane_drop_3": [["approach", "downstream"]],
     "on_ramp": [["motorway", "accel", "downstream"], ["ramp", "accel", "downstream"]],
+    "bottleneck": [["four", "two", "one"]],
 }
 
 
@@ -129,6 +134,32 @@ def on_ramp_xml(
     }
 
 
+def bottleneck_xml(
+    four_length_m: float = 550.0,
+    two_length_m: float = 280.0,
+    one_length_m: float = 155.0,
+    speed_limit_mps: float = 23.0,
+) -> dict[str, str]:
+    """Four lanes, two, one, through zipper junctions (Flow's radius of 20 m); lane i feeds lane i // 2."""
+    a, b, end, v = (
+        four_length_m,
+        four_length_m + two_length_m,
+        four_length_m + two_length_m + one_length_m,
+        speed_limit_mps,
+    )
+    zipper = ' type="zipper" radius="20"'
+    nodes = [("entry", 0, ""), ("to_two", a, zipper), ("to_one", b, zipper), ("exit", end, "")]
+    lines = [f'  <node id="{i}" x="{x}" y="0"{extra}/>' for i, x, extra in nodes]
+    edges = _edges(v, ("four", "entry", "to_two", 4), ("two", "to_two", "to_one", 2), ("one", "to_one", "exit", 1))
+    return {
+        "nod": "<nodes>\n" + "\n".join(lines) + "\n</nodes>\n",
+        "edg": edges.replace('"/>', '" spreadType="center"/>'),
+        "con": _connections(
+            *(("four", "two", i, i // 2) for i in range(4)), ("two", "one", 0, 0), ("two", "one", 1, 0)
+        ),
+    }
+
+
 def build_plain(xml: dict[str, str], stem: str = "merge") -> Path:
     """The ``.net.xml`` of plain node / edge / connection XML, running netconvert on a cache miss.
 
@@ -176,6 +207,7 @@ def preset_network(
     speed_limit_mps: float = 25.0,
     ramp_length_m: float = 200.0,
     accel_length_m: float = 200.0,
+    middle_length_m: float = 280.0,
 ) -> Path:
     """The generated ``.net.xml`` of a preset road (:data:`PRESET_ROUTES`)."""
     if preset == "lane_drop":
@@ -188,5 +220,9 @@ def preset_network(
         return build_plain(
             on_ramp_xml(approach_length_m, ramp_length_m, accel_length_m, downstream_length_m, speed_limit_mps),
             "on_ramp",
+        )
+    if preset == "bottleneck":
+        return build_plain(
+            bottleneck_xml(approach_length_m, middle_length_m, downstream_length_m, speed_limit_mps), "bottleneck"
         )
     raise ValueError(f"no preset road {preset!r} (presets: {sorted(PRESET_ROUTES)})")

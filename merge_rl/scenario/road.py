@@ -350,10 +350,15 @@ class _Builder:
                 else:
                     merging[lid] = False
         points = sorted({round(v, 6) for lid, v in merge_s.items() if kind[lid] in ("ends", "joins")})
+        met: dict[str, set[float]] = {}  # edge -> the merge points on it and on the edges after it
+        for e in self.order:
+            met[e] = {merge_s[x.getID()] for x in lanes_of[e] if merging[x.getID()]}.union(
+                *(met[n] for n in self.succ[e])
+            )
         for e in self.order:
             for lane in lanes_of[e]:
-                if not merging[lane.getID()]:
-                    ahead = [m for m in points if m >= s0[e] - 1e-6]
+                if not merging[lane.getID()]:  # the first merge its traffic meets, else the next one ahead
+                    ahead = sorted(m for m in met[e] if m >= s0[e] - 1e-6) or [m for m in points if m >= s0[e] - 1e-6]
                     merge_s[lane.getID()] = ahead[0] if ahead else points[-1]
 
         # -- lateral numbering, aligned along the route edges from the first exit

@@ -4,6 +4,8 @@ lanes that leave the routes (exits, not merges) and routes that leave at an off-
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 from merge_rl.composition import compose
@@ -19,7 +21,7 @@ def _cache(tmp_path, monkeypatch):
     monkeypatch.setenv("MERGE_RL_CACHE", str(tmp_path / "cache"))
 
 
-def _rows(tmp_path, net, routes: str, *extra: str, policies: str = MERGE_RULES):
+def _rows(tmp_path, net, routes: str, *extra: str, policies: str = MERGE_RULES, episode_s: int = 90):
     from merge_rl.evaluation.evaluate import evaluate
 
     return evaluate(
@@ -29,7 +31,7 @@ def _rows(tmp_path, net, routes: str, *extra: str, policies: str = MERGE_RULES):
             f"policies={policies}",
             "seeds=[1000]",
             "demand=[high]",
-            "env.episode_s=90",
+            f"env.episode_s={episode_s}",
             "env.av_share=0.5",
             f"out_dir={tmp_path / 'eval'}",
             *extra,
@@ -218,3 +220,63 @@ def test_a_route_can_leave_at_an_off_ramp_with_its_share(tmp_path, make_env):
         td = env.step(td)["next"]
         off_avs |= {v for v in env.session.api.edge.getLastStepVehicleIDs("off") if v.startswith("av.")}
     assert len(off_avs) > 5
+
+
+def test_the_bottleneck_preset_is_flows_four_two_one_through_zipper_junctions(tmp_path):
+    road = compose(["road=bottleneck"]).env.road_model
+    lanes = {lid: lane for lid, lane in road.lanes.items() if lane.kind != "internal"}
+    assert sorted(lanes) == ["four_0", "four_1", "four_2", "four_3", "one_0", "two_0", "two_1"]
+    assert [lanes[f"four_{i}"].kind for i in range(4)] == ["joins", "continues", "joins", "continues"]
+    assert [lanes[f"four_{i}"].merging for i in range(4)] == [True, True, True, False]
+    assert lanes["two_0"].kind == "joins" and len(road.merge_points) == 2
+    assert (lanes["four_0"].merge_s, lanes["four_1"].merge_s) == pytest.approx(road.merge_points)
+    net = sumolib_net(road.net_file)
+    assert [net.getLane(f"four_{i}").getSpeed() for i in range(4)] == pytest.approx([23.0] * 4)
+    rows = _rows(tmp_path, road.net_file, "[[four,two,one]]", "env.right_lane_share=0.75")
+    _safe(rows)
+
+
+def sumolib_net(path):
+    import sumolib
+
+    return sumolib.net.readNet(str(path))
+
+
+MOTORWAY = Path(__file__).parents[2] / "docs" / "examples" / "motorway" / "motorway.net.xml"
+_M = "24500112,24500113-AddedOnRampEdge,24500113,24500114-AddedOffRampEdge"
+_RAMP = "119257908,119257909,24500113-AddedOnRampEdge,24500113,24500114-AddedOffRampEdge,24500114"
+MOTORWAY_ROUTES = f"[[{_M},24500114],[{_M},4711000],[119257906,{_RAMP}],[119257907,{_RAMP}]]"
+
+
+def test_the_example_motorway_two_stage_ramp_and_exit_runs_every_rule(tmp_path):
+    """Five lanes over 2 km (docs/examples/motorway): a two-lane ramp fed by two ramps narrows to one
+    lane, its acceleration lane ends, an exit lane leads to an off-ramp that a route leaves by."""
+    over = [f"road.net_file={MOTORWAY}", f"road.routes={MOTORWAY_ROUTES}", "road.route_shares=[0.7,0.1,0.1,0.1]"]
+    road = compose(over).env.road_model
+    assert road.lanes["119257908_0"].kind == "ends" and road.lanes["119257908_0"].merge_dir == 1
+    assert road.lanes["24500113-AddedOnRampEdge_0"].kind == "ends" and len(road.merge_points) == 2
+    assert road.lanes["24500114-AddedOffRampEdge_0"].kind == "continues" and road.route_lane_changes
+    by = _safe(
+        _rows(
+            tmp_path,
+            MOTORWAY,
+            MOTORWAY_ROUTES,
+            "road.route_shares=[0.7,0.1,0.1,0.1]",
+            "env.max_agents=32",
+            episode_s=150,
+        )
+    )
+    for name in ("lc2013", "always_merge", "zipper", "gap_acceptance"):
+        assert by[name]["merge_success_rate"] == 1.0 and by[name]["teleports"] == 0, (name, by[name])
+    assert by["keep_lane"]["merge_success_rate"] < 1.0  # the ramp's AVs are the policy's to merge
+    coop = _rows(
+        tmp_path,
+        MOTORWAY,
+        MOTORWAY_ROUTES,
+        "road.route_shares=[0.7,0.1,0.1,0.1]",
+        "scenario=cooperative",
+        "env.max_agents=48",
+        policies="[courtesy]",
+        episode_s=150,
+    )
+    assert _safe(coop)["courtesy"]["merge_success_rate"] == 1.0
