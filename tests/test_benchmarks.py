@@ -565,3 +565,14 @@ def test_headroom_cell_joins_rules_oracle_and_bound(tmp_path):
     reused = json.loads((tmp_path / "reused" / "lane_drop_3__krauss__av0.6.json").read_text())
     assert reused["tuned_from"] == "tiny" and reused["tried"] == cell["tried"]  # no tuning of its own
     assert reused["heldout"] == cell["heldout"]  # the same settings on the same seeds: the same episodes
+
+
+def test_bottleneck_inflow_outflow_counts_the_exit_flow(tmp_path):
+    out = tmp_path / "inflow_outflow.json"
+    cmd = [sys.executable, str(ROOT / "experiments" / "bottleneck_inflow_outflow.py"), "--drivers", "krauss", "eidm"]
+    cmd += ["--inflows", "1200", "--seeds", "1", "--end-s", "120", "--from-s", "60", "--json", str(out)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    runs = json.loads(out.read_text())["runs"]
+    assert [r["drivers"] for r in runs] == ["krauss", "eidm"]
+    assert all(600 < r["outflow_vph"] < 1800 and r["backlog"] == 0 for r in runs), runs
