@@ -280,3 +280,29 @@ def test_the_example_motorway_two_stage_ramp_and_exit_runs_every_rule(tmp_path):
         episode_s=150,
     )
     assert _safe(coop)["courtesy"]["merge_success_rate"] == 1.0
+
+
+def test_an_openstreetmap_motorway_whose_two_lane_ramp_narrows_runs_every_rule(tmp_path):
+    """tests/data/osm_two_stage_ramp.osm imported with netconvert's ramp guessing: five lanes, two
+    ramps feeding a two-lane ramp whose right lane ends, a 94 m acceleration lane
+    (``119257908#0-AddedOnRampEdge``), an exit lane to an off-ramp that one route takes."""
+    import subprocess
+
+    from merge_rl.scenario.network import sumo_binary
+
+    osm = Path(__file__).parents[1] / "data" / "osm_two_stage_ramp.osm"
+    net = tmp_path / "osm.net.xml"
+    cmd = [sumo_binary("netconvert"), "--osm-files", str(osm), "--ramps.guess", "true", "-o", str(net)]
+    subprocess.run([*cmd, "--no-warnings", "true"], check=True, capture_output=True)
+    main = "119257900,'119257908#0-AddedOnRampEdge','119257908#0','119257908#0-AddedOffRampEdge'"
+    ramp = "203,204,'119257908#0-AddedOnRampEdge','119257908#0','119257908#0-AddedOffRampEdge','119257908#1'"
+    routes = f"[[{main},'119257908#1'],[{main},301],[201,{ramp}],[202,{ramp}]]"
+    road = compose([f"road.net_file={net}", f"road.routes={routes}"]).env.road_model
+    ramp_lane, accel = road.lanes["203_0"], road.lanes["119257908#0-AddedOnRampEdge_0"]
+    assert ramp_lane.kind == "ends" and ramp_lane.merge_dir == 1 and road.merge_sections["203_0"] > 200
+    assert accel.kind == "ends" and accel.merge_dir == 1 and accel.merge_s > ramp_lane.merge_s
+    assert road.lanes["119257908#0-AddedOffRampEdge_0"].kind == "continues"  # the off-ramp route's lane
+    rows = _rows(tmp_path, net, routes, "road.route_shares=[0.7,0.1,0.1,0.1]", "env.max_agents=32", episode_s=150)
+    by = _safe(rows)
+    for name in ("lc2013", "always_merge", "zipper", "gap_acceptance"):
+        assert by[name]["merge_success_rate"] == 1.0 and by[name]["teleports"] == 0, (name, by[name])
