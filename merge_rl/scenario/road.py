@@ -287,6 +287,12 @@ class _Builder:
             return float(np.mean(vias)) if vias else 0.0
 
         s0 = _align({self.routes[0][-1]: 0.0}, pairs, lambda e, n: -(gap(e, n) + length[e]))
+        apart = [k for k, r in enumerate(self.routes) if r[0] not in s0]
+        if apart:
+            raise RoadError(
+                f"road.routes[{apart[0]}] shares no edge with road.routes[0]: routes must meet (join or split) "
+                "to be one road"
+            )
         shift = -min(s0.values())
         s0 = {e: v + shift for e, v in s0.items()}
         # -- lane kinds: ends / joins / exit / continues

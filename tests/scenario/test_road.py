@@ -127,6 +127,7 @@ BAD_ROADS = [
         "has no lane that ends or joins",  # the ramp's vehicles arrive on the acceleration lane
     ),
     (["road.preset=on_ramp", "road.route_shares=[1.0]"], "road.route_shares has 1 entries for 2 routes"),
+    (["road.preset=on_ramp", "road.routes=[[motorway,accel,downstream],[ramp]]"], "road.routes[1] shares no edge"),
     (["road.approach_length_m=30"], "env.action_interval_s must be <= 1.2 s"),
 ]
 
