@@ -150,6 +150,8 @@ class RoadConfig:
     # ids) parse as numbers on the command line and are read back as strings
     routes: Optional[list[list[Any]]] = None
     route_shares: Optional[list[float]] = None  # share of the demand per route; None: by entry lanes
+    # the demand per route [veh/h] (their sum replaces env.demand's level, which then only labels runs); None: off
+    route_flows_vph: Optional[list[float]] = None
     zone_downstream_m: float = 0.0  # AVs remain agents this far past the last merge point [m]
     approach_length_m: float = 300.0  # preset: the section before the merge (lane_drop*: the ending lane's length) [m]
     downstream_length_m: float = 500.0  # preset: the section after the merge point [m]
@@ -197,12 +199,21 @@ class RoadConfig:
             )
             self.routes = [[str(e) for e in r] for r in self.routes]
         routes = self.routes if self.routes is not None else PRESET_ROUTES[self.preset]
+        shares = self.route_shares
+        if self.route_flows_vph is not None:
+            flows, name = self.route_flows_vph, f"{prefix}.route_flows_vph"
+            _check(self.route_shares is None, name, f"replaces {prefix}.route_shares: give one of them", flows)
+            _check(len(flows) == len(routes), name, f"must give one flow per route ({len(routes)})", flows)
+            for f in flows:
+                _finite(name, f)
+            _check(all(f >= 0 for f in flows) and sum(flows) > 0, name, "must be >= 0 with a positive sum", flows)
+            shares = flows
         try:
             return _cached_road(
                 net,
                 _mtime(net),
                 tuple(tuple(r) for r in routes),
-                None if self.route_shares is None else tuple(self.route_shares),
+                None if shares is None else tuple(shares),
                 float(self.zone_downstream_m),
             )
         except RoadError as e:
@@ -310,7 +321,9 @@ class EnvConfig:
 
     @property
     def flow_vph(self) -> float:
-        return float(self.demand_levels_vph[self.demand])
+        """The total inflow [veh/h]: ``road.route_flows_vph`` summed where given, else the demand level's."""
+        flows = (self.road or _DEFAULT_ROAD).route_flows_vph
+        return float(sum(flows)) if flows else float(self.demand_levels_vph[self.demand])
 
     @property
     def steps_per_action(self) -> int:

@@ -306,3 +306,28 @@ def test_an_openstreetmap_motorway_whose_two_lane_ramp_narrows_runs_every_rule(t
     by = _safe(rows)
     for name in ("lc2013", "always_merge", "zipper", "gap_acceptance"):
         assert by[name]["merge_success_rate"] == 1.0 and by[name]["teleports"] == 0, (name, by[name])
+
+
+def test_demand_per_route_sets_each_routes_flow(tmp_path):
+    import xml.etree.ElementTree as ET
+
+    from merge_rl.envs.merge_env import demand_spec
+    from merge_rl.scenario import write_routes
+
+    net = build_plain(exit_road(feed_exit=True), "per_route")
+    over = [f"road.net_file={net}", "road.routes=[[m1,m2,m3,m4],[m1,m2,off]]"]
+    env = compose([*over, "road.route_flows_vph=[1500,500]", "env.episode_s=3600", "env.demand=low"]).env
+    assert env.flow_vph == 2000.0 and env.road_model.route_shares == pytest.approx((0.75, 0.25))
+    path = write_routes(demand_spec(env), 1000, tmp_path / "r.rou.xml", env.road_model)
+    by_route = [v.get("route") for v in ET.parse(path).getroot().iter("vehicle")]
+    assert by_route.count("route0") == pytest.approx(1500, rel=0.1) and by_route.count("route1") == pytest.approx(
+        500, rel=0.2
+    )
+    for extra, words in (
+        (["road.route_flows_vph=[1500]"], "must give one flow per route (2)"),
+        (["road.route_flows_vph=[1500,500]", "road.route_shares=[0.5,0.5]"], "replaces road.route_shares"),
+        (["road.route_flows_vph=[0,0]"], "must be >= 0 with a positive sum"),
+    ):
+        with pytest.raises(ConfigError, match="road.route_flows_vph") as info:
+            compose([*over, *extra])
+        assert words in str(info.value) and "\n" not in str(info.value)
