@@ -1,11 +1,11 @@
 """Random demand with fluctuating flows: a route file per episode, drawn from a seed.
 
-Per entry lane (every lane of every route's first edge, :attr:`~merge_rl.scenario.road.Road.entry_lanes`),
-arrivals are a Poisson process whose rate is piecewise constant over segments of ``segment_s``
+Per entry lane (every lane of a route's first edge that does not leave the route,
+:attr:`~merge_rl.scenario.road.Road.entry_lanes`), arrivals are a Poisson process whose rate is piecewise constant over segments of ``segment_s``
 seconds: ``rate = flow_vph * entry_share * f_episode * f_segment / 3600`` with
 ``f_episode ~ U(1 - a, 1 + a)`` drawn once per episode and entry lane and ``f_segment ~ U(1 - b, 1 + b)``
 per segment (paper: "randomly spawning vehicles and fluctuating traffic flows"). A route takes its
-share of the flow (``road.route_shares``); within a route that has lanes of both kinds, its lanes
+share of the flow (``road.route_shares``, or ``road.route_flows_vph`` / their sum); within a route that has lanes of both kinds, its lanes
 that must merge take ``merging_lane_share`` of it and the others the rest, each kind split evenly
 (else its lanes split it evenly). Each vehicle is an AV with probability ``av_share``. Everything
 comes from one ``numpy`` generator seeded by the episode seed, so a seed names a demand exactly.
