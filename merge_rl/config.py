@@ -647,7 +647,7 @@ class Config:
     """Top-level config of the apps (``python -m merge_rl.train``)."""
 
     seed: int = 0
-    # the road group (road=lane_drop | lane_drop_3 | on_ramp, road.net_file=..., road.routes=...): the env's
+    # the road group (road=lane_drop | lane_drop_3 | on_ramp | bottleneck, road.net_file=..., road.routes=...): the env's
     # road (env.road); None: env.road as given
     road: Optional[RoadConfig] = None
     # the drivers group (drivers=krauss | krauss_calibrated, drivers.params.accel=...): the env's human
