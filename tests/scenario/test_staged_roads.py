@@ -331,3 +331,44 @@ def test_demand_per_route_sets_each_routes_flow(tmp_path):
         with pytest.raises(ConfigError, match="road.route_flows_vph") as info:
             compose([*over, *extra])
         assert words in str(info.value) and "\n" not in str(info.value)
+
+
+def test_on_a_two_stage_ramp_masks_and_distances_follow_each_stage_in_sumo(make_env):
+    from merge_rl.envs.merge_env import metrics_dict
+
+    net = build_plain(two_stage_ramp(), "two_stage_env")
+    env = make_env(
+        [
+            f"road.net_file={net}",
+            f"road.routes={RAMP_ROUTES}",
+            "road.route_shares=[0.3,0.7]",
+            "env.av_share=1.0",
+            "env.demand=medium",
+            "env.episode_s=120",
+        ]
+    )
+    road = env.road
+    env.set_seed(1)
+    td = env.reset()
+    stage1 = stage2 = checked = collisions = 0
+    lane_of: dict[str, str] = {}
+    for _ in range(75):
+        api = env.session.api
+        for slot, vid in env.slots.occupied():
+            lid = api.vehicle.getLaneID(vid)
+            lane = road.lanes[lid]
+            assert bool(td["agents", "action_mask"][slot, 1]) == (lane.merging and lane.merge_dir != 0), (vid, lid)
+            want = (lane.merge_s - road.s(lid, api.vehicle.getLanePosition(vid))) / road.approach_length_m
+            assert float(td["agents", "ego"][slot, 1]) == pytest.approx(min(max(want, 0.0), 1.0), abs=1e-5)
+            checked += 1
+            lane_of[vid] = lid
+        td["agents", "action"] = td["agents", "action_mask"][..., 1].long()  # merge wherever it is legal
+        td = env.step(td)["next"]
+        collisions += float(metrics_dict(td["metrics"])["collisions"])
+        for vid, before in lane_of.items():
+            if vid in api.vehicle.getIDList():
+                now = api.vehicle.getLaneID(vid)
+                stage1 += before == "ramp2_0" and now == "ramp2_1"
+                stage2 += before == "accel_0" and now in ("accel_1", "downstream_0")
+        lane_of.clear()
+    assert checked > 200 and stage1 > 3 and stage2 > 3 and collisions == 0, (checked, stage1, stage2, collisions)
