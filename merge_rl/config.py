@@ -144,23 +144,29 @@ class RoadConfig:
     :mod:`merge_rl.scenario.road` reads the merge from the network itself.
     """
 
-    preset: str = "lane_drop"  # a generated road: lane_drop | lane_drop_3 | on_ramp (its network unless net_file)
+    preset: str = "lane_drop"  # a generated road: lane_drop | lane_drop_3 | on_ramp | bottleneck (unless net_file)
     net_file: Optional[str] = None  # any SUMO .net.xml instead of the preset's network
     # edge ids from each entry to the exit (one exit); None: the preset's. Any: numeric ids (OpenStreetMap's way
     # ids) parse as numbers on the command line and are read back as strings
     routes: Optional[list[list[Any]]] = None
     route_shares: Optional[list[float]] = None  # share of the demand per route; None: by entry lanes
+    # the demand per route [veh/h] (their sum replaces env.demand's level, which then only labels runs); None: off
+    route_flows_vph: Optional[list[float]] = None
     zone_downstream_m: float = 0.0  # AVs remain agents this far past the last merge point [m]
     approach_length_m: float = 300.0  # preset: the section before the merge (lane_drop*: the ending lane's length) [m]
     downstream_length_m: float = 500.0  # preset: the section after the merge point [m]
     ramp_length_m: float = 200.0  # on_ramp: the ramp before it joins the motorway [m]
     accel_length_m: float = 200.0  # on_ramp: the acceleration lane, from the join to its end [m]
+    middle_length_m: float = 280.0  # bottleneck: the two-lane section between its zipper junctions [m]
+    speed_mps: Optional[float] = None  # preset: the lanes' speed limit [m/s]; None: env.speed_limit_mps
 
     def validate(self, speed_limit_mps: float, prefix: str = "road") -> Road:
         """Check the fields, build (or reuse) the :class:`Road`; a bad road is one :class:`ConfigError`."""
         _check(self.preset in PRESET_ROUTES, f"{prefix}.preset", f"must be one of {sorted(PRESET_ROUTES)}", self.preset)
-        for name in ("approach_length_m", "downstream_length_m", "ramp_length_m", "accel_length_m"):
+        for name in ("approach_length_m", "downstream_length_m", "ramp_length_m", "accel_length_m", "middle_length_m"):
             _positive(f"{prefix}.{name}", getattr(self, name))
+        if self.speed_mps is not None:
+            _positive(f"{prefix}.speed_mps", self.speed_mps)
         _finite(f"{prefix}.zone_downstream_m", self.zone_downstream_m)
         _check(self.zone_downstream_m >= 0, f"{prefix}.zone_downstream_m", "must be >= 0", self.zone_downstream_m)
         if self.net_file is not None:
@@ -178,9 +184,10 @@ class RoadConfig:
                     self.preset,
                     self.approach_length_m,
                     self.downstream_length_m,
-                    speed_limit_mps,
+                    speed_limit_mps if self.speed_mps is None else self.speed_mps,
                     self.ramp_length_m,
                     self.accel_length_m,
+                    self.middle_length_m,
                 )
             )
         if self.routes is not None:
@@ -192,12 +199,21 @@ class RoadConfig:
             )
             self.routes = [[str(e) for e in r] for r in self.routes]
         routes = self.routes if self.routes is not None else PRESET_ROUTES[self.preset]
+        shares = self.route_shares
+        if self.route_flows_vph is not None:
+            flows, name = self.route_flows_vph, f"{prefix}.route_flows_vph"
+            _check(self.route_shares is None, name, f"replaces {prefix}.route_shares: give one of them", flows)
+            _check(len(flows) == len(routes), name, f"must give one flow per route ({len(routes)})", flows)
+            for f in flows:
+                _finite(name, f)
+            _check(all(f >= 0 for f in flows) and sum(flows) > 0, name, "must be >= 0 with a positive sum", flows)
+            shares = flows
         try:
             return _cached_road(
                 net,
                 _mtime(net),
                 tuple(tuple(r) for r in routes),
-                None if self.route_shares is None else tuple(self.route_shares),
+                None if shares is None else tuple(shares),
                 float(self.zone_downstream_m),
             )
         except RoadError as e:
@@ -220,7 +236,13 @@ def _mtime(path: str) -> float:
 
 @functools.lru_cache(maxsize=32)
 def _cached_road(net: str, mtime: float, routes, shares, zone_downstream_m: float) -> Road:
-    return build_road(net, routes, shares, zone_downstream_m)
+    road = build_road(net, routes, shares, zone_downstream_m)
+    if road.unreached:  # once per road and process (cached): worth knowing, not an error
+        lanes = ", ".join(repr(x) for x in road.unreached)
+        print(
+            f"merge_rl: info: lanes {lanes} of the route edges are reached by no route: not the road's", file=sys.stderr
+        )
+    return road
 
 
 @dataclass
@@ -299,7 +321,9 @@ class EnvConfig:
 
     @property
     def flow_vph(self) -> float:
-        return float(self.demand_levels_vph[self.demand])
+        """The total inflow [veh/h]: ``road.route_flows_vph`` summed where given, else the demand level's."""
+        flows = (self.road or _DEFAULT_ROAD).route_flows_vph
+        return float(sum(flows)) if flows else float(self.demand_levels_vph[self.demand])
 
     @property
     def steps_per_action(self) -> int:
@@ -659,7 +683,7 @@ class Config:
     """Top-level config of the apps (``python -m merge_rl.train``)."""
 
     seed: int = 0
-    # the road group (road=lane_drop | lane_drop_3 | on_ramp, road.net_file=..., road.routes=...): the env's
+    # the road group (road=lane_drop | lane_drop_3 | on_ramp | bottleneck, road.net_file=..., road.routes=...): the env's
     # road (env.road); None: env.road as given
     road: Optional[RoadConfig] = None
     # the drivers group (drivers=krauss | krauss_calibrated, drivers.params.accel=...): the env's human
