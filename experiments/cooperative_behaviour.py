@@ -1,7 +1,7 @@
 """What a trained cooperative policy does: merge and ease-off probabilities by lane and distance to the merge point.
 
     python experiments/cooperative_behaviour.py RUN_OR_CKPT [--seeds 1000 1001 1002] [--demand high]
-                                                [--which latest|best] [--out table.md]
+                                                [--which chosen|latest|best] [--out table.md]
 
 Why: a score equal to a rule's can hide a policy that is that rule; this looks at the behaviour.
 The policy drives its own sampled rollouts on held-out seeds (``env.actions=cooperative``: 0 keep,
@@ -108,7 +108,7 @@ def main(argv=None) -> None:
     p.add_argument("checkpoint")
     p.add_argument("--seeds", type=int, nargs="+", default=[1000, 1001, 1002])
     p.add_argument("--demand", default="high")
-    p.add_argument("--which", default="latest", choices=["latest", "best"])
+    p.add_argument("--which", default="chosen", choices=["chosen", "latest", "best"])
     p.add_argument("--out", type=Path, default=None)
     a = p.parse_args(argv)
     torch.set_num_threads(1)

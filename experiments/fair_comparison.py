@@ -2,6 +2,7 @@
 
     python experiments/fair_comparison.py tune  [--budget 102400] [--only ALGO ...]   # settings x algorithms, tuning seed
     python experiments/fair_comparison.py final [--budget 401408]                     # tuned setting x fresh seeds
+    python experiments/fair_comparison.py report                                      # final runs on held-out seeds
     python experiments/fair_comparison.py table                                       # markdown from what is done
 
 Every algorithm (POCA, MAPPO, IPPO) gets the same :data:`SETTINGS` (6 settings over the learning
@@ -14,7 +15,13 @@ choice sees; an algorithm's tuned setting is the one of lowest mean delay over b
 same rule for every algorithm). ``final`` trains the tuned setting of each algorithm, and POCA's
 with ``algo.advantage=group_value`` (POCA without its counterfactual baseline), on the fresh seeds
 :data:`FINAL_SEEDS` at the full budget; scoring them on the held-out seeds 1000-1009 is
-``python -m merge_rl.evaluate`` on each final run.
+``report``: each final run's chosen checkpoint on the held-out seeds 1000-1009 at medium and high,
+at equal samples (the full budget) and at equal wall-clock (each seed's checkpoint at the shortest
+of that seed's runs' wall-clock: final runs keep every checkpoint), lc2013 and the tuned zipper on
+the same seeds; per algorithm the mean delay with its 95% interval, paired against lc2013 and
+against POCA (per held-out seed, the algorithm's mean over its training seeds), and across seeds
+rliable's interquartile mean and probability of improvement of the normalised score (lc2013's
+delay over the run's, per demand level) (:func:`merge_rl.evaluation.stats.across_seeds`).
 
 Resumable: a run's folder under ``--runs`` is resumed from its latest checkpoint when its result
 is missing, a finished run is skipped; each result is one JSON under ``--out``, written
@@ -65,7 +72,12 @@ SETTINGS = {
 TUNING_SEED = 0
 FINAL_SEEDS = (3, 4, 5)  # not used by any earlier run of the experiment (those trained seeds 0-2)
 SELECTION_SEEDS = tuple(range(920, 928))
+HELDOUT_SEEDS = tuple(range(1000, 1010))
 DEMANDS = ("medium", "high")
+#: the rules on the held-out seeds: SUMO's own and the zipper tuned on seeds 2000-2009 (docs/results/cooperative.md)
+RULES = {"lc2013": [], "zipper": ["rules.zipper_m=150"]}
+#: final runs keep every checkpoint (every 5 iterations): the equal-wall-clock comparison reads an earlier one
+FINAL_EXTRA = ["logger.keep_checkpoints=200"]
 
 
 def atomic_json(path: Path, data: dict) -> None:
@@ -99,15 +111,16 @@ def train(run: Path, overrides: list[str], seed: int, budget: int) -> None:
     subprocess.run(cmd, check=True)
 
 
-def score(run: Path, seeds, demands, out: Path, extra=()) -> list[dict]:
-    """The run's chosen checkpoint, sampling as the cooperative policy does, on ``seeds`` x ``demands``."""
+def score(run: Path | None, seeds, demands, out: Path, extra=(), policies=("trained_sampled",)) -> list[dict]:
+    """The run's chosen checkpoint (or the checkpoint ``run``), sampling as the cooperative policy
+    does, on ``seeds`` x ``demands``; ``policies`` may name rules instead (``run`` unused then)."""
     cmd = [
         sys.executable,
         "-m",
         "merge_rl.evaluate",
         "scenario=cooperative",
-        "policies=[trained_sampled]",
-        f"checkpoint={run}",
+        f"policies=[{','.join(policies)}]",
+        *([f"checkpoint={run}"] if run is not None else []),
         f"seeds=[{','.join(map(str, seeds))}]",
         f"demand=[{','.join(demands)}]",
         "workers=2",
@@ -158,12 +171,12 @@ def run_one(name: str, overrides: list[str], seed: int, budget: int, a, phase: s
 
 
 def tuned(a) -> dict[str, str]:
-    """Each algorithm's setting of lowest mean selection delay, among its finished tuning runs."""
+    """Each algorithm's setting of lowest mean selection delay, once all of ``a.settings`` are tuned."""
     best = {}
     for algo in ALGOS:
-        done = {s: a.out / "tune" / f"{algo}_{s}_s{TUNING_SEED}.json" for s in SETTINGS}
+        done = {s: a.out / "tune" / f"{algo}_{s}_s{TUNING_SEED}.json" for s in a.settings}
         scores = {s: json.loads(p.read_text())["selection_mean_delay_s"] for s, p in done.items() if p.is_file()}
-        if len(scores) == len(SETTINGS):
+        if len(scores) == len(a.settings):
             best[algo] = min(scores, key=scores.get)
     return best
 
@@ -191,13 +204,129 @@ def table(a) -> str:
     return "\n".join(lines) + "\n"
 
 
+def checkpoint_at(run: Path, wall_s: float) -> Path:
+    """The run's last checkpoint written by ``wall_s`` seconds of its training (the first if none)."""
+    wall = scalars(run, "wall_s")
+    frames = max((int(step) for step, w in wall if w <= wall_s), default=0)
+    ckpts = sorted(
+        (Checkpoint.manifest(p)["metadata"]["counters"]["frames"], p) for p in (run / "checkpoints").iterdir()
+    )
+    return max((c for c in ckpts if c[0] <= frames), default=ckpts[0])[1]
+
+
+def heldout(a) -> dict:
+    """Held-out rows of every final run at equal samples and equal wall-clock, and the rules'; cached."""
+    cache = a.out / "heldout.json"
+    data = json.loads(cache.read_text()) if cache.is_file() else {"runs": {}, "rules": None}
+    finals = {p.stem: json.loads(p.read_text()) for p in sorted((a.out / "final").glob("*.json"))}
+    by_seed: dict[int, list[dict]] = {}
+    for r in finals.values():
+        by_seed.setdefault(r["seed"], []).append(r)
+    for key, r in finals.items():
+        if key in data["runs"]:
+            continue
+        run = Path(r["run_dir"])
+        shortest = min(x["train_wall_s"] for x in by_seed[r["seed"]])
+        equal_time = checkpoint_at(run, shortest)
+        data["runs"][key] = {
+            "samples": score(run, a.heldout_seeds, DEMANDS, run / "heldout", a.eval_extra),
+            "wall_clock": score(equal_time, a.heldout_seeds, DEMANDS, run / "heldout_equal_time", a.eval_extra),
+            "wall_clock_frames": Checkpoint.manifest(equal_time)["metadata"]["counters"]["frames"],
+        }
+        atomic_json(cache, data)
+    if data["rules"] is None:
+        rows = []
+        for rule, over in RULES.items():
+            out = a.runs / "rules" / rule
+            rows += score(None, a.heldout_seeds, DEMANDS, out, [*a.eval_extra, *over], policies=(rule,))
+        data["rules"] = rows
+        atomic_json(cache, data)
+    return {"finals": finals, **data}
+
+
+def report(a) -> str:
+    """The comparison table (module docstring) from :func:`heldout`'s rows."""
+    from merge_rl.evaluation.stats import across_seeds, mean_ci95
+
+    data = heldout(a)
+    rules = {(r["policy"], r["demand"], int(r["seed"])): float(r["mean_delay_s"]) for r in data["rules"]}
+    algos: dict[str, list[str]] = {}
+    for key, r in data["finals"].items():
+        algos.setdefault(key.rsplit("_s", 1)[0], []).append(key)
+
+    def per_seed(keys, budget, demand) -> dict[int, float]:
+        """Per held-out seed, the mean over the algorithm's training seeds."""
+        rows = [x for k in keys for x in data["runs"][k][budget] if x["demand"] == demand]
+        seeds = sorted({int(x["seed"]) for x in rows})
+        return {s: statistics.fmean(float(x["mean_delay_s"]) for x in rows if int(x["seed"]) == s) for s in seeds}
+
+    def paired(ours: dict, ref: dict) -> str:
+        d, h = mean_ci95(ours[s] - ref[s] for s in ours)
+        return f"{d:+.1f} ({d - h:+.1f}, {d + h:+.1f})"
+
+    poca = next((k for k in algos if k.startswith("poca_") and not k.startswith("poca_group_value")), None)
+    lines = []
+    for budget, title in (("samples", "equal samples"), ("wall_clock", "equal wall-clock")):
+        lines += [
+            f"### {title}",
+            "",
+            "| algorithm (tuned setting) | runs | "
+            + " | ".join(f"{d} [s] (95% CI) | {d} vs lc2013 | {d} vs POCA" for d in DEMANDS)
+            + " | samples | minutes |",
+            "|---|---|" + "---|---|---|" * len(DEMANDS) + "---|---|",
+        ]
+        scores = {}
+        for algo, keys in algos.items():
+            cells = [algo, str(len(keys))]
+            for d in DEMANDS:
+                ours = per_seed(keys, budget, d)
+                m, h = mean_ci95(ours.values())
+                lc = {s: rules[("lc2013", d, s)] for s in ours}
+                cells += [f"{m:.1f} ({m - h:.1f}, {m + h:.1f})", paired(ours, lc)]
+                cells.append(paired(ours, per_seed(algos[poca], budget, d)) if poca and algo != poca else "")
+            frames = [
+                data["runs"][k]["wall_clock_frames"] if budget == "wall_clock" else data["finals"][k]["frames"]
+                for k in keys
+            ]
+            minutes = [data["finals"][k]["train_wall_s"] / 60 for k in keys]
+            cells += [f"{statistics.fmean(frames):,.0f}", f"{statistics.fmean(minutes):.0f}"]
+            lines.append("| " + " | ".join(cells) + " |")
+            scores[algo] = [
+                [
+                    statistics.fmean(rules[("lc2013", d, int(x["seed"]))] / float(x["mean_delay_s"]) for x in rows)
+                    for d in DEMANDS
+                    for rows in [[x for x in data["runs"][k][budget] if x["demand"] == d]]
+                ]
+                for k in keys
+            ]
+        pairs = [(k, poca) for k in algos if poca and k != poca]
+        stats = across_seeds(scores, pairs, reps=a.reps)
+        lines += [
+            "",
+            "| algorithm | IQM of lc2013 delay / delay (95% CI) | P(improvement over POCA) (95% CI) |",
+            "|---|---|---|",
+        ]
+        for algo in algos:
+            iqm = stats["iqm"][algo]
+            imp = stats["improvement"].get(f"{algo} > {poca}")
+            lines.append(
+                f"| {algo} | {iqm[0]:.3f} ({iqm[1]:.3f}, {iqm[2]:.3f}) | "
+                + (f"{imp[0]:.2f} ({imp[1]:.2f}, {imp[2]:.2f}) |" if imp else "|")
+            )
+        lines.append("")
+    return "\n".join(lines)
+
+
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("phase", choices=["tune", "final", "table"])
+    p.add_argument("phase", choices=["tune", "final", "report", "table"])
     p.add_argument("--budget", type=int, default=None, help="frames per run (tune: 102400, final: 401408)")
     p.add_argument("--only", nargs="*", default=None, help="algorithms (or the ablation) to run")
     p.add_argument("--settings", nargs="*", default=list(SETTINGS), choices=list(SETTINGS), help="settings to tune")
     p.add_argument("--selection-seeds", nargs="*", type=int, default=list(SELECTION_SEEDS))
+    p.add_argument("--final-seeds", nargs="*", type=int, default=list(FINAL_SEEDS))
+    p.add_argument("--heldout-seeds", nargs="*", type=int, default=list(HELDOUT_SEEDS))
+    p.add_argument("--reps", type=int, default=2000, help="bootstrap resamples of the across-seed statistics")
     p.add_argument("--extra", nargs="*", default=[], help="overrides after every run's own (a test's small budget)")
     p.add_argument("--eval-extra", nargs="*", default=[], help="overrides of the selection's evaluation")
     p.add_argument("--runs", type=Path, default=Path("runs/fair_comparison"))
@@ -214,10 +343,15 @@ def main(argv=None) -> None:
         budget, best = a.budget or 401_408, tuned(a)
         jobs = {algo: (setting, ALGOS[algo]) for algo, setting in best.items()}
         jobs |= {name: (best[base], over) for name, (base, over) in ABLATION.items() if base in best}
-        for seed in FINAL_SEEDS:
+        for seed in a.final_seeds:
             for name, (setting, base) in jobs.items():
                 if a.only is None or name in a.only:
-                    run_one(f"{name}_{setting}", [*base, *SETTINGS[setting]], seed, budget, a, "final")
+                    run_one(f"{name}_{setting}", [*base, *SETTINGS[setting], *FINAL_EXTRA], seed, budget, a, "final")
+    if a.phase == "report":
+        text = report(a)
+        (a.out / "comparison.md").write_text(text)
+        print(text)
+        return
     text = table(a)
     (a.out / "tuning.md").parent.mkdir(parents=True, exist_ok=True)
     (a.out / "tuning.md").write_text(text)

@@ -576,3 +576,45 @@ def test_bottleneck_inflow_outflow_counts_the_exit_flow(tmp_path):
     runs = json.loads(out.read_text())["runs"]
     assert [r["drivers"] for r in runs] == ["krauss", "eidm"]
     assert all(600 < r["outflow_vph"] < 1800 and r["backlog"] == 0 for r in runs), runs
+
+
+def test_fair_comparison_report_pairs_each_algorithm_with_lc2013_and_poca(tmp_path):
+    """The report from cached held-out rows (no training): per held-out seed the algorithm's mean over
+    its training seeds, paired against lc2013 and against POCA; rliable's statistics across runs."""
+    import argparse
+
+    fc = script("experiments", "fair_comparison")
+    seeds, out = [1000, 1001, 1002], tmp_path / "out"
+
+    def rows(policy, base):
+        return [
+            {"policy": policy, "demand": d, "seed": str(s), "mean_delay_s": str(base + i + (5 if d == "high" else 0))}
+            for d in fc.DEMANDS
+            for i, s in enumerate(seeds)
+        ]
+
+    runs = {}
+    for name, base in (("poca_recipe", 10.0), ("mappo_recipe", 12.0)):
+        for seed in (3, 4):
+            key = f"{name}_s{seed}"
+            fc.atomic_json(
+                out / "final" / f"{key}.json",
+                {"seed": seed, "frames": 4096, "train_wall_s": 600.0, "run_dir": str(tmp_path / key)},
+            )
+            delay = base + (seed - 3)  # seed 4 one second slower
+            runs[key] = {
+                "samples": rows("trained_sampled", delay),
+                "wall_clock": rows("trained_sampled", delay),
+                "wall_clock_frames": 2048,
+            }
+    fc.atomic_json(out / "heldout.json", {"runs": runs, "rules": rows("lc2013", 10.0)})
+    a = argparse.Namespace(out=out, runs=tmp_path / "runs", heldout_seeds=seeds, eval_extra=[], reps=100)
+    text = fc.report(a)
+    samples = text.split("### equal wall-clock")[0].split("| algorithm | IQM")[0]
+    lines = {line.split(" | ")[0].strip("| "): line for line in samples.splitlines()}
+    # POCA: mean of 10 and 11 = 10.5 per seed offset -> +0.5 s over lc2013 on every seed; MAPPO +2.5, +2.0 over POCA
+    assert "| +0.5 (+0.5, +0.5) |" in lines["poca_recipe"]
+    assert "| +2.5 (+2.5, +2.5) | +2.0 (+2.0, +2.0) |" in lines["mappo_recipe"]
+    assert "| 4,096 | 10 |" in lines["mappo_recipe"]
+    assert "| mappo_recipe | " in text and "0.00 (0.00, 0.00) |" in text  # MAPPO never beats POCA
+    assert "| 2,048 |" in text.split("### equal wall-clock")[1]
