@@ -1,7 +1,7 @@
 """What a trained actor does where its action matters: P(merge) and entropy of right-lane AVs by distance to the merge point.
 
     python experiments/merge_probability.py RUN_OR_CKPT [RUN_OR_CKPT ...] [--seeds 1000 1001] [--overrides ...]
-        [--states own keep_lane] [--which latest|best] [--out table.md]
+        [--states own keep_lane] [--which chosen|latest|best] [--out table.md]
 
 The action does nothing once an AV is in the continuing lane (its only legal action is keep), so
 this script looks at right-lane decisions only (a legal merge request on a lane that must merge),
@@ -66,9 +66,9 @@ def main() -> None:
     parser.add_argument("--out", default=None, help="also write the table to this markdown file")
     parser.add_argument(
         "--which",
-        default="latest",
-        choices=["latest", "best"],
-        help="checkpoint of a run folder: the last one (default) or the best-scoring",
+        default="chosen",
+        choices=["chosen", "latest", "best"],
+        help="checkpoint of a run folder: the one a run hands out (default), the last one or the best-scoring",
     )
     args = parser.parse_args()
     torch.set_num_threads(1)
