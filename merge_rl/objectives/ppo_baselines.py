@@ -16,7 +16,7 @@ algorithms alike (``loss.compute_targets(td)``, then ``loss(minibatch)``):
     the state it left, the mean of the values of the agents still there;
   - ``"team_return"`` (Yu et al. 2022's code keeps a departed agent out of the loss while the team
     reward goes on until the episode ends): its last decision's target is its reward plus the
-    team's discounted TD(lambda) return from there on (the mean reward of the agents present,
+    team's discounted TD(lambda) return from there on (the group reward of the agents present,
     bootstrapped from the mean of their values);
   - ``"absorbing"``: a zero bootstrap, the absorbing state that posthumous credit replaces; under
     a negative team reward an agent then gains by leaving sooner, whatever it costs the others.
@@ -53,16 +53,16 @@ from merge_rl.objectives.registry import EnvDims, ppo_loss_kwargs, register
 LEAVERS = tuple(m.value for m in Leavers)
 
 
-def per_slot_returns(reward, value_next, mask, next_mask, leaving, root_cut, discount, lmbda, leavers):
+def per_slot_returns(reward, team_reward, value_next, mask, next_mask, leaving, root_cut, discount, lmbda, leavers):
     """TD(lambda) targets ``[*B, T, N]`` of per-agent values (time = dim -2; module docstring).
 
-    ``reward`` ``[*B, T, N]`` (what each slot's agent gets at ``t``), ``value_next`` ``V_i(s_{t+1})``
+    ``reward`` ``[*B, T, N]`` (what each slot's agent gets at ``t``), ``team_reward`` ``[*B, T]``
+    (the group's reward, what a departed agent's return goes on with), ``value_next`` ``V_i(s_{t+1})``
     ``[*B, T, N]``, ``mask`` / ``next_mask`` the active slots at ``t`` / ``t+1``, ``leaving`` the
     slots whose agent left at ``t``, ``root_cut`` ``[*B, T]`` the episode's or batch's end,
     ``discount`` ``[*B, T]`` (``gamma``, 0 where the episode terminated). Returns ``(G, team)``:
     the slots' targets (0 in inactive slots) and the team's return ``[*B, T]``.
     """
-    team_reward = torch.where(mask, reward, 0).sum(-1) / mask.sum(-1).clamp_min(1)
     present = next_mask.any(-1)
     team_value = torch.where(next_mask, value_next, 0).sum(-1) / next_mask.sum(-1).clamp_min(1)
     returns = torch.zeros_like(reward)
@@ -151,10 +151,10 @@ class _MergeTargets:
             raise ValueError("compute_targets needs a time dimension (the last batch dim)")
         mask, next_mask = td.get(("agents", "mask")), nxt.get(("agents", "mask"))
         reward = torch.where(mask, nxt.get(("agents", "reward")).squeeze(-1), 0) * self.reward_scale
+        group = reward.sum(-1, keepdim=True)
+        if self.group_reward != "sum":
+            group = group / mask.sum(-1, keepdim=True).clamp_min(1)
         if self.group_reward != "none":
-            group = reward.sum(-1, keepdim=True)
-            if self.group_reward != "sum":
-                group = group / mask.sum(-1, keepdim=True).clamp_min(1)
             reward = group.expand_as(reward) + (reward if self.group_reward == "own_plus_mean" else 0)
         false = torch.zeros(td.shape, dtype=torch.bool, device=td.device)
         root = {k: nxt.get(k, default=false.unsqueeze(-1)).squeeze(-1) for k in ("done", "terminated", "truncated")}
@@ -164,6 +164,7 @@ class _MergeTargets:
         leaving = nxt.get(("agents", "done")).squeeze(-1) & mask
         returns, _ = per_slot_returns(
             reward,
+            group.squeeze(-1),
             value_next,
             mask,
             next_mask,
