@@ -181,6 +181,22 @@ def tuned(a) -> dict[str, str]:
     return best
 
 
+def selection_rules(a) -> dict[str, dict[str, float]]:
+    """lc2013 and the tuned zipper on the selection seeds (mean delay per demand level), cached."""
+    cache = a.out / "selection_rules.json"
+    if not cache.is_file():
+        data = {}
+        for rule, over in RULES.items():
+            rows = score(
+                None, a.selection_seeds, DEMANDS, a.runs / "selection_rules" / rule, [*a.eval_extra, *over], (rule,)
+            )
+            data[rule] = {
+                d: statistics.fmean(float(r["mean_delay_s"]) for r in rows if r["demand"] == d) for d in DEMANDS
+            }
+        atomic_json(cache, data)
+    return json.loads(cache.read_text())
+
+
 def table(a) -> str:
     lines = [
         "| algo | setting | overrides | selection delay [s], medium / high / mean | chosen checkpoint | minutes | optimise / collect s per iteration |",
@@ -201,6 +217,14 @@ def table(a) -> str:
                 f"{r['chosen'].split(' chosen, ')[-1].split(':')[0] if r.get('chosen') else ''} | "
                 f"{r['train_wall_s'] / 60:.0f} | {r['optimise_s_median']:.2f} / {r['collect_s_median']:.2f} |"
             )
+    rules = (
+        json.loads((a.out / "selection_rules.json").read_text()) if (a.out / "selection_rules.json").is_file() else {}
+    )
+    for rule, by in rules.items():
+        mean = statistics.fmean(by.values())
+        lines.append(
+            f"| {rule} (rule) | | {' '.join(RULES[rule])} | {by['medium']:.1f} / {by['high']:.1f} / {mean:.1f} | | | |"
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -319,7 +343,7 @@ def report(a) -> str:
 
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("phase", choices=["tune", "final", "report", "table"])
+    p.add_argument("phase", choices=["tune", "final", "report", "rules", "table"])
     p.add_argument("--budget", type=int, default=None, help="frames per run (tune: 102400, final: 401408)")
     p.add_argument("--only", nargs="*", default=None, help="algorithms (or the ablation) to run")
     p.add_argument("--settings", nargs="*", default=list(SETTINGS), choices=list(SETTINGS), help="settings to tune")
@@ -347,6 +371,8 @@ def main(argv=None) -> None:
             for name, (setting, base) in jobs.items():
                 if a.only is None or name in a.only:
                     run_one(f"{name}_{setting}", [*base, *SETTINGS[setting], *FINAL_EXTRA], seed, budget, a, "final")
+    if a.phase == "rules":
+        selection_rules(a)
     if a.phase == "report":
         text = report(a)
         (a.out / "comparison.md").write_text(text)
