@@ -119,25 +119,46 @@ class POCACritic(nn.Module):
         chooses = None if action_mask is None else mask & (action_mask.sum(-1) > 1)
         return self._compute(ego, neighbours, neighbour_mask, mask, action, chooses)
 
-    def _entities(self, x: torch.Tensor, ids: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        """The agent attention's entities ``x [M, H]`` projected row by row, then gathered into
-        the sets' layout ``ids [P]`` (one gather for all buckets): ``h [P, H]``, ``qkv [P, 3H]``."""
+    def _project(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The agent attention's entities ``x [M, H]`` projected row by row: ``h [M, H]``, ``qkv [M, 3H]``."""
         h = run_layers(self.agents.embed, x)
-        if not len(x):  # no active agent: every slot is padding
-            return h.new_zeros(len(ids), h.shape[-1]), h.new_zeros(len(ids), 3 * h.shape[-1])
-        return h[ids], run_layers(self.agents.qkv, h)[ids]
+        return h, run_layers(self.agents.qkv, h)
+
+    @staticmethod
+    def _gather(projected: tuple[torch.Tensor, torch.Tensor], ids: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """Projected rows laid out as sets ``ids [P]`` (one gather for all buckets)."""
+        h, qkv = projected
+        if not len(h):  # no active agent: every slot is padding
+            return h.new_zeros(len(ids), h.shape[-1]), qkv.new_zeros(len(ids), qkv.shape[-1])
+        return h[ids], qkv[ids]
 
     def _unpack(self, h: torch.Tensor, qkv: torch.Tensor, b: int, n: int) -> tuple[torch.Tensor, ...]:
         """One bucket's ``(h, q, k, v)`` ``[b, n, ...]`` (as :meth:`EntityAttention.project`)."""
         return (h.view(b, n, -1), *qkv.view(b, n, 3, self.agents.heads, -1).unbind(2))
 
+    def _buckets(self, steps, counts, active_first, flat_mask, flat_chooses, flat_id):
+        """Buckets over the ``steps`` (row indices), sorted by their ``counts`` of active agents:
+        ``[(rows [b], n, slot index [b, n], mask [b, n], chooses [b, n])]`` and the ids ``[P]``
+        (``flat_id`` of each bucket's slots, bucket after bucket) that lay the agents out as sets."""
+        order = steps[torch.argsort(counts[steps], stable=True)]
+        buckets = []
+        for idx in order.split(self._bucket_sizes(counts[order])):
+            n = max(int(counts[idx[-1]]), 1)  # the bucket's most active step (sorted)
+            index = active_first[idx, :n]
+            buckets.append((idx, n, index, flat_mask[idx].gather(1, index), flat_chooses[idx].gather(1, index)))
+        ids = [flat_id[idx].gather(1, index).flatten() for idx, _, index, _, _ in buckets]
+        return buckets, torch.cat(ids) if ids else flat_id.new_zeros(0)
+
     def _compute(self, ego, neighbours, neighbour_mask, mask, action, chooses=None):
-        """``V`` and, with ``action``, ``b`` (of the ``chooses`` slots only, if given). Everything per agent (the two encoders and the agent
-        attention's projections) runs once on the ``M`` active (step, slot) pairs of the call, then
-        one gather lays them out as sets: per bucket of steps (:attr:`bucket_pairs`), each step cut
-        to the bucket's ``n`` most active slots, active first (the critic is permutation invariant
-        and ignores empty slots). Padding slots hold some active row's entity (masked out, zero
-        gradient)."""
+        """``V`` and, with ``action``, ``b`` (of the ``chooses`` slots only, if given). Everything per
+        agent (the two encoders and the agent attention's projections) runs once per agent row it is
+        needed for, then one gather lays the rows out as sets: per bucket of steps
+        (:attr:`bucket_pairs`), each step cut to the bucket's ``n`` most active slots, active first
+        (the critic is permutation invariant and ignores empty slots). ``V`` needs the observation
+        encoder of every active agent; the baselines only the steps where some agent has a set of
+        its own (given ``chooses``: the steps with a choosing agent), so the observation-action
+        encoder and the counterfactual sets run on those steps' agents only. Padding slots hold some
+        active row's entity (masked out, zero gradient)."""
         lead, n_slots = mask.shape[:-1], mask.shape[-1]
         flat_mask = mask.reshape(-1, n_slots)
         flat_chooses = flat_mask if chooses is None else chooses.reshape(-1, n_slots)
@@ -146,47 +167,60 @@ class POCACritic(nn.Module):
             empty = ego.new_zeros(*lead, 1)
             return empty, (None if action is None else ego.new_zeros(*lead, n_slots, 1))
         counts = flat_mask.sum(-1)
-        order = torch.argsort(counts, stable=True)
         active_first = torch.argsort((~flat_mask).to(torch.int8), dim=-1, stable=True)  # [R, N]
         flat_id = torch.zeros(flat_mask.shape, dtype=torch.long, device=mask.device)
         flat_id[flat_mask] = torch.arange(int(counts.sum()), device=mask.device)
-        buckets = []  # (rows, n, slot index [b, n], mask [b, n])
-        for idx in order.split(self._bucket_sizes(counts[order])):
-            n = max(int(counts[idx[-1]]), 1)  # the bucket's most active step (sorted)
-            index = active_first[idx, :n]
-            buckets.append((idx, n, index, flat_mask[idx].gather(1, index), flat_chooses[idx].gather(1, index)))
-        ids = torch.cat([flat_id[idx].gather(1, index).flatten() for idx, _, index, _, _ in buckets])
+        every_step = torch.arange(rows, device=mask.device)
+        buckets, ids = self._buckets(every_step, counts, active_first, flat_mask, flat_chooses, flat_id)
 
         ego, neighbours, neighbour_mask = ego[mask], neighbours[mask], neighbour_mask[mask]  # [M, ...]
-        own = self._entities(self.obs_encoder.rows(ego, neighbours, neighbour_mask), ids)
-        if action is not None:
-            onehot = nn.functional.one_hot(action[mask], self.n_actions).to(ego.dtype)
-            other = self._entities(
-                self.obs_action_encoder.rows(torch.cat([ego, onehot], -1), neighbours, neighbour_mask), ids
-            )
-        sizes = [len(idx) * n for idx, n, _, _, _ in buckets]
-        own = [t.split(sizes) for t in own]
-        other = [t.split(sizes) for t in other] if action is not None else None
-        pooled_v, pooled_b = [], []  # per bucket: [b, H] and the choosing agents' [a, H]
-        for k, (idx, n, index, m, c) in enumerate(buckets):
-            g = self._unpack(own[0][k], own[1][k], len(idx), n)
-            pooled_v.append(self.agents.attend(*g, m)[1])
-            if action is not None:
-                # Agent i's set: entity j is g(o_i) if j == i else h(o_j, a_j), for every active i at once
-                o = self._unpack(other[0][k], other[1][k], len(idx), n)
-                if chooses is None:
-                    pooled_b.append(self.agents.attend_counterfactual(g, o, m)[m])  # [a, H]
-                else:
-                    pooled_b.append(self.agents.attend_counterfactual(g, o, m, sets=c))
+        own_rows = self._project(self.obs_encoder.rows(ego, neighbours, neighbour_mask))
+        own = [t.split([len(idx) * n for idx, n, _, _, _ in buckets]) for t in self._gather(own_rows, ids)]
+        pooled_v = [  # per bucket: [b, H]
+            self.agents.attend(*self._unpack(own[0][k], own[1][k], len(idx), n), m)[1]
+            for k, (idx, n, _, m, _) in enumerate(buckets)
+        ]
         # the head once over every bucket's outputs, back in row order
+        order = torch.cat([idx for idx, _, _, _, _ in buckets])
         inverse = torch.empty_like(order)
         inverse[order] = torch.arange(rows, device=order.device)
         value = self._pooled_head(torch.cat(pooled_v)[inverse], counts.unsqueeze(-1), n_slots).reshape(*lead, 1)
         if action is None:
             return value, None
+
+        if chooses is None:  # every active agent's set: every step, the same buckets
+            in_sets, own_ids, other_ids, b_buckets = flat_mask[flat_mask], ids, ids, buckets
+        else:  # the steps with a choosing agent, their agents' rows only
+            deciding = flat_chooses.any(-1)
+            in_sets = deciding.unsqueeze(-1).expand_as(flat_mask)[flat_mask]  # [M]: the rows in those steps
+            other_id = torch.zeros_like(flat_id)
+            other_id[flat_mask & deciding.unsqueeze(-1)] = torch.arange(int(in_sets.sum()), device=mask.device)
+            b_buckets, own_ids = self._buckets(
+                deciding.nonzero().squeeze(-1), counts, active_first, flat_mask, flat_chooses, flat_id
+            )
+            other_ids = torch.cat(
+                [other_id[idx].gather(1, index).flatten() for idx, _, index, _, _ in b_buckets] or [ids[:0]]
+            )
+            ego, neighbours, neighbour_mask = ego[in_sets], neighbours[in_sets], neighbour_mask[in_sets]
+        onehot = nn.functional.one_hot(action[mask][in_sets], self.n_actions).to(ego.dtype)
+        other_rows = self._project(
+            self.obs_action_encoder.rows(torch.cat([ego, onehot], -1), neighbours, neighbour_mask)
+        )
+        sizes = [len(idx) * n for idx, n, _, _, _ in b_buckets]
+        own = [t.split(sizes) for t in self._gather(own_rows, own_ids)]
+        other = [t.split(sizes) for t in self._gather(other_rows, other_ids)]
+        pooled_b = [other_rows[0][:0]]  # per bucket: the choosing agents' [a, H] (none: an empty graph)
+        for k, (idx, n, _, m, c) in enumerate(b_buckets):
+            # Agent i's set: entity j is g(o_i) if j == i else h(o_j, a_j), for every active i at once
+            g = self._unpack(own[0][k], own[1][k], len(idx), n)
+            o = self._unpack(other[0][k], other[1][k], len(idx), n)
+            if chooses is None:
+                pooled_b.append(self.agents.attend_counterfactual(g, o, m)[m])  # [a, H]
+            else:
+                pooled_b.append(self.agents.attend_counterfactual(g, o, m, sets=c))
         # the choosing agents' baselines, in the buckets' order, scattered to their (row, slot)
-        slot = torch.cat([index[c] for _, _, index, _, c in buckets])
-        row = torch.cat([idx.unsqueeze(-1).expand_as(c)[c] for idx, _, _, _, c in buckets])
+        slot = torch.cat([index[c] for _, _, index, _, c in b_buckets] or [ids[:0]])
+        row = torch.cat([idx.unsqueeze(-1).expand_as(c)[c] for idx, _, _, _, c in b_buckets] or [ids[:0]])
         b = self._pooled_head(torch.cat(pooled_b), counts[row].unsqueeze(-1), n_slots)
         baseline = b.new_zeros(rows, n_slots, 1).index_put((row, slot), b)
         return value, baseline.reshape(*lead, n_slots, 1)

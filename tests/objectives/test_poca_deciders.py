@@ -163,3 +163,35 @@ def test_a_batch_where_nobody_chooses_has_zero_baselines_and_finite_gradients():
     assert (b == 0).all() and torch.isfinite(v).all()
     (v.sum() + b.sum()).backward()
     assert all(p.grad is None or torch.isfinite(p.grad).all() for p in critic.parameters())
+
+
+def test_the_baselines_run_on_the_steps_with_a_choosing_agent_only(monkeypatch):
+    """The observation-action encoder sees the agents of the steps where some agent chooses, and
+    every counterfactual call holds only such steps; with nobody choosing, its parameters still get
+    gradients (zeros), as in the every-step computation, so that the optimiser treats them alike."""
+    torch.manual_seed(0)
+    critic = POCACritic(E, F, H, 4, 2)
+    a = batch()["agents"]
+    chooses = a["mask"] & (a["action_mask"].sum(-1) > 1)
+    deciding = chooses.any(-1)
+    assert 0 < int(deciding.sum()) < len(deciding)
+    encoded, calls = [], []
+    encode, counterfactual = critic.obs_action_encoder.rows, critic.agents.attend_counterfactual
+    monkeypatch.setattr(
+        critic.obs_action_encoder, "rows", lambda ego, *rest: encoded.append(len(ego)) or encode(ego, *rest)
+    )
+    monkeypatch.setattr(
+        critic.agents,
+        "attend_counterfactual",
+        lambda own, other, mask, sets=None: calls.append(sets) or counterfactual(own, other, mask, sets),
+    )
+    action = torch.randint(0, 2, (a.shape[0], N))
+    critic(a["ego"], a["neighbours"], a["neighbour_mask"], a["mask"], action, a["action_mask"])
+    assert encoded == [int(a["mask"][deciding].sum())]
+    assert all(bool(sets.any(-1).all()) for sets in calls) and sum(len(sets) for sets in calls) == int(deciding.sum())
+
+    a["action_mask"][..., 1] = False  # nobody chooses
+    v, b = critic(a["ego"], a["neighbours"], a["neighbour_mask"], a["mask"], action, a["action_mask"])
+    (v.sum() + b.sum()).backward()
+    grads = [p.grad for p in critic.obs_action_encoder.parameters()]
+    assert all(g is not None and (g == 0).all() for g in grads)
