@@ -22,7 +22,6 @@ what the merge data needs, so the train loop treats all algorithms alike
 
 from __future__ import annotations
 
-import contextlib
 from dataclasses import dataclass
 
 import torch
@@ -116,28 +115,35 @@ class _MergeTargets:
         td.set(key, masked_standardize(advantage, decisions) if self.standardize_advantage else advantage)
         return td
 
+    def _log_weight(self, tensordict: TensorDictBase, adv_shape: torch.Size):
+        out = super()._log_weight(tensordict, adv_shape)
+        self._seen["dist"] = out[1]  # the policy of this forward, for the logged entropy
+        return out
+
+    def loss_critic(self, tensordict: TensorDictBase):
+        out = super().loss_critic(tensordict)
+        self._seen["value"] = tensordict.get(self.tensor_keys.value)  # the value net wrote it there
+        return out
+
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """TorchRL's loss terms, plus ``approx_kl``, ``explained_variance`` (of the value w.r.t. its
         target over active slots) and ``entropy`` over the decisions as in :class:`POCALoss`;
-        non-scalar ``ESS`` dropped."""
-        out = super().forward(tensordict)
+        non-scalar ``ESS`` dropped. The diagnostics read the policy and the values of TorchRL's own
+        forward pass (:meth:`_log_weight`, :meth:`loss_critic`): no second pass of either net."""
+        self._seen = {}
+        try:
+            out = super().forward(tensordict)
+            dist, value = self._seen["dist"], self._seen["value"]
+        finally:
+            self._seen = {}
         out.set("approx_kl", out.get("kl_approx"))
         out.exclude("ESS", inplace=True)
-        with (
-            torch.no_grad(),
-            self.critic_network_params.to_module(self.critic_network) if self.functional else contextlib.nullcontext(),
-        ):
-            pred = self.critic_network(tensordict.select(*self.critic_network.in_keys))
-        with (
-            torch.no_grad(),
-            self.actor_network_params.to_module(self.actor_network) if self.functional else contextlib.nullcontext(),
-        ):  # logged entropy over the decisions, as POCALoss logs it (TorchRL's averages every slot)
-            entropy = self.actor_network.get_dist(tensordict).entropy()
-        out.set("entropy", masked_mean(entropy, decision_mask(tensordict)))
-        m = tensordict.get(("agents", "mask"))
-        target = tensordict.get(self.tensor_keys.value_target)[m]
-        resid = target - pred.get(self.tensor_keys.value)[m]
-        ev = 1 - resid.var(correction=0) / (target.var(correction=0) + 1e-8)
+        with torch.no_grad():  # logged entropy over the decisions, as POCALoss logs it (TorchRL's averages every slot)
+            out.set("entropy", masked_mean(dist.entropy(), decision_mask(tensordict)))
+            m = tensordict.get(("agents", "mask"))
+            target = tensordict.get(self.tensor_keys.value_target)[m]
+            resid = target - value[m]
+            ev = 1 - resid.var(correction=0) / (target.var(correction=0) + 1e-8)
         out.set("explained_variance", torch.nan_to_num(ev))  # 0 when no slot is active
         return out
 

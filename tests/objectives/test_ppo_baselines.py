@@ -178,3 +178,34 @@ def test_targets_without_vmap_equal_torchrls_vmapped_ones(factory):
     theirs = loss.compute_targets(td.clone())
     for key in ("state_value", "value_target", "advantage"):
         torch.testing.assert_close(ours["agents", key], theirs["agents", key], atol=1e-5, rtol=1e-4)
+
+
+@pytest.mark.parametrize("factory", [make_mappo_loss, make_ippo_loss])
+def test_the_logged_diagnostics_come_from_the_losss_own_pass(factory):
+    """``entropy`` and ``explained_variance`` are those of a separate pass of each net (same
+    parameters, same minibatch), while each net runs once per loss call."""
+    actor, loss, td = loss_and_rollout(factory)
+    loss.compute_targets(td)
+    mb = td.reshape(-1)[:7]
+    with torch.no_grad():  # the policy moved a little since the rollout
+        for p in actor.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    calls = {"actor": 0, "critic": 0}
+    nets = {"actor": actor.module[0].module, "critic": loss.critic_network.module}
+    hooks = [
+        net.register_forward_hook(lambda *_, n=name: calls.__setitem__(n, calls[n] + 1)) for name, net in nets.items()
+    ]
+    out = loss(mb)
+    for h in hooks:
+        h.remove()
+    assert calls == {"actor": 1, "critic": 1}
+    with torch.no_grad():
+        decisions = mb["agents", "mask"] & (mb["agents", "action_mask"].sum(-1) > 1)
+        entropy = actor.get_dist(mb).entropy()[decisions].mean()
+        m = mb["agents", "mask"]
+        target = mb["agents", "value_target"][m]
+        pred = loss.critic_network(mb.select(*loss.critic_network.in_keys))["agents", "state_value"][m]
+        ev = 1 - (target - pred).var(correction=0) / (target.var(correction=0) + 1e-8)
+    torch.testing.assert_close(out["entropy"], entropy, rtol=0, atol=0)
+    torch.testing.assert_close(out["explained_variance"], ev, rtol=0, atol=0)
+    assert not out["entropy"].requires_grad and not out["explained_variance"].requires_grad
