@@ -6,6 +6,8 @@ Weights are shared by all agents (slots). The policy is the MA-POCA actor pi(a_i
 
 from __future__ import annotations
 
+import warnings
+
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictModuleBase
@@ -59,18 +61,17 @@ class PolicyNet(nn.Module):
             lambda e, n, m: run_layers(self.head, self.encoder.rows(e, n, m)), mask, ego, neighbours, neighbour_mask
         )
 
+    def decide(self, ego, neighbours, neighbour_mask) -> torch.Tensor:
+        """Logits ``[M, n_actions]`` of ``M`` agents' rows (``ego [M, E]``, ``neighbours [M, K, F]``,
+        ``neighbour_mask [M, K]``): :meth:`forward`'s logits (to float rounding) in fewer operations,
+        for one rollout step's few agents: every row attends (one that sees no neighbour pools to
+        zeros, as in :meth:`ObservationEncoder.rows`) and the neighbour sets are not packed. Both save
+        work only over thousands of rows with gradients, where :meth:`forward` runs (the loss)."""
+        return run_layers(self.head, self.encoder(ego, neighbours, neighbour_mask, pack=False))
+
     def rollout_logits(self, ego, neighbours, neighbour_mask, mask) -> torch.Tensor:
-        """:meth:`forward`'s logits (to float rounding) in fewer operations, for one rollout step's
-        few agents: every active agent attends (one that sees no neighbour pools to zeros, as in
-        :meth:`ObservationEncoder.rows`) and the neighbour sets are not packed. Both save work
-        only over thousands of rows with gradients, where :meth:`forward` runs (the loss)."""
-        return per_active(
-            lambda e, n, m: run_layers(self.head, self.encoder(e, n, m, pack=False)),
-            mask,
-            ego,
-            neighbours,
-            neighbour_mask,
-        )
+        """:meth:`decide` on the active slots of ``[*B, N, ...]`` inputs, zeros elsewhere (as :meth:`forward`)."""
+        return per_active(self.decide, mask, ego, neighbours, neighbour_mask)
 
 
 def make_actor(
@@ -116,13 +117,23 @@ class SamplingPolicy(TensorDictModuleBase):
 
     Why: at a handful of agents per step the TensorDict wrappers and the distribution object of
     the ``ProbabilisticActor`` cost as much as the net itself (``benchmarks/policy_latency.py``).
-    The draw is TorchRL's ``MaskedCategorical`` operation for operation (illegal logits at -inf,
-    normalised, ``torch.multinomial`` on the softmax, the log-probability as a cross-entropy), so
-    a run samples the same actions from the same random stream, except that a step where no agent
-    has a choice (an empty road, no AV near the merge: two thirds of the default scenario's steps)
-    skips the net and the draw and takes the only legal action with log-probability 0. Writes :data:`ACTION_KEY` and
-    :data:`LOG_PROB_KEY` (the loss recomputes the logits); under
-    ``set_exploration_type(DETERMINISTIC | MODE)`` the argmax, with log-probability.
+    The draw is TorchRL's ``MaskedCategorical`` sample: ``torch.multinomial`` of one sample per
+    slot, which torch computes as ``argmax(p / q)`` with ``q ~ Exp(1)`` drawn for every slot and
+    action; here ``q`` is drawn the same way (the same numbers from the same random stream), and
+    the net, the softmax and the log-probability run only on the slots with a choice (two or more
+    legal actions). Every other slot takes its only legal action with log-probability 0, which is
+    what the draw gives it, and a step where no slot has a choice (an empty road, no AV near the
+    merge: most of the default scenario's steps) draws nothing. So a run samples the same actions,
+    with the same log-probabilities (to float rounding), from the same random stream
+    (``tests/models/test_sampling_policy.py``). Writes :data:`ACTION_KEY` and :data:`LOG_PROB_KEY`
+    (the loss recomputes the logits); under ``set_exploration_type(DETERMINISTIC | MODE)`` the
+    argmax, with log-probability.
+
+    The net runs as a ``torch.jit.trace`` of :meth:`PolicyNet.decide` (the same operations, its
+    parameters by reference; traced in each process at its first step with a choice, traced again
+    if a parameter's storage is replaced), under ``torch.inference_mode``: one step's few rows cost
+    the per-operation overhead of some forty small operations, which the trace runs without Python
+    in between (``benchmarks/policy_latency.py``).
     """
 
     def __init__(self, net: PolicyNet) -> None:
@@ -130,29 +141,61 @@ class SamplingPolicy(TensorDictModuleBase):
         self.net = net
         self.in_keys = [*ACTOR_IN_KEYS, ACTION_MASK_KEY]
         self.out_keys = [ACTION_KEY, LOG_PROB_KEY]
+        self.__dict__["_traced"] = None  # (parameter storages, the traced net): not a submodule, not pickled
+
+    def __getstate__(self):
+        return {**self.__dict__, "_traced": None}  # a worker process traces its own
+
+    def decide(self, ego: torch.Tensor, neighbours: torch.Tensor, neighbour_mask: torch.Tensor) -> torch.Tensor:
+        """:meth:`PolicyNet.decide` through its trace."""
+        storages = tuple(p.data_ptr() for p in self.net.parameters())
+        traced = self.__dict__.get("_traced")
+        with torch.inference_mode():
+            if traced is None or traced[0] != storages:
+                with warnings.catch_warnings():  # the tracer's notes on shapes read as Python ints (none vary here)
+                    warnings.simplefilter("ignore")
+                    traced = (storages, torch.jit.trace(_Decide(self.net), (ego, neighbours, neighbour_mask)))
+                self.__dict__["_traced"] = traced
+            return traced[1](ego, neighbours, neighbour_mask)
 
     @torch.no_grad()
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         agents = tensordict.get("agents")
-        legal = agents.get(ACTION_MASK_KEY[1])
-        if not (legal.sum(-1) > 1).any():  # nobody has a choice: the only legal action, for sure
-            action = legal.long().argmax(-1)
-            agents.set(ACTION_KEY[1], action)
-            agents.set(LOG_PROB_KEY[1], torch.zeros(action.shape))
-            return tensordict
-        logits = self.net.rollout_logits(*(agents.get(key[1]) for key in ACTOR_IN_KEYS))
-        logits = logits.masked_fill(~legal, float("-inf"))
-        logits = logits - logits.logsumexp(-1, keepdim=True)
-        probs = logits.softmax(-1)
-        if exploration_type() in (ExplorationType.DETERMINISTIC, ExplorationType.MODE):
-            action = probs.argmax(-1)
-        else:
-            action = torch.multinomial(probs.reshape(-1, probs.shape[-1]), 1, True).T.reshape(probs.shape[:-1])
-        by_class = logits.permute(0, -1, *range(1, logits.ndim - 1)) if logits.ndim > 2 else logits
-        log_prob = -nn.functional.cross_entropy(by_class, action, reduction="none")
+        legal = agents.get(ACTION_MASK_KEY[1])  # [*B, N, A]
+        slots = legal.shape[:-1]
+        action = legal.long().argmax(-1)  # the first legal action: the only one where there is no choice
+        log_prob = torch.zeros(slots)
+        rows = (legal.sum(-1) > 1).reshape(-1).nonzero().squeeze(-1)  # the slots with a choice, flat
+        if rows.numel():
+            sample = exploration_type() not in (ExplorationType.DETERMINISTIC, ExplorationType.MODE)
+            noise = torch.empty(legal.shape).exponential_() if sample else None  # torch.multinomial's draw
+
+            def take(x: torch.Tensor) -> torch.Tensor:  # [*B, N, ...] -> the rows with a choice [C, ...]
+                return x.reshape(-1, *x.shape[len(slots) :]).index_select(0, rows)
+
+            ego, neighbours, neighbour_mask, mask = (take(agents.get(key[1])) for key in ACTOR_IN_KEYS)
+            logits = torch.where(mask.unsqueeze(-1), self.decide(ego, neighbours, neighbour_mask), 0)
+            # an empty slot's logits are zeros; the log-probabilities of the legal actions
+            logits = logits.masked_fill(~take(legal), float("-inf")).log_softmax(-1)
+            probs = logits.exp()
+            chosen = (probs / take(noise) if sample else probs).argmax(-1)
+            action.view(-1).index_copy_(0, rows, chosen)
+            log_prob.view(-1).index_copy_(0, rows, logits.gather(-1, chosen.unsqueeze(-1)).squeeze(-1))
         agents.set(ACTION_KEY[1], action)
-        agents.set(LOG_PROB_KEY[1], torch.where(log_prob.isfinite(), log_prob, float("-inf")))
+        agents.set(LOG_PROB_KEY[1], log_prob)
         return tensordict
+
+
+class _Decide(nn.Module):
+    """:meth:`PolicyNet.decide` as a module's forward, for ``torch.jit.trace`` (which keeps a
+    module's parameters by reference, where it would copy a function's captured tensors)."""
+
+    def __init__(self, net: PolicyNet) -> None:
+        super().__init__()
+        self.net = net
+
+    def forward(self, ego, neighbours, neighbour_mask):
+        return self.net.decide(ego, neighbours, neighbour_mask)
 
 
 def rollout_policy(policy: TensorDictModuleBase) -> TensorDictModuleBase:
