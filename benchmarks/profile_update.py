@@ -111,8 +111,11 @@ def label(loss, optimiser, buffer) -> None:
         setattr(obj, name, wrapped)
 
     wrap(loss.actor_network, "get_dist", "loss.actor")
-    wrap(loss, "_critic", "loss.critic")
-    wrap(loss.value_network, "forward", "targets.next_value")
+    if hasattr(loss, "value_network"):  # POCA: V and b in one call, V of the next steps apart
+        wrap(loss, "_critic", "loss.critic")
+        wrap(loss.value_network, "forward", "targets.next_value")
+    else:  # TorchRL's PPO losses: the value net's term
+        wrap(loss, "loss_critic", "loss.critic")
     wrap(loss, "forward", "loss.forward")
     wrap(optimiser, "step", "optimiser.step")
     wrap(buffer, "sample", "buffer.sample")
