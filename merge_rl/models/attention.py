@@ -224,7 +224,6 @@ class EntityAttention(nn.Module):
 
         # other queries j != i: row j of the other-other logits with key i replaced by own_i
         logits = (torch.einsum("bjhd,blhd->bhjl", qh, kh) * scale).masked_fill(~key_ok, low)  # [B, heads, j, l]
-        own_key = (torch.einsum("bjhd,bihd->bhij", qh, kg) * scale).masked_fill(~mask[:, None, :, None], low)
         top = logits.detach().topk(2, -1)  # shifts: the result does not depend on them
         t1, t2, first = top.values[..., 0], top.values[..., 1], top.indices[..., 0]  # [B, heads, j]
         t2 = torch.where(t2 > low, t2, t1)  # fewer than two active keys
@@ -235,25 +234,38 @@ class EntityAttention(nn.Module):
             0,
         )  # only guards that one
         sum1, sum2 = e1.sum(-1).unsqueeze(-2), e2.sum(-1).unsqueeze(-2)  # [B, heads, 1, j]
-        e1_ji = e1.transpose(-1, -2)  # [B, heads, i, j]: e1[j, i]
-        is_first = first.unsqueeze(-2) == slots[:, None]  # [B, heads, i, j]: key i is row j's largest
-        t = torch.where(is_first, t2.unsqueeze(-2), t1.unsqueeze(-2))
+        # the value projection per head, W_h [H, d], applied before the combination
+        w = self.proj.weight.view(hidden, heads, d)
+        p_j = torch.einsum("bhjkd,ghd->bjhkg", torch.stack([e1 @ vhT, e2 @ vhT], -2), w)  # [B, j, heads, 2, H]
+        terms = 2 * heads
+        val_j = torch.cat([p_j.reshape(rows, size, terms, hidden), (hh + self.proj.bias).unsqueeze(-2)], -2)
+        if sets is None:  # every set i of every row: [B, heads, i, j]
+            own_key = (torch.einsum("bjhd,bihd->bhij", qh, kg) * scale).masked_fill(~mask[:, None, :, None], low)
+            e1_ji = e1.transpose(-1, -2)  # [B, heads, i, j]: e1[j, i]
+            is_first = first.unsqueeze(-2) == slots[:, None]  # [B, heads, i, j]: key i is row j's largest
+            t = torch.where(is_first, t2.unsqueeze(-2), t1.unsqueeze(-2))
+            valid = mask[:, None, None, :] & ~eye  # [B, 1, i, j]: active query j of another agent's set
+            count_w = count[:, None, None]
+        else:  # the asked-for sets (b, i) only: [P, heads, j]
+            own_key = torch.einsum("pjhd,phd->phj", qh[bb], kg[bb, ii]) * scale
+            own_key = own_key.masked_fill(~mask[bb, ii][:, None, None], low)
+            e1_ji = e1[bb, :, :, ii]  # e1[b, j, i]
+            is_first = first[bb] == ii[:, None, None]
+            t = torch.where(is_first, t2[bb], t1[bb])
+            valid = (mask[bb] & (slots != ii[:, None])).unsqueeze(1)  # [P, 1, j]
+            sum1, sum2 = sum1[bb].squeeze(-2), sum2[bb].squeeze(-2)
+            count_w = count[bb, None]
         shift = torch.maximum(t, own_key.detach())
         others, own_w = (t - shift).exp(), (own_key - shift).exp()  # scale of the others' sums, own key's weight
-        valid = mask[:, None, None, :] & ~eye  # [B, 1, i, j]: active query j of another agent's set
         den = others * torch.where(is_first, sum2, sum1 - e1_ji) + own_w  # >= 1 where valid
         s = others / torch.where(valid, den, 1)
         zero = torch.zeros_like(s)
         coef_j = torch.stack([torch.where(is_first, zero, s), torch.where(is_first, s, zero)], -1)  # on sums 1, 2
         coef_i = torch.stack([torch.where(is_first, zero, -s * e1_ji), own_w / torch.where(valid, den, 1)], -1)
-        # the value projection per head, W_h [H, d], applied before the combination
-        w = self.proj.weight.view(hidden, heads, d)
-        p_j = torch.einsum("bhjkd,ghd->bjhkg", torch.stack([e1 @ vhT, e2 @ vhT], -2), w)  # [B, j, heads, 2, H]
-        p_i = torch.einsum("bhikd,ghd->bihkg", torch.stack([vhT, vgT], -2), w)  # [B, i, heads, 2, H]
-        terms = 2 * heads
-        val_j = torch.cat([p_j.reshape(rows, size, terms, hidden), (hh + self.proj.bias).unsqueeze(-2)], -2)
-        weights = (valid.squeeze(1) / count[:, None, None]).to(hg.dtype)  # [B, i, j]
+        weights = (valid.squeeze(1) / count_w).to(hg.dtype)  # [B, i, j] or [P, j]
+        own_values = torch.stack([vhT, vgT], -2)  # [B, heads, i, 2, d]
         if sets is None:
+            p_i = torch.einsum("bhikd,ghd->bihkg", own_values, w)  # [B, i, heads, 2, H]
             coef_j = torch.cat(
                 [coef_j.permute(0, 3, 2, 1, 4).reshape(rows, size, size, terms), coef_j.new_ones(rows, size, size, 1)],
                 -1,
@@ -262,13 +274,13 @@ class EntityAttention(nn.Module):
                 rows, size, terms, hidden
             ) + (coef_j @ val_j).transpose(1, 2)  # [B, i, j, H]: residual + projected attention
             return pooled + (weights.unsqueeze(-2) @ run_layers(self.norm, x)).squeeze(-2)
-        # the same, for the asked-for sets (b, i) only: [P, j, ...]
         n_sets = len(bb)
-        coef_i = coef_i.permute(0, 2, 3, 1, 4)[bb, ii].reshape(n_sets, size, terms)
-        coef_j = coef_j.permute(0, 2, 3, 1, 4)[bb, ii].reshape(n_sets, size, terms)
+        p_i = torch.einsum("phkd,ghd->phkg", own_values[bb, :, ii], w)  # [P, heads, 2, H]
+        coef_i = coef_i.permute(0, 2, 1, 3).reshape(n_sets, size, terms)  # [P, j, 2 heads]
+        coef_j = coef_j.permute(0, 2, 1, 3).reshape(n_sets, size, terms)
         coef_j = torch.cat([coef_j, coef_j.new_ones(n_sets, size, 1)], -1)  # [P, j, 2 heads + 1]
-        x = coef_i @ p_i[bb, ii].reshape(n_sets, terms, hidden) + (coef_j.unsqueeze(-2) @ val_j[bb]).squeeze(-2)
-        return pooled_sets + (weights[bb, ii].unsqueeze(-2) @ run_layers(self.norm, x)).squeeze(-2)
+        x = coef_i @ p_i.reshape(n_sets, terms, hidden) + (coef_j.unsqueeze(-2) @ val_j[bb]).squeeze(-2)
+        return pooled_sets + (weights.unsqueeze(-2) @ run_layers(self.norm, x)).squeeze(-2)
 
 
 class ObservationEncoder(nn.Module):
