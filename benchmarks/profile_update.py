@@ -2,6 +2,7 @@
 
     python benchmarks/profile_update.py collect --regime cooperative --out outputs/batch_cooperative.pt
     python benchmarks/profile_update.py time outputs/batch_cooperative.pt [--repeats 3] [--overrides model.neighbour_hidden=32]
+    python benchmarks/profile_update.py time outputs/batch_cooperative.pt --baseline ROOT [--json PATH]
     python benchmarks/profile_update.py profile outputs/batch_cooperative.pt [--sort self_cpu_time_total]
 
 ``collect`` runs training's collection (the regime's config, its workers, the freshly initialised
@@ -13,13 +14,24 @@ operator table plus a breakdown by ``record_function`` region (targets, critic, 
 backward, optimiser step). Regimes as in ``benchmarks/training_throughput.py``. ``--overrides`` on
 ``time``/``profile`` change the learner on the same batch (e.g. ``model.neighbour_hidden=32``); a
 model the saved weights do not fit starts from the seed's fresh weights instead (same work).
+``time --baseline ROOT`` weighs this checkout against another one (e.g. ``git worktree add /tmp/base
+<commit>``): each repeat runs the phase once with ROOT's package and once with this one, alternately,
+each in a fresh process, on the same batch and weights; it reports each one's CPU seconds, their
+ratio per repeat and its median, and the loss both computed (``--json``: all of it).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
 import time
 from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
 
 REGIMES = {  # those of benchmarks/training_throughput.py
     "default": [],
@@ -177,6 +189,11 @@ def main(argv=None) -> None:
     t.add_argument("batch", type=Path)
     t.add_argument("--repeats", type=int, default=3)
     t.add_argument("--overrides", nargs="*", default=[])
+    t.add_argument(
+        "--baseline", type=Path, default=None, help="another checkout: its phase and this one's, alternately"
+    )
+    t.add_argument("--json", type=Path, default=None)
+    t.add_argument("--one", action="store_true", help=argparse.SUPPRESS)  # internal: one phase, its JSON
     f = sub.add_parser("profile")
     f.add_argument("batch", type=Path)
     f.add_argument("--sort", default="self_cpu_time_total")
@@ -185,6 +202,9 @@ def main(argv=None) -> None:
     a = p.parse_args(argv)
     if a.cmd == "collect":
         collect(a.regime, a.out, a.overrides)
+        return
+    if a.cmd == "time" and a.baseline is not None:
+        side_by_side(a)
         return
 
     import torch
@@ -202,6 +222,9 @@ def main(argv=None) -> None:
         f"epochs {cfg.algo.epochs}, minibatch {cfg.algo.minibatch_size}; counterfactual pairs: {every} for every "
         f"active agent, {decided} for the deciding ones ({decided / max(every, 1):.0%})"
     )
+    if a.cmd == "time" and a.one:
+        print(json.dumps(run_phase(cfg, batch, loss, optimiser, buffer)))
+        return
     if a.cmd == "time":
         for _ in range(a.repeats):  # fresh weights each time: the same work
             cfg, batch, loss, optimiser, buffer = setup(a.batch, a.overrides)
@@ -218,6 +241,41 @@ def main(argv=None) -> None:
     print(f"\nregions (inclusive CPU time, share of the phase's {wall:.2f} s wall):")
     for e in sorted(regions, key=lambda e: -e.cpu_time_total):
         print(f"  {e.key:20s} {e.cpu_time_total / 1e6:8.3f} s  {e.cpu_time_total / 1e6 / wall:6.1%}  x{e.count}")
+
+
+def side_by_side(a) -> None:
+    """``time --baseline``: the phase with the baseline's package, then with this one, per repeat."""
+
+    def one(root: Path) -> dict:
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(root), os.environ.get("PYTHONPATH")]))}
+        cmd = [sys.executable, __file__, "time", str(a.batch), "--one", "--overrides", *a.overrides]
+        proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
+        if proc.returncode:
+            sys.exit(f"{root}: {proc.stderr[-3000:]}")
+        return json.loads(proc.stdout.strip().splitlines()[-1])
+
+    rounds = []
+    for _ in range(a.repeats):
+        base, ours = one(a.baseline.resolve()), one(ROOT)
+        rounds.append({"baseline": base, "candidate": ours, "cpu_ratio": base["cpu_s"] / ours["cpu_s"]})
+        print(
+            f"baseline cpu {base['cpu_s']:.3f} s, loss {base['loss']:.6f} | this checkout cpu {ours['cpu_s']:.3f} s, "
+            f"loss {ours['loss']:.6f} | baseline / this {rounds[-1]['cpu_ratio']:.2f}",
+            flush=True,
+        )
+    median = statistics.median(r["cpu_ratio"] for r in rounds)
+    print(f"median CPU-time ratio baseline / this checkout: {median:.2f}")
+    if a.json:
+        a.json.parent.mkdir(parents=True, exist_ok=True)
+        result = {
+            "batch": str(a.batch),
+            "overrides": a.overrides,
+            "baseline_root": str(a.baseline),
+            "load_average": os.getloadavg()[0],
+            "cpu_ratio_median": median,
+            "rounds": rounds,
+        }
+        a.json.write_text(json.dumps(result, indent=2))
 
 
 if __name__ == "__main__":

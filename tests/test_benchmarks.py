@@ -252,6 +252,7 @@ def test_policy_latency_times_both_policies_on_the_same_states(tmp_path):
     assert r["states"] == 20 and r["actor_ms"] > 0 and r["lean_ms"] > 0 and r["net_ms"] > 0
     assert abs(r["actor_over_lean"] - r["actor_ms"] / r["lean_ms"]) < 1e-9
     assert r["rollout_net_ms"] > 0 and abs(r["net_over_rollout_net"] - r["net_ms"] / r["rollout_net_ms"]) < 1e-9
+    assert r["states_with_a_choice"] == 0 or r["decide_ms"] > 0 and r["decide_traced_ms"] > 0
     assert "| default |" in proc.stdout
 
 
@@ -389,6 +390,17 @@ def test_profile_update_times_a_saved_batch_with_and_without_a_model_override(tm
         assert proc.returncode == 0, proc.stderr[-3000:]
         timed = [line for line in proc.stdout.splitlines() if line.startswith("{")]
         assert len(timed) == 1 and "'cpu_s'" in timed[0] and "'optimise_s'" in timed[0]
+    side = tmp_path / "side_by_side.json"  # against a baseline checkout (here: this one), alternately
+    proc = subprocess.run(
+        [sys.executable, profile, "time", str(batch), "--repeats", "1", "--baseline", str(ROOT), "--json", str(side)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        cwd=ROOT,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    (row,) = json.loads(side.read_text())["rounds"]
+    assert row["baseline"]["loss"] == row["candidate"]["loss"] and row["cpu_ratio"] > 0
 
 
 def test_algorithm_comparison_reads_runs_and_heldout_results(tmp_path):
