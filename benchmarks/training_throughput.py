@@ -52,7 +52,8 @@ measurement; the JSON gets ``baseline`` entries per regime.
 ``--rounds R`` repeats every variant of a regime R times, one round after the other (this
 machine's rate for the same variant moves by 15-40% within minutes): the JSON keeps each round
 under ``rounds`` and reports every number as its median over the rounds (the ratios: the median of
-each round's ratio, measured side by side within the round).
+each round's ratio, measured side by side within the round); it is written after every round
+(``rounds_finished``).
 CI runs the plumbing on a tiny budget (``tests/test_benchmarks.py``); the figures in the README
 come from a full run.
 """
@@ -357,8 +358,12 @@ def main(argv=None) -> None:
         return result
 
     for regime in a.regimes:
-        per_round = [one_round(regime) for _ in range(a.rounds)]
-        results[regime] = {**median_of(per_round), "rounds": per_round} if a.rounds > 1 else per_round[0]
+        per_round = []
+        for _ in range(a.rounds):
+            per_round.append(one_round(regime))
+            results[regime] = {**median_of(per_round), "rounds": per_round} if a.rounds > 1 else per_round[0]
+            if a.json:  # after every round: a long run stopped early keeps its finished rounds
+                a.json.write_text(json.dumps({**results, "rounds_finished": len(per_round)}, indent=2))
     results["load_average_end"] = os.getloadavg()[0]
 
     print(f"\nload average {results['load_average_start']:.2f} -> {results['load_average_end']:.2f}")
