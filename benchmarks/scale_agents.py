@@ -158,6 +158,11 @@ def update(path: Path, overrides: list[str], minibatches: int, repeats: int) -> 
         loss.load_state_dict(saved["state"])
         return loss
 
+    from merge_rl.objectives.poca import decision_mask
+
+    mask = batch["agents", "mask"]
+    n = mask.sum(-1, keepdim=True)  # agent i's counterfactual set holds the step's n active agents
+    pairs = int((decision_mask(batch) * n).sum())
     loss = fresh()
     rss_setup = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
     critic_s, value_s = [], []
@@ -204,6 +209,8 @@ def update(path: Path, overrides: list[str], minibatches: int, repeats: int) -> 
         "critic_s": critic,
         "value_s": value,
         "counterfactual_s": critic - value,
+        "counterfactual_pairs_per_step": pairs / frames,  # (deciding agent, member of its set) per step
+        "pairs_per_step_all_active": int((mask * n).sum()) / frames,  # if every active agent decided
         "minibatch_size": a.minibatch_size,
         "epochs": a.epochs,
         "minibatches": all_minibatches,

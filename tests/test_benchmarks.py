@@ -618,3 +618,26 @@ def test_fair_comparison_report_pairs_each_algorithm_with_lc2013_and_poca(tmp_pa
     assert "| 4,096 | 10 |" in lines["mappo_recipe"]
     assert "| mappo_recipe | " in text and "0.00 (0.00, 0.00) |" in text  # MAPPO never beats POCA
     assert "| 2,048 |" in text.split("### equal wall-clock")[1]
+
+
+def test_scale_agents_times_collection_critic_and_update_per_active_agent_step(tmp_path):
+    out, png = tmp_path / "scale.json", tmp_path / "scale.png"
+    cmd = [sys.executable, str(ROOT / "benchmarks" / "scale_agents.py"), "--no-default", "--slots", "8"]
+    cmd += ["--frames", "16", "--warmup", "2", "--minibatches", "1", "--repeats", "1", "--json", str(out)]
+    cmd += ["--plot", str(png), "--overrides", "collector.workers=1", "algo.minibatch_size=8"]
+    cmd += ["model.hidden=16", "model.heads=2"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    row = json.loads(out.read_text())["variants"]["slots_8"]
+    # the motorway at peak demand with a share of AVs that grows with the slots
+    assert "env.max_agents=8" in row["overrides"] and "env.av_share=0.03125" in row["overrides"]
+    c, u = row["collect"], row["update"]
+    assert c["slots"] == 8 and c["frames"] == 16 and 0 < c["active_agents"] <= 8
+    assert c["env_step_s"] > 0 and c["actor_forward_s"] > 0
+    assert u["critic_s"] > 0 and u["value_s"] > 0 and u["counterfactual_s"] == u["critic_s"] - u["value_s"]
+    # 3 epochs x 2 minibatches of 8 steps, one of them timed, the rest extrapolated
+    assert u["minibatches"] == 6 and u["timed_minibatches"] == 1 and u["update_extrapolated"]
+    assert abs(u["update_s"] - (u["targets_s"] + u["buffer_s"] + 6 * u["minibatch_s"])) < 1e-9
+    assert u["fits"] and u["rss_peak_bytes"] >= u["rss_setup_bytes"] > 0
+    assert abs(row["update_s_per_agent_step"] - u["update_s"] / (16 * c["active_agents"])) < 1e-12
+    assert png.stat().st_size > 0
