@@ -10,7 +10,14 @@ it cannot fit; a config that passes may still be tight. Measured on this project
 libsumo 1.28): a collector worker process holds 470 MB resident; a training frame of ``N`` slots
 and ``K`` neighbours, observation and next observation, actions, log-probabilities and targets, is
 ``142 + N (86 + 34 K)`` bytes (4,782 B at the default N = 16, K = 6); POCA's actor + critic hold
-about ``26 h^2`` parameters at width ``h`` (MAPPO / IPPO about 20 h^2).
+about ``26 h^2`` parameters at width ``h`` (MAPPO / IPPO about 20 h^2). POCA's counterfactual
+baselines add a term quadratic in the slots: agent ``i``'s set holds every other agent, and for
+each (set, member) pair :meth:`merge_rl.models.attention.EntityAttention.attend_counterfactual`
+keeps ``2 heads + 3`` float32 vectors of width ``h`` for the backward (the gathered per-head value
+terms, the LayerNorm's input and output). Like the activations, that term is counted with every
+slot active and deciding (``N^2`` pairs per step), the largest sets the config allows
+(``benchmarks/scale_agents.py``: at 256 slots, ~250 active, a minibatch of 256 steps did not fit
+in 12 GiB).
 
 The road: the generated demand's vehicle types are SUMO's passenger defaults (length 5 m, minGap
 2.5 m, Krauss tau 1 s; ``merge_rl/scenario/demand.py`` sets none of them), except what the human
@@ -104,6 +111,13 @@ def model_bytes(hidden: int) -> int:
 def activation_bytes(hidden: int, minibatch_size: int, max_agents: int, max_neighbours: int) -> int:
     """Lower estimate: one float32 layer of width ``hidden`` over a minibatch's agents and neighbours."""
     return 4 * minibatch_size * max_agents * (max_neighbours + 1) * hidden
+
+
+def counterfactual_bytes(hidden: int, minibatch_size: int, max_agents: int, heads: int) -> int:
+    """POCA's counterfactual sets in a minibatch's backward: ``2 heads + 3`` float32 vectors of
+    width ``hidden`` per pair, every slot active and deciding (``max_agents`` sets of ``max_agents``
+    entities per step; module docstring)."""
+    return 4 * (2 * heads + 3) * minibatch_size * max_agents**2 * hidden
 
 
 def gib(n: float) -> str:
@@ -265,6 +279,10 @@ def check_training(cfg) -> None:
         env.max_agents,
         env.max_neighbours,
     )
+    pairs = a.name == "poca"  # the counterfactual baselines' sets
+    activations += (
+        counterfactual_bytes(cfg.model.hidden, a.minibatch_size, env.max_agents, cfg.model.heads) if pairs else 0
+    )
     processes = ((c.workers if c.backend == "local" or c.address is None else 0) + 1) * WORKER_BYTES
     have = machine_memory()
     if batch + model + activations + processes > have:
@@ -274,12 +292,35 @@ def check_training(cfg) -> None:
             "algo.minibatch_size": (activations, a.minibatch_size),
         }
         name = max(parts, key=lambda k: parts[k][0])
+        rest = batch + model + activations + processes - parts[name][0]
+
+        def need(value: int) -> int:  # the named part at ``value``, the others as they are
+            if name == "collector.frames_per_batch":
+                return BATCH_COPIES * value * frame
+            if name == "model.hidden":
+                return model_bytes(value)
+            width = min(cfg.model.hidden, cfg.model.neighbour_hidden or cfg.model.hidden)
+            own = activation_bytes(width, value, env.max_agents, env.max_neighbours)
+            return own + (
+                counterfactual_bytes(cfg.model.hidden, value, env.max_agents, cfg.model.heads) if pairs else 0
+            )
+
+        low, high = 0, parts[name][1]  # the largest value that fits: need(low) fits, need(high) does not
+        while high - low > 1:
+            mid = (low + high) // 2
+            low, high = (mid, high) if rest + need(mid) <= have else (low, mid)
+        fits = f"{name} <= {low} fits" if low else f"no {name} fits beside the rest"
+        pair_note = (
+            f", of which POCA's counterfactual sets {gib(counterfactual_bytes(cfg.model.hidden, a.minibatch_size, env.max_agents, cfg.model.heads))} (env.max_agents^2 pairs per step)"
+            if pairs
+            else ""
+        )
         _refuse(
             name,
-            f"is too large for this machine's {gib(have)}: the batch needs {gib(batch)} "
+            f"is too large for this machine's {gib(have)} ({fits}): the batch needs {gib(batch)} "
             f"({BATCH_COPIES} copies of {c.frames_per_batch} frames of {frame} B: env.max_agents="
             f"{env.max_agents} x env.max_neighbours={env.max_neighbours}), the model {gib(model)} "
             f"(model.hidden={cfg.model.hidden}), a minibatch's activations {gib(activations)} "
-            f"(algo.minibatch_size={a.minibatch_size}), the processes {gib(processes)}",
+            f"(algo.minibatch_size={a.minibatch_size}{pair_note}), the processes {gib(processes)}",
             parts[name][1],
         )
