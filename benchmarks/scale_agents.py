@@ -30,8 +30,9 @@ minibatches of loss + backward + clipping + Adam (:func:`merge_rl.training.loop.
 ``--minibatches K > 0`` only ``K`` minibatches are timed and the optimisation is extrapolated to all
 of them (``update_extrapolated``); 0 times them all. Peak memory: the process's peak resident set
 (``ru_maxrss``; torch 2.13 has no CPU allocator statistics), and the resident set before the update.
-If the update does not fit under the limit at the config's minibatch, it is measured again with
-half the minibatch (down to 8 steps), recorded as ``fits: false`` with the minibatch that did.
+If the update does not fit under the limit at the config's minibatch (or :mod:`merge_rl.limits`
+refuses it), it is measured again with half the minibatch (down to 8 steps), recorded as
+``fits: false`` with the minibatch that did and each failure's last line.
 
 Reported per variant: ``active_agents`` (mean per step), the times above, ``update_s`` and the cost
 per active agent-step ``update_s / (frames x active_agents)``, and its ratio to the default's.
@@ -242,7 +243,10 @@ def measure(name: str, a, tmp: Path, default_minibatch: int) -> dict:
     overrides = variant_overrides(name, a.vph, a.frames, 0 if name == "default" else a.warmup, a.overrides)
     batch = tmp / f"{name}.pt"
     base = [sys.executable, __file__, "--overrides", *overrides]
-    out, err = run_variant([*base, "--variant", "collect", "--warmup", str(a.warmup), "--batch", str(batch)])
+    # the collection needs no minibatch: the smallest, so that a minibatch beyond the memory bound
+    # of merge_rl.limits is refused only by the update
+    collect_cmd = [*base, "algo.minibatch_size=8", "--variant", "collect", "--warmup", str(a.warmup)]
+    out, err = run_variant([*collect_cmd, "--batch", str(batch)])
     if out is None:
         sys.exit(f"{name}/collect failed: {err}")
     row = {"overrides": overrides, "collect": out}

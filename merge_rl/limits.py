@@ -11,13 +11,13 @@ libsumo 1.28): a collector worker process holds 470 MB resident; a training fram
 and ``K`` neighbours, observation and next observation, actions, log-probabilities and targets, is
 ``142 + N (86 + 34 K)`` bytes (4,782 B at the default N = 16, K = 6); POCA's actor + critic hold
 about ``26 h^2`` parameters at width ``h`` (MAPPO / IPPO about 20 h^2). POCA's counterfactual
-baselines add a term quadratic in the slots: agent ``i``'s set holds every other agent, and for
-each (set, member) pair :meth:`merge_rl.models.attention.EntityAttention.attend_counterfactual`
-keeps ``2 heads + 3`` float32 vectors of width ``h`` for the backward (the gathered per-head value
-terms, the LayerNorm's input and output). Like the activations, that term is counted with every
-slot active and deciding (``N^2`` pairs per step), the largest sets the config allows
-(``benchmarks/scale_agents.py``: at 256 slots, ~250 active, a minibatch of 256 steps did not fit
-in 12 GiB).
+baselines add a term quadratic in the slots: agent ``i``'s set holds every other agent, and the
+baseline's attention keeps per-head logits and weights for every (set, member) pair and width-``h``
+vectors for the deciding ones for the backward. ``benchmarks/scale_agents.py`` measured a
+minibatch's peak at 1,550 B (128 slots, 120 active) and 2,150 B (256 slots, 253 active) per pair
+of active agents at ``h`` = 64, 4 heads; the bound counts ``6 h`` float32 per pair (1,536 B at
+``h`` = 64) with every slot active, like the activations (at 256 slots, a minibatch of 256 steps
+did not fit in 12 GiB, one of 64 peaked at 9.4 GiB).
 
 The road: the generated demand's vehicle types are SUMO's passenger defaults (length 5 m, minGap
 2.5 m, Krauss tau 1 s; ``merge_rl/scenario/demand.py`` sets none of them), except what the human
@@ -113,11 +113,10 @@ def activation_bytes(hidden: int, minibatch_size: int, max_agents: int, max_neig
     return 4 * minibatch_size * max_agents * (max_neighbours + 1) * hidden
 
 
-def counterfactual_bytes(hidden: int, minibatch_size: int, max_agents: int, heads: int) -> int:
-    """POCA's counterfactual sets in a minibatch's backward: ``2 heads + 3`` float32 vectors of
-    width ``hidden`` per pair, every slot active and deciding (``max_agents`` sets of ``max_agents``
-    entities per step; module docstring)."""
-    return 4 * (2 * heads + 3) * minibatch_size * max_agents**2 * hidden
+def counterfactual_bytes(hidden: int, minibatch_size: int, max_agents: int) -> int:
+    """POCA's counterfactual sets in a minibatch's backward: ``6 hidden`` float32 per (set, member)
+    pair, every slot active (``max_agents^2`` pairs per step; measured, module docstring)."""
+    return 4 * 6 * hidden * minibatch_size * max_agents**2
 
 
 def gib(n: float) -> str:
@@ -280,9 +279,7 @@ def check_training(cfg) -> None:
         env.max_neighbours,
     )
     pairs = a.name == "poca"  # the counterfactual baselines' sets
-    activations += (
-        counterfactual_bytes(cfg.model.hidden, a.minibatch_size, env.max_agents, cfg.model.heads) if pairs else 0
-    )
+    activations += counterfactual_bytes(cfg.model.hidden, a.minibatch_size, env.max_agents) if pairs else 0
     processes = ((c.workers if c.backend == "local" or c.address is None else 0) + 1) * WORKER_BYTES
     have = machine_memory()
     if batch + model + activations + processes > have:
@@ -301,9 +298,7 @@ def check_training(cfg) -> None:
                 return model_bytes(value)
             width = min(cfg.model.hidden, cfg.model.neighbour_hidden or cfg.model.hidden)
             own = activation_bytes(width, value, env.max_agents, env.max_neighbours)
-            return own + (
-                counterfactual_bytes(cfg.model.hidden, value, env.max_agents, cfg.model.heads) if pairs else 0
-            )
+            return own + (counterfactual_bytes(cfg.model.hidden, value, env.max_agents) if pairs else 0)
 
         low, high = 0, parts[name][1]  # the largest value that fits: need(low) fits, need(high) does not
         while high - low > 1:
@@ -311,7 +306,7 @@ def check_training(cfg) -> None:
             low, high = (mid, high) if rest + need(mid) <= have else (low, mid)
         fits = f"{name} <= {low} fits" if low else f"no {name} fits beside the rest"
         pair_note = (
-            f", of which POCA's counterfactual sets {gib(counterfactual_bytes(cfg.model.hidden, a.minibatch_size, env.max_agents, cfg.model.heads))} (env.max_agents^2 pairs per step)"
+            f", of which POCA's counterfactual sets {gib(counterfactual_bytes(cfg.model.hidden, a.minibatch_size, env.max_agents))} (env.max_agents^2 pairs per step)"
             if pairs
             else ""
         )

@@ -23,9 +23,9 @@ MOTORWAY_256 = [
 
 
 def test_counterfactual_pairs_grow_with_the_square_of_the_slots():
-    assert limits.counterfactual_bytes(64, 256, 256, 4) == 4 * limits.counterfactual_bytes(64, 256, 128, 4)
-    # 256 steps x 256^2 pairs x 11 vectors of 64 float32: 44 GiB at 256 slots, 11 GiB at 128
-    assert limits.counterfactual_bytes(64, 256, 256, 4) == 4 * 11 * 256 * 256**2 * 64
+    assert limits.counterfactual_bytes(64, 256, 256) == 4 * limits.counterfactual_bytes(64, 256, 128)
+    # 256 steps x 256^2 pairs x 1,536 B: 24 GiB at 256 slots, 6 GiB at 128
+    assert limits.counterfactual_bytes(64, 256, 256) == 256 * 256**2 * 1536
 
 
 def test_256_slots_on_8_gib_are_refused_naming_the_minibatch_and_what_fits(monkeypatch):
@@ -39,12 +39,17 @@ def test_256_slots_on_8_gib_are_refused_naming_the_minibatch_and_what_fits(monke
             r"algo\.minibatch_size is too large for this machine's 8\.0 GiB \(algo\.minibatch_size <= (\d+) fits\)", msg
         ).group(1)
     )
-    assert "POCA's counterfactual sets 44.0 GiB (env.max_agents^2 pairs per step)" in msg
+    assert "POCA's counterfactual sets 24.0 GiB (env.max_agents^2 pairs per step)" in msg
     # the value it names fits, one more does not
     cfg = compose([*MOTORWAY_256, f"algo.minibatch_size={most}"])
     assert cfg.algo.minibatch_size == most
     with pytest.raises(ConfigError, match=r"^algo\.minibatch_size is too large"):
         compose([*MOTORWAY_256, f"algo.minibatch_size={most + 1}"])
+
+
+def test_128_slots_fit_on_8_gib_as_measured(monkeypatch):
+    monkeypatch.setattr(limits, "machine_memory", lambda: 8 * GiB)  # measured: 5.9 GiB peak
+    assert compose([*MOTORWAY_256, "env.max_agents=128"]).algo.minibatch_size == 256
 
 
 def test_the_pairs_bound_is_poca_only(monkeypatch):
