@@ -1,8 +1,8 @@
 """How the cost of learning scales with the number of agents: the same road and demand, more AVs.
 
     python benchmarks/scale_agents.py [--slots 16 32 64 128 256] [--frames 2048] [--minibatches 2]
-                                      [--repeats 2] [--mem-limit-gib 12] [--json PATH] [--plot PATH]
-                                      [--overrides ...]
+                                      [--repeats 2] [--mem-limit-gib 12] [--no-memory-bound]
+                                      [--json PATH] [--plot PATH] [--overrides ...]
 
 Variants, each measured in fresh processes, one after the other:
 
@@ -32,7 +32,9 @@ of them (``update_extrapolated``); 0 times them all. Peak memory: the process's 
 (``ru_maxrss``; torch 2.13 has no CPU allocator statistics), and the resident set before the update.
 If the update does not fit under the limit at the config's minibatch (or :mod:`merge_rl.limits`
 refuses it), it is measured again with half the minibatch (down to 8 steps), recorded as
-``fits: false`` with the minibatch that did and each failure's last line.
+``fits: false`` with the minibatch that did and each failure's last line. ``--no-memory-bound``: the
+update process skips :mod:`merge_rl.limits`' bound of this machine's memory (the address-space
+limit still applies), so that a config it refuses is measured instead (what the bound estimates).
 
 Reported per variant: ``active_agents`` (mean per step), the times above, ``update_s`` and the cost
 per active agent-step ``update_s / (frames x active_agents)``, and its ratio to the default's.
@@ -136,8 +138,13 @@ def collect(overrides: list[str], warmup: int, out: Path) -> dict:
     }
 
 
-def update(path: Path, overrides: list[str], minibatches: int, repeats: int) -> dict:
+def update(path: Path, overrides: list[str], minibatches: int, repeats: int, memory_bound: bool = True) -> dict:
     import torch
+
+    from merge_rl import limits
+
+    if not memory_bound:  # measure what the bound would refuse; RLIMIT_AS still holds
+        limits.machine_memory = lambda: 2**62
 
     from merge_rl.composition import compose
     from merge_rl.envs import MergeEnv
@@ -263,6 +270,7 @@ def measure(name: str, a, tmp: Path, default_minibatch: int) -> dict:
             str(a.minibatches),
             "--repeats",
             str(a.repeats),
+            *(["--no-memory-bound"] if a.no_memory_bound else []),
             "--with",
             f"algo.minibatch_size={minibatch}",
         ]
@@ -332,6 +340,11 @@ def main(argv=None) -> None:
     p.add_argument("--minibatches", type=int, default=2, help="minibatches timed (0: all), the rest extrapolated")
     p.add_argument("--repeats", type=int, default=2)
     p.add_argument("--mem-limit-gib", type=float, default=12.0, help="address-space limit of an update (0: none)")
+    p.add_argument(
+        "--no-memory-bound",
+        action="store_true",
+        help="the update skips merge_rl.limits' memory bound (RLIMIT_AS stays)",
+    )
     p.add_argument("--json", type=Path, default=None)
     p.add_argument("--plot", type=Path, default=None)
     p.add_argument("--overrides", nargs="*", default=[], help="applied to every variant")
@@ -343,7 +356,7 @@ def main(argv=None) -> None:
         print(json.dumps(collect([*a.overrides, *a.extra], a.warmup, a.batch)))
         return
     if a.variant == "update":
-        print(json.dumps(update(a.batch, a.extra, a.minibatches, a.repeats)))
+        print(json.dumps(update(a.batch, a.extra, a.minibatches, a.repeats, not a.no_memory_bound)))
         return
 
     from merge_rl.composition import compose
