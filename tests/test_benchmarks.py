@@ -653,3 +653,16 @@ def test_scale_agents_times_collection_critic_and_update_per_active_agent_step(t
     assert u["fits"] and u["rss_peak_bytes"] >= u["rss_setup_bytes"] > 0
     assert abs(row["update_s_per_agent_step"] - u["update_s"] / (16 * c["active_agents"])) < 1e-12
     assert png.stat().st_size > 0
+
+
+def test_critic_saved_bytes_splits_per_step_pair_and_deciding_pair():
+    cmd = [sys.executable, str(ROOT / "benchmarks" / "critic_saved_bytes.py"), "--slots", "8", "--deciding", "2"]
+    cmd += ["--steps", "2", "--hidden", "16", "--heads", "2"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = json.loads(proc.stdout)
+    # more deciding agents keep more for the backward; the value alone keeps the least
+    assert 0 < out["value_bytes_per_step"] < out["sets_k1_bytes_per_step"] < out["sets_bytes_per_step"]
+    assert out["sets_bytes_per_step"] < out["sets_2k_bytes_per_step"]
+    assert out["bytes_per_deciding_pair"] > 0
+    assert abs(out["deciding_pairs_bytes_per_step"] - out["bytes_per_deciding_pair"] * 2 * 7) < 1e-6
