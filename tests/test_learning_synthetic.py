@@ -34,9 +34,11 @@ and after 40 iterations POCA 0.983 / 0.983 / 0.984, IPPO 0.931 / 0.945 / 0.929, 
 0.944 / 0.910. With 16 slots (8 envs, seed 0, 40 iterations) the gap was smaller (POCA 0.986,
 IPPO 0.964), as the argument predicts: it grows with the number of agents per step. The budget
 is equal env steps, not equal compute: given POCA's wall time (105 iterations, 45 s) IPPO reached
-0.975 too (first >= 0.95 at iteration 44, POCA at 15-23 on seeds 0-4). The test
-asserts POCA's optimum (margin 0.05) and a gap of at least 0.04 over IPPO on seed 0 (seeds 3, 4:
-POCA 0.975 / 0.981, IPPO 0.906 / 0.922, MAPPO 0.902 / 0.927). This test took 58 s and the whole
+0.975 too (first >= 0.95 at iteration 44, POCA at 15-23 on seeds 0-4). Those IPPO and MAPPO runs
+cut a leaver's return (``algo.leavers=absorbing``); with POCA's leaver rule (``group_value``, the
+default) IPPO reaches 0.974 on seed 0, and POCA without its counterfactual baseline 0.977: the gap
+is the leaver rule. The test asserts that (seeds 3, 4 with absorbing leavers: POCA 0.975 / 0.981,
+IPPO 0.906 / 0.922, MAPPO 0.902 / 0.927). This test took 58 s and the whole
 file 197 s (the coordination test 132 s) on the shared CPU.
 """
 
@@ -101,8 +103,9 @@ def run(algo: str, seed: int, run_dir) -> list[float]:
     return train_synthetic(lambda: SyntheticMergeEnv(32, 6, seed=seed), algo, seed, BUDGET, run_dir)
 
 
-def run_credit(algo: str, seed: int, run_dir) -> list[float]:
-    return train_synthetic(lambda: SyntheticCreditEnv(**CREDIT_ENV, seed=seed), algo, seed, CREDIT_BUDGET, run_dir)
+def run_credit(algo: str, seed: int, run_dir, *extra: str) -> list[float]:
+    budget = [*CREDIT_BUDGET, *extra]
+    return train_synthetic(lambda: SyntheticCreditEnv(**CREDIT_ENV, seed=seed), algo, seed, budget, run_dir)
 
 
 @pytest.mark.slow
@@ -116,10 +119,18 @@ def test_poca_learns_the_coordination_game(tmp_path):
 
 
 @pytest.mark.slow
-def test_poca_needs_its_counterfactual_baseline_on_the_credit_game(tmp_path):
+def test_on_the_credit_game_the_leaver_rule_not_the_counterfactual_baseline_makes_ippos_gap(tmp_path):
     poca = run_credit("poca", 0, tmp_path / "poca")
-    ippo = run_credit("ippo", 0, tmp_path / "ippo")
-    print(f"credit game, team reward (optimum 1.0, gap-blind 0.5): POCA {final(poca):.3f}, IPPO {final(ippo):.3f}")
+    no_baseline = run_credit("poca", 0, tmp_path / "no_baseline", "algo.advantage=group_value")
+    ippo = run_credit("ippo", 0, tmp_path / "ippo")  # algo.leavers=group_value, POCA's rule
+    absorbing = run_credit("ippo", 0, tmp_path / "absorbing", "algo.leavers=absorbing")
+    print(
+        f"credit game, team reward (optimum 1.0, gap-blind 0.5): POCA {final(poca):.3f}, POCA without "
+        f"its counterfactual baseline {final(no_baseline):.3f}, IPPO {final(ippo):.3f}, IPPO with absorbing "
+        f"leavers {final(absorbing):.3f}"
+    )
     assert poca[0] < 0.6  # it starts near gap-blind play
-    assert final(poca) >= 0.95
-    assert final(poca) - final(ippo) >= 0.04  # measured 0.07-0.08 on seeds 0-2 at this budget
+    assert final(poca) >= 0.95  # measured 0.977
+    assert final(no_baseline) >= 0.95  # measured 0.977: the baseline buys nothing here
+    assert final(ippo) >= 0.95  # measured 0.974: with fair leavers IPPO learns the game too
+    assert final(poca) - final(absorbing) >= 0.04  # measured 0.13: a leaver's cut return is the gap
