@@ -60,13 +60,12 @@ def per_slot_returns(reward, team_reward, value_next, mask, next_mask, leaving, 
     (the group's reward, what a departed agent's return goes on with), ``value_next`` ``V_i(s_{t+1})``
     ``[*B, T, N]``, ``mask`` / ``next_mask`` the active slots at ``t`` / ``t+1``, ``leaving`` the
     slots whose agent left at ``t``, ``root_cut`` ``[*B, T]`` the episode's or batch's end,
-    ``discount`` ``[*B, T]`` (``gamma``, 0 where the episode terminated). Returns ``(G, team)``:
-    the slots' targets (0 in inactive slots) and the team's return ``[*B, T]``.
+    ``discount`` ``[*B, T]`` (``gamma``, 0 where the episode terminated). Returns the slots'
+    targets ``G`` (0 in inactive slots).
     """
     present = next_mask.any(-1)
     team_value = torch.where(next_mask, value_next, 0).sum(-1) / next_mask.sum(-1).clamp_min(1)
     returns = torch.zeros_like(reward)
-    team = torch.zeros_like(team_reward)
     g_next, t_next = torch.zeros_like(reward[..., 0, :]), torch.zeros_like(team_reward[..., 0])
     for t in reversed(range(reward.shape[-2])):
         cut = root_cut[..., t]
@@ -80,8 +79,8 @@ def per_slot_returns(reward, team_reward, value_next, mask, next_mask, leaving, 
         boot = torch.where(leaving[..., t, :], leave.unsqueeze(-1), own)
         g_next = torch.where(mask[..., t, :], reward[..., t, :] + discount[..., t, None] * boot, 0)
         t_next = team_reward[..., t] + discount[..., t] * team_boot
-        returns[..., t, :], team[..., t] = g_next, t_next
-    return returns, team
+        returns[..., t, :] = g_next
+    return returns
 
 
 class _MergeTargets:
@@ -162,7 +161,7 @@ class _MergeTargets:
         root_cut[..., -1] = True
         value, value_next = self._values(td), self._values(nxt)
         leaving = nxt.get(("agents", "done")).squeeze(-1) & mask
-        returns, _ = per_slot_returns(
+        returns = per_slot_returns(
             reward,
             group.squeeze(-1),
             value_next,
