@@ -11,8 +11,9 @@ on the cooperative experiment (:data:`COMMON`) from training seed :data:`TUNING_
 ``tune`` budget (the same for all). Each run's checkpoint (``which=chosen``: the latest unless an
 earlier one is better by a paired interval) is scored on the selection seeds
 :data:`SELECTION_SEEDS` at medium and high demand, seeds that neither training nor the checkpoint
-choice sees; an algorithm's tuned setting is the one of lowest mean delay over both levels (the
-same rule for every algorithm). ``final`` trains the tuned setting of each algorithm, and POCA's
+choice sees; an algorithm's tuned setting is the recipe unless others beat it by a paired interval
+over those episodes, then the lowest mean delay among them (:func:`tuned`; the same rule for every
+algorithm). ``final`` trains the tuned setting of each algorithm, and POCA's
 with ``algo.advantage=group_value`` (POCA without its counterfactual baseline), on the fresh seeds
 :data:`FINAL_SEEDS` at the full budget; scoring them on the held-out seeds 1000-1009 is
 ``report``: each final run's chosen checkpoint on the held-out seeds 1000-1009 at medium and high,
@@ -171,13 +172,28 @@ def run_one(name: str, overrides: list[str], seed: int, budget: int, a, phase: s
 
 
 def tuned(a) -> dict[str, str]:
-    """Each algorithm's setting of lowest mean selection delay, once all of ``a.settings`` are tuned."""
+    """Each algorithm's setting, once all of ``a.settings`` are tuned: the recipe (the first
+    setting), unless others beat it by a paired 95% t-interval of the selection episodes' delays
+    (per seed and demand level) that lies below zero; then the lowest mean among those. A setting
+    is not chosen by a difference within the selection's noise; the rule is the same for all."""
+    from merge_rl.evaluation.stats import mean_ci95
+
     best = {}
     for algo in ALGOS:
         done = {s: a.out / "tune" / f"{algo}_{s}_s{TUNING_SEED}.json" for s in a.settings}
-        scores = {s: json.loads(p.read_text())["selection_mean_delay_s"] for s, p in done.items() if p.is_file()}
-        if len(scores) == len(a.settings):
-            best[algo] = min(scores, key=scores.get)
+        runs = {s: json.loads(p.read_text()) for s, p in done.items() if p.is_file()}
+        if len(runs) < len(a.settings):
+            continue
+        episodes = {
+            s: [r["selection"][d][k] for d in DEMANDS for k in sorted(r["selection"][d])] for s, r in runs.items()
+        }
+        reference = a.settings[0]
+        better = []
+        for s in a.settings[1:]:
+            diff, half = mean_ci95(x - y for x, y in zip(episodes[s], episodes[reference]))
+            if half == half and diff + half < 0:
+                better.append(s)
+        best[algo] = min(better, key=lambda s: runs[s]["selection_mean_delay_s"]) if better else reference
     return best
 
 

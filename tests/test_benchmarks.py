@@ -666,3 +666,24 @@ def test_critic_saved_bytes_splits_per_step_pair_and_deciding_pair():
     assert out["sets_bytes_per_step"] < out["sets_2k_bytes_per_step"]
     assert out["bytes_per_deciding_pair"] > 0
     assert abs(out["deciding_pairs_bytes_per_step"] - out["bytes_per_deciding_pair"] * 2 * 7) < 1e-6
+
+
+def test_fair_comparison_keeps_the_recipe_unless_a_setting_is_better_by_a_paired_interval(tmp_path):
+    import argparse
+
+    fc = script("experiments", "fair_comparison")
+    out = tmp_path / "out"
+    base = [20.0, 31.0, 25.0, 40.0]
+
+    def write(algo, setting, delays):
+        sel = {d: {str(920 + i): v + (5 if d == "high" else 0) for i, v in enumerate(delays)} for d in fc.DEMANDS}
+        mean = sum(v for per in sel.values() for v in per.values()) / 8
+        fc.atomic_json(out / "tune" / f"{algo}_{setting}_s0.json", {"selection": sel, "selection_mean_delay_s": mean})
+
+    for algo in fc.ALGOS:
+        write(algo, "recipe", base)
+    write("poca", "value_norm", [v - 0.5 for v in base])  # better on every episode by 0.5 s: chosen
+    write("mappo", "value_norm", [base[0] - 6, base[1] + 4, base[2] - 6, base[3] + 4])  # lower mean, noise
+    write("ippo", "value_norm", [v + 1 for v in base])
+    a = argparse.Namespace(out=out, settings=["recipe", "value_norm"])
+    assert fc.tuned(a) == {"poca": "value_norm", "mappo": "recipe", "ippo": "recipe"}
