@@ -6,6 +6,7 @@ import importlib.util
 import json
 import subprocess
 import sys
+import types
 from pathlib import Path
 
 from merge_rl.composition import compose
@@ -92,9 +93,12 @@ def test_training_throughput_measures_all_three_variants(tmp_path):
     assert "| default |" in proc.stdout
 
 
-def test_training_throughput_rounds_report_medians(tmp_path):
-    """``--rounds``: every variant measured in each round, each number the median over the rounds."""
-    median_of = script("benchmarks", "training_throughput").median_of
+def test_training_throughput_rounds_report_medians(tmp_path, monkeypatch):
+    """``--rounds``: every variant measured in each round, each number the median over the rounds.
+    The measuring processes are replaced by canned rates (round r reports r + 1 times a per-variant
+    rate); the real processes are exercised by the test above."""
+    module = script("benchmarks", "training_throughput")
+    median_of = module.median_of
 
     rounds = [
         {"env": {"steps_per_s": v, "processes": 2, "per_process": [v]}, "train_ratio": v / 10, "note": "x"}
@@ -103,35 +107,41 @@ def test_training_throughput_rounds_report_medians(tmp_path):
     m = median_of(rounds)
     assert m["env"]["steps_per_s"] == 2.0 and m["env"]["processes"] == 2 and m["train_ratio"] == 0.2
     assert m["env"]["per_process"] == [3.0] and m["note"] == "x"  # not numbers: the first round's
+
+    factor = {"env": 10.0, "env_eval": 12.0, "collect_free_single": 4.0, "collect_free": 7.0, "collect": 6.0}
+    factor["train"] = 3.0
+    calls: list[str] = []
+    real_run = module.subprocess.run
+
+    class Measured:
+        """A measuring process: round r (the trains so far) reports (r + 1) x the variant's factor."""
+
+        def __init__(self, cmd, **_):
+            variant = cmd[cmd.index("--variant") + 1]
+            rate = factor[variant] * (1 + calls.count("train"))
+            calls.append(variant)
+            out = {"steps_per_s": rate, "agents_per_step": 3.0, "merge_hold_share": 0.1, "workers": 2}
+            self.returncode, self.stderr = 0, ""
+            self.stdout = json.dumps({**out, "optimise_share": 0.5} if variant == "train" else out)
+
+        def communicate(self):
+            return self.stdout, self.stderr
+
+    def run(cmd, **kw):
+        return Measured(cmd) if "--variant" in cmd else real_run(cmd, **kw)
+
+    fake = types.SimpleNamespace(run=run, Popen=Measured, PIPE=module.subprocess.PIPE)
+    monkeypatch.setattr(module, "subprocess", fake)
     out = tmp_path / "throughput.json"
-    proc = subprocess.run(
-        [
-            sys.executable,
-            str(ROOT / "benchmarks" / "training_throughput.py"),
-            "--regimes",
-            "default",
-            "--steps",
-            "32",
-            "--iterations",
-            "1",
-            "--rounds",
-            "2",
-            "--json",
-            str(out),
-            "--overrides",
-            *TINY,
-            "collector.frames_per_batch=32",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=600,
-        cwd=ROOT,
-    )
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    module.main(["--regimes", "default", "--rounds", "3", "--json", str(out), "--overrides", *TINY])
     result = json.loads(out.read_text())["default"]
-    assert len(result["rounds"]) == 2
+    assert len(result["rounds"]) == 3 and calls.count("train") == 3  # every variant in every round
+    per_round = [r["collect"]["steps_per_s"] for r in result["rounds"]]
+    assert per_round == [6.0, 12.0, 18.0] and result["collect"]["steps_per_s"] == 12.0
     ratios = sorted(r["collect_ratio"] for r in result["rounds"])
-    assert abs(result["collect_ratio"] - (ratios[0] + ratios[1]) / 2) < 1e-9  # the median of two
+    assert result["collect_ratio"] == ratios[1]  # a ratio's median is the median of the rounds' ratios
+    for r in result["rounds"]:  # each round's ratio from that round's own measurements
+        assert abs(r["train_ratio"] - r["train"]["steps_per_s"] / (2 * r["env"]["steps_per_s"])) < 1e-9
 
 
 def test_training_throughput_baseline_variants_import_the_other_checkouts_package(tmp_path):
