@@ -26,9 +26,9 @@ from typing import Any, Optional
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
-from merge_rl.envs.observation import OBSERVATIONS
 from merge_rl.errors import ConfigError, TrainingError  # noqa: F401 - re-exported: merge_rl.config.ConfigError
 from merge_rl.limits import check_collector, check_env, check_local_workers, check_training
+from merge_rl.observation_registry import OBSERVATIONS
 from merge_rl.scenario.drivers import DriversConfig
 from merge_rl.scenario.files import ScenarioFileError, check_routes
 from merge_rl.scenario.network import PRESET_ROUTES, preset_network
@@ -254,7 +254,7 @@ class EnvConfig:
     # merge: the paper's binary action and local observation; cooperative: (keep | merge) x (cruise |
     # ease off), leader/follower observation in both lanes (envs/merge_env.py, envs/observation.py)
     actions: ActionSet = ActionSet.merge
-    # a registered observation (merge_rl.envs.observation.OBSERVATIONS): local, the paper's K nearest within
+    # a registered observation (merge_rl.observation_registry.OBSERVATIONS): local, the paper's K nearest within
     # range; leader_follower, the leader and follower in the own and the adjacent lane (scenario=cooperative)
     observation: str = "local"
     ease_off_decel_mps2: float = 1.0  # cooperative "ease off": the AV slows down at this rate over the decision

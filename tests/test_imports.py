@@ -68,6 +68,7 @@ def test_the_import_graph_has_no_circle():
 
 
 def test_the_config_imports_neither_the_learner_nor_the_env():
+    """Not even the env's observation module: the config checks a name in the registry below both."""
     reach, todo = set(), ["merge_rl.config"]
     graph = import_graph()
     while todo:
@@ -79,5 +80,5 @@ def test_the_config_imports_neither_the_learner_nor_the_env():
     assert not {
         m
         for m in reach
-        if m.startswith(("merge_rl.objectives", "merge_rl.models", "merge_rl.training", "merge_rl.envs.merge_env"))
+        if m.startswith(("merge_rl.objectives", "merge_rl.models", "merge_rl.training", "merge_rl.envs"))
     }, sorted(reach)

@@ -25,12 +25,16 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
-EGO_DIM = 3
-NEIGHBOUR_DIM = 4
+from merge_rl.observation_registry import (  # noqa: F401 - re-exported: register here, read by the config
+    EGO_DIM,
+    NEIGHBOUR_DIM,
+    OBSERVATIONS,
+    Observation,
+    register_observation,
+)
 
 
 @dataclass(frozen=True)
@@ -219,44 +223,3 @@ def leader_follower_view(
         nb[:, k, 3] = np.where(found, np.asarray(is_av, bool)[j], False)
         nmask[:, k] = found
     return dataclasses.replace(view, neighbours=nb, neighbour_mask=nmask)
-
-
-# -- the registry: env.observation names one -----------------------------------------------------
-@dataclass(frozen=True)
-class Observation:
-    """A registered observation: ``view(x, speed, lane, is_av, agents, params, with_gaps, *, merged,
-    merge_s, adjacent) -> LocalView`` (the signature of :func:`local_view`), its sizes, and the
-    fewest neighbour slots it needs."""
-
-    name: str
-    view: Callable[..., LocalView]
-    ego_dim: int = EGO_DIM
-    neighbour_dim: int = NEIGHBOUR_DIM
-    min_neighbours: int = 1
-    needs: str = ""  # why it needs min_neighbours, for the config's message
-
-
-OBSERVATIONS: dict[str, Observation] = {}
-
-
-def register_observation(
-    name: str,
-    view: Callable[..., LocalView],
-    *,
-    ego_dim: int = EGO_DIM,
-    neighbour_dim: int = NEIGHBOUR_DIM,
-    min_neighbours: int = 1,
-    needs: str = "",
-) -> Observation:
-    """Register the observation ``name`` (``env.observation=<name>``); returns its entry."""
-    entry = OBSERVATIONS[name] = Observation(name, view, ego_dim, neighbour_dim, min_neighbours, needs)
-    return entry
-
-
-register_observation("local", local_view)  # the paper's: the K nearest within range
-register_observation(
-    "leader_follower",
-    leader_follower_view,
-    min_neighbours=4,
-    needs="leader and follower in the own and the adjacent lane",
-)

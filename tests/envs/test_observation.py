@@ -46,3 +46,17 @@ def test_target_lane_gaps_hand_computed():
     np.testing.assert_allclose(gaps[0], [2.0, 0.25])
     # no vehicle in the target lane: both capped
     np.testing.assert_allclose(target_lane_gaps([0.0], [5.0], [0], [0], cap_s=7.0)[0], [7.0, 7.0])
+
+
+def test_the_registry_names_the_built_in_views_and_the_env_module_registers_into_it():
+    from merge_rl import observation_registry
+    from merge_rl.envs import observation
+
+    assert observation_registry.OBSERVATIONS["local"].view is observation.local_view
+    assert observation_registry.OBSERVATIONS["leader_follower"].view is observation.leader_follower_view
+    assert observation.OBSERVATIONS is observation_registry.OBSERVATIONS  # one registry, two doors
+    entry = observation.register_observation("test_plain", observation.local_view, min_neighbours=2, needs="x")
+    try:
+        assert observation_registry.OBSERVATIONS["test_plain"] is entry and entry.view is observation.local_view
+    finally:
+        observation_registry.OBSERVATIONS.pop("test_plain")
