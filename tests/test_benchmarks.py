@@ -4,6 +4,7 @@ tiny budget (CI runs these, not the measurements themselves)."""
 import csv
 import importlib.util
 import json
+import statistics
 import subprocess
 import sys
 import types
@@ -46,8 +47,6 @@ def test_training_throughput_measures_all_three_variants(tmp_path):
             "1",
             "--json",
             str(out),
-            "--candidate",
-            "learner_threads=1",
             "--overrides",
             *TINY,
         ],
@@ -58,10 +57,6 @@ def test_training_throughput_measures_all_three_variants(tmp_path):
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     result = json.loads(out.read_text())["default"]
-    candidate = result["candidate"]  # the same measurements with the lever's overrides
-    assert candidate["overrides"] == ["learner_threads=1"]
-    assert candidate["collect"]["steps_per_s"] > 0 and candidate["train"]["steps_per_s"] > 0
-    assert abs(candidate["train_ratio"] - candidate["train"]["steps_per_s"] / result["env"]["steps_per_s"]) < 1e-9
     for variant in ("env", "env_eval", "collect", "collect_free", "train"):
         assert result[variant]["steps_per_s"] > 0
     # the collector with the reference's random draw instead of the actor: the ceiling of collect
@@ -114,12 +109,12 @@ def test_training_throughput_rounds_report_medians(tmp_path, monkeypatch):
     real_run = module.subprocess.run
 
     class Measured:
-        """A measuring process: round r (the trains so far) reports (r + 1) x the variant's factor."""
+        """A measuring process: in round r it reports (r + 1) x the variant's factor."""
 
         def __init__(self, cmd, **_):
             variant = cmd[cmd.index("--variant") + 1]
-            rate = factor[variant] * (1 + calls.count("train"))
             calls.append(variant)
+            rate = factor[variant] * (1 + (calls.count("env") - 1) // 2)  # a round opens with two env runs
             out = {"steps_per_s": rate, "agents_per_step": 3.0, "merge_hold_share": 0.1, "workers": 2}
             self.returncode, self.stderr = 0, ""
             self.stdout = json.dumps({**out, "optimise_share": 0.5} if variant == "train" else out)
@@ -133,9 +128,13 @@ def test_training_throughput_rounds_report_medians(tmp_path, monkeypatch):
     fake = types.SimpleNamespace(run=run, Popen=Measured, PIPE=module.subprocess.PIPE)
     monkeypatch.setattr(module, "subprocess", fake)
     out = tmp_path / "throughput.json"
-    module.main(["--regimes", "default", "--rounds", "3", "--json", str(out), "--overrides", *TINY])
+    lever = ["--candidate", "learner_threads=1"]
+    module.main(["--regimes", "default", "--rounds", "3", "--json", str(out), *lever, "--overrides", *TINY])
     result = json.loads(out.read_text())["default"]
-    assert len(result["rounds"]) == 3 and calls.count("train") == 3  # every variant in every round
+    assert len(result["rounds"]) == 3 and calls.count("train") == 6  # every variant in every round, twice
+    candidate = result["candidate"]  # the same measurements with the lever's overrides
+    assert candidate["overrides"] == ["learner_threads=1"]
+    assert candidate["train_ratio"] == statistics.median(r["candidate"]["train_ratio"] for r in result["rounds"])
     per_round = [r["collect"]["steps_per_s"] for r in result["rounds"]]
     assert per_round == [6.0, 12.0, 18.0] and result["collect"]["steps_per_s"] == 12.0
     ratios = sorted(r["collect_ratio"] for r in result["rounds"])
