@@ -4,6 +4,7 @@
     python experiments/fair_comparison.py final [--budget 401408]                     # tuned setting x fresh seeds
     python experiments/fair_comparison.py report                                      # final runs on held-out seeds
     python experiments/fair_comparison.py table                                       # markdown from what is done
+    python experiments/fair_comparison.py behaviour [--of tune|final]                 # what each run's policy does
 
 Every algorithm (POCA, MAPPO, IPPO) gets the same :data:`SETTINGS` (6 settings over the learning
 rate, the entropy coefficient, epochs x minibatches, value normalisation and clipping), trained
@@ -357,9 +358,74 @@ def report(a) -> str:
     return "\n".join(lines)
 
 
+#: what each run's policy does, beside its score: P(merge request) on a lane that must merge, per
+#: distance band to its merge point [m], and P(ease off) per lane (cooperative_behaviour.py's probe)
+BEHAVIOUR_BANDS_M = ((0.0, 50.0), (50.0, 150.0), (150.0, float("inf")))
+BEHAVIOUR_SEEDS = (1000, 1001, 1002)
+
+
+def behaviour_row(data: dict) -> dict[str, float]:
+    """From a probe's per-decision tensors: mean P(merge request) of the AVs on an ending lane per
+    :data:`BEHAVIOUR_BANDS_M` band, mean P(ease off) on the ending and on the continuing lanes."""
+    ending, dist = data["ending"], data["distance"]
+    row = {}
+    for lo, hi in BEHAVIOUR_BANDS_M:
+        sel = ending & (dist >= lo) & (dist < hi)
+        row[f"p_merge_{lo:.0f}_{hi:.0f}"] = float(data["p_merge"][sel].mean()) if sel.any() else float("nan")
+    for lane, sel in (("ending", ending), ("continuing", ~ending)):
+        row[f"p_ease_{lane}"] = float(data["p_ease"][sel].mean()) if sel.any() else float("nan")
+    row["decisions"] = int(ending.numel())
+    return row
+
+
+def behaviour(a, phase: str) -> str:
+    """:func:`behaviour_row` of every ``phase`` run's chosen checkpoint (its own sampled rollouts at
+    high demand on :data:`BEHAVIOUR_SEEDS`), cached in ``behaviour_<phase>.json``; a markdown table."""
+    import dataclasses
+    import importlib.util
+
+    import torch
+
+    from merge_rl.envs import MergeEnv
+    from merge_rl.training.checkpoints import checkpoint_config, resolve_checkpoint
+    from merge_rl.training.policy import load_policy
+
+    spec = importlib.util.spec_from_file_location(
+        "cooperative_behaviour", Path(__file__).with_name("cooperative_behaviour.py")
+    )
+    probe = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(probe)
+    cache = a.out / f"behaviour_{phase}.json"
+    rows = json.loads(cache.read_text()) if cache.is_file() else {}
+    torch.set_num_threads(1)
+    for path in sorted((a.out / phase).glob("*.json")):
+        if path.stem in rows:
+            continue
+        ckpt = resolve_checkpoint(json.loads(path.read_text())["run_dir"], "chosen")
+        env = MergeEnv(dataclasses.replace(checkpoint_config(ckpt).env, demand="high", merge_hold_share=0.0))
+        try:
+            rows[path.stem] = behaviour_row(probe.probe(load_policy(ckpt, greedy=False), env, BEHAVIOUR_SEEDS))
+        finally:
+            env.close()
+        atomic_json(cache, rows)
+    bands = [f"{lo:.0f}-{hi:.0f} m".replace("-inf m", " m+") for lo, hi in BEHAVIOUR_BANDS_M]
+    lines = [
+        f"Each run's chosen checkpoint, its own sampled rollouts at high demand, seeds {list(BEHAVIOUR_SEEDS)}.",
+        "",
+        "| run | " + " | ".join(f"P(merge) {b}" for b in bands) + " | P(ease off) ending | P(ease off) continuing |",
+        "|---|" + "---|" * (len(bands) + 2),
+    ]
+    for name, r in rows.items():
+        merge = [r[f"p_merge_{lo:.0f}_{hi:.0f}"] for lo, hi in BEHAVIOUR_BANDS_M]
+        ease = [r["p_ease_ending"], r["p_ease_continuing"]]
+        lines.append(f"| {name} | " + " | ".join(f"{v:.3f}" for v in [*merge, *ease]) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("phase", choices=["tune", "final", "report", "rules", "table"])
+    p.add_argument("phase", choices=["tune", "final", "report", "rules", "table", "behaviour"])
+    p.add_argument("--of", default="final", choices=["tune", "final"], help="behaviour: of the tuning or final runs")
     p.add_argument("--budget", type=int, default=None, help="frames per run (tune: 102400, final: 401408)")
     p.add_argument("--only", nargs="*", default=None, help="algorithms (or the ablation) to run")
     p.add_argument("--settings", nargs="*", default=list(SETTINGS), choices=list(SETTINGS), help="settings to tune")
@@ -389,6 +455,11 @@ def main(argv=None) -> None:
                     run_one(f"{name}_{setting}", [*base, *SETTINGS[setting], *FINAL_EXTRA], seed, budget, a, "final")
     if a.phase == "rules":
         selection_rules(a)
+    if a.phase == "behaviour":
+        text = behaviour(a, a.of)
+        (a.out / f"behaviour_{a.of}.md").write_text(text)
+        print(text)
+        return
     if a.phase == "report":
         text = report(a)
         (a.out / "comparison.md").write_text(text)

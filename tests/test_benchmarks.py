@@ -10,6 +10,8 @@ import sys
 import types
 from pathlib import Path
 
+import pytest
+
 from merge_rl.composition import compose
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -696,3 +698,21 @@ def test_fair_comparison_keeps_the_recipe_unless_a_setting_is_better_by_a_paired
     write("ippo", "value_norm", [v + 1 for v in base])
     a = argparse.Namespace(out=out, settings=["recipe", "value_norm"])
     assert fc.tuned(a) == {"poca": "value_norm", "mappo": "recipe", "ippo": "recipe"}
+
+
+def test_fair_comparison_behaviour_row_reads_merge_requests_by_band_and_ease_off_by_lane():
+    import torch
+
+    fc = script("experiments", "fair_comparison")
+    data = {
+        "ending": torch.tensor([True, True, True, True, False, False]),
+        "distance": torch.tensor([10.0, 60.0, 140.0, 250.0, 30.0, 280.0]),
+        "p_merge": torch.tensor([0.9, 0.4, 0.2, 0.1, 0.0, 0.0]),
+        "p_ease": torch.tensor([0.0, 0.2, 0.4, 0.6, 0.1, 0.3]),
+    }
+    row = fc.behaviour_row(data)
+    assert row["p_merge_0_50"] == pytest.approx(0.9)
+    assert row["p_merge_50_150"] == pytest.approx(0.3)  # 60 m and 140 m
+    assert row["p_merge_150_inf"] == pytest.approx(0.1)
+    assert row["p_ease_ending"] == pytest.approx(0.3) and row["p_ease_continuing"] == pytest.approx(0.2)
+    assert row["decisions"] == 6
