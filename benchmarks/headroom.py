@@ -60,7 +60,7 @@ import oracle_metering  # noqa: E402
 import rule_sweep  # noqa: E402
 
 from merge_rl.evaluation.evaluate import compose_eval  # noqa: E402
-from merge_rl.evaluation.stats import paired_comparison  # noqa: E402
+from merge_rl.stats import paired_comparison  # noqa: E402
 
 SCENARIO = "cooperative"
 CAPACITY_FILE = ROOT / "experiments" / "results" / "drivers_calibration.json"

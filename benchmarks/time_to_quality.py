@@ -42,7 +42,7 @@ from pathlib import Path
 
 from merge_rl.composition import compose
 from merge_rl.evaluation.evaluate import evaluate
-from merge_rl.evaluation.stats import mean_ci95
+from merge_rl.stats import mean_ci95
 from merge_rl.training.checkpoints import resolve_checkpoint
 
 RULES = ("lc2013", "always_merge", "zipper", "gap_acceptance", "courtesy")

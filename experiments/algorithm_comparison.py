@@ -12,7 +12,7 @@ the run: ``validation_mean_delay_s`` (every checkpoint's score on the validation
 ``--validation-rules`` delay (steps, minutes), the last entropy and explained variance, minutes
 for the run, optimise / collect per iteration, and the held-out delay at each demand level with
 its ratio to the best rule and the paired per-seed difference with its 95% t-interval
-(:func:`merge_rl.evaluation.stats.paired_comparison`, as ``experiments/cooperative_bar.py``). Then the means per
+(:func:`merge_rl.stats.paired_comparison`, as ``experiments/cooperative_bar.py``). Then the means per
 algorithm. Writes ``comparison.md`` and ``validation_curves.png`` into ``--out``. Asserts nothing.
 """
 
@@ -24,7 +24,7 @@ import statistics
 from collections import defaultdict
 from pathlib import Path
 
-from merge_rl.evaluation.stats import paired_comparison
+from merge_rl.stats import paired_comparison
 
 
 def scalars(run: Path, name: str) -> list[tuple[float, float]]:

@@ -5,7 +5,7 @@
 
 Reads ``results.csv`` files of ``python -m merge_rl.evaluate`` (one row per policy, demand, seed;
 the trained policy and the rules may come from separate runs on the same seeds). Per demand
-level (:func:`merge_rl.evaluation.stats.paired_comparison`): the best rule (lowest mean
+level (:func:`merge_rl.stats.paired_comparison`): the best rule (lowest mean
 ``mean_delay_s`` over the seeds both have), the trained policy's mean delay and its ratio to the
 best rule's, the paired per-seed difference (trained minus best rule) with its 95% t-interval,
 throughput relative to the best rule's, collisions and emergency brakes (totals over the seeds).
@@ -21,7 +21,7 @@ import json
 import statistics
 from pathlib import Path
 
-from merge_rl.evaluation.stats import paired_comparison
+from merge_rl.stats import paired_comparison
 
 
 def read_rows(paths: list[Path]) -> list[dict]:

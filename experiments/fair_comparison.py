@@ -23,7 +23,7 @@ of that seed's runs' wall-clock: final runs keep every checkpoint), lc2013 and t
 the same seeds; per algorithm the mean delay with its 95% interval, paired against lc2013 and
 against POCA (per held-out seed, the algorithm's mean over its training seeds), and across seeds
 rliable's interquartile mean and probability of improvement of the normalised score (lc2013's
-delay over the run's, per demand level) (:func:`merge_rl.evaluation.stats.across_seeds`).
+delay over the run's, per demand level) (:func:`merge_rl.stats.across_seeds`).
 
 Resumable: a run's folder under ``--runs`` is resumed from its latest checkpoint when its result
 is missing, a finished run is skipped; each result is one JSON under ``--out``, written
@@ -177,7 +177,7 @@ def tuned(a) -> dict[str, str]:
     setting), unless others beat it by a paired 95% t-interval of the selection episodes' delays
     (per seed and demand level) that lies below zero; then the lowest mean among those. A setting
     is not chosen by a difference within the selection's noise; the rule is the same for all."""
-    from merge_rl.evaluation.stats import mean_ci95
+    from merge_rl.stats import mean_ci95
 
     best = {}
     for algo in ALGOS:
@@ -287,7 +287,7 @@ def heldout(a) -> dict:
 
 def report(a) -> str:
     """The comparison table (module docstring) from :func:`heldout`'s rows."""
-    from merge_rl.evaluation.stats import across_seeds, mean_ci95
+    from merge_rl.stats import across_seeds, mean_ci95
 
     data = heldout(a)
     rules = {(r["policy"], r["demand"], int(r["seed"])): float(r["mean_delay_s"]) for r in data["rules"]}

@@ -54,8 +54,8 @@ from torch import nn
 
 from merge_rl.envs import MergeEnv
 from merge_rl.envs.observation import MERGE_AREA_DOWNSTREAM_M
+from merge_rl.envs.summary import episode_summary
 from merge_rl.evaluation.evaluate import compose_eval, make_jobs, run_job
-from merge_rl.evaluation.summary import episode_summary
 from merge_rl.policies.rules import ADJACENT_LEADER
 from merge_rl.scenario.road import Road
 

@@ -10,7 +10,7 @@ uniform policy starts, ``always_merge`` the best rule on the default road. With 
 the trained actor is scored too, sampling its actions (``trained_sampled``, as during training;
 torch seeded per episode) and greedy (``trained_greedy``). The last column is the paired
 difference to ``random`` on the same seeds (same traffic), mean ± 95% t-interval
-(:func:`merge_rl.evaluation.stats.paired_comparison`).
+(:func:`merge_rl.stats.paired_comparison`).
 """
 
 from __future__ import annotations
@@ -33,8 +33,8 @@ def main() -> None:
     from merge_rl.composition import compose
     from merge_rl.config import RuleConfig
     from merge_rl.envs import MergeEnv
-    from merge_rl.evaluation.stats import mean_ci95, paired_comparison
     from merge_rl.policies import make_rule_policy
+    from merge_rl.stats import mean_ci95, paired_comparison
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])

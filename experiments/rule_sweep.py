@@ -18,7 +18,7 @@ as ``python -m merge_rl.evaluate``, without its files).
 Criterion: ``mean_delay_s`` (time loss + insertion delay per vehicle due by the horizon) averaged
 over the tuning seeds and the demand levels, equal weight per level; lower is better. Its interval is
 the 95% t-interval over seeds of the per-seed level average; "best - default" is the paired difference
-(same seeds; :func:`merge_rl.evaluation.stats.paired_comparison`) to the setting of ``RuleConfig``'s
+(same seeds; :func:`merge_rl.stats.paired_comparison`) to the setting of ``RuleConfig``'s
 defaults, when that setting is on the grid (it is on the default grids). Collisions, teleports and
 throughput are reported, not optimised.
 
@@ -40,7 +40,7 @@ from pathlib import Path
 
 from merge_rl.config import RuleConfig
 from merge_rl.evaluation.evaluate import compose_eval, make_jobs, run_job
-from merge_rl.evaluation.stats import mean_ci95, paired_comparison
+from merge_rl.stats import mean_ci95, paired_comparison
 
 SCENARIO = "cooperative"
 GRIDS: dict[str, dict[str, list[float]]] = {  # rule -> parameter -> values (each grid holds the default)

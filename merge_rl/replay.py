@@ -36,10 +36,10 @@ import torch
 from merge_rl.cli import app
 from merge_rl.config import TRAINED_POLICIES, Backend, EnvConfig, EvalConfig
 from merge_rl.envs import MergeEnv
+from merge_rl.envs.summary import episode_summary
 from merge_rl.envs.sumo_session import SumoError
 from merge_rl.evaluation.animation import merge_animation
 from merge_rl.evaluation.evaluate import Job, checkpoint_env, checkpoint_path, make_policy, policy_env, run_job
-from merge_rl.evaluation.summary import episode_summary
 from merge_rl.scenario import is_av
 
 AV_RGBA = (214, 39, 40, 255)  # red (the generated demand's vTypes are red and grey too)

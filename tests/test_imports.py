@@ -82,3 +82,14 @@ def test_the_config_imports_neither_the_learner_nor_the_env():
         for m in reach
         if m.startswith(("merge_rl.objectives", "merge_rl.models", "merge_rl.training", "merge_rl.envs"))
     }, sorted(reach)
+
+
+def test_no_arrow_runs_up_from_the_env_the_models_the_loss_or_training_to_the_evaluation():
+    """What training shares with evaluation (an episode's metrics, the statistics, the learning
+    curve) lives below both."""
+    graph = import_graph()
+    for wing in ("merge_rl.envs", "merge_rl.models", "merge_rl.objectives", "merge_rl.training"):
+        for module in (m for m in graph if m == wing or m.startswith(wing + ".")):
+            up = {m for m in graph[module] if m.startswith(("merge_rl.evaluation", "merge_rl.replay"))}
+            assert not up, f"{module} imports {sorted(up)}"
+    assert not {m for m in graph["merge_rl.stats"]}  # no project imports at all

@@ -9,8 +9,8 @@ import pytest
 from matplotlib.figure import Figure
 
 from merge_rl.evaluation.plotting import comparison_chart, learning_curve, time_space_diagram
-from merge_rl.evaluation.stats import mean_ci95, t975
 from merge_rl.evaluation.summary import aggregate
+from merge_rl.stats import mean_ci95, t975
 
 
 def test_t_quantiles_match_the_printed_tables_and_tend_to_normal():

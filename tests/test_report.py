@@ -1,5 +1,5 @@
 """merge_rl.report on hand-made run folders: grouping, seeds, intervals, curves, bad input; the
-statistics behind the reports' intervals (merge_rl.evaluation.stats)."""
+statistics behind the reports' intervals (merge_rl.stats)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from merge_rl.evaluation.report import ReportError, report
-from merge_rl.evaluation.stats import mean_ci95, paired_comparison, t975
+from merge_rl.stats import mean_ci95, paired_comparison, t975
 
 
 def _run(root, name, *, algo, seed, rewards, travel_time, lr=3e-4):
@@ -112,7 +112,7 @@ def test_paired_comparison_with_the_best_rule_or_a_named_reference():
 
 
 def test_across_seeds_gives_rliables_iqm_and_probability_of_improvement_with_intervals():
-    from merge_rl.evaluation.stats import across_seeds
+    from merge_rl.stats import across_seeds
 
     # [runs, tasks]: x is better than y on every run and task; z equals y
     x = [[1.0, 2.0], [1.5, 2.5], [1.2, 2.2], [9.0, 9.0]]

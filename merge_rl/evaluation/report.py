@@ -24,9 +24,9 @@ from typing import Sequence
 import numpy as np
 from omegaconf import OmegaConf
 
-from merge_rl.evaluation.plotting import learning_curve
-from merge_rl.evaluation.stats import mean_ci95
 from merge_rl.evaluation.summary import HEADLINE_KEYS
+from merge_rl.stats import mean_ci95
+from merge_rl.training.curves import learning_curve
 
 METRICS = ("episode_reward", *(f"eval_{k}" for k in HEADLINE_KEYS))
 IGNORED = {"seed", "run_dir", "resume"}

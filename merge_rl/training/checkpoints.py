@@ -68,7 +68,7 @@ def choose_checkpoint(folder: Path) -> tuple[Path, str]:
     luckiest draw. Without per-seed validation scores (``logger.best_by=episode_reward``: training's
     episodes meet other traffic at every checkpoint, so their scores cannot be paired) the latest.
     """
-    from merge_rl.evaluation.stats import mean_ci95  # scipy is imported lazily there
+    from merge_rl.stats import mean_ci95  # scipy is imported lazily there
 
     rotation = CheckpointRotation(folder, keep_last=1, keep_best=("episode_reward", "max"))
     latest = rotation.latest()

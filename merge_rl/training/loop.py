@@ -64,9 +64,8 @@ from merge_rl.config import (
     to_config,
 )
 from merge_rl.envs import MergeEnv
+from merge_rl.envs.summary import episode_summary
 from merge_rl.envs.sumo_session import SumoError, SumoOptions, check_sumo_args
-from merge_rl.evaluation.plotting import learning_curve
-from merge_rl.evaluation.summary import episode_summary
 from merge_rl.models import rollout_policy
 from merge_rl.objectives import build_learner
 from merge_rl.training.checkpoints import (
@@ -77,6 +76,7 @@ from merge_rl.training.checkpoints import (
     resolve_checkpoint,
 )
 from merge_rl.training.collection import batches
+from merge_rl.training.curves import learning_curve
 from merge_rl.training.diagnostics import (
     EpisodeTracker,
     batch_stats,

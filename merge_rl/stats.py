@@ -1,5 +1,6 @@
 """95% t-intervals of a mean and of a paired difference: the statistics of evaluation tables,
-reports, plots and the comparisons of a policy with the best rule."""
+reports, plots, the comparisons of a policy with the best rule and training's checkpoint choice.
+No project imports: it sits below every wing that uses it."""
 
 from __future__ import annotations
 
