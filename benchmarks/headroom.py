@@ -5,6 +5,7 @@
                                   [--tuning-seeds 2000 2001 2002] [--heldout-seeds 1000 ... 1009]
                                   [--grid coarse|full] [--tag screen] [--out benchmarks/results/headroom]
                                   [--tuned-from TAG] [--figure PATH] [--table-only]
+                                  [--level-of discharge|max_flow] [--steady]
 
 Why: a learned policy can only beat the best rule by what the road and its drivers leave to win.
 Before anything is trained for a bar, each cell (road x drivers x AV share) is scored three ways at
@@ -32,6 +33,14 @@ oracle's best per level) are scored again on those seeds; the best rule per leve
 with the lowest held-out mean delay (the choice favours the rules). Headroom = 1 - oracle / best
 rule, with the paired 95% interval of oracle - best rule over the seeds (same traffic).
 
+``--level-of max_flow`` places the levels at multiples of the maximum flow before breakdown instead
+(the same measurement's; where the drop is what a policy could win, the levels around it), and
+``--steady`` holds each episode's inflow constant (Poisson arrivals at the level's rate: no episode or
+per-minute flow factors), as Flow's bottleneck experiments feed their road. On ``road=bottleneck``
+(Flow's 4 -> 2 -> 1 lane zipper bottleneck) the inflow is spread evenly over its four lanes
+(``env.right_lane_share=0.75``) and the oracle's merge areas are its junctions' (``areas``: the
+last one's, before the one-lane exit, or each one's, easing off the AVs upstream of the slow one).
+
 ``--tuned-from TAG`` skips the tuning: each cell takes its levels and tuned settings from TAG's cell
 (a screen on a few tuning seeds, say) and is only scored on the held-out seeds.
 
@@ -55,6 +64,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "experiments"))  # the analyses this table joins (scripts, not a package)
 
+import bottleneck_capacity  # noqa: E402
 import delay_bound  # noqa: E402
 import oracle_metering  # noqa: E402
 import rule_sweep  # noqa: E402
@@ -83,6 +93,7 @@ ORACLE_GRIDS = {  # OracleMeter's parameters; move_over_m is swept only where th
         window_m=[150],
         hold_mps=[0],
         move_over_m=[0, 150],
+        areas=["first"],
     ),
     "full": dict(
         merging=["zipper", "lc2013"],
@@ -93,8 +104,14 @@ ORACLE_GRIDS = {  # OracleMeter's parameters; move_over_m is swept only where th
         window_m=[150],
         hold_mps=[0],
         move_over_m=[0, 150],
+        areas=["first"],
     ),
 }
+# on a road with several merge points the merge areas that trigger: the last junction's (the exit's
+# one-lane merge) or each junction's own (oracle_metering.OracleMeter's areas)
+MULTI_MERGE_AREAS = ["last", "each"]
+LEVEL_OF = {"discharge": "discharge_vph", "max_flow": "max_pre_breakdown_vph"}  # --level-of: the levels' base
+STEADY = ["env.flow_episode_jitter=0", "env.flow_segment_jitter=0"]  # --steady: a constant inflow
 FREE_FLOW = 0.5  # x the discharge: no queue; lc2013's delay there is the delay that is not queueing
 METRICS = ("mean_delay_s", "throughput_vph", "collisions", "emergency_brakes")
 
@@ -121,13 +138,19 @@ def capacities(road: str, drivers: str) -> dict[str, float]:
     }
 
 
-def cell_overrides(road: str, drivers: str, av_share: float, discharge: float, factors: list[float]) -> list[str]:
+def cell_overrides(
+    road: str, drivers: str, av_share: float, base_vph: float, factors: list[float], steady: bool = False
+) -> list[str]:
+    """The evaluation overrides of a cell, its levels at ``factors`` x ``base_vph`` (and free flow)."""
+    share = bottleneck_capacity.ROAD_MERGING_SHARE.get(road)  # the capacity's own split of the inflow
     return [
         f"scenario={SCENARIO}",
         f"road={road}",
         f"drivers={drivers}",
         f"env.av_share={av_share}",
-        *(f"+env.demand_levels_vph.{level_name(f)}={f * discharge:.0f}" for f in sorted({FREE_FLOW, *factors})),
+        *([f"env.right_lane_share={share}"] if share is not None else []),
+        *(STEADY if steady else []),
+        *(f"+env.demand_levels_vph.{level_name(f)}={f * base_vph:.0f}" for f in sorted({FREE_FLOW, *factors})),
     ]
 
 
@@ -184,13 +207,21 @@ def has_move_over(base: list[str]) -> bool:
     return any(lane.move_dir != 0 for lane in road.lanes.values())
 
 
+def oracle_grid(base: list[str], grid: str) -> dict[str, list]:
+    """``ORACLE_GRIDS[grid]`` for the cell's road: the move over only where there is a lane to move to,
+    the merge areas of every junction where there are several."""
+    out = dict(ORACLE_GRIDS[grid])
+    if not has_move_over(base):
+        out["move_over_m"] = [0]
+    if len(compose_eval(base).env.road_model.merge_points) > 1:
+        out["areas"] = MULTI_MERGE_AREAS
+    return out
+
+
 def tune(base: list[str], seeds: list[int], levels: list[str], grid: str, rules: list[str]) -> dict:
     """Every setting of every rule and of the oracle on the tuning seeds; the best per (policy, level)."""
     grids = {rule: settings(RULE_GRIDS[grid][rule]) if RULE_GRIDS[grid][rule] else [{}] for rule in rules}
-    oracle_grid = ORACLE_GRIDS[grid]
-    if not has_move_over(base):
-        oracle_grid = {**oracle_grid, "move_over_m": [0]}
-    grids["oracle"] = settings(oracle_grid)
+    grids["oracle"] = settings(oracle_grid(base, grid))
     tried, best = {}, {}
     for policy, points in grids.items():
         tried[policy] = []
@@ -259,7 +290,7 @@ def compare(rows_by_policy: dict[str, list[dict]], level: str, bound: dict) -> d
 
 def bounds(base: list[str], seeds: list[int], levels: list[str], cap: dict) -> dict:
     env = compose_eval(base).env
-    free_flow_s = env.road_model.merge_points[0] / env.speed_limit_mps
+    free_flow_s = env.road_model.merge_points[-1] / env.speed_limit_mps  # to the last merge: the exit's
     out = {}
     for lv in levels:
         departures = delay_bound.episode_departures(env, lv, seeds)
@@ -282,7 +313,8 @@ def run_cell(road: str, drivers: str, av_share: float, a) -> dict:
             raise SystemExit(f"{source}: no tuned cell to take the settings from (run --tag {a.tuned_from} first)")
         cell = json.loads(source.read_text())
         factors = [v["factor"] for v in cell["levels"].values()]
-        base = cell_overrides(road, drivers, av_share, cap["discharge_vph"], factors) + a.overrides
+        of, steady = cell.get("level_of", "discharge"), cell.get("steady", False)  # the tuned cell's demand
+        base = cell_overrides(road, drivers, av_share, cap[LEVEL_OF[of]], factors, steady) + a.overrides
         levels = list(cell["levels"])
         best = {  # the same choice as tune's: the first lowest mean delay of the grid per level
             policy: {lv: {"params": min(tried, key=lambda t: t["delay_s"][lv])["params"]} for lv in levels}
@@ -291,7 +323,7 @@ def run_cell(road: str, drivers: str, av_share: float, a) -> dict:
         cost = {k: v for k, v in cell["cost"].items() if k.startswith("tuning")}
         cell.update(tuned_from=a.tuned_from, heldout_seeds=a.heldout_seeds, heldout={}, overrides=base)
     else:
-        base = cell_overrides(road, drivers, av_share, cap["discharge_vph"], a.levels) + a.overrides
+        base = cell_overrides(road, drivers, av_share, cap[LEVEL_OF[a.level_of]], a.levels, a.steady) + a.overrides
         levels = [level_name(f) for f in a.levels]
         wall0, cpu0 = time.perf_counter(), time.process_time()
         tuned = tune(base, a.tuning_seeds, levels, a.grid, a.rules)
@@ -302,7 +334,11 @@ def run_cell(road: str, drivers: str, av_share: float, a) -> dict:
             "drivers": drivers,
             "av_share": av_share,
             "capacity": cap,
-            "levels": {level_name(f): {"factor": f, "demand_vph": round(f * cap["discharge_vph"])} for f in a.levels},
+            "level_of": a.level_of,
+            "steady": a.steady,
+            "levels": {
+                level_name(f): {"factor": f, "demand_vph": round(f * cap[LEVEL_OF[a.level_of]])} for f in a.levels
+            },
             "tuning_seeds": a.tuning_seeds,
             "heldout_seeds": a.heldout_seeds,
             "grid": a.grid,
@@ -342,8 +378,10 @@ def _pct(x: float) -> str:
 
 def table(cells: list[dict], phase: str) -> list[str]:
     """Markdown rows of every (cell, level) of ``phase`` ("tuning" or "heldout")."""
+    bases = {c.get("level_of", "discharge") for c in cells}
+    base = {"discharge": "discharge", "max_flow": "max flow before breakdown"}[bases.pop()] if len(bases) == 1 else None
     head = (
-        "| road | drivers | AV share | demand [veh/h] (x discharge) | best rule (setting) | best rule delay [s] | "
+        f"| road | drivers | AV share | demand [veh/h] (x {base or 'discharge or max flow'}) | best rule (setting) | best rule delay [s] | "
         "oracle delay [s] | headroom [%] (95% paired) | bound [s]: free flow + queue at max flow (queue at "
         "discharge) | bound headroom [%] | throughput best rule / oracle [veh/h] | collisions / e-brakes oracle | "
         "CPU [s] |"
@@ -359,7 +397,8 @@ def table(cells: list[dict], phase: str) -> list[str]:
             lo, hi = r["headroom_ci95"]
             cost = c["cost"].get(f"{phase}_cpu_s", float("nan"))
             lines.append(
-                f"| {c['road']} | {c['drivers']} | {c['av_share']:g} | {level['demand_vph']:,} ({level['factor']:.1f}) | "
+                f"| {c['road']} | {c['drivers']} | {c['av_share']:g} | {level['demand_vph']:,} ({level['factor']:.1f}"
+                f"{'' if base else ' ' + c.get('level_of', 'discharge')}{', steady' if c.get('steady') else ''}) | "
                 f"{r['best_rule']}{f' ({setting})' if setting else ''} | {br['mean_delay_s']:.2f} | "
                 f"{orc['mean_delay_s']:.2f} | **{_pct(r['headroom'])}** ({_pct(lo)} to {_pct(hi)}) | "
                 f"{r['free_flow_delay_s']:.2f} + {r['queue_at_max_flow_s']:.2f} ({r['queue_at_discharge_s']:.2f}) | "
@@ -461,7 +500,14 @@ def main(argv=None) -> None:
     p.add_argument("--roads", nargs="+", default=["lane_drop", "on_ramp", "lane_drop_3"])
     p.add_argument("--drivers", nargs="+", default=["krauss", "krauss_calibrated"])
     p.add_argument("--av-shares", type=float, nargs="+", default=[0.3, 0.6])
-    p.add_argument("--levels", type=float, nargs="+", default=[0.9, 1.0, 1.1], help="multiples of the discharge")
+    p.add_argument("--levels", type=float, nargs="+", default=[0.9, 1.0, 1.1], help="multiples of --level-of")
+    p.add_argument(
+        "--level-of",
+        choices=list(LEVEL_OF),
+        default="discharge",
+        help="the levels' base: the queue discharge at a constant overload, or the maximum flow before breakdown",
+    )
+    p.add_argument("--steady", action="store_true", help="a constant inflow: no episode or per-minute flow factors")
     p.add_argument("--tuning-seeds", type=int, nargs="+", default=[2000, 2001, 2002])
     p.add_argument("--heldout-seeds", type=int, nargs="*", default=[], help="e.g. 1000 ... 1009; none: tuning only")
     p.add_argument("--rules", nargs="+", default=list(RULE_GRIDS["full"]), choices=list(RULE_GRIDS["full"]))

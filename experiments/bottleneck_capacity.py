@@ -72,10 +72,21 @@ DETECTOR_POS_M = 100.0  # E1 position on each lane of the exit edge, metres past
 LANE_END_M = 10.0  # "at the lane end": within this distance of the end of the ending lane ...
 WAITING_MPS = 0.5  # ... and slower than this (the env's stuck_distance_m / stuck_speed_mps)
 CASES = {  # name -> share of the demand entering on the ending lane
-    "merge": 0.5,  # both lanes feed the merge: the bottleneck capacity
+    "merge": 0.5,  # both lanes feed the merge: the bottleneck capacity (ROAD_MERGING_SHARE where the road has one)
     "continuing_lane_only": 0.0,  # contrast: one inserting lane, no merge (the insertion limit)
 }
 LEVELS = (0.8, 1.0, 1.2)
+# the share of a route's inflow on its merging lanes where the road's own differs from the lane drop's
+# half: the bottleneck's three merging entry lanes and one continuing lane take the inflow evenly, as
+# its preset says (conf/road/bottleneck.yaml) and as Flow feeds it
+ROAD_MERGING_SHARE = {"bottleneck": 0.75}
+
+
+def merging_share(road: str, case: str = "merge") -> float:
+    """The share of the inflow on the merging lanes in ``case`` on preset ``road``."""
+    return ROAD_MERGING_SHARE.get(road, CASES[case]) if case == "merge" else CASES[case]
+
+
 # the demand ramp (per lane of the exit edge): free flow, then steps from below any driver set's
 # capacity here to above it, then an overload held so that the queue stands
 FREE_VPH = 600.0
@@ -300,7 +311,9 @@ def ramp_levels(lanes: int, step_s: float, hold_s: float) -> list[float]:
     return [lanes * v for v in levels]
 
 
-def ramp_departures(road, seed: int, demand: list[float]) -> list[tuple[float, int, bool]]:
+def ramp_departures(
+    road, seed: int, demand: list[float], share: float = CASES["merge"]
+) -> list[tuple[float, int, bool]]:
     """Departures ``(time_s, entry, False)`` (every vehicle human) of the demand ``demand`` (veh/h per
     BIN_S), split over the entry lanes as the env's (half of a route's on its lanes that must merge),
     evenly spaced on each lane from a phase drawn from ``seed``: the merge breaks down when the demand
@@ -311,7 +324,7 @@ def ramp_departures(road, seed: int, demand: list[float]) -> list[tuple[float, i
 
     from merge_rl.scenario.demand import entry_shares
 
-    shares = entry_shares(road.entry_lanes, road.route_shares, 0.5)
+    shares = entry_shares(road.entry_lanes, road.route_shares, share)
     rng = np.random.default_rng(seed)
     end_s = len(demand) * BIN_S
     out = []
@@ -347,9 +360,10 @@ def measure_ramp(seed: int, preset: str, drivers, step_s: float, hold_s: float) 
     work = Path(tempfile.mkdtemp(prefix="merge_rl_ramp_"))
     lanes = sum(1 for lane in road.lanes.values() if lane.edge == road.routes[0][-1])
     demand = ramp_levels(lanes, step_s, hold_s)
-    departures = ramp_departures(road, seed, demand)
+    share = merging_share(preset)
+    departures = ramp_departures(road, seed, demand, share)
     end_s = len(demand) * BIN_S
-    spec = DemandSpec(flow_vph=0.0, merging_lane_share=0.5, av_share=0.0, horizon_s=end_s)
+    spec = DemandSpec(flow_vph=0.0, merging_lane_share=share, av_share=0.0, horizon_s=end_s)
     routes = write_routes(spec, seed, work / "routes.rou.xml", road, drivers, departures)
     loops, additional = _exit_loops(road, work)
     _start_sumo(libsumo, road, routes, additional, ec, seed)
@@ -471,7 +485,10 @@ def main(argv=None) -> None:
     p.add_argument("--window-s", type=float, default=600.0, help="simulated counting window [s]")
     p.add_argument("--demand-vph", type=float, default=4000.0, help="total demand over every entry lane [veh/h]")
     p.add_argument(
-        "--road", default="lane_drop", choices=["lane_drop", "lane_drop_3", "on_ramp"], help="preset road (conf/road)"
+        "--road",
+        default="lane_drop",
+        choices=["lane_drop", "lane_drop_3", "on_ramp", "bottleneck"],
+        help="preset road (conf/road)",
     )
     p.add_argument("--jobs", type=int, default=1, help="simulations at a time (one process each)")
     p.add_argument(
@@ -510,7 +527,16 @@ def main(argv=None) -> None:
     # one process per simulation (max_tasks_per_child=1): libsumo runs one simulation per process
     with ProcessPoolExecutor(a.jobs, mp_context=mp.get_context("spawn"), max_tasks_per_child=1) as pool:
         futures = {
-            job: pool.submit(measure_one, CASES[job[0]], job[1], a.demand_vph, a.warmup_s, a.window_s, a.road, drivers)
+            job: pool.submit(
+                measure_one,
+                merging_share(a.road, job[0]),
+                job[1],
+                a.demand_vph,
+                a.warmup_s,
+                a.window_s,
+                a.road,
+                drivers,
+            )
             for job in jobs
         }
         ramp_futures = [pool.submit(measure_ramp, seed, a.road, drivers, a.step_s, a.hold_s) for seed in range(a.seeds)]
@@ -545,7 +571,7 @@ def main(argv=None) -> None:
     for case, rs in runs.items():
         mean = lambda key: statistics.fmean(r[key] for r in rs)  # noqa: E731
         cases[case] = dict(
-            right_lane_share=CASES[case],
+            right_lane_share=merging_share(a.road, case),
             rate_vph=_summary([r["rate_vph"] for r in rs]),
             # the queue: pending insertions grow in every run (demand exceeds what enters)
             queue_stands=all(r["pending_end"] > r["pending_start"] for r in rs),

@@ -25,6 +25,11 @@ within that of the merge point move over, away from the lane the mergers come in
 has a lane to move to (``lane_drop_3``, ``on_ramp``; the env makes the move over legal only there)
 while a merger is just ahead of them in the adjacent lane (within ``move_over_gap_m``, bumper gap:
 the ``courtesy`` rule's trigger, without its easing off).
+On a road with several merge points (``bottleneck``: the 4 -> 2 and the 2 -> 1 zipper junctions)
+``areas`` says which merge areas trigger: ``first`` (the road's first merge point, the AVs' distance
+read as above), ``last`` (its last: the one-lane exit's merge) or ``each`` (every merge point's own
+area: while one is slow, the AVs at least ``from_m`` upstream of that merge point ease off, by their
+route coordinate, read from the env that the rule is bound to, :meth:`OracleMeter.bind`).
 Scored through the evaluation's env and metrics (``run_job``'s rollout) on the rule sweep's tuning
 seeds, next to ``zipper`` at the same ``zipper_m`` values and ``lc2013`` on the same seeds.
 
@@ -60,6 +65,7 @@ from merge_rl.policies.rules import ADJACENT_LEADER
 from merge_rl.scenario.road import Road
 
 SCENARIO = "cooperative"
+AREAS = ("first", "last", "each")  # which merge points' areas trigger the easing off (OracleMeter)
 
 
 class OracleMeter(nn.Module):
@@ -78,42 +84,80 @@ class OracleMeter(nn.Module):
         move_over_m: float = 0.0,
         move_over_gap_m: float = 10.0,
         neighbour_range_m: float = 100.0,
+        areas: str = "first",
     ) -> None:
         super().__init__()
         if lanes not in ("both", "ending"):
             raise ValueError(f"lanes must be 'both' or 'ending', got {lanes!r}")
+        if areas not in AREAS:
+            raise ValueError(f"areas must be one of {AREAS}, got {areas!r}")
         length = road.approach_length_m  # ego feature 1's normaliser
         self.zipper, self.upstream = zipper_m / length, from_m / length
         self.trigger_mps, self.lanes, self.window_m, self.road = trigger_mps, lanes, window_m, road
         self.hold = hold_mps / speed_limit_mps  # ego feature 0: speed / speed limit
         self.move_over = move_over_m / length  # 0: never
         self.move_over_gap = move_over_gap_m / neighbour_range_m  # neighbour feature 0: bumper gap / range
-        merge = road.merge_points[0]
-        self.lo, self.hi = merge - window_m, merge + MERGE_AREA_DOWNSTREAM_M
+        self.areas, self.from_m = areas, from_m
+        points = {"first": road.merge_points[:1], "last": road.merge_points[-1:], "each": road.merge_points}[areas]
+        self.merge_areas = [(m, *self._area(m, window_m)) for m in points]  # (merge point, lo, hi, lanes)
+        self.lo, self.hi, self.area_lanes = self._area(road.merge_points[0], window_m)
+        self._env = None
+
+    def _area(self, merge: float, window_m: float) -> tuple[float, float, list[str]]:
+        lo, hi = merge - window_m, merge + MERGE_AREA_DOWNSTREAM_M
         # the lanes whose s range meets the merge area, upstream first; SUMO's 0.1 m stand-ins for
         # zero-length connections (length 0 here) are left out: a front is on one for a step at most
-        self.area_lanes = [
+        lanes = [
             lane.id
-            for lane in sorted(road.lanes.values(), key=lambda x: (x.s0, x.index))
-            if lane.length > 0 and lane.s0 <= self.hi and lane.s0 + lane.length >= self.lo
+            for lane in sorted(self.road.lanes.values(), key=lambda x: (x.s0, x.index))
+            if lane.length > 0 and lane.s0 <= hi and lane.s0 + lane.length >= lo
         ]
+        return lo, hi, lanes
 
-    def merge_area_speed(self) -> float | None:
-        """Mean speed [m/s] of the vehicles near the merge point; ``None`` when there are none."""
+    def bind(self, env: MergeEnv) -> None:
+        """The env whose AVs the rule drives: its slots and route coordinates (``areas`` last / each)."""
+        self._env = env
+
+    def merge_area_speed(self, area: tuple | None = None) -> float | None:
+        """Mean speed [m/s] of the vehicles near the first merge point (or ``area``, one of
+        ``merge_areas``); ``None`` when there are none."""
+        lo, hi, lanes = (self.lo, self.hi, self.area_lanes) if area is None else area[1:]
         s = self.road.s
         speeds = [
             libsumo.vehicle.getSpeed(v)
-            for lane in self.area_lanes
+            for lane in lanes
             for v in libsumo.lane.getLastStepVehicleIDs(lane)
-            if self.lo <= s(lane, libsumo.vehicle.getLanePosition(v)) <= self.hi
+            if lo <= s(lane, libsumo.vehicle.getLanePosition(v)) <= hi
         ]
         return statistics.fmean(speeds) if speeds else None
+
+    def slot_positions(self, n: int) -> torch.Tensor:
+        """The route coordinate ``s`` [m] of each slot's AV at the last step (NaN: an empty slot)."""
+        if self._env is None:
+            raise RuntimeError("OracleMeter(areas='last' | 'each') reads the AVs' positions: bind(env) first")
+        out = torch.full((n,), float("nan"), dtype=torch.float64)
+        road = self._env.episode.road
+        for slot, vid in self._env.slots.occupied():
+            row = road.index.get(vid)
+            if row is not None:
+                out[slot] = float(road.x[row])
+        return out
+
+    def upstream_of_slow(self, n: int) -> torch.Tensor:
+        """[n] bool: the AVs at least ``from_m`` upstream of a merge point whose area is slower than the
+        trigger (``areas`` last / each; first: at least ``from_m`` from their own merge point)."""
+        s = None
+        out = torch.zeros(n, dtype=torch.bool)
+        for area in self.merge_areas:
+            speed = self.merge_area_speed(area)
+            if speed is not None and speed < self.trigger_mps:
+                s = self.slot_positions(n) if s is None else s
+                out |= s <= area[0] - self.from_m  # NaN (empty slot): False
+        return out
 
     def forward(
         self, ego: torch.Tensor, neighbours: torch.Tensor, neighbour_mask: torch.Tensor, action_mask: torch.Tensor
     ) -> torch.Tensor:
-        speed = self.merge_area_speed()
-        slow = speed is not None and speed < self.trigger_mps
         ending = ego[..., 2] < 0.5  # ego feature 2: in the continuing lane (merged)
         merge = ending & (ego[..., 1] <= self.zipper)  # ego feature 1: distance to the merge / approach length
         # the move-over courtesy (the courtesy rule's trigger): a continuing-lane AV near the merge with a
@@ -123,7 +167,13 @@ class OracleMeter(nn.Module):
         alongside = neighbour_mask[..., ADJACENT_LEADER] & (lead[..., 0] >= 0) & (lead[..., 0] <= self.move_over_gap)
         move = ~ending & alongside & (lead[..., 2] != 0) & (ego[..., 1] <= self.move_over) & action_mask[..., 1]
         move &= self.move_over > 0
-        ease = (ego[..., 1] >= self.upstream) & (ending if self.lanes == "ending" else torch.ones_like(ending)) & slow
+        if self.areas == "first":
+            speed = self.merge_area_speed()
+            slow = speed is not None and speed < self.trigger_mps
+            upstream = (ego[..., 1] >= self.upstream) & slow
+        else:
+            upstream = self.upstream_of_slow(ego.shape[0])
+        ease = upstream & (ending if self.lanes == "ending" else torch.ones_like(ending))
         ease &= ego[..., 0] > self.hold
         return (merge | move).long() + 2 * ease.long()  # 0 keep, 1 change lane, 2 keep + ease off, 3 both
 
@@ -142,6 +192,8 @@ def episode_rows(cfg, module: TensorDictModule | None) -> list[dict]:
             rows += run_job(dataclasses.replace(job, record=False))[0]
             continue
         env = MergeEnv(job.env)
+        if isinstance(module.module, OracleMeter):
+            module.module.bind(env)
         try:
             env.set_seed(job.seed)
             with torch.no_grad():
