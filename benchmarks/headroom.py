@@ -214,7 +214,9 @@ def oracle_grid(base: list[str], grid: str) -> dict[str, list]:
     if not has_move_over(base):
         out["move_over_m"] = [0]
     if len(compose_eval(base).env.road_model.merge_points) > 1:
-        out["areas"] = MULTI_MERGE_AREAS
+        # every junction's merge area, or the last one's; every AV eases off (on the bottleneck three of
+        # the four entry lanes merge: the ending lanes' AVs alone are nearly all of them)
+        out.update(areas=MULTI_MERGE_AREAS, lanes=["both"])
     return out
 
 

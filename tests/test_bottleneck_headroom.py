@@ -44,6 +44,7 @@ def test_bottleneck_cell_is_steady_even_and_at_the_max_flow():
     assert fluctuating.flow_segment_jitter > 0 and fluctuating.right_lane_share == 0.5  # other roads as before
     grid = headroom.oracle_grid(base, "coarse")
     assert grid["areas"] == ["last", "each"] and grid["move_over_m"] == [0]  # two junctions, no lane to move to
+    assert grid["lanes"] == ["both"] and len(headroom.settings(grid)) == 24
     assert headroom.oracle_grid(headroom.cell_overrides("lane_drop", "krauss", 0.3, 2500.0, [1.0]), "coarse")[
         "areas"
     ] == ["first"]
