@@ -3,7 +3,7 @@ human drivers only, per drivers preset: does SUMO give it a capacity drop?
 
     python experiments/bottleneck_inflow_outflow.py [--drivers krauss krauss_calibrated eidm]
         [--inflows 1000 1400 1800 2200 2600 3000] [--seeds 1 2] [--end-s 900] [--from-s 300]
-        [--jobs 1] [--json experiments/results/bottleneck_inflow_outflow.json]
+        [--jobs 1] [--step-s 0.5] [--json experiments/results/bottleneck_inflow_outflow.json]
 
 Flow's bottleneck papers (Vinitsky et al., 2018) report outflow rising with inflow to ~1,400 veh/h
 and falling past it (scaling 1), the capacity drop their controllers recover; Flow's maintainers
@@ -11,8 +11,8 @@ note that it stopped reproducing after SUMO updates. Here the preset's network
 (``conf/road/bottleneck.yaml``, built by :mod:`merge_rl.scenario.network`) is fed an inflow spread
 evenly over its four lanes (SUMO ``<flow>``s, evenly spaced, ``departSpeed=max``), every vehicle a
 human of the drivers preset (``conf/drivers/<name>.yaml``: the env's ``hdv`` vType, max speed the
-env's 25 m/s, lanes 23 m/s) with SUMO's LC2013; 0.5 s steps, no teleports. The outflow is the
-vehicles arriving at the exit from ``--from-s`` to ``--end-s`` over that time; the backlog is the
+env's 25 m/s, lanes 23 m/s) with SUMO's LC2013; ``--step-s`` steps (0.5 s; the env steps 0.25 s),
+no teleports. The outflow is the vehicles arriving at the exit from ``--from-s`` to ``--end-s`` over that time; the backlog is the
 vehicles not yet inserted at ``--end-s``. Each run is one ``sumo`` process (its summary output is
 read back), ``--jobs`` at a time. Results: the JSON (per drivers, seed and inflow), a table printed.
 """
@@ -56,7 +56,9 @@ def drivers(name: str) -> DriversConfig:
     return DriversConfig(**cfg)
 
 
-def run(net: Path, driver: str, inflow_vph: float, seed: int, end_s: float, from_s: float) -> dict:
+def run(
+    net: Path, driver: str, inflow_vph: float, seed: int, end_s: float, from_s: float, step_s: float = STEP_S
+) -> dict:
     """One simulation: the outflow [veh/h] from ``from_s`` to ``end_s`` and the backlog at ``end_s``."""
     with tempfile.TemporaryDirectory(prefix="bottleneck_") as tmp:
         routes, summary = Path(tmp) / "r.rou.xml", Path(tmp) / "summary.xml"
@@ -70,7 +72,7 @@ def run(net: Path, driver: str, inflow_vph: float, seed: int, end_s: float, from
             f"<routes>\n  {hdv_vtype_xml(drivers(driver), HDV_MAX_SPEED_MPS)}\n"
             f'  <route id="main" edges="{edges}"/>\n{flows}</routes>\n'
         )
-        cmd = [sumo_binary("sumo"), "-n", str(net), "-r", str(routes), "--step-length", str(STEP_S)]
+        cmd = [sumo_binary("sumo"), "-n", str(net), "-r", str(routes), "--step-length", str(step_s)]
         cmd += ["--end", str(end_s), "--seed", str(seed), "--time-to-teleport", "-1", "--no-step-log", "true"]
         cmd += ["--no-warnings", "true", "--duration-log.disable", "true", "--summary-output", str(summary)]
         subprocess.run(cmd, check=True, capture_output=True)
@@ -96,15 +98,16 @@ def main(argv=None) -> dict:
     p.add_argument("--end-s", type=float, default=900.0)
     p.add_argument("--from-s", type=float, default=300.0)
     p.add_argument("--jobs", type=int, default=1)
+    p.add_argument("--step-s", type=float, default=STEP_S, help="SUMO's step [s] (the env's: 0.25)")
     p.add_argument("--json", type=Path, default=ROOT / "experiments" / "results" / "bottleneck_inflow_outflow.json")
     a = p.parse_args(argv)
     net = network()
     jobs = [(d, q, s) for d in a.drivers for s in a.seeds for q in a.inflows]
     with ThreadPoolExecutor(a.jobs) as pool:
-        rows = list(pool.map(lambda j: run(net, *j, a.end_s, a.from_s), jobs))
+        rows = list(pool.map(lambda j: run(net, *j, a.end_s, a.from_s, a.step_s), jobs))
     out = {
         "road": "bottleneck",
-        "step_s": STEP_S,
+        "step_s": a.step_s,
         "window_s": [a.from_s, a.end_s],
         "command": "python experiments/bottleneck_inflow_outflow.py " + " ".join(argv or []),
         "runs": rows,
