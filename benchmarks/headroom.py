@@ -427,7 +427,7 @@ def write_table(out: Path, tag: str, figure: Path | None) -> None:
             md += table(done, phase) + [""]
     md += [
         "Headroom = 1 - oracle / best rule (mean delay), its interval the paired 95% t-interval of oracle - best "
-        "rule over the seeds as a share of the best rule's delay. Bound: lc2013's delay at 0.5x the discharge "
+        "rule over the seeds as a share of the best rule's delay. Bound: lc2013's delay at 0.5x the levels' base "
         "(free flow: no queue) plus the point queue's delay at the maximum flow before breakdown (a merge that never "
         "breaks down), on the same seeds; bound headroom = 1 - bound / best rule. The queue at the discharge (a merge "
         "broken down throughout) is shown for reference. CPU: the phase's CPU time for the cell (one process, "

@@ -12,8 +12,8 @@ note that it stopped reproducing after SUMO updates. Here the preset's network
 evenly over its four lanes (SUMO ``<flow>``s, evenly spaced, ``departSpeed=max``), every vehicle a
 human of the drivers preset (``conf/drivers/<name>.yaml``: the env's ``hdv`` vType, max speed the
 env's 25 m/s, lanes 23 m/s) with SUMO's LC2013; ``--step-s`` steps (0.5 s; the env steps 0.25 s),
-no teleports. The outflow is the vehicles arriving at the exit from ``--from-s`` to ``--end-s`` over that time; the backlog is the
-vehicles not yet inserted at ``--end-s``. Each run is one ``sumo`` process (its summary output is
+no teleports. The outflow is the vehicles arriving at the exit from ``--from-s`` to ``--end-s``
+over that time; the backlog is the vehicles not yet inserted at ``--end-s``. Each run is one ``sumo`` process (its summary output is
 read back), ``--jobs`` at a time. Results: the JSON (per drivers, seed and inflow), a table printed.
 """
 

@@ -243,6 +243,13 @@ def main(argv=None) -> None:
         default=[0.0],
         help="continuing-lane AVs within this of the merge move over where the road has a lane to (0: never)",
     )
+    p.add_argument(
+        "--areas",
+        nargs="+",
+        default=["first"],
+        choices=list(AREAS),
+        help="the merge areas that trigger: the first merge point's, the last's, or each one's",
+    )
     p.add_argument("--overrides", nargs="*", default=[], help="further evaluation overrides")
     p.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results")
     p.add_argument("--suffix", default="", help="appended to the output files' stem (oracle_metering<suffix>.md)")
@@ -274,8 +281,10 @@ def main(argv=None) -> None:
     for z in a.zipper_m:
         rules[f"zipper {z:g} m"] = summarise(episode_rows(cfg("zipper", f"rules.zipper_m={z}"), None), a.demand)
     settings, episodes = [], []
-    grid = itertools.product(a.zipper_m, a.lanes, a.trigger_mps, a.from_m, a.window_m, a.hold_mps, a.move_over_m)
-    for z, lanes, trigger, from_m, window, hold, move in grid:
+    grid = itertools.product(
+        a.zipper_m, a.lanes, a.trigger_mps, a.from_m, a.window_m, a.hold_mps, a.move_over_m, a.areas
+    )
+    for z, lanes, trigger, from_m, window, hold, move, areas in grid:
         module = oracle_module(
             OracleMeter(
                 z,
@@ -289,6 +298,7 @@ def main(argv=None) -> None:
                 move,
                 10.0,
                 env.neighbour_range_m,
+                areas,
             )
         )
         params = dict(
@@ -299,6 +309,7 @@ def main(argv=None) -> None:
             window_m=window,
             hold_mps=hold,
             move_over_m=move,
+            areas=areas,
         )
         rows = episode_rows(cfg("zipper"), module)
         episodes.append(rows)
@@ -349,13 +360,13 @@ def main(argv=None) -> None:
     md += [f"| {name} | {cells(levels)} |" for name, levels in rules.items()]
     md += [
         "",
-        "| zipper_m | lanes | trigger [m/s] | from [m] | window [m] | hold [m/s] | move over [m] " + head,
-        "|---" * (7 + len(a.demand)) + "|",
+        "| zipper_m | lanes | trigger [m/s] | from [m] | window [m] | hold [m/s] | move over [m] | areas " + head,
+        "|---" * (8 + len(a.demand)) + "|",
     ]
     md += [
         f"| {s['params']['zipper_m']:g} | {s['params']['lanes']} | {s['params']['trigger_mps']:g} | "
         f"{s['params']['from_m']:g} | {s['params']['window_m']:g} | {s['params']['hold_mps']:g} | "
-        f"{s['params']['move_over_m']:g} | {cells(s['levels'])} |"
+        f"{s['params']['move_over_m']:g} | {s['params']['areas']} | {cells(s['levels'])} |"
         for s in settings
     ]
     if best:
