@@ -8,7 +8,7 @@ import pytest
 
 from merge_rl.envs import metrics_dict
 from merge_rl.envs.delay import DelayLedger, scheduled_departures
-from merge_rl.evaluation.summary import episode_summary
+from merge_rl.envs.summary import episode_summary
 from merge_rl.policies import make_rule_policy
 
 
