@@ -62,20 +62,53 @@ def decision_mask(td: TensorDictBase, mask_key: NestedKey = ("agents", "mask")) 
     return mask if legal is None else mask & (legal.sum(-1) > 1)
 
 
+def reverse_scan(a: torch.Tensor, c: torch.Tensor, dim: int = -1) -> torch.Tensor:
+    """``x_t = a_t + c_t x_{t+1}`` backwards along ``dim`` (time), ``x`` past the end 0; ``a`` and
+    ``c`` broadcast. Every TD(lambda) return here is this recursion once its per-step terms are
+    known: one fused multiply-add per step on time-major copies, where the step-by-step form spends
+    some ten small operations per step (a 1,024-step batch: ~20,000 of them)."""
+    a, c = torch.broadcast_tensors(a, c)
+    a_t, c_t = a.movedim(dim, 0).contiguous().unbind(0), c.movedim(dim, 0).contiguous().unbind(0)
+    if not a_t:
+        return a.clone()
+    out = [a_t[-1]] * len(a_t)
+    for t in reversed(range(len(a_t) - 1)):
+        out[t] = torch.addcmul(a_t[t], c_t[t], out[t + 1])
+    return torch.stack(out, 0).movedim(0, dim)
+
+
 def group_returns(reward, next_value, cut, discount, lmbda):
     """TD(lambda) returns ``[*B, T]`` of a per-step reward ``[*B, T]`` (time = last dim).
 
     ``G_t = r_t + discount_t * ((1 - lmbda) V'_t + lmbda G_{t+1})``, with ``G_{t+1}`` replaced by
     ``V'_t`` where ``cut`` (end of episode or batch). Used for the value of an empty zone.
     """
-    out = torch.zeros_like(reward)
-    g_next = torch.zeros_like(reward[..., 0])
-    for t in reversed(range(reward.shape[-1])):
-        v1 = next_value[..., t]
-        boot = torch.where(cut[..., t], v1, (1 - lmbda) * v1 + lmbda * g_next)
-        g_next = reward[..., t] + discount[..., t] * boot
-        out[..., t] = g_next
-    return out
+    own = reward + discount * torch.where(cut, next_value, (1 - lmbda) * next_value)
+    return reverse_scan(own, torch.where(cut, 0, discount * lmbda))
+
+
+def next_step_values(td: TensorDictBase, value: torch.Tensor | None, keys, compute) -> torch.Tensor:
+    """The values ``[*B, T, ...]`` of ``td["next"]``'s observations, given ``value``, the same
+    network's values of ``td``'s own steps (``None``: none to reuse). A step whose next observation
+    (every one of ``keys``, the network's inputs) is the following step's observation (as a
+    collector writes them: every step but the batch's last and those before a reset) takes that
+    step's value; ``compute(next_steps)`` (a flat tensordict of the others) gives the rest."""
+    nxt = td.get("next").select(*keys)
+    if value is None:
+        return compute(nxt)
+    reuse = torch.zeros(td.shape, dtype=torch.bool, device=td.device)
+    if td.shape[-1] > 1:
+        following, nexts = td.select(*keys)[..., 1:], nxt[..., :-1]
+        same = torch.ones(following.shape, dtype=torch.bool, device=td.device)
+        for key in keys:
+            same &= (nexts.get(key) == following.get(key)).reshape(*same.shape, -1).all(-1)
+        reuse[..., :-1] = same
+    next_value = torch.zeros_like(value)
+    next_value[..., :-1, :] = value[..., 1:, :]
+    fresh = ~reuse
+    if fresh.any():
+        next_value[fresh] = compute(nxt[fresh])
+    return next_value
 
 
 def masked_standardize(x: torch.Tensor, mask: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
@@ -239,26 +272,17 @@ class POCALoss(LossModule):
         return [torch.cat(col).reshape(*td.shape, *col[0].shape[1:]) for col in zip(*parts)]
 
     def _next_value(self, td: TensorDictBase, value: torch.Tensor) -> torch.Tensor:
-        """``V(s_{t+1})`` ``[*B, T, 1]`` of ``td["next"]``. With the critic's own value network, a
-        step whose next observation is the following step's observation (every step but the
-        batch's last and those before a reset) takes that step's ``V`` from ``value``; the value
-        network runs on the others only."""
-        nxt, keys = td.get("next"), self.value_network.in_keys
+        """``V(s_{t+1})`` ``[*B, T, 1]`` of ``td["next"]`` (:func:`next_step_values`; with a value
+        network of its own, every next step's from that network)."""
         value_key = self.value_network.out_keys[0]
-        reuse = torch.zeros(td.shape, dtype=torch.bool, device=td.device)
-        if self.value_is_critics and td.shape[-1] > 1:
-            following, nexts = td.select(*keys)[..., 1:], nxt.select(*keys)[..., :-1]
-            same = torch.ones(following.shape, dtype=torch.bool, device=td.device)
-            for key in keys:
-                same &= (nexts.get(key) == following.get(key)).reshape(*same.shape, -1).all(-1)
-            reuse[..., :-1] = same
-        next_value = torch.zeros_like(value)
-        next_value[..., :-1, :] = value[..., 1:, :]
-        fresh = ~reuse
-        if fresh.any():
-            (computed,) = self._chunked(lambda t: (self.value_network(t).get(value_key),), nxt[fresh], keys)
-            next_value[fresh] = computed
-        return next_value
+        return next_step_values(
+            td,
+            value if self.value_is_critics else None,
+            self.value_network.in_keys,
+            lambda nxt: self._chunked(
+                lambda t: (self.value_network(t).get(value_key),), nxt, self.value_network.in_keys
+            )[0],
+        )
 
     @torch.no_grad()
     def compute_targets(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -303,14 +327,11 @@ class POCALoss(LossModule):
         cut = nxt.get(k.done).squeeze(-1) | root_cut.unsqueeze(-1)  # [*B, T, N]
         discount = self.gamma * (~root_term).to(group.dtype)  # [*B, T]
 
-        returns = torch.zeros_like(reward)
-        g_next = torch.zeros_like(reward[..., 0, :])
-        for t in reversed(range(td.shape[-1])):
-            v1 = next_value[..., t, None]
-            boot = torch.where(cut[..., t, :], v1, (1 - self.lmbda) * v1 + self.lmbda * g_next)
-            g_next = torch.where(mask[..., t, :], reward[..., t, :] + discount[..., t, None] * boot, 0)
-            returns[..., t, :] = g_next
-        returns = returns.unsqueeze(-1)
+        # G_t = r_t + discount_t * (V'_t where cut, else (1 - lmbda) V'_t + lmbda G_{t+1}), 0 where
+        # inactive: the terms without G_{t+1}, and G_{t+1}'s factor, then one scan over time
+        v1, disc = next_value.unsqueeze(-1), discount.unsqueeze(-1)
+        own = torch.where(mask, reward + disc * torch.where(cut, v1, (1 - self.lmbda) * v1), 0)
+        returns = reverse_scan(own, torch.where(mask & ~cut, disc * self.lmbda, 0), dim=-2).unsqueeze(-1)
         empty_target = group_returns(group, next_value, root_cut, discount, self.lmbda).unsqueeze(-1)
         decisions = decision_mask(td, k.mask)
         reference = baseline if self.advantage == "counterfactual" else value.unsqueeze(-2).expand_as(baseline)

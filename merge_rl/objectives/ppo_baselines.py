@@ -47,7 +47,7 @@ from torchrl.objectives.multiagent import IPPOLoss, MAPPOLoss
 
 from merge_rl.config import AlgoConfig, Leavers, ModelConfig, _one_of
 from merge_rl.models import make_agent_value_network
-from merge_rl.objectives.poca import decision_mask, masked_mean, masked_standardize
+from merge_rl.objectives.poca import decision_mask, masked_mean, masked_standardize, next_step_values, reverse_scan
 from merge_rl.objectives.registry import EnvDims, ppo_loss_kwargs, register
 
 LEAVERS = tuple(m.value for m in Leavers)
@@ -65,22 +65,23 @@ def per_slot_returns(reward, team_reward, value_next, mask, next_mask, leaving, 
     """
     present = next_mask.any(-1)
     team_value = torch.where(next_mask, value_next, 0).sum(-1) / next_mask.sum(-1).clamp_min(1)
-    returns = torch.zeros_like(reward)
-    g_next, t_next = torch.zeros_like(reward[..., 0, :]), torch.zeros_like(team_reward[..., 0])
-    for t in reversed(range(reward.shape[-2])):
-        cut = root_cut[..., t]
-        # the state the agents move to, as the team sees it: its agents' mean value, or (zone empty)
-        # the team's return through the empty steps, 0 at the batch's end
-        u = torch.where(present[..., t], team_value[..., t], torch.where(cut, 0, t_next))
-        team_boot = torch.where(cut, u, (1 - lmbda) * u + lmbda * t_next)
-        v1 = value_next[..., t, :]
-        own = torch.where(cut.unsqueeze(-1), v1, (1 - lmbda) * v1 + lmbda * g_next)
-        leave = {"group_value": u, "team_return": team_boot, "absorbing": torch.zeros_like(u)}[leavers]
-        boot = torch.where(leaving[..., t, :], leave.unsqueeze(-1), own)
-        g_next = torch.where(mask[..., t, :], reward[..., t, :] + discount[..., t, None] * boot, 0)
-        t_next = team_reward[..., t] + discount[..., t] * team_boot
-        returns[..., t, :] = g_next
-    return returns
+    # the team's return T_t = team_reward_t + discount_t * team_boot_t, where the state the agents
+    # move to is, as the team sees it, its agents' mean value u, or (zone empty) the team's return
+    # T_{t+1} through the empty steps, 0 at the batch's end; team_boot_t = u where cut, else
+    # (1 - lmbda) u + lmbda T_{t+1}: an affine recursion in T_{t+1}, one scan over time
+    team_own = torch.where(present, torch.where(root_cut, team_value, (1 - lmbda) * team_value), 0)
+    team_next = torch.where(root_cut, 0, torch.where(present, lmbda, 1.0))
+    team = reverse_scan(team_reward + discount * team_own, discount * team_next)
+    t_next = torch.cat([team[..., 1:], torch.zeros_like(team[..., :1])], -1)  # T_{t+1}
+    u = torch.where(present, team_value, torch.where(root_cut, 0, t_next))
+    team_boot = torch.where(root_cut, u, (1 - lmbda) * u + lmbda * t_next)
+    leave = {"group_value": u, "team_return": team_boot, "absorbing": torch.zeros_like(u)}[leavers].unsqueeze(-1)
+    # G_t = r_t + discount_t * (the leaver's bootstrap, else V'_t where cut, else (1 - lmbda) V'_t +
+    # lmbda G_{t+1}), 0 where inactive: the terms without G_{t+1}, its factor, one scan over time
+    cut, disc = root_cut.unsqueeze(-1), discount.unsqueeze(-1)
+    boot = torch.where(leaving, leave, torch.where(cut, value_next, (1 - lmbda) * value_next))
+    own = torch.where(mask, reward + disc * boot, 0)
+    return reverse_scan(own, torch.where(mask & ~leaving & ~cut, disc * lmbda, 0), dim=-2)
 
 
 class _MergeTargets:
@@ -159,7 +160,9 @@ class _MergeTargets:
         root = {k: nxt.get(k, default=false.unsqueeze(-1)).squeeze(-1) for k in ("done", "terminated", "truncated")}
         root_cut = root["done"] | root["truncated"]
         root_cut[..., -1] = True
-        value, value_next = self._values(td), self._values(nxt)
+        value = self._values(td)
+        # V_i(s_{t+1}): the following step's V_i where its observation is td["next"]'s
+        value_next = next_step_values(td, value, self.critic_network.in_keys, self._values)
         leaving = nxt.get(("agents", "done")).squeeze(-1) & mask
         returns = per_slot_returns(
             reward,
