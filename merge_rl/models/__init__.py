@@ -1,7 +1,7 @@
 """Attention models for merge-rl: shared entity attention, decentralised actor, MA-POCA critic,
 the ablations' per-agent values."""
 
-from merge_rl.models.actor import ACTOR_IN_KEYS, PolicyNet, SamplingPolicy, make_actor, rollout_policy
+from merge_rl.models.actor import ACTOR_IN_KEYS, PolicyNet, SamplingPolicy, make_actor, on_slots, rollout_policy
 from merge_rl.models.agent_value import AgentValueNet, make_agent_value_network
 from merge_rl.models.attention import EntityAttention, ObservationEncoder, masked_mean, zero_inactive
 from merge_rl.models.critic import CRITIC_IN_KEYS, POCACritic, make_critic, make_value_module
@@ -20,6 +20,7 @@ __all__ = [
     "make_critic",
     "make_value_module",
     "masked_mean",
+    "on_slots",
     "rollout_policy",
     "zero_inactive",
 ]

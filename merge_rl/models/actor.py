@@ -198,14 +198,40 @@ class _Decide(nn.Module):
         return self.net.decide(ego, neighbours, neighbour_mask)
 
 
-def rollout_policy(policy: TensorDictModuleBase) -> TensorDictModuleBase:
-    """The :class:`SamplingPolicy` of an actor built by :func:`make_actor`; any other policy (an
-    algorithm registered with its own actor) as it is."""
+def _policy_net(policy: TensorDictModuleBase) -> PolicyNet | None:
+    """The ``PolicyNet`` of an actor built by :func:`make_actor` (None for any other policy)."""
     if (
         isinstance(policy, ProbabilisticActor)
         and isinstance(policy.module[0], TensorDictModule)
         and isinstance(policy.module[0].module, PolicyNet)
+        and list(policy.module[0].in_keys) == ACTOR_IN_KEYS
         and policy.module[1].distribution_class is MaskedCategorical
     ):
-        return SamplingPolicy(policy.module[0].module)
-    return policy
+        return policy.module[0].module
+    return None
+
+
+def rollout_policy(policy: TensorDictModuleBase) -> TensorDictModuleBase:
+    """The :class:`SamplingPolicy` of an actor built by :func:`make_actor`; any other policy (an
+    algorithm registered with its own actor) as it is."""
+    net = _policy_net(policy)
+    return policy if net is None else SamplingPolicy(net)
+
+
+def on_slots(actor: TensorDictModuleBase, tensordict: TensorDictBase, slots: torch.Tensor) -> TensorDictBase:
+    """``tensordict`` for ``actor`` to compute the slots ``slots`` ``[*B, N]`` only (the decisions
+    of a loss): a shallow copy whose ``("agents","mask")`` is ``slots``, for an actor built by
+    :func:`make_actor` (its ``PolicyNet`` runs on the slots of that input, each slot's logits from
+    its own observation); ``tensordict`` itself for any other actor.
+
+    The logits at ``slots`` are the ones of the whole call (to float rounding), and the other slots'
+    are zeros. A loss reads nothing else where every other active slot has one legal action: the
+    ``MaskedCategorical`` then gives it log-probability 0, entropy 0 and zero gradients whatever
+    its logits (the policy terms of a decision with one legal action). At the default scenario the
+    decisions are ~17% of the active agent-steps.
+    """
+    if _policy_net(actor) is None:
+        return tensordict
+    out = tensordict.copy()  # the nested structure copied, no tensor: the caller's keys untouched
+    out.set(ACTOR_IN_KEYS[3], slots)
+    return out

@@ -34,7 +34,7 @@ from torchrl.objectives import LossModule
 from torchrl.objectives.utils import distance_loss
 
 from merge_rl.config import Advantage, AlgoConfig, ConfigError, GroupReward, ModelConfig, _one_of
-from merge_rl.models.actor import ACTION_MASK_KEY
+from merge_rl.models.actor import ACTION_MASK_KEY, on_slots
 from merge_rl.models.critic import POCACritic, make_critic, make_value_module
 from merge_rl.objectives.registry import EnvDims, ppo_loss_kwargs, register
 
@@ -378,7 +378,7 @@ class POCALoss(LossModule):
         advantage = torch.where(decisions.unsqueeze(-1), td.get(k.advantage), 0)
         target = torch.where(m, td.get(k.value_target), 0)
 
-        dist = self.actor_network.get_dist(td)
+        dist = self.actor_network.get_dist(on_slots(self.actor_network, td, decisions))  # the policy terms' slots
         log_prob = dist.log_prob(torch.where(mask, td.get(k.action), 0))
         log_ratio = torch.where(decisions, log_prob - td.get(k.sample_log_prob), 0).unsqueeze(-1)
         ratio = log_ratio.exp()

@@ -46,7 +46,7 @@ from torchrl.modules.value_norm import PopArtValueNorm
 from torchrl.objectives.multiagent import IPPOLoss, MAPPOLoss
 
 from merge_rl.config import AlgoConfig, Leavers, ModelConfig, _one_of
-from merge_rl.models import make_agent_value_network
+from merge_rl.models import make_agent_value_network, on_slots
 from merge_rl.objectives.poca import decision_mask, masked_mean, masked_standardize, next_step_values, reverse_scan
 from merge_rl.objectives.registry import EnvDims, ppo_loss_kwargs, register
 
@@ -195,6 +195,11 @@ class _MergeTargets:
             norm(state_value),
             None if old_state_value is None else norm(old_state_value),
         )
+
+    def _get_cur_log_prob(self, tensordict: TensorDictBase, params=None):
+        """TorchRL's, with the actor on the decisions only (:func:`merge_rl.models.actor.on_slots`):
+        every other active slot has one legal action, log-probability 0 and entropy 0 either way."""
+        return super()._get_cur_log_prob(on_slots(self.actor_network, tensordict, decision_mask(tensordict)), params)
 
     def _log_weight(self, tensordict: TensorDictBase, adv_shape: torch.Size):
         out = super()._log_weight(tensordict, adv_shape)

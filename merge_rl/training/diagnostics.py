@@ -9,6 +9,7 @@ import torch
 from tensordict import TensorDictBase
 
 from merge_rl.envs import metrics_dict
+from merge_rl.models.actor import on_slots
 from merge_rl.objectives.poca import decision_mask, masked_mean
 
 
@@ -35,7 +36,7 @@ def policy_kl(actor, batch: TensorDictBase) -> float:
     decisions = decision_mask(batch)
     if not decisions.any():
         return 0.0
-    dist = actor.get_dist(batch.select(*actor.in_keys, strict=False))
+    dist = actor.get_dist(on_slots(actor, batch.select(*actor.in_keys, strict=False), decisions))
     action = torch.where(batch.get(("agents", "mask")), batch.get(("agents", "action")), 0)
     log_ratio = (dist.log_prob(action) - batch.get(("agents", "action_log_prob")))[decisions]
     return float(((log_ratio.exp() - 1) - log_ratio).mean())
