@@ -253,3 +253,29 @@ def test_the_multi_tensor_adam_gives_the_parameters_of_the_per_parameter_one():
             optimiser.step()
         params.append([p.detach().clone() for p in loss.parameters()])
     assert all(torch.equal(a, b) for a, b in zip(*params))
+
+
+def test_the_critics_wider_buckets_give_the_losses_and_gradients_of_the_narrower_ones():
+    """``bucket_overhead_pairs`` only moves the cut between buckets of steps (fewer, more padded)."""
+    from merge_rl.models.critic import POCACritic
+
+    actor, loss = learner("poca")
+    td = trajectory(seed=8)
+    with torch.no_grad():
+        actor(td)
+    loss.compute_targets(td)
+    critic = loss.critic_network.module
+    sizes = []
+    wrapped = critic._bucket_sizes
+    critic._bucket_sizes = lambda counts: sizes.append(wrapped(counts)) or sizes[-1]
+    results = []
+    for overhead in (POCACritic.bucket_overhead_pairs, 0):
+        critic.bucket_overhead_pairs = overhead
+        results.append(loss_and_gradients(loss, td.reshape(-1).clone()))
+    value_buckets = sizes[0], sizes[len(sizes) // 2]  # each run's first cut: every step, for V
+    assert len(value_buckets[1]) > len(value_buckets[0])  # no overhead: a bucket per distinct agent count
+    (out, grads), (want_out, want_grads) = results
+    for key, value in want_out.items():
+        torch.testing.assert_close(out[key], value, rtol=1e-5, atol=1e-6, msg=key)
+    for key, value in want_grads.items():
+        torch.testing.assert_close(grads[key], value, rtol=1e-5, atol=1e-6, msg=key)
