@@ -70,9 +70,8 @@ class POCACritic(nn.Module):
     #: step, so steps are sorted by their number ``n`` of active agents and cut into buckets of
     #: similar ``n``, chosen to minimise padded work (steps x n^2 pairs) plus
     #: ``bucket_overhead_pairs`` per bucket (the fixed cost of a bucket's small operations, ~300 in
-    #: a counterfactual call and as many again in its backward pass, in pairs' worth of work: one
-    #: call's fixed cost measured at ~830 pairs, and the update's CPU time 10% lower at 2,048 than at
-    #: 512, ``docs/throughput.md``); each bucket holds at most ``bucket_rows`` steps and
+    #: a counterfactual call and about as many in its backward pass, in pairs' worth of work;
+    #: ``docs/throughput.md``); each bucket holds at most ``bucket_rows`` steps and
     #: ``bucket_pairs`` pairs (``None``: no limit). The outputs do not depend on the cut.
     bucket_rows: int | None = None
     bucket_pairs: int | None = 16384
