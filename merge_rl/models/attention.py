@@ -193,6 +193,12 @@ class EntityAttention(nn.Module):
           ``2 heads + 1``-term combination of ``H``-vectors (one thin matmul for the ``j`` terms,
           one for the ``i`` terms) instead of an ``H x H`` product.
 
+        The asked-for sets are laid out per row, ``[B, r]`` (``r``: the most sets of a row, padding
+        after a row's last set), so that every pair term indexes the row's own tensors instead of
+        a per-set copy of them: what the backward keeps is ``heads``-wide per pair of active
+        agents (two exponentials and a mask) and, per (set, member) pair, the LayerNorm's input and
+        output and ``4 heads + 1`` coefficients (``benchmarks/critic_saved_bytes.py``).
+
         Work is ``O(S^2 H)`` per row (the pairs' LayerNorm), against ``O(S^3 H)`` for ``S`` calls of
         :meth:`attend`. A masked ``i`` gives a finite row (its set holds only the others); callers
         drop it.
@@ -204,57 +210,58 @@ class EntityAttention(nn.Module):
         hidden = hg.shape[-1]
         scale, low = d**-0.5, torch.finfo(hg.dtype).min
         slots = torch.arange(size, device=mask.device)
-        eye = slots[:, None] == slots
+        if sets is None:
+            at = slots.expand(rows, size)  # [B, r]: the agent of each set, every one
+        else:
+            bb, ii = sets.nonzero(as_tuple=True)  # the asked-for sets, row-major
+            if not len(bb):
+                return hg.new_zeros(0, hidden)
+            rank = sets.cumsum(-1)[bb, ii] - 1  # each set's place in its row
+            at = torch.zeros(rows, int(rank.max()) + 1, dtype=torch.long, device=mask.device)
+            at[bb, rank] = ii
+
+        def of_sets(x: torch.Tensor) -> torch.Tensor:  # [B, S, ...] -> the sets' agents' [B, r, ...]
+            return x.gather(1, at.reshape(*at.shape, *(1,) * (x.ndim - 2)).expand(*at.shape, *x.shape[2:]))
+
+        hg_s, qg_s, kg_s, vg_s, vh_s, mask_s = (of_sets(x) for x in (hg, qg, kg, vg, vh, mask))
         key_ok = mask[:, None, None, :]  # [B, 1, 1, l]
         count = mask.sum(-1).clamp_min(1).to(hg.dtype)  # the mean's denominator, [B]
-        vhT, vgT = vh.transpose(1, 2), vg.transpose(1, 2)  # [B, heads, S, d]
+        own_slot = at[:, None, :, None]  # [B, 1, r, 1]
 
         # own queries (j == i): keys other_l (l != i) and own_i
-        lq = torch.einsum("bihd,blhd->bhil", qg, kh) * scale
-        l_gg = (qg * kg).sum(-1).transpose(1, 2) * scale  # [B, heads, i]
-        wq = torch.where(eye, l_gg.unsqueeze(-1), lq).masked_fill(~key_ok, low).softmax(-1)  # [B, heads, i, l]
-        att_own = wq @ vhT + torch.diagonal(wq, dim1=-2, dim2=-1).unsqueeze(-1) * (vgT - vhT)
-        x_own = hg + run_layers(self.proj, att_own.transpose(1, 2).flatten(-2))  # [B, i, H]
-        pooled = run_layers(self.norm, x_own) * (mask / count[:, None]).unsqueeze(-1).to(hg.dtype)
-        if sets is not None:
-            bb, ii = sets.nonzero(as_tuple=True)  # the asked-for sets, row-major
-            pooled_sets = pooled[bb, ii]
+        lq = torch.einsum("bihd,blhd->bhil", qg_s, kh) * scale  # [B, heads, r, l]
+        l_gg = (qg_s * kg_s).sum(-1).transpose(1, 2) * scale  # [B, heads, r]
+        wq = torch.where(own_slot == slots, l_gg.unsqueeze(-1), lq).masked_fill(~key_ok, low).softmax(-1)
+        w_own = wq.gather(-1, own_slot.expand(rows, heads, -1, 1))  # [B, heads, r, 1]: weight of own_i
+        att_own = wq @ vh.transpose(1, 2) + w_own * (vg_s - vh_s).transpose(1, 2)  # [B, heads, r, d]
+        x_own = hg_s + run_layers(self.proj, att_own.transpose(1, 2).flatten(-2))  # [B, r, H]
+        pooled = run_layers(self.norm, x_own) * (mask_s / count[:, None]).unsqueeze(-1).to(hg.dtype)
         if size == 1:
-            return pooled if sets is None else pooled_sets
+            return pooled if sets is None else pooled[bb, rank]
 
         # other queries j != i: row j of the other-other logits with key i replaced by own_i
         logits = (torch.einsum("bjhd,blhd->bhjl", qh, kh) * scale).masked_fill(~key_ok, low)  # [B, heads, j, l]
         top = logits.detach().topk(2, -1)  # shifts: the result does not depend on them
         t1, t2, first = top.values[..., 0], top.values[..., 1], top.indices[..., 0]  # [B, heads, j]
         t2 = torch.where(t2 > low, t2, t1)  # fewer than two active keys
-        e1 = torch.where(key_ok, (logits - t1.unsqueeze(-1)).exp(), 0)  # <= 1, 1 at the largest
-        e2 = torch.where(
-            key_ok & (slots != first.unsqueeze(-1)),  # without the largest; the clamp
-            (logits - t2.unsqueeze(-1)).clamp_max(0).exp(),
-            0,
-        )  # only guards that one
+        # e^(low - shift) is 0 at masked keys; a row without an active key takes shift 0
+        e1 = (logits - torch.where(t1 > low, t1, 0).unsqueeze(-1)).exp()  # <= 1, 1 at the largest
+        without_first = logits.masked_fill(slots == first.unsqueeze(-1), low)
+        e2 = (without_first - torch.where(t2 > low, t2, 0).unsqueeze(-1)).exp()  # <= 1, the largest left out
         sum1, sum2 = e1.sum(-1).unsqueeze(-2), e2.sum(-1).unsqueeze(-2)  # [B, heads, 1, j]
         # the value projection per head, W_h [H, d], applied before the combination
+        vhT = vh.transpose(1, 2)  # [B, heads, S, d]
         w = self.proj.weight.view(hidden, heads, d)
         p_j = torch.einsum("bhjkd,ghd->bjhkg", torch.stack([e1 @ vhT, e2 @ vhT], -2), w)  # [B, j, heads, 2, H]
         terms = 2 * heads
         val_j = torch.cat([p_j.reshape(rows, size, terms, hidden), (hh + self.proj.bias).unsqueeze(-2)], -2)
-        if sets is None:  # every set i of every row: [B, heads, i, j]
-            own_key = (torch.einsum("bjhd,bihd->bhij", qh, kg) * scale).masked_fill(~mask[:, None, :, None], low)
-            e1_ji = e1.transpose(-1, -2)  # [B, heads, i, j]: e1[j, i]
-            is_first = first.unsqueeze(-2) == slots[:, None]  # [B, heads, i, j]: key i is row j's largest
-            t = torch.where(is_first, t2.unsqueeze(-2), t1.unsqueeze(-2))
-            valid = mask[:, None, None, :] & ~eye  # [B, 1, i, j]: active query j of another agent's set
-            count_w = count[:, None, None]
-        else:  # the asked-for sets (b, i) only: [P, heads, j]
-            own_key = torch.einsum("pjhd,phd->phj", qh[bb], kg[bb, ii]) * scale
-            own_key = own_key.masked_fill(~mask[bb, ii][:, None, None], low)
-            e1_ji = e1[bb, :, :, ii]  # e1[b, j, i]
-            is_first = first[bb] == ii[:, None, None]
-            t = torch.where(is_first, t2[bb], t1[bb])
-            valid = (mask[bb] & (slots != ii[:, None])).unsqueeze(1)  # [P, 1, j]
-            sum1, sum2 = sum1[bb].squeeze(-2), sum2[bb].squeeze(-2)
-            count_w = count[bb, None]
+        # every (set i, query j) at once: [B, heads, r, j]
+        own_key = torch.einsum("bjhd,bihd->bhij", qh, kg_s) * scale
+        own_key = own_key.masked_fill(~mask_s[:, None, :, None], low)
+        e1_ji = e1.gather(-1, at[:, None, None, :].expand(rows, heads, size, -1)).transpose(-1, -2)  # e1[j, i]
+        is_first = first.unsqueeze(-2) == own_slot  # key i is row j's largest
+        t = torch.where(is_first, t2.unsqueeze(-2), t1.unsqueeze(-2))
+        valid = (mask[:, None, :] & (slots != at.unsqueeze(-1))).unsqueeze(1)  # [B, 1, r, j]: another agent j
         shift = torch.maximum(t, own_key.detach())
         others, own_w = (t - shift).exp(), (own_key - shift).exp()  # scale of the others' sums, own key's weight
         den = others * torch.where(is_first, sum2, sum1 - e1_ji) + own_w  # >= 1 where valid
@@ -262,25 +269,18 @@ class EntityAttention(nn.Module):
         zero = torch.zeros_like(s)
         coef_j = torch.stack([torch.where(is_first, zero, s), torch.where(is_first, s, zero)], -1)  # on sums 1, 2
         coef_i = torch.stack([torch.where(is_first, zero, -s * e1_ji), own_w / torch.where(valid, den, 1)], -1)
-        weights = (valid.squeeze(1) / count_w).to(hg.dtype)  # [B, i, j] or [P, j]
-        own_values = torch.stack([vhT, vgT], -2)  # [B, heads, i, 2, d]
-        if sets is None:
-            p_i = torch.einsum("bhikd,ghd->bihkg", own_values, w)  # [B, i, heads, 2, H]
-            coef_j = torch.cat(
-                [coef_j.permute(0, 3, 2, 1, 4).reshape(rows, size, size, terms), coef_j.new_ones(rows, size, size, 1)],
-                -1,
-            )  # [B, j, i, 2 heads + 1]
-            x = coef_i.permute(0, 2, 3, 1, 4).reshape(rows, size, size, terms) @ p_i.reshape(
-                rows, size, terms, hidden
-            ) + (coef_j @ val_j).transpose(1, 2)  # [B, i, j, H]: residual + projected attention
-            return pooled + (weights.unsqueeze(-2) @ run_layers(self.norm, x)).squeeze(-2)
-        n_sets = len(bb)
-        p_i = torch.einsum("phkd,ghd->phkg", own_values[bb, :, ii], w)  # [P, heads, 2, H]
-        coef_i = coef_i.permute(0, 2, 1, 3).reshape(n_sets, size, terms)  # [P, j, 2 heads]
-        coef_j = coef_j.permute(0, 2, 1, 3).reshape(n_sets, size, terms)
-        coef_j = torch.cat([coef_j, coef_j.new_ones(n_sets, size, 1)], -1)  # [P, j, 2 heads + 1]
-        x = coef_i @ p_i.reshape(n_sets, terms, hidden) + (coef_j.unsqueeze(-2) @ val_j[bb]).squeeze(-2)
-        return pooled_sets + (weights.unsqueeze(-2) @ run_layers(self.norm, x)).squeeze(-2)
+        weights = (valid.squeeze(1) / count[:, None, None]).to(hg.dtype)  # [B, r, j]
+        p_i = torch.einsum("bihkd,ghd->bihkg", torch.stack([vh_s, vg_s], -2), w)  # [B, r, heads, 2, H]
+        n_sets = at.shape[1]
+        coef_j = torch.cat(
+            [coef_j.permute(0, 3, 2, 1, 4).reshape(rows, size, n_sets, terms), coef_j.new_ones(rows, size, n_sets, 1)],
+            -1,
+        )  # [B, j, r, 2 heads + 1]
+        x = coef_i.permute(0, 2, 3, 1, 4).reshape(rows, n_sets, size, terms) @ p_i.reshape(
+            rows, n_sets, terms, hidden
+        ) + (coef_j @ val_j).transpose(1, 2)  # [B, r, j, H]: residual + projected attention
+        pooled = pooled + (weights.unsqueeze(-2) @ run_layers(self.norm, x)).squeeze(-2)
+        return pooled if sets is None else pooled[bb, rank]
 
 
 class ObservationEncoder(nn.Module):

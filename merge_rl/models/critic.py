@@ -18,6 +18,7 @@ from __future__ import annotations
 import torch
 from tensordict.nn import TensorDictModule
 from torch import nn
+from torch.utils.checkpoint import checkpoint
 
 from merge_rl.models.actor import ACTION_MASK_KEY, ACTOR_IN_KEYS
 from merge_rl.models.attention import EntityAttention, ObservationEncoder, run_layers
@@ -75,6 +76,12 @@ class POCACritic(nn.Module):
     bucket_rows: int | None = None
     bucket_pairs: int | None = 16384
     bucket_overhead_pairs: int = 512
+    #: Activation checkpointing of the counterfactual sets (``torch.utils.checkpoint``,
+    #: non-reentrant): each bucket saves none of its sets' pair terms (per-head exponentials of every
+    #: pair of active agents, the LayerNorm's input of every (deciding agent, member) pair) for the
+    #: backward, only its gathered rows, and runs its sets again in the backward: the same outputs
+    #: and gradients, for a second forward of the sets (``algo.checkpoint_counterfactual``).
+    checkpoint_sets: bool = False
 
     def _bucket_sizes(self, sorted_counts: torch.Tensor) -> list[int]:
         """Rows per bucket over the ascending ``sorted_counts``: the best cut at the changes of
@@ -135,6 +142,16 @@ class POCACritic(nn.Module):
     def _unpack(self, h: torch.Tensor, qkv: torch.Tensor, b: int, n: int) -> tuple[torch.Tensor, ...]:
         """One bucket's ``(h, q, k, v)`` ``[b, n, ...]`` (as :meth:`EntityAttention.project`)."""
         return (h.view(b, n, -1), *qkv.view(b, n, 3, self.agents.heads, -1).unbind(2))
+
+    def _pooled_sets(self, own, other, mask: torch.Tensor, sets: torch.Tensor | None) -> torch.Tensor:
+        """One bucket's pooled baselines' sets ``[a, H]`` from its gathered ``(h, qkv)`` rows: agent i's
+        set holds entity ``j`` as ``g(o_i)`` if ``j == i`` else ``h(o_j, a_j)``, every active (or
+        ``sets``) i at once."""
+        b, n = mask.shape
+        g, o = self._unpack(*own, b, n), self._unpack(*other, b, n)
+        if sets is None:
+            return self.agents.attend_counterfactual(g, o, mask)[mask]
+        return self.agents.attend_counterfactual(g, o, mask, sets=sets)
 
     def _buckets(self, steps, counts, active_first, flat_mask, flat_chooses, flat_id):
         """Buckets over the ``steps`` (row indices), sorted by their ``counts`` of active agents:
@@ -210,14 +227,12 @@ class POCACritic(nn.Module):
         own = [t.split(sizes) for t in self._gather(own_rows, own_ids)]
         other = [t.split(sizes) for t in self._gather(other_rows, other_ids)]
         pooled_b = [other_rows[0][:0]]  # per bucket: the choosing agents' [a, H] (none: an empty graph)
-        for k, (idx, n, _, m, c) in enumerate(b_buckets):
-            # Agent i's set: entity j is g(o_i) if j == i else h(o_j, a_j), for every active i at once
-            g = self._unpack(own[0][k], own[1][k], len(idx), n)
-            o = self._unpack(other[0][k], other[1][k], len(idx), n)
-            if chooses is None:
-                pooled_b.append(self.agents.attend_counterfactual(g, o, m)[m])  # [a, H]
+        for k, (_, _, _, m, c) in enumerate(b_buckets):
+            args = ((own[0][k], own[1][k]), (other[0][k], other[1][k]), m, None if chooses is None else c)
+            if self.checkpoint_sets and torch.is_grad_enabled():  # run again in the backward, not saved
+                pooled_b.append(checkpoint(self._pooled_sets, *args, use_reentrant=False))
             else:
-                pooled_b.append(self.agents.attend_counterfactual(g, o, m, sets=c))
+                pooled_b.append(self._pooled_sets(*args))
         # the choosing agents' baselines, in the buckets' order, scattered to their (row, slot)
         slot = torch.cat([index[c] for _, _, index, _, c in b_buckets] or [ids[:0]])
         row = torch.cat([idx.unsqueeze(-1).expand_as(c)[c] for idx, _, _, _, c in b_buckets] or [ids[:0]])

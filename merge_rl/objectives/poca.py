@@ -229,13 +229,32 @@ class POCALoss(LossModule):
     #: steps of a call by their number of agents and pads only within buckets of similar steps, so
     #: big calls cost no padding; the chunks only bound the memory of very large batches
     TARGET_CHUNK: int | None = 4096
+    #: active agents per critic call in :meth:`compute_targets` (``None``: no limit; a step is
+    #: never cut). Without gradients the critic's transients grow with the call's agent rows
+    #: (its encoders' per-neighbour terms: about 14 kB per agent row at ``h`` = 64), so a batch of
+    #: 2,048 steps of 253 agents in one call peaked at 7.6 GiB; at this many rows a call holds
+    #: about 0.2 GiB. The default road's 2,048 x 2.9 agents stay one call.
+    TARGET_CHUNK_AGENTS: int | None = 16384
 
     def _chunked(self, fn, td: TensorDictBase, keys) -> list[torch.Tensor]:
-        """``fn(piece) -> (tensor [n, ...], ...)`` over ``td`` flattened and cut into
-        :attr:`TARGET_CHUNK`-step pieces; each output reassembled to ``td``'s batch shape."""
+        """``fn(piece) -> (tensor [n, ...], ...)`` over ``td`` flattened and cut into pieces of
+        at most :attr:`TARGET_CHUNK` steps and :attr:`TARGET_CHUNK_AGENTS` active agents (the
+        ``mask``); each output reassembled to ``td``'s batch shape."""
         flat = td.select(*keys, strict=False).reshape(-1)
-        step = self.TARGET_CHUNK or max(flat.shape[0], 1)
-        parts = [fn(flat[i : i + step]) for i in range(0, flat.shape[0], step)]
+        steps = flat.shape[0]
+        step = self.TARGET_CHUNK or max(steps, 1)
+        mask = flat.get(self.tensor_keys.mask, None)
+        if self.TARGET_CHUNK_AGENTS is None or mask is None or not steps:
+            bounds = list(range(0, steps, step)) + [steps]
+        else:  # greedy: each piece the most steps whose agents fit, at least one
+            ends = mask.sum(-1).cumsum(0)
+            bounds = [0]
+            while bounds[-1] < steps:
+                start = bounds[-1]
+                before = int(ends[start - 1]) if start else 0
+                fit = int(torch.searchsorted(ends, before + self.TARGET_CHUNK_AGENTS, right=True))
+                bounds.append(min(steps, start + step, max(fit, start + 1)))
+        parts = [fn(flat[a:b]) for a, b in zip(bounds[:-1], bounds[1:])]
         return [torch.cat(col).reshape(*td.shape, *col[0].shape[1:]) for col in zip(*parts)]
 
     def _next_value(self, td: TensorDictBase, value: torch.Tensor) -> torch.Tensor:
@@ -417,10 +436,18 @@ class POCAConfig(AlgoConfig):
     # the advantage's reference: the counterfactual baseline b_i(s, a_-i) (MA-POCA) or the group value
     # V(s) (the ablation without the baseline: the same critic, targets and baseline regression)
     advantage: Advantage = Advantage.counterfactual
+    # the counterfactual sets recomputed in the backward instead of saved (torch.utils.checkpoint;
+    # the same loss and gradients): 26% less peak memory and a 40% slower minibatch at 256 slots
+    # (docs/throughput.md), so off unless a config does not fit otherwise (merge_rl.limits counts it)
+    checkpoint_counterfactual: bool = False
 
     def validate(self, prefix: str = "algo") -> None:
         super().validate(prefix)
         _one_of(f"{prefix}.advantage", self.advantage, Advantage)
+        if not isinstance(self.checkpoint_counterfactual, bool):
+            raise ConfigError(
+                f"{prefix}.checkpoint_counterfactual must be true or false, got {self.checkpoint_counterfactual!r}"
+            )
         if GroupReward(self.group_reward) == GroupReward.none:
             raise ConfigError(
                 f"{prefix}.group_reward=none is for algo=mappo / algo=ippo: POCA's group value needs a group "
@@ -437,6 +464,7 @@ def build_poca_loss(actor: TensorDictModule, algo: POCAConfig, dims: EnvDims, mo
     critic = make_critic(
         dims.ego_dim, dims.neighbour_dim, model.hidden, model.heads, dims.n_actions, model.neighbour_hidden
     )
+    critic.module.checkpoint_sets = bool(algo.checkpoint_counterfactual)
     return POCALoss(
         actor,
         critic,

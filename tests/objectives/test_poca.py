@@ -426,6 +426,15 @@ def test_targets_reuse_the_next_steps_value_and_match_a_fresh_value_pass():
     chunked = reuse.compute_targets(td.clone())
     for key in keys:
         torch.testing.assert_close(chunked[key], out_fresh[key], rtol=1e-5, atol=1e-6)
+    # pieces of at most 7 active agents (a step of more is a piece of its own)
+    reuse.TARGET_CHUNK, reuse.TARGET_CHUNK_AGENTS, pieces = None, 7, []
+    hook = reuse.critic_network.module.register_forward_hook(lambda m, i, o: pieces.append(i[3]))
+    chunked = reuse.compute_targets(td.clone())
+    hook.remove()
+    assert len(pieces) > 2 and sum(len(p) for p in pieces) == td.numel()
+    assert all(int(p.sum()) <= 7 or len(p) == 1 for p in pieces)
+    for key in keys:
+        torch.testing.assert_close(chunked[key], out_fresh[key], rtol=1e-5, atol=1e-6)
 
 
 def test_without_the_counterfactual_baseline_the_advantage_is_the_return_minus_the_group_value():

@@ -195,3 +195,58 @@ def test_the_baselines_run_on_the_steps_with_a_choosing_agent_only(monkeypatch):
     (v.sum() + b.sum()).backward()
     grads = [p.grad for p in critic.obs_action_encoder.parameters()]
     assert all(g is not None and (g == 0).all() for g in grads)
+
+
+def saved_bytes(fn) -> int:
+    """Bytes of the distinct storages autograd saves for the backward while ``fn()`` runs."""
+    seen = {}
+
+    def pack(t):
+        seen[t.untyped_storage().data_ptr()] = t.untyped_storage().nbytes()
+        return t
+
+    with torch.autograd.graph.saved_tensors_hooks(pack, lambda t: t):
+        out = fn()
+    return out, sum(seen.values())
+
+
+@pytest.mark.parametrize("everyone_chooses", [False, True])
+def test_checkpointed_counterfactual_sets_give_the_same_loss_and_gradients_saving_less(everyone_chooses):
+    """``algo.checkpoint_counterfactual``: the sets run again in the backward instead of saving their
+    pair terms; every loss term and every gradient is the same, and less is saved for the backward."""
+    from merge_rl.composition import compose
+    from merge_rl.envs.synthetic import SyntheticMergeEnv
+    from merge_rl.objectives import build_learner
+
+    assert compose([]).algo.checkpoint_counterfactual is False  # off by default
+    torch.manual_seed(0)
+    actor, critic = make_actor(E, F, hidden=H, heads=4), make_critic(E, F, hidden=H, heads=4)
+    loss = POCALoss(actor, critic, clip_value=0.5)
+    td = batch(steps=30, seed=4)
+    if everyone_chooses:  # every active agent's set
+        td["agents", "action_mask"][:] = True
+    with torch.no_grad():
+        actor(td)
+    targets = loss.compute_targets(td.clone())
+    with torch.no_grad():
+        for p in actor.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+
+    def run(checkpointed):
+        critic.module.checkpoint_sets = checkpointed
+        loss.zero_grad()
+        out, saved = saved_bytes(lambda: loss(targets.clone()))
+        sum(out[k] for k in POCALoss.LOSS_TERMS).backward()
+        return out, {n: p.grad.clone() for n, p in loss.named_parameters() if p.grad is not None}, saved
+
+    out, grads, saved = run(False)
+    out_c, grads_c, saved_c = run(True)
+    assert saved_c < saved
+    for key in out.keys():
+        torch.testing.assert_close(out_c[key], out[key], rtol=0, atol=1e-6, msg=key)
+    assert grads.keys() == grads_c.keys() and grads
+    for name in grads:
+        torch.testing.assert_close(grads_c[name], grads[name], rtol=0, atol=1e-6, msg=name)
+
+    cfg = compose(["algo.checkpoint_counterfactual=true", "model.hidden=16", "model.heads=2"])
+    assert build_learner(cfg, SyntheticMergeEnv(2, 4))[1].critic_network.module.checkpoint_sets
