@@ -18,6 +18,9 @@ model the saved weights do not fit starts from the seed's fresh weights instead 
 <commit>``): each repeat runs the phase once with ROOT's package and once with this one, alternately,
 each in a fresh process, on the same batch and weights; it reports each one's CPU seconds, their
 ratio per repeat and its median, and the loss both computed (``--json``: all of it).
+``--baseline-overrides`` gives the baseline's runs overrides of their own (default: ``--overrides``),
+so that ``--baseline .`` weighs a setting against another in this checkout (e.g.
+``--overrides algo.checkpoint_counterfactual=true --baseline-overrides``: with and without).
 """
 
 from __future__ import annotations
@@ -192,6 +195,7 @@ def main(argv=None) -> None:
     t.add_argument(
         "--baseline", type=Path, default=None, help="another checkout: its phase and this one's, alternately"
     )
+    t.add_argument("--baseline-overrides", nargs="*", default=None, help="the baseline's (default: --overrides)")
     t.add_argument("--json", type=Path, default=None)
     t.add_argument("--one", action="store_true", help=argparse.SUPPRESS)  # internal: one phase, its JSON
     f = sub.add_parser("profile")
@@ -246,9 +250,11 @@ def main(argv=None) -> None:
 def side_by_side(a) -> None:
     """``time --baseline``: the phase with the baseline's package, then with this one, per repeat."""
 
-    def one(root: Path) -> dict:
+    base_overrides = a.overrides if a.baseline_overrides is None else a.baseline_overrides
+
+    def one(root: Path, overrides: list[str]) -> dict:
         env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(root), os.environ.get("PYTHONPATH")]))}
-        cmd = [sys.executable, __file__, "time", str(a.batch), "--one", "--overrides", *a.overrides]
+        cmd = [sys.executable, __file__, "time", str(a.batch), "--one", "--overrides", *overrides]
         proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
         if proc.returncode:
             sys.exit(f"{root}: {proc.stderr[-3000:]}")
@@ -256,7 +262,7 @@ def side_by_side(a) -> None:
 
     rounds = []
     for _ in range(a.repeats):
-        base, ours = one(a.baseline.resolve()), one(ROOT)
+        base, ours = one(a.baseline.resolve(), base_overrides), one(ROOT, a.overrides)
         rounds.append({"baseline": base, "candidate": ours, "cpu_ratio": base["cpu_s"] / ours["cpu_s"]})
         print(
             f"baseline cpu {base['cpu_s']:.3f} s, loss {base['loss']:.6f} | this checkout cpu {ours['cpu_s']:.3f} s, "
@@ -270,6 +276,7 @@ def side_by_side(a) -> None:
         result = {
             "batch": str(a.batch),
             "overrides": a.overrides,
+            "baseline_overrides": base_overrides,
             "baseline_root": str(a.baseline),
             "load_average": os.getloadavg()[0],
             "cpu_ratio_median": median,

@@ -5,19 +5,32 @@ in the observation range) or the machine cannot hold (a batch, a model or worker
 its memory) is refused by :mod:`merge_rl.config` in one line naming the field, before any process
 starts, instead of ending in a ``MemoryError`` from a worker or the kernel's OOM killer a minute in.
 
-The memory figures are *lower* estimates (what certainly has to be allocated), so a refusal means
-it cannot fit; a config that passes may still be tight. Measured on this project's env (torch 2.13,
-libsumo 1.28): a collector worker process holds 470 MB resident; a training frame of ``N`` slots
-and ``K`` neighbours, observation and next observation, actions, log-probabilities and targets, is
+The memory figures are estimates of what has to be allocated, so a refusal means it does not fit;
+a config that passes may still be tight. Measured on this project's env (torch 2.13, libsumo 1.28):
+a collector worker process holds 470 MB resident; a training frame of ``N`` slots and ``K``
+neighbours, observation and next observation, actions, log-probabilities and targets, is
 ``142 + N (86 + 34 K)`` bytes (4,782 B at the default N = 16, K = 6); POCA's actor + critic hold
-about ``26 h^2`` parameters at width ``h`` (MAPPO / IPPO about 20 h^2). POCA's counterfactual
-baselines add a term quadratic in the slots: agent ``i``'s set holds every other agent, and the
-baseline's attention keeps per-head logits and weights for every (set, member) pair and width-``h``
-vectors for the deciding ones for the backward. ``benchmarks/scale_agents.py`` measured a
-minibatch's peak at 1,550 B (128 slots, 120 active) and 2,150 B (256 slots, 253 active) per pair
-of active agents at ``h`` = 64, 4 heads; the bound counts ``6 h`` float32 per pair (1,536 B at
-``h`` = 64) with every slot active, like the activations (at 256 slots, a minibatch of 256 steps
-did not fit in 12 GiB, one of 64 peaked at 9.4 GiB).
+about ``26 h^2`` parameters at width ``h`` (MAPPO / IPPO about 20 h^2). A minibatch's activations
+are, for MAPPO / IPPO, at least one float32 layer of width ``h`` per agent and neighbour. For POCA
+they are fitted to the peak resident set of ``benchmarks/scale_agents.py``'s update processes on
+the motorway (``benchmarks/results/scale_agents_memory*.json``, ``docs/throughput.md``: 2.48 GiB at
+128 slots, 5.35 GiB at 256, 4.05 GiB at 256 with ``algo.checkpoint_counterfactual``, minibatches
+of 256 steps, ``h`` = 64, 4 heads, ``K`` = 6) as the batch's copies, the model and one process
+(counted below) plus two terms, with every slot active:
+
+* ``AGENT_BYTES`` = 96 B per (agent, entity) and unit of width, ``96 h (K + 1)`` per agent of a
+  minibatch step (the actor and the critic's two encoders over the agent and its ``K``
+  neighbours, their gradients and transients: 43 kB at the fit);
+* ``PAIR_BYTES`` = 115 B per pair of agents at ``h`` = 64, scaled with ``h`` (POCA's
+  counterfactual sets: what their backward keeps, ``benchmarks/critic_saved_bytes.py``: 36 B of
+  ``heads``-wide exponentials and a mask per pair of active agents and 473 B per pair of a deciding
+  agent and a member of its set, with the transients); ``PAIR_BYTES_CHECKPOINTED`` = 32 B with
+  ``algo.checkpoint_counterfactual`` (the sets recomputed in the backward).
+
+Three constants for three peaks: they match those by construction (``tests/test_limits.py`` keeps
+them within 10%); elsewhere they are an extrapolation. The deciding agents per step are not known
+before a run: the fit holds for the motorway's share of them (2,910 deciding pairs of 63,878 per
+step at 256 slots); a road where many more agents decide at once needs more per pair.
 
 The road: the generated demand's vehicle types are SUMO's passenger defaults (length 5 m, minGap
 2.5 m, Krauss tau 1 s; ``merge_rl/scenario/demand.py`` sets none of them), except what the human
@@ -108,15 +121,27 @@ def model_bytes(hidden: int) -> int:
     return 16 * 20 * hidden**2
 
 
+AGENT_BYTES = 96  # POCA: per (agent, entity) and unit of width h in a minibatch (fitted, module docstring)
+PAIR_BYTES = 115  # POCA: per pair of agents at h = 64, the counterfactual sets saved (fitted)
+PAIR_BYTES_CHECKPOINTED = 32  # the same with algo.checkpoint_counterfactual (fitted)
+
+
 def activation_bytes(hidden: int, minibatch_size: int, max_agents: int, max_neighbours: int) -> int:
     """Lower estimate: one float32 layer of width ``hidden`` over a minibatch's agents and neighbours."""
     return 4 * minibatch_size * max_agents * (max_neighbours + 1) * hidden
 
 
-def counterfactual_bytes(hidden: int, minibatch_size: int, max_agents: int) -> int:
-    """POCA's counterfactual sets in a minibatch's backward: ``6 hidden`` float32 per (set, member)
-    pair, every slot active (``max_agents^2`` pairs per step; measured, module docstring)."""
-    return 4 * 6 * hidden * minibatch_size * max_agents**2
+def agent_bytes(hidden: int, minibatch_size: int, max_agents: int, max_neighbours: int) -> int:
+    """POCA's per-agent activations in a minibatch: ``AGENT_BYTES h (K + 1)`` per slot (module docstring)."""
+    return AGENT_BYTES * minibatch_size * max_agents * (max_neighbours + 1) * hidden
+
+
+def counterfactual_bytes(hidden: int, minibatch_size: int, max_agents: int, checkpointed: bool = False) -> int:
+    """POCA's counterfactual sets in a minibatch: ``PAIR_BYTES`` (``PAIR_BYTES_CHECKPOINTED`` with
+    ``checkpointed``) per pair of slots at ``h`` = 64, scaled with ``hidden``, every slot active
+    (``max_agents^2`` pairs per step; measured, module docstring)."""
+    pair = PAIR_BYTES_CHECKPOINTED if checkpointed else PAIR_BYTES
+    return pair * hidden * minibatch_size * max_agents**2 // 64
 
 
 def gib(n: float) -> str:
@@ -272,14 +297,17 @@ def check_training(cfg) -> None:
     frame = frame_bytes(env.max_agents, env.max_neighbours)
     batch = BATCH_COPIES * c.frames_per_batch * frame
     model = model_bytes(cfg.model.hidden)
-    activations = activation_bytes(
-        min(cfg.model.hidden, cfg.model.neighbour_hidden or cfg.model.hidden),
-        a.minibatch_size,
-        env.max_agents,
-        env.max_neighbours,
-    )
+    width = min(cfg.model.hidden, cfg.model.neighbour_hidden or cfg.model.hidden)
     pairs = a.name == "poca"  # the counterfactual baselines' sets
-    activations += counterfactual_bytes(cfg.model.hidden, a.minibatch_size, env.max_agents) if pairs else 0
+    checkpointed = bool(getattr(a, "checkpoint_counterfactual", False))
+
+    def minibatch(value: int, checkpointed: bool = checkpointed) -> int:  # a minibatch's activations
+        if not pairs:
+            return activation_bytes(width, value, env.max_agents, env.max_neighbours)
+        own = agent_bytes(cfg.model.hidden, value, env.max_agents, env.max_neighbours)
+        return own + counterfactual_bytes(cfg.model.hidden, value, env.max_agents, checkpointed)
+
+    activations = minibatch(a.minibatch_size)
     processes = ((c.workers if c.backend == "local" or c.address is None else 0) + 1) * WORKER_BYTES
     have = machine_memory()
     if batch + model + activations + processes > have:
@@ -296,17 +324,17 @@ def check_training(cfg) -> None:
                 return BATCH_COPIES * value * frame
             if name == "model.hidden":
                 return model_bytes(value)
-            width = min(cfg.model.hidden, cfg.model.neighbour_hidden or cfg.model.hidden)
-            own = activation_bytes(width, value, env.max_agents, env.max_neighbours)
-            return own + (counterfactual_bytes(cfg.model.hidden, value, env.max_agents) if pairs else 0)
+            return minibatch(value)
 
         low, high = 0, parts[name][1]  # the largest value that fits: need(low) fits, need(high) does not
         while high - low > 1:
             mid = (low + high) // 2
             low, high = (mid, high) if rest + need(mid) <= have else (low, mid)
         fits = f"{name} <= {low} fits" if low else f"no {name} fits beside the rest"
+        if pairs and not checkpointed and batch + model + minibatch(a.minibatch_size, True) + processes <= have:
+            fits += ", or algo.checkpoint_counterfactual=true at this size"
         pair_note = (
-            f", of which POCA's counterfactual sets {gib(counterfactual_bytes(cfg.model.hidden, a.minibatch_size, env.max_agents))} (env.max_agents^2 pairs per step)"
+            f", of which POCA's counterfactual sets {gib(counterfactual_bytes(cfg.model.hidden, a.minibatch_size, env.max_agents, checkpointed))} (env.max_agents^2 pairs per step)"
             if pairs
             else ""
         )

@@ -401,6 +401,20 @@ def test_profile_update_times_a_saved_batch_with_and_without_a_model_override(tm
     assert proc.returncode == 0, proc.stderr[-3000:]
     (row,) = json.loads(side.read_text())["rounds"]
     assert row["baseline"]["loss"] == row["candidate"]["loss"] and row["cpu_ratio"] > 0
+    # a setting against another in one checkout: the sets recomputed in the backward, the same loss
+    proc = subprocess.run(
+        [sys.executable, profile, "time", str(batch), "--repeats", "1", "--baseline", str(ROOT), "--json", str(side)]
+        + ["--overrides", "algo.checkpoint_counterfactual=true", "--baseline-overrides"],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        cwd=ROOT,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads(side.read_text())
+    assert result["baseline_overrides"] == [] and result["overrides"] == ["algo.checkpoint_counterfactual=true"]
+    (row,) = result["rounds"]
+    assert abs(row["baseline"]["loss"] - row["candidate"]["loss"]) < 1e-6
 
 
 def test_algorithm_comparison_reads_runs_and_heldout_results(tmp_path):

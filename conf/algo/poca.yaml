@@ -2,3 +2,7 @@
 defaults:
   - poca_schema
   - _self_
+
+# the counterfactual sets recomputed in the backward instead of saved: the same loss and gradients,
+# less memory, a slower minibatch (docs/throughput.md, "Scaling with the number of agents")
+checkpoint_counterfactual: false
