@@ -67,7 +67,7 @@ def test_smoke_training_scalars_equal_the_reference(scenario, tmp_path):
         want = _rows(text)
         assert [s for s, _ in got] == [s for s, _ in want], name
         for (_, a), (_, b) in zip(got, want):  # equal here; the tolerance absorbs another CPU's float rounding
-            assert math.isclose(a, b, rel_tol=1e-4, abs_tol=1e-6) or (math.isnan(a) and math.isnan(b)), (name, a, b)
+            assert math.isclose(a, b, rel_tol=1e-4, abs_tol=1e-7) or (math.isnan(a) and math.isnan(b)), (name, a, b)
 
 
 if __name__ == "__main__" and sys.argv[1:] == ["--record-smoke"]:
