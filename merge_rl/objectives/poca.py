@@ -458,8 +458,9 @@ class POCAConfig(AlgoConfig):
     # V(s) (the ablation without the baseline: the same critic, targets and baseline regression)
     advantage: Advantage = Advantage.counterfactual
     # the counterfactual sets recomputed in the backward instead of saved (torch.utils.checkpoint;
-    # the same loss and gradients): 26% less peak memory and a 40% slower minibatch at 256 slots
-    # (docs/throughput.md), so off unless a config does not fit otherwise (merge_rl.limits counts it)
+    # the same loss and gradients): 24% less peak memory at 256 slots (5.35 -> 4.05 GiB) for 1.27x
+    # the update's CPU time on the default road (docs/throughput.md), so off unless a config does
+    # not fit otherwise (merge_rl.limits counts it)
     checkpoint_counterfactual: bool = False
 
     def validate(self, prefix: str = "algo") -> None:
