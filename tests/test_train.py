@@ -97,6 +97,10 @@ def test_resume_continues_counters_and_logs_without_duplicates(smoke_run):
     assert steps == [240, 480, 720, 960]
     latest = resolve_checkpoint(smoke_run, "latest")
     assert Checkpoint.manifest(latest)["metadata"]["counters"] == {"iteration": 4, "frames": 960}
+    # the wall-clock goes on from the checkpoint's: a resumed run's training time is its whole time
+    wall = [float(r.split(",")[1]) for r in (smoke_run / "scalars" / "wall_s.csv").read_text().splitlines()]
+    assert len(wall) == 4 and wall == sorted(wall)
+    assert Checkpoint.manifest(latest)["metadata"]["wall_s"] == pytest.approx(wall[-1], rel=1e-4)
 
 
 def test_load_policy_is_greedy_and_acts_on_env_tensordicts(smoke_run, make_env):

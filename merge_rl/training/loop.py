@@ -163,8 +163,7 @@ def train(
     rotation = CheckpointRotation(
         run_dir / CHECKPOINTS, keep_last=cfg.logger.keep_checkpoints, keep_best=("episode_reward", "max")
     )
-    if cfg.resume:
-        _restore(cfg, run_dir, checkpoint, counters)
+    trained_s = _restore(cfg, run_dir, checkpoint, counters) if cfg.resume else 0.0
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "config.yaml").write_text(OmegaConf.to_yaml(OmegaConf.structured(cfg)))
     backend = LoggerBackend(cfg.logger.backend).value
@@ -183,7 +182,8 @@ def train(
     steps_per_episode = cfg.env.episode_s / cfg.env.action_interval_s
 
     bar = tqdm(total=c.total_frames, initial=counters["frames"], unit="step", dynamic_ncols=True)
-    start = t_collect = time.perf_counter()
+    t_collect = time.perf_counter()
+    start = t_collect - trained_s  # a resumed run's wall-clock goes on from its checkpoint's
     stream = batches(
         cfg, actor, counters, env_fn=env_fn, on_restart=lambda msg: tqdm.write(f"warning: {msg}", file=sys.stderr)
     )
@@ -240,6 +240,7 @@ def train(
                     step=counters["frames"],
                     metadata={
                         "counters": dict(counters),
+                        "wall_s": record["wall_s"],
                         "episode_reward": score,
                         "scored_by": BestBy(cfg.logger.best_by).value,
                         **({VALIDATION_RETURNS: per_seed} if per_seed else {}),
@@ -253,6 +254,7 @@ def train(
             step=counters["frames"],
             metadata={
                 "counters": dict(counters),
+                "wall_s": time.perf_counter() - start,
                 "episode_reward": UNSCORED if validating else score or 0.0,
                 "scored_by": BestBy(cfg.logger.best_by).value,
             },
@@ -640,8 +642,9 @@ def _overridden_keys(ours: dict, overrides: list[str] | None) -> set[str]:
     return keys
 
 
-def _restore(cfg: Config, run_dir: Path, checkpoint: Checkpoint, counters: dict) -> None:
-    """Load the latest checkpoint of ``cfg.resume`` into the learner and ``counters``."""
+def _restore(cfg: Config, run_dir: Path, checkpoint: Checkpoint, counters: dict) -> float:
+    """Load the latest checkpoint of ``cfg.resume`` into the learner and ``counters``; the seconds
+    of training it holds (0 for a checkpoint that does not record them)."""
     path = resolve_checkpoint(cfg.resume, "latest", field="resume")
     try:
         checkpoint.load(path, components=["loss", "optimiser", "scheduler", "rng"])
@@ -652,8 +655,10 @@ def _restore(cfg: Config, run_dir: Path, checkpoint: Checkpoint, counters: dict)
         raise ConfigError(
             f"resume: checkpoint {str(path)!r} holds weights of other shapes than this run's env and model ({first})"
         ) from None
-    counters.update(Checkpoint.manifest(path)["metadata"]["counters"])
+    metadata = Checkpoint.manifest(path)["metadata"]
+    counters.update(metadata["counters"])
     _truncate_scalars(run_dir, counters["frames"])
+    return float(metadata.get("wall_s", 0.0))
 
 
 def _truncate_scalars(run_dir: Path, frames: int) -> None:
