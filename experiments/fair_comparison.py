@@ -1,7 +1,7 @@
 """The learners compared on equal terms: the same tuning budget, the same selection rule, fresh seeds.
 
     python experiments/fair_comparison.py tune  [--budget 102400] [--only ALGO ...]   # settings x algorithms, tuning seed
-    python experiments/fair_comparison.py final [--budget 401408]                     # tuned setting x fresh seeds
+    python experiments/fair_comparison.py final [--budget 200000]                     # tuned setting x fresh seeds
     python experiments/fair_comparison.py report                                      # final runs on held-out seeds
     python experiments/fair_comparison.py table                                       # markdown from what is done
     python experiments/fair_comparison.py behaviour [--of tune|final]                 # what each run's policy does
@@ -16,7 +16,7 @@ choice sees; an algorithm's tuned setting is the recipe unless others beat it by
 over those episodes, then the lowest mean delay among them (:func:`tuned`; the same rule for every
 algorithm). ``final`` trains the tuned setting of each algorithm, and POCA's
 with ``algo.advantage=group_value`` (POCA without its counterfactual baseline), on the fresh seeds
-:data:`FINAL_SEEDS` at the full budget; scoring them on the held-out seeds 1000-1009 is
+:data:`FINAL_SEEDS` at the full budget (:data:`FINAL_BUDGET`, the cooperative experiment's own); scoring them on the held-out seeds 1000-1009 is
 ``report``: each final run's chosen checkpoint on the held-out seeds 1000-1009 at medium and high,
 at equal samples (the full budget) and at equal wall-clock (each seed's checkpoint at the shortest
 of that seed's runs' wall-clock: final runs keep every checkpoint), lc2013 and the tuned zipper on
@@ -72,6 +72,12 @@ SETTINGS = {
     "lr_1e-4_5x4": ["algo.lr=1e-4", "algo.epochs=5", "algo.minibatch_size=512"],
 }
 TUNING_SEED = 0
+TUNING_BUDGET = 102_400
+#: the cooperative experiment's budget (conf/experiment/cooperative.yaml: 200,704 steps, 98 iterations),
+#: twice the tuning budget, the same for every algorithm (POCA's tuned setting reached the rules'
+#: level within the tuning budget; 12 runs at the 401,408 steps of the earlier comparison would
+#: take ~6 hours of the 2-core machine, these ~3)
+FINAL_BUDGET = 200_000
 FINAL_SEEDS = (3, 4, 5)  # not used by any earlier run of the experiment (those trained seeds 0-2)
 SELECTION_SEEDS = tuple(range(920, 928))
 HELDOUT_SEEDS = tuple(range(1000, 1010))
@@ -426,7 +432,7 @@ def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("phase", choices=["tune", "final", "report", "rules", "table", "behaviour"])
     p.add_argument("--of", default="final", choices=["tune", "final"], help="behaviour: of the tuning or final runs")
-    p.add_argument("--budget", type=int, default=None, help="frames per run (tune: 102400, final: 401408)")
+    p.add_argument("--budget", type=int, default=None, help="frames per run (tune: 102400, final: 200000)")
     p.add_argument("--only", nargs="*", default=None, help="algorithms (or the ablation) to run")
     p.add_argument("--settings", nargs="*", default=list(SETTINGS), choices=list(SETTINGS), help="settings to tune")
     p.add_argument("--selection-seeds", nargs="*", type=int, default=list(SELECTION_SEEDS))
@@ -439,14 +445,14 @@ def main(argv=None) -> None:
     p.add_argument("--out", type=Path, default=Path("experiments/results/fair_comparison"))
     a = p.parse_args(argv)
     if a.phase == "tune":
-        budget = a.budget or 102_400
+        budget = a.budget or TUNING_BUDGET
         for setting in a.settings:  # setting-major: a stopped sweep leaves every algorithm alike
             extra = SETTINGS[setting]
             for algo, base in ALGOS.items():
                 if a.only is None or algo in a.only:
                     run_one(f"{algo}_{setting}", [*base, *extra], TUNING_SEED, budget, a, "tune")
     elif a.phase == "final":
-        budget, best = a.budget or 401_408, tuned(a)
+        budget, best = a.budget or FINAL_BUDGET, tuned(a)
         jobs = {algo: (setting, ALGOS[algo]) for algo, setting in best.items()}
         jobs |= {name: (best[base], over) for name, (base, over) in ABLATION.items() if base in best}
         for seed in a.final_seeds:
