@@ -5,6 +5,7 @@
     python experiments/fair_comparison.py report                                      # final runs on held-out seeds
     python experiments/fair_comparison.py table                                       # markdown from what is done
     python experiments/fair_comparison.py behaviour [--of tune|final]                 # what each run's policy does
+    python experiments/fair_comparison.py time_to_quality                             # steps and minutes to lc2013's level
 
 Every algorithm (POCA, MAPPO, IPPO) gets the same :data:`SETTINGS` (6 settings over the learning
 rate, the entropy coefficient, epochs x minibatches, value normalisation and clipping), trained
@@ -86,6 +87,8 @@ DEMANDS = ("medium", "high")
 RULES = {"lc2013": [], "zipper": ["rules.zipper_m=150"]}
 #: final runs keep every checkpoint (every 5 iterations): the equal-wall-clock comparison reads an earlier one
 FINAL_EXTRA = ["logger.keep_checkpoints=200"]
+#: time to quality: checkpoints within this share of the run's best validation delay are candidates
+TTQ_MARGIN = 0.15
 
 
 def atomic_json(path: Path, data: dict) -> None:
@@ -281,6 +284,14 @@ def heldout(a) -> dict:
             "wall_clock_frames": Checkpoint.manifest(equal_time)["metadata"]["counters"]["frames"],
         }
         atomic_json(cache, data)
+    data["rules"] = heldout_rules(a)
+    return {"finals": finals, **data}
+
+
+def heldout_rules(a) -> list[dict]:
+    """The rules' rows on the held-out seeds (:data:`RULES`), cached in ``heldout.json``."""
+    cache = a.out / "heldout.json"
+    data = json.loads(cache.read_text()) if cache.is_file() else {"runs": {}, "rules": None}
     if data["rules"] is None:
         rows = []
         for rule, over in RULES.items():
@@ -288,7 +299,85 @@ def heldout(a) -> dict:
             rows += score(None, a.heldout_seeds, DEMANDS, out, [*a.eval_extra, *over], policies=(rule,))
         data["rules"] = rows
         atomic_json(cache, data)
-    return {"finals": finals, **data}
+    return data["rules"]
+
+
+def at_level(rows: list[dict], rules: list[dict], rule: str = "lc2013") -> tuple[bool, float, float]:
+    """Whether ``rows`` (a policy on the held-out seeds x demand levels) are at ``rule``'s level: the
+    paired 95% interval of the delay minus the rule's reaches zero or below; the mean and half width."""
+    from merge_rl.stats import mean_ci95
+
+    ref = {(r["demand"], int(r["seed"])): float(r["mean_delay_s"]) for r in rules if r["policy"] == rule}
+    d, h = mean_ci95(float(r["mean_delay_s"]) - ref[(r["demand"], int(r["seed"]))] for r in rows)
+    return bool(h == h and d - h <= 0), d, h
+
+
+def time_to_quality(a) -> str:
+    """Per final run: the first checkpoint, in training order, at lc2013's level on the held-out
+    seeds (:func:`at_level`), its steps and its training wall-clock. Candidates are the checkpoints
+    whose validation delay is within :data:`TTQ_MARGIN` of the run's best (a checkpoint further off
+    is not scored: it can only make the time shorter, so the figure errs late), at most
+    ``--ttq-max`` of them, scored in order until one is at the level; cached in ``time_to_quality.json``."""
+    rules = heldout_rules(a)
+    cache = a.out / "time_to_quality.json"
+    done = json.loads(cache.read_text()) if cache.is_file() else {}
+    for path in sorted((a.out / "final").glob("*.json")):
+        r = json.loads(path.read_text())
+        run, entry = Path(r["run_dir"]), done.setdefault(path.stem, {"scored": {}})
+        if "frames" in entry:
+            continue
+        validation = dict(scalars(run, "validation_mean_delay_s"))
+        wall = dict(scalars(run, "wall_s"))
+        ckpts = sorted(
+            (Checkpoint.manifest(p)["metadata"]["counters"]["frames"], p) for p in (run / "checkpoints").iterdir()
+        )
+        best = min(validation.values())
+        candidates = [(f, p) for f, p in ckpts if validation.get(f, float("inf")) <= best * (1 + TTQ_MARGIN)]
+        entry.update(frames=None, wall_s=None, candidates=len(candidates))
+        for frames, ckpt in candidates[: a.ttq_max]:
+            key = str(frames)
+            if key not in entry["scored"]:
+                rows = score(ckpt, a.heldout_seeds, DEMANDS, run / "time_to_quality" / key, a.eval_extra)
+                ok, d, h = at_level(rows, rules)
+                entry["scored"][key] = {"at_level": ok, "paired_s": d, "half_s": h}
+                atomic_json(cache, done)
+            if entry["scored"][key]["at_level"]:
+                entry.update(frames=frames, wall_s=wall.get(frames))
+                break
+        atomic_json(cache, done)
+    lines = [
+        "| run | first checkpoint at lc2013's level [steps] | training minutes to it | paired vs lc2013 [s] (95% CI) | checkpoints scored / candidates |",
+        "|---|---|---|---|---|",
+    ]
+    for name, e in done.items():
+        hit = e["scored"].get(str(e["frames"])) if e.get("frames") is not None else None
+        if hit:
+            d, h = hit["paired_s"], hit["half_s"]
+            minutes = f"{e['wall_s'] / 60:.1f}" if e.get("wall_s") is not None else ""
+            cells = [f"{e['frames']:,}", minutes, f"{d:+.1f} ({d - h:+.1f}, {d + h:+.1f})"]
+        else:
+            cells = ["not among the candidates", "", ""]
+        lines.append(f"| {name} | " + " | ".join(cells) + f" | {len(e['scored'])} / {e['candidates']} |")
+    return "\n".join(lines) + "\n"
+
+
+def tuning_budget(a) -> list[str]:
+    """Markdown rows: per algorithm the settings tried on the tuning seed, their steps and training
+    minutes in all, and the setting :func:`tuned` chose (none where no tuning result is present)."""
+    settings = getattr(a, "settings", list(SETTINGS))
+    best = tuned(argparse.Namespace(**{**vars(a), "settings": settings}))
+    rows = []
+    for algo in ALGOS:
+        paths = [a.out / "tune" / f"{algo}_{s}_s{TUNING_SEED}.json" for s in settings]
+        runs = [json.loads(p.read_text()) for p in paths if p.is_file()]
+        if runs:
+            minutes = sum(r["train_wall_s"] for r in runs) / 60
+            frames = sum(r["frames"] for r in runs)
+            rows.append(f"| {algo} | {len(runs)} | {frames:,} | {minutes:.0f} | {best.get(algo, '(not all tuned)')} |")
+    if not rows:
+        return []
+    head = "| algorithm | settings tried | tuning steps in all | training minutes in all | tuned setting |"
+    return ["### tuning budget", "", head, "|---|---|---|---|---|", *rows, ""]
 
 
 def report(a) -> str:
@@ -312,7 +401,7 @@ def report(a) -> str:
         return f"{d:+.1f} ({d - h:+.1f}, {d + h:+.1f})"
 
     poca = next((k for k in algos if k.startswith("poca_") and not k.startswith("poca_group_value")), None)
-    lines = []
+    lines = tuning_budget(a)
     for budget, title in (("samples", "equal samples"), ("wall_clock", "equal wall-clock")):
         lines += [
             f"### {title}",
@@ -430,7 +519,7 @@ def behaviour(a, phase: str) -> str:
 
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("phase", choices=["tune", "final", "report", "rules", "table", "behaviour"])
+    p.add_argument("phase", choices=["tune", "final", "report", "rules", "table", "behaviour", "time_to_quality"])
     p.add_argument("--of", default="final", choices=["tune", "final"], help="behaviour: of the tuning or final runs")
     p.add_argument("--budget", type=int, default=None, help="frames per run (tune: 102400, final: 200000)")
     p.add_argument("--only", nargs="*", default=None, help="algorithms (or the ablation) to run")
@@ -438,6 +527,7 @@ def main(argv=None) -> None:
     p.add_argument("--selection-seeds", nargs="*", type=int, default=list(SELECTION_SEEDS))
     p.add_argument("--final-seeds", nargs="*", type=int, default=list(FINAL_SEEDS))
     p.add_argument("--heldout-seeds", nargs="*", type=int, default=list(HELDOUT_SEEDS))
+    p.add_argument("--ttq-max", type=int, default=6, help="time_to_quality: candidate checkpoints scored per run")
     p.add_argument("--reps", type=int, default=2000, help="bootstrap resamples of the across-seed statistics")
     p.add_argument("--extra", nargs="*", default=[], help="overrides after every run's own (a test's small budget)")
     p.add_argument("--eval-extra", nargs="*", default=[], help="overrides of the selection's evaluation")
@@ -464,6 +554,11 @@ def main(argv=None) -> None:
     if a.phase == "behaviour":
         text = behaviour(a, a.of)
         (a.out / f"behaviour_{a.of}.md").write_text(text)
+        print(text)
+        return
+    if a.phase == "time_to_quality":
+        text = time_to_quality(a)
+        (a.out / "time_to_quality.md").write_text(text)
         print(text)
         return
     if a.phase == "report":

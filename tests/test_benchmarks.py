@@ -714,6 +714,66 @@ def test_fair_comparison_keeps_the_recipe_unless_a_setting_is_better_by_a_paired
     assert fc.tuned(a) == {"poca": "value_norm", "mappo": "recipe", "ippo": "recipe"}
 
 
+def test_fair_comparison_report_states_each_algorithms_tuning_budget(tmp_path):
+    import argparse
+
+    fc = script("experiments", "fair_comparison")
+    out = tmp_path / "out"
+    for algo in fc.ALGOS:
+        for setting, wall in (("recipe", 600.0), ("value_norm", 300.0)):
+            sel = {d: {"920": 20.0 if setting == "recipe" else 10.0, "921": 21.0} for d in fc.DEMANDS}
+            data = {"selection": sel, "selection_mean_delay_s": 18.0, "frames": 102400, "train_wall_s": wall}
+            fc.atomic_json(out / "tune" / f"{algo}_{setting}_s0.json", data)
+    a = argparse.Namespace(out=out, settings=["recipe", "value_norm"])
+    rows = {line.split(" | ")[0].strip("| "): line for line in fc.tuning_budget(a)}
+    # two settings each, 2 x 102,400 steps, 15 minutes; value_norm not better by a paired interval (n = 4)
+    assert rows["mappo"] == "| mappo | 2 | 204,800 | 15 | recipe |"
+
+
+def test_fair_comparison_time_to_quality_is_the_first_candidate_at_lc2013s_level(tmp_path, monkeypatch):
+    """Checkpoints within the margin of the run's best validation delay are scored in training order;
+    the first whose paired interval against lc2013 reaches zero is the time to quality."""
+    import argparse
+
+    from torch import nn
+    from torchrl.checkpoint import Checkpoint, CheckpointRotation
+
+    fc = script("experiments", "fair_comparison")
+    out, run = tmp_path / "out", tmp_path / "run"
+    seeds = [1000, 1001, 1002]
+    rotation = CheckpointRotation(run / "checkpoints", keep_last=10)
+    validation = {1000: 40.0, 2000: 30.0, 3000: 29.0, 4000: 28.0}  # 1000 is no candidate (> 28 x 1.15)
+    for frames in validation:
+        rotation.save(Checkpoint(model=nn.Linear(1, 1)), step=frames, metadata={"counters": {"frames": frames}})
+    (run / "scalars").mkdir()
+    (run / "scalars" / "validation_mean_delay_s.csv").write_text("".join(f"{f},{v}\n" for f, v in validation.items()))
+    (run / "scalars" / "wall_s.csv").write_text("".join(f"{f},{f * 0.06}\n" for f in validation))
+    fc.atomic_json(out / "final" / "poca_lr_1e-3_s3.json", {"seed": 3, "run_dir": str(run)})
+
+    def rows(policy, delays):
+        return [
+            {"policy": policy, "demand": d, "seed": str(s), "mean_delay_s": str(v + (5 if d == "high" else 0))}
+            for d in fc.DEMANDS
+            for s, v in zip(seeds, delays)
+        ]
+
+    fc.atomic_json(out / "heldout.json", {"runs": {}, "rules": rows("lc2013", [10.0, 12.0, 11.0])})
+    held = {2000: [11.0, 13.5, 12.0], 3000: [9.5, 12.5, 11.0], 4000: [9.0, 11.0, 10.0]}  # 3000: -0.5..+0.5
+    scored = []
+
+    def fake_score(ckpt, *args, **kwargs):
+        frames = Checkpoint.manifest(ckpt)["metadata"]["counters"]["frames"]
+        scored.append(frames)
+        return rows("trained_sampled", held[frames])
+
+    monkeypatch.setattr(fc, "score", fake_score)
+    a = argparse.Namespace(out=out, runs=tmp_path / "runs", heldout_seeds=seeds, eval_extra=[], ttq_max=6)
+    text = fc.time_to_quality(a)
+    assert scored == [2000, 3000]  # in order, stopping at the first at the level
+    assert "| poca_lr_1e-3_s3 | 3,000 | 3.0 | +0.0 (" in text and "| 2 / 3 |" in text
+    assert fc.time_to_quality(a) == text and scored == [2000, 3000]  # cached: nothing scored again
+
+
 def test_fair_comparison_behaviour_row_reads_merge_requests_by_band_and_ease_off_by_lane():
     import torch
 
