@@ -6,6 +6,7 @@
     python experiments/fair_comparison.py table                                       # markdown from what is done
     python experiments/fair_comparison.py behaviour [--of tune|final]                 # what each run's policy does
     python experiments/fair_comparison.py time_to_quality                             # steps and minutes to lc2013's level
+    python experiments/fair_comparison.py ship                                        # pretrained/cooperative(_mappo, _ippo)
 
 Every algorithm (POCA, MAPPO, IPPO) gets the same :data:`SETTINGS` (6 settings over the learning
 rate, the entropy coefficient, epochs x minibatches, value normalisation and clipping), trained
@@ -453,6 +454,60 @@ def report(a) -> str:
     return "\n".join(lines)
 
 
+#: the shipped policies (``pretrained/<name>``): per algorithm its final run with the lowest delay
+#: on the selection seeds, which neither training, the checkpoint choice nor the held-out report sees
+SHIPPED = {"poca": "cooperative", "mappo": "cooperative_mappo", "ippo": "cooperative_ippo"}
+
+
+def ship(a) -> str:
+    """Each final run of a :data:`SHIPPED` algorithm, its chosen checkpoint scored on the selection
+    seeds at medium and high (cached in ``ship.json``); the lowest mean delay per algorithm is
+    exported to ``a.pretrained / name`` (:func:`merge_rl.training.policy.export_policy`, replacing
+    what is there). A markdown table of the choice."""
+    import shutil
+
+    from merge_rl.training.checkpoints import resolve_checkpoint
+    from merge_rl.training.policy import export_policy
+
+    cache = a.out / "ship.json"
+    scored = json.loads(cache.read_text()) if cache.is_file() else {}
+    lines = [
+        "| shipped as | algorithm | from run | checkpoint [steps] | selection delay [s], medium / high / mean |",
+        "|---|---|---|---|---|",
+    ]
+    for algo, name in SHIPPED.items():
+        runs = {}
+        for path in sorted((a.out / "final").glob(f"{algo}_*.json")):
+            if any(path.stem.startswith(f"{ablation}_") for ablation in ABLATION):
+                continue
+            r = json.loads(path.read_text())
+            if path.stem not in scored:
+                ckpt = resolve_checkpoint(r["run_dir"], "chosen")
+                rows = score(ckpt, a.selection_seeds, DEMANDS, Path(r["run_dir"]) / "ship", a.eval_extra)
+                scored[path.stem] = {
+                    "checkpoint": str(ckpt),
+                    "frames": (Checkpoint.manifest(ckpt).get("metadata") or {}).get("counters", {}).get("frames", 0),
+                    **{
+                        d: statistics.fmean(float(x["mean_delay_s"]) for x in rows if x["demand"] == d) for d in DEMANDS
+                    },
+                }
+                atomic_json(cache, scored)
+            runs[path.stem] = scored[path.stem]
+        if not runs:
+            continue
+        best = min(runs, key=lambda k: statistics.fmean(runs[k][d] for d in DEMANDS))
+        dst = a.pretrained / name
+        if dst.exists():
+            shutil.rmtree(dst)
+        export_policy(runs[best]["checkpoint"], dst)
+        by = runs[best]
+        lines.append(
+            f"| pretrained/{name} | {algo} | {best} | {by['frames']:,} | "
+            f"{by['medium']:.1f} / {by['high']:.1f} / {statistics.fmean(by[d] for d in DEMANDS):.1f} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
 #: what each run's policy does, beside its score: P(merge request) on a lane that must merge, per
 #: distance band to its merge point [m], and P(ease off) per lane (cooperative_behaviour.py's probe)
 BEHAVIOUR_BANDS_M = ((0.0, 50.0), (50.0, 150.0), (150.0, float("inf")))
@@ -519,7 +574,8 @@ def behaviour(a, phase: str) -> str:
 
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("phase", choices=["tune", "final", "report", "rules", "table", "behaviour", "time_to_quality"])
+    phases = ["tune", "final", "report", "rules", "table", "behaviour", "time_to_quality", "ship"]
+    p.add_argument("phase", choices=phases)
     p.add_argument("--of", default="final", choices=["tune", "final"], help="behaviour: of the tuning or final runs")
     p.add_argument("--budget", type=int, default=None, help="frames per run (tune: 102400, final: 200000)")
     p.add_argument("--only", nargs="*", default=None, help="algorithms (or the ablation) to run")
@@ -533,6 +589,7 @@ def main(argv=None) -> None:
     p.add_argument("--eval-extra", nargs="*", default=[], help="overrides of the selection's evaluation")
     p.add_argument("--runs", type=Path, default=Path("runs/fair_comparison"))
     p.add_argument("--out", type=Path, default=Path("experiments/results/fair_comparison"))
+    p.add_argument("--pretrained", type=Path, default=Path("pretrained"), help="ship: where the policies go")
     a = p.parse_args(argv)
     if a.phase == "tune":
         budget = a.budget or TUNING_BUDGET
@@ -554,6 +611,11 @@ def main(argv=None) -> None:
     if a.phase == "behaviour":
         text = behaviour(a, a.of)
         (a.out / f"behaviour_{a.of}.md").write_text(text)
+        print(text)
+        return
+    if a.phase == "ship":
+        text = ship(a)
+        (a.out / "ship.md").write_text(text)
         print(text)
         return
     if a.phase == "time_to_quality":

@@ -774,6 +774,29 @@ def test_fair_comparison_time_to_quality_is_the_first_candidate_at_lc2013s_level
     assert fc.time_to_quality(a) == text and scored == [2000, 3000]  # cached: nothing scored again
 
 
+def test_fair_comparison_ships_each_algorithms_final_run_best_on_the_selection_seeds(tmp_path, monkeypatch):
+    import argparse
+    import shutil
+
+    fc = script("experiments", "fair_comparison")
+    out = tmp_path / "out"
+    delays = {"poca_lr_1e-3_s3": 14.0, "poca_lr_1e-3_s4": 12.0, "poca_group_value_lr_1e-3_s3": 1.0}
+    for key in delays:  # each run a copy of a shipped checkpoint
+        shutil.copytree(ROOT / "pretrained" / "cooperative", tmp_path / key)
+        fc.atomic_json(out / "final" / f"{key}.json", {"run_dir": str(tmp_path / key)})
+
+    def fake_score(ckpt, seeds, demands, *args, **kwargs):
+        return [{"demand": d, "seed": s, "mean_delay_s": delays[Path(ckpt).name]} for d in demands for s in seeds]
+
+    monkeypatch.setattr(fc, "score", fake_score)
+    a = argparse.Namespace(out=out, pretrained=tmp_path / "pretrained", selection_seeds=[920], eval_extra=[])
+    text = fc.ship(a)
+    # the ablation is not shipped; the lower selection delay is; MAPPO and IPPO have no final run here
+    assert "| pretrained/cooperative | poca | poca_lr_1e-3_s4 |" in text and "cooperative_mappo" not in text
+    assert sorted(p.name for p in (tmp_path / "pretrained").iterdir()) == ["cooperative"]
+    assert fc.ship(a) == text  # scored once, cached; the folder replaced
+
+
 def test_fair_comparison_behaviour_row_reads_merge_requests_by_band_and_ease_off_by_lane():
     import torch
 

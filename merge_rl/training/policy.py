@@ -10,7 +10,7 @@ from torchrl.checkpoint import Checkpoint
 from merge_rl.config import ConfigError
 from merge_rl.envs import MergeEnv
 from merge_rl.objectives import build_learner
-from merge_rl.training.checkpoints import checkpoint_config, resolve_checkpoint
+from merge_rl.training.checkpoints import checkpoint_config, resolve_checkpoint, stored_config
 
 
 def load_policy(path: str | Path, *, greedy: bool = True, which: str = "chosen"):
@@ -35,3 +35,21 @@ def load_policy(path: str | Path, *, greedy: bool = True, which: str = "chosen")
         if isinstance(m, ProbabilisticTensorDictModule):
             m.default_interaction_type = mode
     return actor
+
+
+def export_policy(path: str | Path, dst: str | Path, *, which: str = "chosen") -> Path:
+    """Write ``path``'s checkpoint (:func:`load_policy`'s ``which``) to ``dst`` with only what a
+    policy needs, the loss module (actor and critic) and the config it was trained with: no
+    optimiser, scheduler or RNG state, about a third of the size (how ``pretrained/`` is stored); the
+    checkpoint's metadata (its step counters, its scores) as they were.
+    ``dst`` must not exist yet; :func:`load_policy` reads it as it reads the original."""
+    dst = Path(dst)
+    if dst.exists():
+        raise ConfigError(f"export: {str(dst)!r} exists; remove it or choose another folder")
+    ckpt_path = resolve_checkpoint(path, which)
+    cfg = checkpoint_config(ckpt_path)
+    _, loss = build_learner(cfg, MergeEnv(cfg.env))
+    Checkpoint(loss=loss).load(ckpt_path, components=["loss"], strict="error")
+    metadata = Checkpoint.manifest(ckpt_path).get("metadata") or {}  # its step counters and scores
+    Checkpoint(loss=loss, config=stored_config(ckpt_path)).save(dst, metadata=metadata)
+    return dst

@@ -1,5 +1,7 @@
 """The checkpoint a run hands out: the latest, unless an earlier one is better by a paired interval."""
 
+from pathlib import Path
+
 import pytest
 from torch import nn
 from torchrl.checkpoint import Checkpoint, CheckpointRotation
@@ -61,3 +63,17 @@ def test_the_choice_is_a_load_policy_argument():
     import merge_rl
 
     assert inspect.signature(merge_rl.load_policy).parameters["which"].default == "chosen"
+
+
+def test_export_policy_keeps_the_loss_and_config_only_and_loads_the_same_policy(tmp_path):
+    import torch
+
+    from merge_rl.training.policy import export_policy, load_policy
+
+    src = Path(__file__).resolve().parents[2] / "pretrained" / "cooperative"
+    dst = export_policy(src, tmp_path / "slim")
+    a, b = load_policy(src).state_dict(), load_policy(dst).state_dict()
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    assert {p.name.split("-", 1)[1] for p in (dst / "components").iterdir()} == {"config", "loss"}
+    with pytest.raises(ConfigError, match="exists"):
+        export_policy(src, dst)
