@@ -256,13 +256,14 @@ def table(a) -> str:
 
 
 def checkpoint_at(run: Path, wall_s: float) -> Path:
-    """The run's last checkpoint written by ``wall_s`` seconds of its training (the first if none)."""
+    """The checkpoint the run would have handed out had it stopped after ``wall_s`` seconds of its
+    training: the same choice as at its end (:func:`~merge_rl.training.checkpoints.choose_checkpoint`)
+    among the checkpoints written by then (its first if none)."""
+    from merge_rl.training.checkpoints import choose_checkpoint
+
     wall = scalars(run, "wall_s")
     frames = max((int(step) for step, w in wall if w <= wall_s), default=0)
-    ckpts = sorted(
-        (Checkpoint.manifest(p)["metadata"]["counters"]["frames"], p) for p in (run / "checkpoints").iterdir()
-    )
-    return max((c for c in ckpts if c[0] <= frames), default=ckpts[0])[1]
+    return choose_checkpoint(run / "checkpoints", up_to=frames)[0]
 
 
 def heldout(a) -> dict:
@@ -274,17 +275,19 @@ def heldout(a) -> dict:
     for r in finals.values():
         by_seed.setdefault(r["seed"], []).append(r)
     for key, r in finals.items():
-        if key in data["runs"]:
-            continue
-        run = Path(r["run_dir"])
+        run, entry = Path(r["run_dir"]), data["runs"].get(key)
+        if entry is None:
+            entry = {"samples": score(run, a.heldout_seeds, DEMANDS, run / "heldout", a.eval_extra)}
+            data["runs"][key] = entry
+            atomic_json(cache, data)
+        # the seed's shortest run so far: a run of the seed that lands later can move the checkpoint
         shortest = min(x["train_wall_s"] for x in by_seed[r["seed"]])
         equal_time = checkpoint_at(run, shortest)
-        data["runs"][key] = {
-            "samples": score(run, a.heldout_seeds, DEMANDS, run / "heldout", a.eval_extra),
-            "wall_clock": score(equal_time, a.heldout_seeds, DEMANDS, run / "heldout_equal_time", a.eval_extra),
-            "wall_clock_frames": Checkpoint.manifest(equal_time)["metadata"]["counters"]["frames"],
-        }
-        atomic_json(cache, data)
+        if entry.get("wall_clock_checkpoint") != str(equal_time):
+            entry["wall_clock"] = score(equal_time, a.heldout_seeds, DEMANDS, run / "heldout_equal_time", a.eval_extra)
+            entry["wall_clock_frames"] = Checkpoint.manifest(equal_time)["metadata"]["counters"]["frames"]
+            entry["wall_clock_checkpoint"] = str(equal_time)
+            atomic_json(cache, data)
     data["rules"] = heldout_rules(a)
     return {"finals": finals, **data}
 

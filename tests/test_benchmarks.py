@@ -615,7 +615,7 @@ def test_bottleneck_inflow_outflow_counts_the_exit_flow(tmp_path):
     assert all(600 < r["outflow_vph"] < 1800 and r["backlog"] == 0 for r in runs), runs
 
 
-def test_fair_comparison_report_pairs_each_algorithm_with_lc2013_and_poca(tmp_path):
+def test_fair_comparison_report_pairs_each_algorithm_with_lc2013_and_poca(tmp_path, monkeypatch):
     """The report from cached held-out rows (no training): per held-out seed the algorithm's mean over
     its training seeds, paired against lc2013 and against POCA; rliable's statistics across runs."""
     import argparse
@@ -643,8 +643,10 @@ def test_fair_comparison_report_pairs_each_algorithm_with_lc2013_and_poca(tmp_pa
                 "samples": rows("trained_sampled", delay),
                 "wall_clock": rows("trained_sampled", delay),
                 "wall_clock_frames": 2048,
+                "wall_clock_checkpoint": str(tmp_path / key / "equal_time"),
             }
     fc.atomic_json(out / "heldout.json", {"runs": runs, "rules": rows("lc2013", 10.0)})
+    monkeypatch.setattr(fc, "checkpoint_at", lambda run, wall_s: run / "equal_time")  # the cached rows' checkpoint
     a = argparse.Namespace(out=out, runs=tmp_path / "runs", heldout_seeds=seeds, eval_extra=[], reps=100)
     text = fc.report(a)
     samples = text.split("### equal wall-clock")[0].split("| algorithm | IQM")[0]
@@ -712,6 +714,37 @@ def test_fair_comparison_keeps_the_recipe_unless_a_setting_is_better_by_a_paired
     write("ippo", "value_norm", [v + 1 for v in base])
     a = argparse.Namespace(out=out, settings=["recipe", "value_norm"])
     assert fc.tuned(a) == {"poca": "value_norm", "mappo": "recipe", "ippo": "recipe"}
+
+
+def test_fair_comparison_rescores_the_equal_wall_clock_checkpoint_when_a_shorter_run_of_the_seed_lands(
+    tmp_path, monkeypatch
+):
+    import argparse
+
+    fc = script("experiments", "fair_comparison")
+    out = tmp_path / "out"
+    row = [{"policy": "lc2013", "demand": "high", "seed": "1000", "mean_delay_s": "10"}]
+    fc.atomic_json(out / "final" / "poca_x_s3.json", {"seed": 3, "train_wall_s": 600.0, "run_dir": str(tmp_path / "p")})
+    cached = {
+        "samples": row,
+        "wall_clock": row,
+        "wall_clock_frames": 9,
+        "wall_clock_checkpoint": str(tmp_path / "p" / "600"),
+    }
+    fc.atomic_json(out / "heldout.json", {"runs": {"poca_x_s3": cached}, "rules": row})
+    scored = []
+    monkeypatch.setattr(fc, "score", lambda ckpt, *args, **kw: scored.append(str(ckpt)) or row)
+    monkeypatch.setattr(fc, "checkpoint_at", lambda run, wall_s: run / f"{wall_s:.0f}")
+    monkeypatch.setattr(fc.Checkpoint, "manifest", lambda p: {"metadata": {"counters": {"frames": 1}}})
+    a = argparse.Namespace(out=out, runs=tmp_path / "runs", heldout_seeds=[1000], eval_extra=[])
+    fc.heldout(a)
+    assert scored == []  # alone, its own time: the cached rows stand
+    fc.atomic_json(
+        out / "final" / "mappo_x_s3.json", {"seed": 3, "train_wall_s": 300.0, "run_dir": str(tmp_path / "m")}
+    )
+    fc.heldout(a)
+    # MAPPO's samples and equal-time rows, and POCA's checkpoint at MAPPO's 300 s
+    assert sorted(scored) == sorted([str(tmp_path / "m"), str(tmp_path / "m" / "300"), str(tmp_path / "p" / "300")])
 
 
 def test_fair_comparison_report_states_each_algorithms_tuning_budget(tmp_path):

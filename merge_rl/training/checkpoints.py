@@ -59,10 +59,12 @@ VALIDATION_RETURNS = "validation_returns"
 WHICH = ("chosen", "best", "latest")
 
 
-def choose_checkpoint(folder: Path) -> tuple[Path, str]:
+def choose_checkpoint(folder: Path, up_to: int | None = None) -> tuple[Path, str]:
     """``(checkpoint, why)``: the latest checkpoint of ``folder``, unless an earlier one scored
     better on the same validation seeds by a paired 95% t-interval of the per-seed returns that
     lies above zero (the seeds' traffic is the same for every checkpoint, so pairing removes it).
+    ``up_to``: among the checkpoints of at most that many steps only (what the run would have
+    handed out had it stopped there; its first checkpoint if none is that early).
 
     Where checkpoints differ by noise alone the latest is kept: the policy a run ends with, not the
     luckiest draw. Without per-seed validation scores (``logger.best_by=episode_reward``: training's
@@ -75,7 +77,12 @@ def choose_checkpoint(folder: Path) -> tuple[Path, str]:
     if latest is None:
         raise FileNotFoundError(folder)
     step = lambda p: Checkpoint.manifest(p).get("metadata", {}).get("counters", {}).get("frames", "?")  # noqa: E731
-    scores = {p: Checkpoint.manifest(p).get("metadata", {}).get(VALIDATION_RETURNS) for p in rotation.checkpoints()}
+    checkpoints = rotation.checkpoints()
+    if up_to is not None:
+        by_step = sorted(checkpoints, key=step)
+        checkpoints = [p for p in by_step if step(p) <= up_to] or by_step[:1]
+        latest = checkpoints[-1]
+    scores = {p: Checkpoint.manifest(p).get("metadata", {}).get(VALIDATION_RETURNS) for p in checkpoints}
     ours = scores.get(latest)
     if not ours:
         return latest, f"the latest (step {step(latest)}): its run holds no per-seed validation scores to compare"

@@ -45,6 +45,19 @@ def test_an_earlier_checkpoint_better_on_every_seed_by_a_clear_margin_is_chosen(
     assert len(line.splitlines()) == 1
 
 
+def test_up_to_chooses_among_the_checkpoints_written_by_then(tmp_path):
+    # a run whose middle checkpoint is bad: stopped at 250 steps it would have handed out 100
+    run = write_run(
+        tmp_path,
+        {100: [-20.0, -21.0, -19.5, -20.5], 200: [-40.0, -41.0, -39.0, -40.5], 300: [-20.0, -21.0, -19.5, -20.4]},
+    )
+    assert frames(choose_checkpoint(run)[0]) == 300
+    path, why = choose_checkpoint(run, up_to=250)
+    assert frames(path) == 100 and "better than the latest (step 200)" in why
+    assert frames(choose_checkpoint(run, up_to=200)[0]) == 100
+    assert frames(choose_checkpoint(run, up_to=50)[0]) == 100  # none that early: the first
+
+
 def test_without_per_seed_scores_the_latest(tmp_path):
     run = write_run(tmp_path, {100: None, 200: None})
     path, why = choose_checkpoint(run)
