@@ -484,7 +484,7 @@ def ship(a) -> str:
             if any(path.stem.startswith(f"{ablation}_") for ablation in ABLATION):
                 continue
             r = json.loads(path.read_text())
-            if path.stem not in scored:
+            if path.stem not in scored:  # scored in the session that trained it: run folders are not kept
                 ckpt = resolve_checkpoint(r["run_dir"], "chosen")
                 rows = score(ckpt, a.selection_seeds, DEMANDS, Path(r["run_dir"]) / "ship", a.eval_extra)
                 scored[path.stem] = {
@@ -499,10 +499,13 @@ def ship(a) -> str:
         if not runs:
             continue
         best = min(runs, key=lambda k: statistics.fmean(runs[k][d] for d in DEMANDS))
-        dst = a.pretrained / name
-        if dst.exists():
-            shutil.rmtree(dst)
-        export_policy(runs[best]["checkpoint"], dst)
+        dst, shipped = a.pretrained / name, scored.setdefault("shipped", {})
+        if shipped.get(name) != best or not dst.exists():  # a run folder may be gone once its policy is shipped
+            if dst.exists():
+                shutil.rmtree(dst)
+            export_policy(runs[best]["checkpoint"], dst)
+            shipped[name] = best
+            atomic_json(cache, scored)
         by = runs[best]
         lines.append(
             f"| pretrained/{name} | {algo} | {best} | {by['frames']:,} | "
