@@ -484,7 +484,7 @@ def ship(a) -> str:
             if any(path.stem.startswith(f"{ablation}_") for ablation in ABLATION):
                 continue
             r = json.loads(path.read_text())
-            if path.stem not in scored:  # scored in the session that trained it: run folders are not kept
+            if path.stem not in scored:  # scored while its run folder exists: run folders do not outlive the machine
                 ckpt = resolve_checkpoint(r["run_dir"], "chosen")
                 rows = score(ckpt, a.selection_seeds, DEMANDS, Path(r["run_dir"]) / "ship", a.eval_extra)
                 scored[path.stem] = {

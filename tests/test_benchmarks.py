@@ -828,7 +828,7 @@ def test_fair_comparison_ships_each_algorithms_final_run_best_on_the_selection_s
     assert "| pretrained/cooperative | poca | poca_lr_1e-3_s4 |" in text and "cooperative_mappo" not in text
     assert sorted(p.name for p in (tmp_path / "pretrained").iterdir()) == ["cooperative"]
     assert fc.ship(a) == text  # scored once, cached
-    # the shipped run's folder gone (a later session): it stays shipped, nothing is exported again
+    # the shipped run's folder gone (run folders do not outlive the machine): it stays shipped, nothing exported again
     shutil.rmtree(tmp_path / "poca_lr_1e-3_s4")
     assert fc.ship(a) == text and (tmp_path / "pretrained" / "cooperative" / "manifest.json").is_file()
 
