@@ -276,6 +276,10 @@ def heldout(a) -> dict:
         by_seed.setdefault(r["seed"], []).append(r)
     for key, r in finals.items():
         run, entry = Path(r["run_dir"]), data["runs"].get(key)
+        if not (run / "checkpoints").is_dir():  # run folders do not outlive the machine: its cached rows stand
+            if entry is None or "wall_clock" not in entry:
+                raise SystemExit(f"{key}: its run folder {run} is gone and its held-out rows were not scored")
+            continue
         if entry is None:
             entry = {"samples": score(run, a.heldout_seeds, DEMANDS, run / "heldout", a.eval_extra)}
             data["runs"][key] = entry

@@ -720,6 +720,7 @@ def test_fair_comparison_rescores_the_equal_wall_clock_checkpoint_when_a_shorter
     tmp_path, monkeypatch
 ):
     import argparse
+    import shutil
 
     fc = script("experiments", "fair_comparison")
     out = tmp_path / "out"
@@ -735,6 +736,8 @@ def test_fair_comparison_rescores_the_equal_wall_clock_checkpoint_when_a_shorter
     scored = []
     monkeypatch.setattr(fc, "score", lambda ckpt, *args, **kw: scored.append(str(ckpt)) or row)
     monkeypatch.setattr(fc, "checkpoint_at", lambda run, wall_s: run / f"{wall_s:.0f}")
+    for name in ("p", "m"):
+        (tmp_path / name / "checkpoints").mkdir(parents=True)
     monkeypatch.setattr(fc.Checkpoint, "manifest", lambda p: {"metadata": {"counters": {"frames": 1}}})
     a = argparse.Namespace(out=out, runs=tmp_path / "runs", heldout_seeds=[1000], eval_extra=[])
     fc.heldout(a)
@@ -745,6 +748,10 @@ def test_fair_comparison_rescores_the_equal_wall_clock_checkpoint_when_a_shorter
     fc.heldout(a)
     # MAPPO's samples and equal-time rows, and POCA's checkpoint at MAPPO's 300 s
     assert sorted(scored) == sorted([str(tmp_path / "m"), str(tmp_path / "m" / "300"), str(tmp_path / "p" / "300")])
+    # the run folders gone (a fresh machine): the cached rows stand, nothing is scored
+    shutil.rmtree(tmp_path / "p"), shutil.rmtree(tmp_path / "m")
+    scored.clear()
+    assert fc.heldout(a)["runs"]["mappo_x_s3"]["wall_clock_checkpoint"] == str(tmp_path / "m" / "300") and not scored
 
 
 def test_fair_comparison_report_states_each_algorithms_tuning_budget(tmp_path):
