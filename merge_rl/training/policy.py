@@ -23,12 +23,7 @@ def load_policy(path: str | Path, *, greedy: bool = True, which: str = "chosen")
     checkpoint (:func:`~merge_rl.training.checkpoints.resolve_checkpoint`: ``"chosen"``, ``"best"``,
     ``"latest"``).
     """
-    ckpt_path = resolve_checkpoint(path, which)
-    cfg = checkpoint_config(ckpt_path)
-    actor, loss = build_learner(cfg, MergeEnv(cfg.env))
-    result = Checkpoint(loss=loss).load(ckpt_path, components=["loss"], strict="error")
-    if "loss" not in result.loaded:
-        raise ConfigError(f"checkpoint {str(ckpt_path)!r}: weights do not fit this model: {result.incompatible}")
+    actor, _ = _trained(resolve_checkpoint(path, which))
     actor.eval()
     mode = InteractionType.DETERMINISTIC if greedy else InteractionType.RANDOM
     for m in actor.modules():  # the distribution module decides when no exploration context is set
@@ -47,9 +42,17 @@ def export_policy(path: str | Path, dst: str | Path, *, which: str = "chosen") -
     if dst.exists():
         raise ConfigError(f"export: {str(dst)!r} exists; remove it or choose another folder")
     ckpt_path = resolve_checkpoint(path, which)
-    cfg = checkpoint_config(ckpt_path)
-    _, loss = build_learner(cfg, MergeEnv(cfg.env))
-    Checkpoint(loss=loss).load(ckpt_path, components=["loss"], strict="error")
+    _, loss = _trained(ckpt_path)
     metadata = Checkpoint.manifest(ckpt_path).get("metadata") or {}  # its step counters and scores
     Checkpoint(loss=loss, config=stored_config(ckpt_path)).save(dst, metadata=metadata)
     return dst
+
+
+def _trained(ckpt_path: Path):
+    """``(actor, loss)`` rebuilt from the config stored in ``ckpt_path``, its trained weights loaded."""
+    cfg = checkpoint_config(ckpt_path)
+    actor, loss = build_learner(cfg, MergeEnv(cfg.env))
+    result = Checkpoint(loss=loss).load(ckpt_path, components=["loss"], strict="error")
+    if "loss" not in result.loaded:
+        raise ConfigError(f"checkpoint {str(ckpt_path)!r}: weights do not fit this model: {result.incompatible}")
+    return actor, loss
