@@ -13,8 +13,8 @@ part of the cost that is the network, through its ``forward`` (the loss's path) 
 (``tests/models/test_sampling_policy.py``), so only the time differs.
 
 On the recorded states' slots with a choice (the rows the lean twin's net runs on), the net's
-``PolicyNet.decide`` alone: eager (``decide_ms``) and through the lean twin's trace
-(``decide_traced_ms``); with ``--compile`` also through ``torch.compile(dynamic=True)``
+``PolicyNet.decide`` alone: eager (``decide_ms``) and through the lean twin's numpy net
+(``decide_numpy_ms``); with ``--compile`` also through ``torch.compile(dynamic=True)``
 (``decide_compiled_ms``, after ``compile_s`` of warm-up on those rows).
 """
 
@@ -77,7 +77,7 @@ def measure(overrides: list[str], n: int, repeats: int, compiled: bool = False) 
         choice = td.get(("agents", "action_mask")).sum(-1) > 1
         if choice.any():
             rows.append(tuple(td.get(key)[choice] for key in ACTOR_IN_KEYS[:3]))
-    rounds = {"actor": [], "lean": [], "net": [], "rollout_net": [], "decide": [], "decide_traced": []}
+    rounds = {"actor": [], "lean": [], "net": [], "rollout_net": [], "decide": [], "decide_numpy": []}
     extra = {}
     if compiled and rows:
         start = time.perf_counter()
@@ -93,15 +93,15 @@ def measure(overrides: list[str], n: int, repeats: int, compiled: bool = False) 
             rounds["net"].append(per_step_ms(bare, states))
             rounds["rollout_net"].append(per_step_ms(rollout, states))
             rounds["decide"].append(per_call_ms(net.decide, rows))
-            rounds["decide_traced"].append(per_call_ms(lean.decide, rows))
+            rounds["decide_numpy"].append(per_call_ms(lean.decide, rows))
             if "decide_compiled" in rounds:
                 rounds["decide_compiled"].append(per_call_ms(fn, rows))
     ms = {k: statistics.median(v) for k, v in rounds.items()}
-    for key in ("decide", "decide_traced", "decide_compiled"):
+    for key in ("decide", "decide_numpy", "decide_compiled"):
         if key in ms:
             extra[f"{key}_ms"] = ms[key]
     extra["states_with_a_choice"] = len(rows)
-    extra["decide_over_traced"] = ms["decide"] / ms["decide_traced"] if rows else None
+    extra["decide_over_numpy"] = ms["decide"] / ms["decide_numpy"] if rows else None
     if "decide_compiled" in ms:
         extra["decide_over_compiled"] = ms["decide"] / ms["decide_compiled"]
     return {
@@ -139,13 +139,13 @@ def main(argv=None) -> None:
             f"{r['net_over_rollout_net']:.2f} |"
         )
     print(
-        "| regime | states with a choice | decide eager [ms/call] | traced [ms/call] | compiled [ms/call] | compile warm-up [s] |"
+        "| regime | states with a choice | decide eager [ms/call] | numpy [ms/call] | compiled [ms/call] | compile warm-up [s] |"
     )
     print("|---|---|---|---|---|---|")
     for regime, r in results.items():
         print(
             f"| {regime} | {r['states_with_a_choice']} | {r.get('decide_ms', float('nan')):.3f} | "
-            f"{r.get('decide_traced_ms', float('nan')):.3f} | {r.get('decide_compiled_ms', float('nan')):.3f} | "
+            f"{r.get('decide_numpy_ms', float('nan')):.3f} | {r.get('decide_compiled_ms', float('nan')):.3f} | "
             f"{r.get('compile_s', float('nan')):.1f} |"
         )
     if a.json:

@@ -263,7 +263,7 @@ def test_policy_latency_times_both_policies_on_the_same_states(tmp_path):
     assert r["states"] == 20 and r["actor_ms"] > 0 and r["lean_ms"] > 0 and r["net_ms"] > 0
     assert abs(r["actor_over_lean"] - r["actor_ms"] / r["lean_ms"]) < 1e-9
     assert r["rollout_net_ms"] > 0 and abs(r["net_over_rollout_net"] - r["net_ms"] / r["rollout_net_ms"]) < 1e-9
-    assert r["states_with_a_choice"] == 0 or r["decide_ms"] > 0 and r["decide_traced_ms"] > 0
+    assert r["states_with_a_choice"] == 0 or r["decide_ms"] > 0 and r["decide_numpy_ms"] > 0
     assert "| default |" in proc.stdout
 
 

@@ -6,8 +6,7 @@ Weights are shared by all agents (slots). The policy is the MA-POCA actor pi(a_i
 
 from __future__ import annotations
 
-import warnings
-
+import numpy as np
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModule, TensorDictModuleBase
@@ -16,6 +15,7 @@ from torchrl.envs.utils import ExplorationType, exploration_type
 from torchrl.modules import MaskedCategorical, ProbabilisticActor
 
 from merge_rl.models.attention import ObservationEncoder, per_active, run_layers
+from merge_rl.models.rollout_net import NumpyPolicyNet
 
 #: Input keys of the actor, in the order ``PolicyNet.forward`` takes them.
 ACTOR_IN_KEYS = [
@@ -113,27 +113,23 @@ def make_actor(
 
 class SamplingPolicy(TensorDictModuleBase):
     """:func:`make_actor`'s policy for rollouts: its ``PolicyNet`` (the same parameters, not a copy)
-    and the same masked categorical draw, in a few plain torch operations.
+    and the same masked categorical draw, in numpy.
 
     Why: at a handful of agents per step the TensorDict wrappers and the distribution object of
-    the ``ProbabilisticActor`` cost as much as the net itself (``benchmarks/policy_latency.py``).
-    The draw is TorchRL's ``MaskedCategorical`` sample: ``torch.multinomial`` of one sample per
-    slot, which torch computes as ``argmax(p / q)`` with ``q ~ Exp(1)`` drawn for every slot and
-    action; here ``q`` is drawn the same way (the same numbers from the same random stream), and
-    the net, the softmax and the log-probability run only on the slots with a choice (two or more
-    legal actions). Every other slot takes its only legal action with log-probability 0, which is
-    what the draw gives it, and a step where no slot has a choice (an empty road, no AV near the
-    merge: most of the default scenario's steps) draws nothing. So a run samples the same actions,
-    with the same log-probabilities (to float rounding), from the same random stream
+    the ``ProbabilisticActor`` cost as much as the net itself, and the net's forty-odd torch
+    operations cost their dispatch, not their arithmetic (``benchmarks/policy_latency.py``). The
+    draw is TorchRL's ``MaskedCategorical`` sample: ``torch.multinomial`` of one sample per slot,
+    which torch computes as ``argmax(p / q)`` with ``q ~ Exp(1)`` drawn for every slot and action;
+    here ``q`` is drawn the same way (the same numbers from torch's random stream), and the net
+    (:class:`merge_rl.models.rollout_net.NumpyPolicyNet`, views of the same parameters), the
+    softmax and the log-probability run only on the slots with a choice (two or more legal
+    actions). Every other slot takes its only legal action with log-probability 0, which is what
+    the draw gives it, and a step where no slot has a choice (an empty road, no AV near the merge:
+    most of the default scenario's steps) draws nothing. So a run samples the same actions, with
+    the same log-probabilities (to float rounding), from the same random stream
     (``tests/models/test_sampling_policy.py``). Writes :data:`ACTION_KEY` and :data:`LOG_PROB_KEY`
     (the loss recomputes the logits); under ``set_exploration_type(DETERMINISTIC | MODE)`` the
     argmax, with log-probability.
-
-    The net runs as a ``torch.jit.trace`` of :meth:`PolicyNet.decide` (the same operations, its
-    parameters by reference; traced in each process at its first step with a choice, traced again
-    if a parameter's storage is replaced), under ``torch.inference_mode``: one step's few rows cost
-    the per-operation overhead of some forty small operations, which the trace runs without Python
-    in between (``benchmarks/policy_latency.py``).
     """
 
     def __init__(self, net: PolicyNet) -> None:
@@ -141,61 +137,50 @@ class SamplingPolicy(TensorDictModuleBase):
         self.net = net
         self.in_keys = [*ACTOR_IN_KEYS, ACTION_MASK_KEY]
         self.out_keys = [ACTION_KEY, LOG_PROB_KEY]
-        self.__dict__["_traced"] = None  # (parameter storages, the traced net): not a submodule, not pickled
+        self.__dict__["_numpy"] = None  # the numpy twin: views of this process's parameters, not pickled
 
     def __getstate__(self):
-        return {**self.__dict__, "_traced": None}  # a worker process traces its own
+        return {**self.__dict__, "_numpy": None}  # a worker process takes its own views
+
+    def _twin(self) -> NumpyPolicyNet:
+        twin = self.__dict__.get("_numpy")
+        if twin is None:
+            twin = self.__dict__["_numpy"] = NumpyPolicyNet(self.net)
+        return twin
 
     def decide(self, ego: torch.Tensor, neighbours: torch.Tensor, neighbour_mask: torch.Tensor) -> torch.Tensor:
-        """:meth:`PolicyNet.decide` through its trace."""
-        storages = tuple(p.data_ptr() for p in self.net.parameters())
-        traced = self.__dict__.get("_traced")
-        with torch.inference_mode():
-            if traced is None or traced[0] != storages:
-                with warnings.catch_warnings():  # the tracer's notes on shapes read as Python ints (none vary here)
-                    warnings.simplefilter("ignore")
-                    traced = (storages, torch.jit.trace(_Decide(self.net), (ego, neighbours, neighbour_mask)))
-                self.__dict__["_traced"] = traced
-            return traced[1](ego, neighbours, neighbour_mask)
+        """:meth:`PolicyNet.decide`'s logits (to float rounding) through the numpy twin."""
+        return torch.from_numpy(self._twin().logits(ego.numpy(), neighbours.numpy(), neighbour_mask.numpy()))
 
     @torch.no_grad()
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         agents = tensordict.get("agents")
-        legal = agents.get(ACTION_MASK_KEY[1])  # [*B, N, A]
+        legal_t = agents.get(ACTION_MASK_KEY[1])  # [*B, N, A]
+        legal = legal_t.numpy()
         slots = legal.shape[:-1]
-        action = legal.long().argmax(-1)  # the first legal action: the only one where there is no choice
-        log_prob = torch.zeros(slots)
-        rows = (legal.sum(-1) > 1).reshape(-1).nonzero().squeeze(-1)  # the slots with a choice, flat
-        if rows.numel():
+        action = legal.argmax(-1).astype(np.int64)  # the first legal action: the only one where there is no choice
+        log_prob = np.zeros(slots, np.float32)
+        rows = np.flatnonzero(legal.sum(-1) > 1)  # the slots with a choice, flat
+        if rows.size:
             sample = exploration_type() not in (ExplorationType.DETERMINISTIC, ExplorationType.MODE)
-            noise = torch.empty(legal.shape).exponential_() if sample else None  # torch.multinomial's draw
+            noise = torch.empty(legal_t.shape).exponential_().numpy() if sample else None  # torch.multinomial's draw
 
-            def take(x: torch.Tensor) -> torch.Tensor:  # [*B, N, ...] -> the rows with a choice [C, ...]
-                return x.reshape(-1, *x.shape[len(slots) :]).index_select(0, rows)
+            def take(x: np.ndarray) -> np.ndarray:  # [*B, N, ...] -> the rows with a choice [C, ...]
+                return x.reshape(-1, *x.shape[len(slots) :])[rows]
 
-            ego, neighbours, neighbour_mask, mask = (take(agents.get(key[1])) for key in ACTOR_IN_KEYS)
-            logits = torch.where(mask.unsqueeze(-1), self.decide(ego, neighbours, neighbour_mask), 0)
+            ego, neighbours, neighbour_mask, mask = (take(agents.get(key[1]).numpy()) for key in ACTOR_IN_KEYS)
+            logits = np.where(mask[:, None], self._twin().logits(ego, neighbours, neighbour_mask), np.float32(0))
             # an empty slot's logits are zeros; the log-probabilities of the legal actions
-            logits = logits.masked_fill(~take(legal), float("-inf")).log_softmax(-1)
-            probs = logits.exp()
+            logits = np.where(take(legal), logits, np.float32(-np.inf))
+            logits = logits - logits.max(-1, keepdims=True)
+            logits = logits - np.log(np.exp(logits).sum(-1, keepdims=True))
+            probs = np.exp(logits)
             chosen = (probs / take(noise) if sample else probs).argmax(-1)
-            action.view(-1).index_copy_(0, rows, chosen)
-            log_prob.view(-1).index_copy_(0, rows, logits.gather(-1, chosen.unsqueeze(-1)).squeeze(-1))
-        agents.set(ACTION_KEY[1], action)
-        agents.set(LOG_PROB_KEY[1], log_prob)
+            action.reshape(-1)[rows] = chosen
+            log_prob.reshape(-1)[rows] = logits[np.arange(rows.size), chosen]
+        agents.set(ACTION_KEY[1], torch.from_numpy(action))
+        agents.set(LOG_PROB_KEY[1], torch.from_numpy(log_prob))
         return tensordict
-
-
-class _Decide(nn.Module):
-    """:meth:`PolicyNet.decide` as a module's forward, for ``torch.jit.trace`` (which keeps a
-    module's parameters by reference, where it would copy a function's captured tensors)."""
-
-    def __init__(self, net: PolicyNet) -> None:
-        super().__init__()
-        self.net = net
-
-    def forward(self, ego, neighbours, neighbour_mask):
-        return self.net.decide(ego, neighbours, neighbour_mask)
 
 
 def _policy_net(policy: TensorDictModuleBase) -> PolicyNet | None:

@@ -74,8 +74,9 @@ def test_a_step_without_choices_skips_the_net():
     td["agents", "action_mask"] = legal
     with torch.no_grad():
         want_a, want_lp = _draw(actor, td, 0)
-    calls, decide = [], lean.decide
-    lean.decide = lambda *args: calls.append(1) or decide(*args)
+    calls, twin = [], lean._twin()
+    logits = twin.logits
+    twin.logits = lambda *args: calls.append(1) or logits(*args)
     torch.manual_seed(0)
     state = torch.get_rng_state()
     out = lean(td.clone())
@@ -141,24 +142,25 @@ def test_a_run_of_steps_draws_what_the_every_slot_draw_draws(n_actions):
             torch.testing.assert_close(out["agents", "action_log_prob"], want_lp, rtol=0, atol=1e-6)
 
 
-def test_the_traced_net_follows_the_parameters_and_is_not_pickled():
-    """The net's trace reads the parameters by reference (a learner step moves it), is traced again
-    when a parameter's storage is replaced, computes the net's own logits for any number of rows,
-    and stays out of the pickled policy (each worker process traces its own)."""
+def test_the_numpy_net_follows_the_parameters_and_is_not_pickled():
+    """The numpy twin reads the parameters by reference (a learner step moves it), takes them
+    again when a parameter is replaced, computes the net's own logits (to float rounding) for any
+    number of rows, and stays out of the pickled policy (each worker process takes its own)."""
     torch.manual_seed(0)
     actor = make_actor(E, F, hidden=H, heads=4)
     lean, net = rollout_policy(actor), actor.module[0].module
     td = make_td(batch=(3,), n_active=5, seed=4)
     merge_legal = td["agents", "action_mask"][..., 1]
     a = td["agents"]
-    for rows in (2, 1, 5, 9):  # traced at the first call's two rows
+    a["neighbour_mask"][0, 0] = False  # a row that sees no neighbour pools to zeros
+    for rows in (2, 1, 5, 9):
         args = (
             a["ego"].flatten(0, 1)[:rows],
             a["neighbours"].flatten(0, 1)[:rows],
             a["neighbour_mask"].flatten(0, 1)[:rows],
         )
         with torch.no_grad():
-            assert torch.equal(lean.decide(*args), net.decide(*args))
+            torch.testing.assert_close(lean.decide(*args), net.decide(*args), rtol=0, atol=1e-6)
     with torch.no_grad():
         net.head[-1].bias.copy_(torch.tensor([-50.0, 50.0]))
     got, _ = _draw(lean, td, 0)
@@ -167,5 +169,5 @@ def test_the_traced_net_follows_the_parameters_and_is_not_pickled():
     got, _ = _draw(lean, td, 0)
     assert not got.any()  # keep everywhere
     copy = pickle.loads(pickle.dumps(lean))
-    assert lean.__dict__["_traced"] is not None and copy.__dict__["_traced"] is None
+    assert lean.__dict__["_numpy"] is not None and copy.__dict__["_numpy"] is None
     assert torch.equal(_draw(copy, td, 3)[0], _draw(lean, td, 3)[0])
