@@ -150,13 +150,13 @@ class SamplingPolicy(TensorDictModuleBase):
 
     def decide(self, ego: torch.Tensor, neighbours: torch.Tensor, neighbour_mask: torch.Tensor) -> torch.Tensor:
         """:meth:`PolicyNet.decide`'s logits (to float rounding) through the numpy twin."""
-        return torch.from_numpy(self._twin().logits(ego.numpy(), neighbours.numpy(), neighbour_mask.numpy()))
+        return torch.from_numpy(self._twin().logits(*(x.cpu().numpy() for x in (ego, neighbours, neighbour_mask))))
 
     @torch.no_grad()
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         agents = tensordict.get("agents")
         legal_t = agents.get(ACTION_MASK_KEY[1])  # [*B, N, A]
-        legal = legal_t.numpy()
+        legal = legal_t.cpu().numpy()  # a rollout runs on the CPU; .cpu() is a no-op there
         slots = legal.shape[:-1]
         action = legal.argmax(-1).astype(np.int64)  # the first legal action: the only one where there is no choice
         log_prob = np.zeros(slots, np.float32)
@@ -168,7 +168,7 @@ class SamplingPolicy(TensorDictModuleBase):
             def take(x: np.ndarray) -> np.ndarray:  # [*B, N, ...] -> the rows with a choice [C, ...]
                 return x.reshape(-1, *x.shape[len(slots) :])[rows]
 
-            ego, neighbours, neighbour_mask, mask = (take(agents.get(key[1]).numpy()) for key in ACTOR_IN_KEYS)
+            ego, neighbours, neighbour_mask, mask = (take(agents.get(key[1]).cpu().numpy()) for key in ACTOR_IN_KEYS)
             logits = np.where(mask[:, None], self._twin().logits(ego, neighbours, neighbour_mask), np.float32(0))
             # an empty slot's logits are zeros; the log-probabilities of the legal actions
             logits = np.where(take(legal), logits, np.float32(-np.inf))
@@ -178,8 +178,8 @@ class SamplingPolicy(TensorDictModuleBase):
             chosen = (probs / take(noise) if sample else probs).argmax(-1)
             action.reshape(-1)[rows] = chosen
             log_prob.reshape(-1)[rows] = logits[np.arange(rows.size), chosen]
-        agents.set(ACTION_KEY[1], torch.from_numpy(action))
-        agents.set(LOG_PROB_KEY[1], torch.from_numpy(log_prob))
+        agents.set(ACTION_KEY[1], torch.from_numpy(action).to(legal_t.device))
+        agents.set(LOG_PROB_KEY[1], torch.from_numpy(log_prob).to(legal_t.device))
         return tensordict
 
 
