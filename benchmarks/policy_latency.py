@@ -8,7 +8,8 @@ then both policies act on the same recorded states, alternately, ``--repeats`` r
 thread, no gradients, as in a collector worker). Reported: milliseconds per step for each (the
 median round), their ratio, and the bare net's time (``PolicyNet`` alone, no sampling) for the
 part of the cost that is the network, through its ``forward`` (the loss's path) and through
-``rollout_logits`` (the lean twin's: no packing of small sets, layers called functionally). The lean twin
+``rollout_logits`` (the rollout's computation in torch: no packing of small sets, layers called
+functionally; the lean twin runs it in numpy). The lean twin
 (:class:`merge_rl.models.SamplingPolicy`) draws the same actions from the same random stream
 (``tests/models/test_sampling_policy.py``), so only the time differs.
 

@@ -63,10 +63,12 @@ class PolicyNet(nn.Module):
 
     def decide(self, ego, neighbours, neighbour_mask) -> torch.Tensor:
         """Logits ``[M, n_actions]`` of ``M`` agents' rows (``ego [M, E]``, ``neighbours [M, K, F]``,
-        ``neighbour_mask [M, K]``): :meth:`forward`'s logits (to float rounding) in fewer operations,
-        for one rollout step's few agents: every row attends (one that sees no neighbour pools to
-        zeros, as in :meth:`ObservationEncoder.rows`) and the neighbour sets are not packed. Both save
-        work only over thousands of rows with gradients, where :meth:`forward` runs (the loss)."""
+        ``neighbour_mask [M, K]``): :meth:`forward`'s logits (to float rounding) as a rollout step
+        computes them: every row attends (one that sees no neighbour pools to zeros, as in
+        :meth:`ObservationEncoder.rows`) and the neighbour sets are not packed (both save work only
+        over thousands of rows with gradients, where :meth:`forward` runs: the loss). The torch
+        statement of what the collectors' numpy twin
+        (:class:`merge_rl.models.rollout_net.NumpyPolicyNet`) computes, and its reference in the tests."""
         return run_layers(self.head, self.encoder(ego, neighbours, neighbour_mask, pack=False))
 
     def rollout_logits(self, ego, neighbours, neighbour_mask, mask) -> torch.Tensor:
