@@ -568,9 +568,15 @@ def behaviour(a, phase: str) -> str:
         finally:
             env.close()
         atomic_json(cache, rows)
+    return behaviour_table(rows)
+
+
+def behaviour_table(rows: dict) -> str:
+    """Markdown of :func:`behaviour_row`'s rows; a band where no AV of a run was left reads "none there"."""
     bands = [f"{lo:.0f}-{hi:.0f} m".replace("-inf m", " m+") for lo, hi in BEHAVIOUR_BANDS_M]
     lines = [
-        f"Each run's chosen checkpoint, its own sampled rollouts at high demand, seeds {list(BEHAVIOUR_SEEDS)}.",
+        f"Each run's chosen checkpoint, its own sampled rollouts at high demand, seeds {list(BEHAVIOUR_SEEDS)}"
+        " (none there: no decision of the run in that band or lane).",
         "",
         "| run | " + " | ".join(f"P(merge) {b}" for b in bands) + " | P(ease off) ending | P(ease off) continuing |",
         "|---|" + "---|" * (len(bands) + 2),
@@ -578,7 +584,7 @@ def behaviour(a, phase: str) -> str:
     for name, r in rows.items():
         merge = [r[f"p_merge_{lo:.0f}_{hi:.0f}"] for lo, hi in BEHAVIOUR_BANDS_M]
         ease = [r["p_ease_ending"], r["p_ease_continuing"]]
-        lines.append(f"| {name} | " + " | ".join(f"{v:.3f}" for v in [*merge, *ease]) + " |")
+        lines.append(f"| {name} | " + " | ".join(f"{v:.3f}" if v == v else "none there" for v in [*merge, *ease]) + " |")
     return "\n".join(lines) + "\n"
 
 

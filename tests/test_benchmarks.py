@@ -856,3 +856,8 @@ def test_fair_comparison_behaviour_row_reads_merge_requests_by_band_and_ease_off
     assert row["p_merge_150_inf"] == pytest.approx(0.1)
     assert row["p_ease_ending"] == pytest.approx(0.3) and row["p_ease_continuing"] == pytest.approx(0.2)
     assert row["decisions"] == 6
+
+    # a band where no AV of the run was left reads "none there", not nan
+    far = {k: v[2:] for k, v in data.items()}  # the ending lane's AVs at 140 m and beyond only
+    table = fc.behaviour_table({"run_s0": fc.behaviour_row(far)})
+    assert "| run_s0 | none there | 0.200 | 0.100 | 0.500 | 0.200 |" in table and "nan" not in table
