@@ -584,7 +584,9 @@ def behaviour_table(rows: dict) -> str:
     for name, r in rows.items():
         merge = [r[f"p_merge_{lo:.0f}_{hi:.0f}"] for lo, hi in BEHAVIOUR_BANDS_M]
         ease = [r["p_ease_ending"], r["p_ease_continuing"]]
-        lines.append(f"| {name} | " + " | ".join(f"{v:.3f}" if v == v else "none there" for v in [*merge, *ease]) + " |")
+        lines.append(
+            f"| {name} | " + " | ".join(f"{v:.3f}" if v == v else "none there" for v in [*merge, *ease]) + " |"
+        )
     return "\n".join(lines) + "\n"
 
 
