@@ -11,7 +11,7 @@ $(VENV)/.installed: pyproject.toml
 	$(PY) -m pip install --quiet --upgrade pip
 	# torch first: the CPU wheel; an open range with no torch installed would pull a CUDA build
 	$(PY) -m pip install --quiet $(TORCH)
-	$(PY) -m pip install --quiet -e ".[dev,distributed,pettingzoo]"
+	$(PY) -m pip install --quiet -e ".[dev,distributed,pettingzoo,rllib]"
 	touch $@
 
 install: $(VENV)/.installed

@@ -196,7 +196,7 @@ class MergeParallelEnv(ParallelEnv):
             if done[slot]:
                 del self._slot_of[agent]
         nxt = first
-        if not self._slot_of and not truncated:  # every agent left: on to the next AV, if any
+        if not truncated and not self.env.slots.occupied():  # every agent left, none came: on to the next AV
             nxt, truncated = self._fast_forward()
         obs = self._observations(first, acting)
         rewards = {agent: float(reward[slot]) for agent, slot in acting.items()}
