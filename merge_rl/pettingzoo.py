@@ -37,10 +37,14 @@ from __future__ import annotations
 import math
 from typing import Any
 
-import gymnasium
 import numpy as np
-from pettingzoo import ParallelEnv
 from tensordict import TensorDictBase
+
+try:
+    import gymnasium
+    from pettingzoo import ParallelEnv
+except ImportError as e:  # an optional extra: say which
+    raise ImportError(f"merge_rl.pettingzoo needs the pettingzoo extra: pip install -e '.[pettingzoo]' ({e})") from e
 
 import merge_rl
 from merge_rl.envs.merge_env import MergeEnv, metrics_dict
@@ -113,8 +117,7 @@ class MergeParallelEnv(ParallelEnv):
         self._action_template = env.full_action_spec.zero()
         self._obs_spaces: dict[str, gymnasium.spaces.Dict] = {}
         self._act_spaces: dict[str, gymnasium.spaces.Discrete] = {}
-        self._over = True
-        self._pending_seed: int | None = None
+        self._over = True  # no episode running: step() needs a reset() first
 
     # -- spaces: one object per agent (PettingZoo seeds them one by one) -------------------------
     def observation_space(self, agent: str) -> gymnasium.spaces.Dict:
@@ -156,7 +159,10 @@ class MergeParallelEnv(ParallelEnv):
 
     # -- episode ---------------------------------------------------------------------------------
     def reset(self, seed: int | None = None, options: dict | None = None):
-        """The first decision step at which an AV holds a slot: ``(observations, infos)``."""
+        """The first decision step at which an AV holds a slot: ``(observations, infos)``.
+
+        ``options``: none are read (PettingZoo's signature); the scenario is the config's.
+        """
         if seed is not None:
             self.env.set_seed(int(seed))
             self._seed_spaces(int(seed))
