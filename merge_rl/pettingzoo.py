@@ -6,7 +6,8 @@ PettingZoo's per-agent dicts. Needs the ``pettingzoo`` extra (``pip install -e "
 
 - Agents are the AVs by their SUMO ids (``av.17``): an AV is an agent from the decision step at
   which it takes a slot (it entered the controlled zone) until the step its slot is done (it left
-  the zone), where it gets ``terminations[id] = True``; it never comes back. At the horizon
+  the zone), where it gets ``terminations[id] = True``; it never comes back (not even a vehicle
+  that SUMO would teleport out of a jam and back into the zone: its new slot keeps). At the horizon
   (``env.episode_s``) every live agent gets ``truncations[id] = True`` and ``agents`` empties.
   AVs that find no free slot (``env.max_agents``) are left to SUMO's LC2013 and never become agents.
 - Decision steps at which no AV holds a slot are advanced inside ``reset`` / ``step`` (no agent
@@ -109,6 +110,7 @@ class MergeParallelEnv(ParallelEnv):
         self._possible = set(self.possible_agents)
         self.agents: list[str] = []
         self._slot_of: dict[str, int] = {}  # live agent -> its slot
+        self._gone: set[str] = set()  # agents that left in this episode
         self.n_actions = len(env.actions)
         agents_spec = env.observation_spec["agents"]
         self._ego_shape = tuple(agents_spec["ego"].shape[1:])
@@ -168,6 +170,7 @@ class MergeParallelEnv(ParallelEnv):
             self._seed_spaces(int(seed))
         self.env.reset()
         self._slot_of = {}
+        self._gone = set()
         self.agents = []
         self._over = False
         nxt, _ = self._fast_forward()
@@ -201,8 +204,9 @@ class MergeParallelEnv(ParallelEnv):
         for agent, slot in acting.items():
             if done[slot]:
                 del self._slot_of[agent]
+                self._gone.add(agent)
         nxt = first
-        if not truncated and not self.env.slots.occupied():  # every agent left, none came: on to the next AV
+        if not truncated and not self._held():  # every agent left, none came: on to the next AV
             nxt, truncated = self._fast_forward()
         obs = self._observations(first, acting)
         rewards = {agent: float(reward[slot]) for agent, slot in acting.items()}
@@ -235,16 +239,23 @@ class MergeParallelEnv(ParallelEnv):
         while True:
             nxt = self._env_step(self._action_template.clone())
             truncated = bool(nxt["truncated"])
-            if truncated or self.env.slots.occupied():
+            if truncated or self._held():
                 if truncated:
                     self._over = True
                 return nxt, truncated
+
+    def _held(self) -> list[tuple[int, str]]:
+        """``(slot, AV)`` of the env's taken slots, less AVs that left before. A vehicle SUMO
+        teleports out of a jam leaves the zone; should it land in the zone again (on the preset
+        roads SUMO puts it downstream of it), the env gives it a new slot, but as an agent it stays
+        gone (PettingZoo's agents never come back) and its slot keeps (action 0)."""
+        return [(s, v) for s, v in self.env.slots.occupied() if v not in self._gone]
 
     def _arrivals(self) -> list[str]:
         """AVs that took a slot at this step, in slot order; they join ``agents``."""
         if self._over:
             return []
-        new = [(s, v) for s, v in self.env.slots.occupied() if v not in self._slot_of]
+        new = [(s, v) for s, v in self._held() if v not in self._slot_of]
         for s, v in new:
             if v not in self._possible:
                 raise RuntimeError(
