@@ -127,23 +127,25 @@ def test_agents_come_and_go_with_the_slot_rewards(views, seed):
     assert steps == expected
 
 
-def test_torchrl_wrapper_sums_the_same_rewards():
-    seed, overrides = 5, SHORT
+# every agent: a merge request each step (ignored where illegal) / keep lane and ease off
+@pytest.mark.parametrize(("name", "action"), [("default", 1), ("cooperative", 2)])
+def test_torchrl_wrapper_sums_the_same_rewards(name, action):
+    seed, overrides = 5, CONFIGS[name]
 
-    def merge_all(td):  # every agent requests a merge each step (the env ignores it where illegal)
-        return td.set(("agents", "action"), torch.ones_like(td.get(("agents", "mask")), dtype=torch.long))
+    def constant(td):
+        return td.set(("agents", "action"), torch.full_like(td.get(("agents", "mask")), action, dtype=torch.long))
 
     wrapped = torchrl_env(overrides)
     try:
         start = wrapped.reset(seed=seed)
-        rollout = wrapped.rollout(500, policy=merge_all, auto_reset=False, tensordict=start)
+        rollout = wrapped.rollout(500, policy=constant, auto_reset=False, tensordict=start)
     finally:
         wrapped.close()
     assert rollout["next", "done"][-1].item() and rollout["next", "agents", "mask"].any()
     env = merge_rl.make_env(overrides)
     try:
         env.set_seed(seed)
-        reference = env.rollout(500, policy=merge_all)
+        reference = env.rollout(500, policy=constant)
     finally:
         env.close()
     assert reference["next", "done"][-1].item()
