@@ -8,7 +8,7 @@
 ``collect`` runs training's collection (the regime's config, its workers, the freshly initialised
 actor of ``seed``) for one batch and saves it with the learner's initial weights, so that the
 offline phases see the same batch, weights and seed every time. ``time`` runs the phase of
-:func:`merge_rl.training.loop.learn` (``compute_targets``, buffer, ``optimise``) single-threaded
+:func:`merge_rl.training.update.learn` (``compute_targets``, buffer, ``optimise``) single-threaded
 and prints wall seconds per part and the CPU seconds of the whole (steadier on a shared machine); ``profile`` runs it under ``torch.profiler`` and prints the
 operator table plus a breakdown by ``record_function`` region (targets, critic, actor, loss,
 backward, optimiser step). Regimes as in ``benchmarks/training_throughput.py``. ``--overrides`` on
@@ -80,7 +80,11 @@ def setup(path: Path, overrides: list[str] = ()):
     from merge_rl.composition import compose
     from merge_rl.envs import MergeEnv
     from merge_rl.objectives import build_learner
-    from merge_rl.training.loop import make_buffer, make_optimiser
+
+    try:
+        from merge_rl.training.update import make_buffer, make_optimiser
+    except ImportError:  # a --baseline checkout from before the update had its own module
+        from merge_rl.training.loop import make_buffer, make_optimiser
 
     saved = torch.load(path, weights_only=False)
     cfg = compose([*saved["overrides"], *overrides])
@@ -151,10 +155,13 @@ def label(loss, optimiser, buffer) -> None:
 
 
 def run_phase(cfg, batch, loss, optimiser, buffer, seed: int = 0) -> dict[str, float]:
-    """One phase as :func:`merge_rl.training.loop.learn` runs it; returns seconds per part."""
+    """One phase as :func:`merge_rl.training.update.learn` runs it; returns seconds per part."""
     import torch
 
-    from merge_rl.training.loop import optimise
+    try:
+        from merge_rl.training.update import optimise
+    except ImportError:  # a --baseline checkout from before the update had its own module
+        from merge_rl.training.loop import optimise
 
     a = cfg.algo
     batch = batch.clone()

@@ -24,9 +24,9 @@ address-space limit of ``--mem-limit-gib`` so that a batch that does not fit fai
 swapping a shared machine): on that batch with those weights, single-threaded, the critic over
 the batch without gradients (``V`` and every deciding agent's counterfactual baseline ``b_i``, as
 :meth:`~merge_rl.objectives.poca.POCALoss.compute_targets` runs it), the value alone (``V``); their
-difference is the counterfactual sets. Then the update as :func:`merge_rl.training.loop.learn` runs
+difference is the counterfactual sets. Then the update as :func:`merge_rl.training.update.learn` runs
 it: ``compute_targets``, the buffer, and ``algo.epochs`` x ``frames / algo.minibatch_size``
-minibatches of loss + backward + clipping + Adam (:func:`merge_rl.training.loop.optimise`). With
+minibatches of loss + backward + clipping + Adam (:func:`merge_rl.training.update.optimise`). With
 ``--minibatches K > 0`` only ``K`` minibatches are timed and the optimisation is extrapolated to all
 of them (``update_extrapolated``); 0 times them all. Peak memory: the process's peak resident set
 (``ru_maxrss``; torch 2.13 has no CPU allocator statistics), and the resident set before the update.
@@ -149,7 +149,7 @@ def update(path: Path, overrides: list[str], minibatches: int, repeats: int, mem
     from merge_rl.composition import compose
     from merge_rl.envs import MergeEnv
     from merge_rl.objectives import build_learner
-    from merge_rl.training.loop import make_buffer, make_optimiser, optimise
+    from merge_rl.training.update import make_buffer, make_optimiser, optimise
 
     torch.set_num_threads(1)
     saved = torch.load(path, weights_only=False)

@@ -40,11 +40,12 @@ def train(overrides: list[str] | None = None) -> dict:
 
     Without ``run_dir=...`` the run goes to ``runs/<timestamp>`` under the current directory.
     """
-    from merge_rl.training.loop import compose_unvalidated
+    from merge_rl.composition import compose as _compose
     from merge_rl.training.loop import train as _train
+    from merge_rl.training.resume import finished_config
 
-    # validated by train itself: a resumed run as merged with its stored config
-    return _train(compose_unvalidated(overrides), overrides=list(overrides or []))
+    overrides = list(overrides or [])  # validated as merged with a resumed run's stored config
+    return _train(finished_config(_compose(overrides, validate=False), overrides))
 
 
 def load_policy(path, *, greedy: bool = True, which: str = "chosen"):

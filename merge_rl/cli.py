@@ -19,18 +19,23 @@ from merge_rl.envs.sumo_session import SumoError
 from merge_rl.scenario.network import SumoNotFoundError
 
 
-def app(fn: Callable[[Config], object], config_name: str = "config", validate: bool = True) -> Callable[[], None]:
+def app(
+    fn: Callable[[Config], object],
+    config_name: str = "config",
+    prepare: Callable[[DictConfig], Config] = to_config,
+) -> Callable[[], None]:
     """``fn(cfg)`` as a Hydra app over ``conf/<config_name>.yaml`` (its schema's dataclasses).
 
-    ``validate=False``: ``fn`` gets the composed DictConfig and validates it itself (training: a
-    resumed run's stored config comes first, the command line's overrides on top).
+    ``prepare``: the composed DictConfig -> the config ``fn`` takes; by default validated as it is
+    (training's works out a resumed run's config first: its stored config, the command line's
+    overrides on top, :func:`merge_rl.training.resume.finished_config`).
     """
 
     @hydra.main(config_path=str(CONF_DIR), config_name=config_name, version_base=None)
     @functools.wraps(fn)
     def main(raw: DictConfig) -> object:
         try:
-            return fn(to_config(raw) if validate else raw)
+            return fn(prepare(raw))
         except (ConfigError, TrainingError, SumoNotFoundError, SumoError) as exc:
             print(f"merge_rl: error: {exc}", file=sys.stderr)
             sys.exit(2)

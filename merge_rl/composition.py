@@ -13,10 +13,12 @@ import merge_rl.objectives  # noqa: F401 - registers each algorithm's schema (co
 from merge_rl.config import CONF_DIR
 
 
-def compose(overrides: list[str] | None = None, config_name: str = "config"):
+def compose(overrides: list[str] | None = None, config_name: str = "config", validate: bool = True):
     """Compose ``conf/<config_name>.yaml`` with command-line style overrides, outside a Hydra app,
     into validated dataclasses (:class:`~merge_rl.config.Config`; :class:`~merge_rl.config.EvalConfig`
-    for ``"evaluate"``)."""
+    for ``"evaluate"``). ``validate=False``: the composed ``DictConfig``, not yet validated (what the
+    training app gets: a resumed run is validated as merged with its stored config,
+    :func:`merge_rl.training.resume.finished_config`)."""
     from hydra import compose as hydra_compose
     from hydra import initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
@@ -27,4 +29,4 @@ def compose(overrides: list[str] | None = None, config_name: str = "config"):
     else:
         with initialize_config_dir(str(CONF_DIR), version_base=None):
             cfg = hydra_compose(config_name, overrides=overrides)
-    return OmegaConf.to_object(cfg)
+    return OmegaConf.to_object(cfg) if validate else cfg

@@ -266,14 +266,14 @@ def test_validation_samples_the_cooperative_policy_on_the_eval_seeds_and_leaves_
 
     from merge_rl.models import rollout_policy
     from merge_rl.training.diagnostics import team_rewards
-    from merge_rl.training.loop import validate
+    from merge_rl.training.heldout import score_checkpoint
 
     cfg = compose(["scenario=cooperative", "env.episode_s=30", "logger.eval_seeds=[900]"])
     actor, _ = build_learner(cfg, MergeEnv(cfg.env))
     before = torch.random.get_rng_state()
-    first = validate(actor, cfg)
+    first = score_checkpoint(actor, cfg)
     assert torch.equal(before, torch.random.get_rng_state())
-    assert validate(actor, cfg) == first  # the same traffic and draws every time
+    assert score_checkpoint(actor, cfg) == first  # the same traffic and draws every time
     env = MergeEnv(cfg.env)  # by hand: the actor's own draws, torch seeded by the seed
     try:
         env.set_seed(900)

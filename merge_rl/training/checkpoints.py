@@ -11,16 +11,26 @@ the rename and the parent folder after it (the rename itself).
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
+import sys
 from pathlib import Path
 
 from omegaconf import OmegaConf
-from torchrl.checkpoint import Checkpoint, CheckpointRotation
+from torchrl.checkpoint import Checkpoint, CheckpointRotation, GlobalRNGState
 
-from merge_rl.config import CollectorConfig, Config, ConfigError, LoggerConfig, to_config
+from merge_rl.config import BestBy, CollectorConfig, Config, ConfigError, LoggerConfig, to_config
 from merge_rl.objectives.registry import ALGORITHMS, algorithm
 
 CHECKPOINTS = "checkpoints"  # the checkpoint folder of a run
+#: the metadata key of a checkpoint's score, by which ``best`` ranks: training's episode reward
+#: under ``logger.best_by=episode_reward``, the validation return under ``best_by=validation``
+#: (``scored_by`` says which). Named after the first, as every checkpoint written so far
+#: (``pretrained/``) names it: they rank, load and score as they did.
+SCORE = "episode_reward"
+#: the score of a checkpoint written on a stop under ``logger.best_by=validation`` (the lowest
+#: finite number: torchrl's rotation wants one, and it ranks below every validated checkpoint)
+UNSCORED = -sys.float_info.max
 
 
 def fsync_path(path: Path) -> None:
@@ -59,6 +69,51 @@ VALIDATION_RETURNS = "validation_returns"
 WHICH = ("chosen", "best", "latest")
 
 
+def checkpoint_rotation(folder: Path, keep_last: int = 1) -> CheckpointRotation:
+    """The checkpoints of ``folder``: ``latest``, and ``best`` by :data:`SCORE`."""
+    return CheckpointRotation(folder, keep_last=keep_last, keep_best=(SCORE, "max"))
+
+
+def learner_checkpoint(cfg: Config, run_dir: Path, loss, optimiser, scheduler) -> tuple[Checkpoint, CheckpointRotation]:
+    """The checkpoint of a run's learner (the loss's weights, the optimiser, the lr schedule, torch's
+    random state and ``cfg`` as stored) and the rotation of ``run_dir``'s checkpoints it is saved
+    into (``logger.keep_checkpoints`` latest, and the best)."""
+    checkpoint = DurableCheckpoint(
+        loss=loss,
+        optimiser=optimiser,
+        scheduler=scheduler,
+        rng=GlobalRNGState(),
+        config=json.loads(json.dumps(dataclasses.asdict(cfg), default=str)),
+    )
+    return checkpoint, checkpoint_rotation(run_dir / CHECKPOINTS, keep_last=cfg.logger.keep_checkpoints)
+
+
+def save_checkpoint(
+    rotation: CheckpointRotation,
+    checkpoint: Checkpoint,
+    counters: dict,
+    *,
+    wall_s: float,
+    score: float,
+    best_by: BestBy,
+    validation_returns: list[float] | None = None,
+) -> None:
+    """Save ``checkpoint`` as the one of ``counters["frames"]`` steps, with the metadata every
+    checkpoint of a run holds (written here only): the counters, the training seconds, the score
+    (:data:`SCORE`), what scored it (``logger.best_by``) and, when validated, the per-seed returns."""
+    rotation.save(
+        checkpoint,
+        step=counters["frames"],
+        metadata={
+            "counters": dict(counters),
+            "wall_s": wall_s,
+            SCORE: score,
+            "scored_by": BestBy(best_by).value,
+            **({VALIDATION_RETURNS: validation_returns} if validation_returns else {}),
+        },
+    )
+
+
 def choose_checkpoint(folder: Path, up_to: int | None = None) -> tuple[Path, str]:
     """``(checkpoint, why)``: the latest checkpoint of ``folder``, unless an earlier one scored
     better on the same validation seeds by a paired 95% t-interval of the per-seed returns that
@@ -72,12 +127,12 @@ def choose_checkpoint(folder: Path, up_to: int | None = None) -> tuple[Path, str
     """
     from merge_rl.stats import mean_ci95  # scipy is imported lazily there
 
-    rotation = CheckpointRotation(folder, keep_last=1, keep_best=("episode_reward", "max"))
-    latest = rotation.latest()
+    found = checkpoint_rotation(folder)
+    latest = found.latest()
     if latest is None:
         raise FileNotFoundError(folder)
     step = lambda p: Checkpoint.manifest(p).get("metadata", {}).get("counters", {}).get("frames", "?")  # noqa: E731
-    checkpoints = rotation.checkpoints()
+    checkpoints = found.checkpoints()
     if up_to is not None:
         by_step = sorted(checkpoints, key=step)
         checkpoints = [p for p in by_step if step(p) <= up_to] or by_step[:1]
@@ -115,15 +170,15 @@ def resolve_checkpoint(path: str | Path, which: str = "chosen", field: str = "ch
     folder = path / CHECKPOINTS if (path / CHECKPOINTS).is_dir() else path
     if not folder.is_dir():  # a file that is not a checkpoint (torchrl would raise NotADirectoryError)
         raise ConfigError(f"{field}: {str(path)!r} is neither a checkpoint nor a folder holding checkpoints")
-    rotation = CheckpointRotation(folder, keep_last=1, keep_best=("episode_reward", "max"))
-    if rotation.latest() is None:
+    checkpoints = checkpoint_rotation(folder)
+    if checkpoints.latest() is None:
         raise ConfigError(f"{field}: no checkpoint found at {str(path)!r}")
     if which == "chosen":
         found, why = choose_checkpoint(folder)
         print(f"{field}: {found} chosen, {why}")
         return found
-    found = rotation.best() if which == "best" else rotation.latest()
-    return found or rotation.latest()
+    found = checkpoints.best() if which == "best" else checkpoints.latest()
+    return found or checkpoints.latest()
 
 
 def stored_config(path: Path) -> dict:
@@ -205,7 +260,12 @@ def checkpoint_config(path: Path) -> Config:
     cls = algorithm(name).config
     stored = {**stored, "algo": _known_fields(algo, cls)}
     try:
-        schema = OmegaConf.merge(OmegaConf.structured(Config), {"algo": OmegaConf.structured(cls)})
-        return to_config(OmegaConf.merge(schema, stored))
+        return as_config(stored, cls)
     except Exception as exc:  # noqa: BLE001 - any schema mismatch means another format
         raise ConfigError(f"checkpoint {str(path)!r} was written by an incompatible config: {exc}") from exc
+
+
+def as_config(tree: dict, algo_cls: type) -> Config:
+    """A config tree (nested dicts of stored values) merged into the schema, its ``algo`` as
+    ``algo_cls`` (the one schema merge of a stored or resumed config), validated."""
+    return to_config(OmegaConf.merge(OmegaConf.structured(Config), {"algo": OmegaConf.structured(algo_cls)}, tree))

@@ -5,7 +5,7 @@ import io
 
 import pytest
 
-from merge_rl.training import loop
+from merge_rl.training import update
 
 
 @pytest.mark.parametrize("running, limit, expected", [(1, 2, 2), (2, 2, 1), (5, 2, 1), (3, 8, 6), (1, 1, 1)])
@@ -18,7 +18,7 @@ def test_idle_cpus_leave_out_the_cpus_other_runnable_threads_hold(monkeypatch, r
         return real_open(path, *args, **kwargs)
 
     monkeypatch.setattr(builtins, "open", fake_open)
-    assert loop.idle_cpus(limit) == expected
+    assert update.idle_cpus(limit) == expected
 
 
 def test_idle_cpus_without_linux_counts_is_the_limit(monkeypatch):
@@ -26,8 +26,8 @@ def test_idle_cpus_without_linux_counts_is_the_limit(monkeypatch):
         raise FileNotFoundError(path)
 
     monkeypatch.setattr(builtins, "open", no_file)
-    assert loop.idle_cpus(3) == 3
+    assert update.idle_cpus(3) == 3
 
 
 def test_idle_cpus_on_this_machine_is_between_one_and_the_limit():
-    assert 1 <= loop.idle_cpus(loop.DEFAULT_LEARNER_THREADS) <= loop.DEFAULT_LEARNER_THREADS
+    assert 1 <= update.idle_cpus(update.DEFAULT_LEARNER_THREADS) <= update.DEFAULT_LEARNER_THREADS
