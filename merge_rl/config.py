@@ -31,6 +31,7 @@ from merge_rl.limits import check_collector, check_env, check_local_workers, che
 from merge_rl.observation_registry import OBSERVATIONS
 from merge_rl.scenario.drivers import DriversConfig
 from merge_rl.scenario.files import ScenarioFileError, check_routes
+from merge_rl.scenario.generate import GENERATED, generate_road
 from merge_rl.scenario.network import PRESET_ROUTES, preset_network
 from merge_rl.scenario.road import Road, RoadError, build_road
 
@@ -144,7 +145,10 @@ class RoadConfig:
     :mod:`merge_rl.scenario.road` reads the merge from the network itself.
     """
 
-    preset: str = "lane_drop"  # a generated road: lane_drop | lane_drop_3 | on_ramp | bottleneck (unless net_file)
+    preset: str = (
+        "lane_drop"  # a generated road: lane_drop | lane_drop_3 | on_ramp | bottleneck | generated (unless net_file)
+    )
+    seed: Optional[int] = None  # preset=generated: the road drawn from this seed (merge_rl.scenario.generate)
     net_file: Optional[str] = None  # any SUMO .net.xml instead of the preset's network
     # edge ids from each entry to the exit (one exit); None: the preset's. Any: numeric ids (OpenStreetMap's way
     # ids) parse as numbers on the command line and are read back as strings
@@ -162,7 +166,17 @@ class RoadConfig:
 
     def validate(self, speed_limit_mps: float, prefix: str = "road") -> Road:
         """Check the fields, build (or reuse) the :class:`Road`; a bad road is one :class:`ConfigError`."""
-        _check(self.preset in PRESET_ROUTES, f"{prefix}.preset", f"must be one of {sorted(PRESET_ROUTES)}", self.preset)
+        presets = sorted([*PRESET_ROUTES, GENERATED])
+        _check(self.preset in presets, f"{prefix}.preset", f"must be one of {presets}", self.preset)
+        generated = None
+        if self.preset == GENERATED and self.net_file is None:
+            _check(
+                isinstance(self.seed, int) and not isinstance(self.seed, bool) and self.seed >= 0,
+                f"{prefix}.seed",
+                "must be an integer >= 0 with preset=generated (the road's seed)",
+                self.seed,
+            )
+            generated = generate_road(self.seed)
         for name in ("approach_length_m", "downstream_length_m", "ramp_length_m", "accel_length_m", "middle_length_m"):
             _positive(f"{prefix}.{name}", getattr(self, name))
         if self.speed_mps is not None:
@@ -178,6 +192,8 @@ class RoadConfig:
             )
             self.net_file = str(Path(self.net_file).expanduser().absolute())  # workers may start elsewhere
             net = self.net_file
+        elif generated is not None:
+            net = generated.net_file
         else:
             net = str(
                 preset_network(
@@ -198,7 +214,12 @@ class RoadConfig:
                 self.routes,
             )
             self.routes = [[str(e) for e in r] for r in self.routes]
-        routes = self.routes if self.routes is not None else PRESET_ROUTES[self.preset]
+        if self.routes is not None:
+            routes = self.routes
+        elif generated is not None:
+            routes = [list(r) for r in generated.routes]
+        else:
+            routes = PRESET_ROUTES[self.preset]
         shares = self.route_shares
         if self.route_flows_vph is not None:
             flows, name = self.route_flows_vph, f"{prefix}.route_flows_vph"

@@ -53,6 +53,9 @@ class StepEvents:
     arrived: list[str] = field(default_factory=list)
     teleported: list[str] = field(default_factory=list)
     colliding: set[str] = field(default_factory=set)
+    # SUMO's collisions of these steps by where they happened: "junction" (inside a junction, checked with
+    # --collision.check-junctions) or "lane" (on a lane: rear-end, lane change, ...), as ``(type, lane, speeds)``
+    collisions: list[tuple[str, str, float, float]] = field(default_factory=list)
     depart_times: dict[str, float] = field(default_factory=dict)
     arrive_times: dict[str, float] = field(default_factory=dict)
 
@@ -242,6 +245,10 @@ class SumoSession:
                     ev.teleported.extend(res[_TELEPORT_START_IDS])
                 if res[_COLLIDING_IDS]:
                     ev.colliding.update(res[_COLLIDING_IDS])
+                    ev.collisions.extend(
+                        ("junction" if c.type == "junction" else "lane", c.lane, c.colliderSpeed, c.victimSpeed)
+                        for c in api.simulation.getCollisions()
+                    )
         except Exception as exc:
             raise self._error(exc, k) from exc
         return ev

@@ -52,6 +52,7 @@ LANE_COLUMNS = (
     "merge_dir",
     "move_dir",
     "adjacent",
+    "stop_s",
 )
 
 
@@ -75,6 +76,9 @@ class Lane:
     merge_dir: int  # merging lanes: the lane change toward the continuing lane (+1 left, -1 right, 0 none here)
     move_dir: int  # continuing lanes beside (or leading beside) a merging lane: the change away from it (0 none)
     adjacent: int  # the lateral lane that the leader / follower view calls adjacent
+    # merging lanes: s of the line its unmerged vehicles queue at: an ending lane's end (its merge point), a
+    # joining lane's end before the junction (its merge point lies after it); others: their merge point
+    stop_s: float = 0.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -343,16 +347,20 @@ class _Builder:
         # -- merging lanes and their merge points, from the exits upstream
         merging: dict[str, bool] = {}
         merge_s: dict[str, float] = {}
+        stop_s: dict[str, float] = {}
         for e in self.order:
             for lane in lanes_of[e]:
                 lid, conns = lane.getID(), self._conns(lane, self.succ[e], reached)
                 if kind[lid] == "ends":
                     merging[lid], merge_s[lid] = True, s0[e] + length[e]
+                    stop_s[lid] = merge_s[lid]
                 elif kind[lid] == "joins":
                     merging[lid], merge_s[lid] = True, s0[join_edge[lid]]
+                    stop_s[lid] = s0[e] + length[e]  # the junction's stop line, before the merge point
                 elif kind[lid] != "exit" and conns and all(merging[c.getToLane().getID()] for c in conns):
                     merging[lid] = True  # leads only to a lane that must merge
                     merge_s[lid] = min(merge_s[c.getToLane().getID()] for c in conns)
+                    stop_s[lid] = min(stop_s[c.getToLane().getID()] for c in conns)
                 else:
                     merging[lid] = False
         points = sorted({round(v, 6) for lid, v in merge_s.items() if kind[lid] in ("ends", "joins")})
@@ -458,6 +466,7 @@ class _Builder:
                     merge_dir.get(lid, 0),
                     move_dir.get(lid, 0),
                     adjacent,
+                    stop_s.get(lid, merge_s[lid]),
                 )
                 for c in self._conns(lane, self.succ[e], reached):  # the internal lanes of its connections
                     via, start = c.getViaLaneID(), s0[e] + length[e]
@@ -482,6 +491,7 @@ class _Builder:
                                 0,
                                 0,
                                 frm.adjacent,
+                                frm.stop_s,
                             ),
                         )
                         start += counted
