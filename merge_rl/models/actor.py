@@ -42,7 +42,7 @@ class PolicyNet(nn.Module):
         self,
         ego_dim: int = 3,
         neighbour_dim: int = 4,
-        hidden: int = 128,
+        hidden: int = 64,
         heads: int = 4,
         n_actions: int = 2,
         initial_logits: list[float] | None = None,
@@ -79,7 +79,7 @@ class PolicyNet(nn.Module):
 def make_actor(
     ego_dim: int = 3,
     neighbour_dim: int = 4,
-    hidden: int = 128,
+    hidden: int = 64,
     heads: int = 4,
     n_actions: int = 2,
     spec=None,

@@ -34,7 +34,7 @@ class AgentValueNet(nn.Module):
         self,
         ego_dim: int = 3,
         neighbour_dim: int = 4,
-        hidden: int = 128,
+        hidden: int = 64,
         heads: int = 4,
         centralised: bool = True,
         neighbour_hidden: int | None = None,
@@ -67,7 +67,7 @@ class AgentValueNet(nn.Module):
 def make_agent_value_network(
     ego_dim: int = 3,
     neighbour_dim: int = 4,
-    hidden: int = 128,
+    hidden: int = 64,
     heads: int = 4,
     centralised: bool = True,
     neighbour_hidden: int | None = None,

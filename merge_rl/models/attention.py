@@ -130,7 +130,7 @@ class EntityAttention(nn.Module):
     [..., H])``; ``out`` is zero at masked entities, ``pooled`` is zero when all are masked.
     """
 
-    def __init__(self, in_dim: int, hidden: int = 128, heads: int = 4) -> None:
+    def __init__(self, in_dim: int, hidden: int = 64, heads: int = 4) -> None:
         super().__init__()
         if hidden % heads:
             raise ValueError(f"hidden={hidden} must be divisible by heads={heads}")
@@ -301,7 +301,7 @@ class ObservationEncoder(nn.Module):
     """
 
     def __init__(
-        self, ego_dim: int, neighbour_dim: int, hidden: int = 128, heads: int = 4, neighbour_hidden: int | None = None
+        self, ego_dim: int, neighbour_dim: int, hidden: int = 64, heads: int = 4, neighbour_hidden: int | None = None
     ) -> None:
         super().__init__()
         width = neighbour_hidden or hidden

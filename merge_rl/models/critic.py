@@ -46,7 +46,7 @@ class POCACritic(nn.Module):
         self,
         ego_dim: int = 3,
         neighbour_dim: int = 4,
-        hidden: int = 128,
+        hidden: int = 64,
         heads: int = 4,
         n_actions: int = 2,
         neighbour_hidden: int | None = None,
@@ -256,7 +256,7 @@ class _ValueOnly(nn.Module):
 def make_critic(
     ego_dim: int = 3,
     neighbour_dim: int = 4,
-    hidden: int = 128,
+    hidden: int = 64,
     heads: int = 4,
     n_actions: int = 2,
     neighbour_hidden: int | None = None,

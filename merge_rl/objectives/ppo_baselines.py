@@ -245,36 +245,33 @@ class MergeIPPOLoss(_MergeTargets, IPPOLoss):
     """TorchRL ``IPPOLoss`` with :meth:`compute_targets` for the merge data (module docstring)."""
 
 
-def make_mappo_loss(
+def make_ppo_loss(
     actor,
     ego_dim: int = 3,
     neighbour_dim: int = 4,
-    hidden: int = 128,
+    hidden: int = 64,
     heads: int = 4,
     neighbour_hidden: int | None = None,
+    *,
+    centralised: bool,
     **kwargs,
-) -> MergeMAPPOLoss:
-    """MAPPO with a centralised attention value; ``kwargs`` go to :class:`MergeMAPPOLoss`."""
+) -> MergeMAPPOLoss | MergeIPPOLoss:
+    """MAPPO (``centralised``: an attention value over every agent, :class:`MergeMAPPOLoss`) or IPPO
+    (an independent, own-observation value, :class:`MergeIPPOLoss`); ``kwargs`` go to the loss."""
     critic = make_agent_value_network(
-        ego_dim, neighbour_dim, hidden, heads, centralised=True, neighbour_hidden=neighbour_hidden
+        ego_dim, neighbour_dim, hidden, heads, centralised=centralised, neighbour_hidden=neighbour_hidden
     )
-    return MergeMAPPOLoss(actor, critic, **kwargs)
+    return (MergeMAPPOLoss if centralised else MergeIPPOLoss)(actor, critic, **kwargs)
 
 
-def make_ippo_loss(
-    actor,
-    ego_dim: int = 3,
-    neighbour_dim: int = 4,
-    hidden: int = 128,
-    heads: int = 4,
-    neighbour_hidden: int | None = None,
-    **kwargs,
-) -> MergeIPPOLoss:
-    """IPPO with an independent (own-observation) value; ``kwargs`` go to :class:`MergeIPPOLoss`."""
-    critic = make_agent_value_network(
-        ego_dim, neighbour_dim, hidden, heads, centralised=False, neighbour_hidden=neighbour_hidden
-    )
-    return MergeIPPOLoss(actor, critic, **kwargs)
+def make_mappo_loss(actor, *args, **kwargs) -> MergeMAPPOLoss:
+    """MAPPO with a centralised attention value: :func:`make_ppo_loss`, ``centralised=True``."""
+    return make_ppo_loss(actor, *args, centralised=True, **kwargs)
+
+
+def make_ippo_loss(actor, *args, **kwargs) -> MergeIPPOLoss:
+    """IPPO with an independent (own-observation) value: :func:`make_ppo_loss`, ``centralised=False``."""
+    return make_ppo_loss(actor, *args, centralised=False, **kwargs)
 
 
 @dataclass
@@ -301,30 +298,28 @@ class IPPOConfig(AlgoConfig):
         _one_of(f"{prefix}.leavers", self.leavers, Leavers)
 
 
-def build_mappo_loss(actor: TensorDictModule, algo: MAPPOConfig, dims: EnvDims, model: ModelConfig):
-    return make_mappo_loss(
+def build_ppo_loss(
+    actor: TensorDictModule, algo: MAPPOConfig | IPPOConfig, dims: EnvDims, model: ModelConfig, centralised: bool
+):
+    return make_ppo_loss(
         actor,
         dims.ego_dim,
         dims.neighbour_dim,
         model.hidden,
         model.heads,
         model.neighbour_hidden,
+        centralised=centralised,
         leavers=Leavers(algo.leavers).value,
         **ppo_loss_kwargs(algo),
     )
+
+
+def build_mappo_loss(actor: TensorDictModule, algo: MAPPOConfig, dims: EnvDims, model: ModelConfig):
+    return build_ppo_loss(actor, algo, dims, model, centralised=True)
 
 
 def build_ippo_loss(actor: TensorDictModule, algo: IPPOConfig, dims: EnvDims, model: ModelConfig):
-    return make_ippo_loss(
-        actor,
-        dims.ego_dim,
-        dims.neighbour_dim,
-        model.hidden,
-        model.heads,
-        model.neighbour_hidden,
-        leavers=Leavers(algo.leavers).value,
-        **ppo_loss_kwargs(algo),
-    )
+    return build_ppo_loss(actor, algo, dims, model, centralised=False)
 
 
 register(MAPPOConfig, build_mappo_loss)
