@@ -83,7 +83,7 @@ def setup(path: Path, overrides: list[str] = ()):
 
     try:
         from merge_rl.training.update import make_buffer, make_optimiser
-    except ImportError:  # a --baseline checkout from before the update had its own module
+    except ImportError:  # a --baseline checkout whose update is in training/loop.py
         from merge_rl.training.loop import make_buffer, make_optimiser
 
     saved = torch.load(path, weights_only=False)
@@ -160,7 +160,7 @@ def run_phase(cfg, batch, loss, optimiser, buffer, seed: int = 0) -> dict[str, f
 
     try:
         from merge_rl.training.update import optimise
-    except ImportError:  # a --baseline checkout from before the update had its own module
+    except ImportError:  # a --baseline checkout whose update is in training/loop.py
         from merge_rl.training.loop import optimise
 
     a = cfg.algo

@@ -1,7 +1,7 @@
 """A fixed-seed training gives the numbers it gave before, bit for bit: every logged scalar (timings
 aside) and the final checkpoint's weights and optimiser state of three iterations of the smoke
-preset on the synthetic merge game (no SUMO: a few seconds), against
-``data/fixed_seed_reference.json``, recorded before the loop was split into its phases.
+preset on the synthetic merge game (no SUMO: a few seconds), against the recorded
+``data/fixed_seed_reference.json``.
 
 Bit for bit on the machine (CPU, torch) that recorded it; elsewhere float rounding may differ, so
 the scalars are compared to 1e-4 and the weights' hash is not. A change of the learner that moves
@@ -67,7 +67,7 @@ def fingerprint(run_dir: Path) -> dict:
 
 
 def run(run_dir: Path) -> dict:
-    with torch.random.fork_rng():  # the session's other tests keep their random state
+    with torch.random.fork_rng():  # the other tests in this process keep their random state
         train(compose([*OVERRIDES, f"run_dir={run_dir}"]), env_fn=SyntheticMergeEnv)
     return fingerprint(run_dir)
 
