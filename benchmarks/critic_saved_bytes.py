@@ -18,12 +18,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
-from pathlib import Path
-
-ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
 
 
 def saved_bytes(critic, steps: int, slots: int, neighbours: int, deciding: int | None) -> float:

@@ -14,18 +14,18 @@ constant-overload discharge of ``experiments/bottleneck_capacity.py``, read from
 ``experiments/results/drivers_calibration.json``):
 
 - the **bound**: ``lc2013``'s delay at 0.5x the discharge (free flow, no queue: the time lost to
-  the desired-speed spread, insertion and merging) plus ``experiments/delay_bound.py``'s FIFO point
-  queue on the episodes' exact departures at the maximum flow before breakdown (a merge that never
-  breaks down). The same queue at the measured discharge (a merge broken down throughout) is
-  reported beside it;
+  the desired-speed spread, insertion and merging) plus the FIFO point queue of
+  ``experiments/delay_bound.py`` (:mod:`merge_rl.analysis.bounds`) on the episodes' exact
+  departures at the maximum flow before breakdown (a merge that never breaks down). The same queue
+  at the measured discharge (a merge broken down throughout) is reported beside it;
 - every **rule**, each tuned by its sweep's grid (``--grid full``: ``experiments/rule_sweep.py``'s
-  ``GRIDS``, plus ``lc2013``; ``coarse``: a subset of each, for a screen of many cells) per level on
-  the tuning seeds;
-- the **oracle** (``experiments/oracle_metering.py``'s ``OracleMeter``: it reads SUMO's whole state
-  every decision and eases AVs off upstream while the merge area is slow; its lane changes either
-  zipper merges plus, where the road has a lane to move to, the move-over courtesy, or SUMO's
-  LC2013's, ``merging=lc2013``: metering on top of the ``lc2013`` rule), its grid tuned per level
-  the same way.
+  grids, :data:`merge_rl.analysis.rules.GRIDS`, plus ``lc2013``; ``coarse``: a subset of each, for
+  a screen of many cells) per level on the tuning seeds;
+- the **oracle** (:class:`merge_rl.analysis.oracle.OracleMeter`, swept by
+  ``experiments/oracle_metering.py``: it reads SUMO's whole state every decision and eases AVs off
+  upstream while the merge area is slow; its lane changes either zipper merges plus, where the road
+  has a lane to move to, the move-over courtesy, or SUMO's LC2013's, ``merging=lc2013``: metering
+  on top of the ``lc2013`` rule), its grid tuned per level the same way.
 
 Scenario ``cooperative`` (every AV acts; team delay reward) on the ``road``, ``drivers`` and
 ``env.av_share`` of the cell. With ``--heldout-seeds`` the tuned settings (each rule's and the
@@ -57,25 +57,22 @@ import itertools
 import json
 import os
 import statistics
-import sys
 import time
 from pathlib import Path
 
+from merge_rl.analysis.bounds import episode_departures, queue_delay
+from merge_rl.analysis.capacity import ROAD_MERGING_SHARE
+from merge_rl.analysis.oracle import OracleMeter, episode_rows, oracle_module
+from merge_rl.analysis.rules import GRIDS
+from merge_rl.evaluation.evaluate import compose_eval
+from merge_rl.stats import paired_comparison
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "experiments"))  # the analyses this table joins (scripts, not a package)
-
-import bottleneck_capacity  # noqa: E402
-import delay_bound  # noqa: E402
-import oracle_metering  # noqa: E402
-import rule_sweep  # noqa: E402
-
-from merge_rl.evaluation.evaluate import compose_eval  # noqa: E402
-from merge_rl.stats import paired_comparison  # noqa: E402
 
 SCENARIO = "cooperative"
 CAPACITY_FILE = ROOT / "experiments" / "results" / "drivers_calibration.json"
 RULE_GRIDS = {  # the rule sweep's grids (full) and a subset of each for a screen of many cells (coarse)
-    "full": {"lc2013": {}, **rule_sweep.GRIDS},
+    "full": {"lc2013": {}, **GRIDS},
     "coarse": {
         "lc2013": {},
         "zipper": {"zipper_m": [100, 150, 200, 300]},
@@ -108,7 +105,7 @@ ORACLE_GRIDS = {  # OracleMeter's parameters; move_over_m is swept only where th
     ),
 }
 # on a road with several merge points the merge areas that trigger: the last junction's (the exit's
-# one-lane merge) or each junction's own (oracle_metering.OracleMeter's areas)
+# one-lane merge) or each junction's own (merge_rl.analysis.oracle.OracleMeter's areas)
 MULTI_MERGE_AREAS = ["last", "each"]
 LEVEL_OF = {"discharge": "discharge_vph", "max_flow": "max_pre_breakdown_vph"}  # --level-of: the levels' base
 STEADY = ["env.flow_episode_jitter=0", "env.flow_segment_jitter=0"]  # --steady: a constant inflow
@@ -142,7 +139,7 @@ def cell_overrides(
     road: str, drivers: str, av_share: float, base_vph: float, factors: list[float], steady: bool = False
 ) -> list[str]:
     """The evaluation overrides of a cell, its levels at ``factors`` x ``base_vph`` (and free flow)."""
-    share = bottleneck_capacity.ROAD_MERGING_SHARE.get(road)  # the capacity's own split of the inflow
+    share = ROAD_MERGING_SHARE.get(road)  # the capacity's own split of the inflow
     return [
         f"scenario={SCENARIO}",
         f"road={road}",
@@ -184,15 +181,15 @@ def run(base: list[str], policy: str, params: dict, seeds: list[int], levels: li
     module = None
     if policy == "oracle":
         env = cfg.env
-        module = oracle_metering.oracle_module(
-            oracle_metering.OracleMeter(
+        module = oracle_module(
+            OracleMeter(
                 road=env.road_model,
                 speed_limit_mps=env.speed_limit_mps,
                 neighbour_range_m=env.neighbour_range_m,
                 **params,
             )
         )
-    rows = oracle_metering.episode_rows(cfg, module)
+    rows = episode_rows(cfg, module)
     return [
         {"policy": policy, "params": dict(params, merging=env_of) if policy == "oracle" else params, **r} for r in rows
     ]
@@ -295,9 +292,9 @@ def bounds(base: list[str], seeds: list[int], levels: list[str], cap: dict) -> d
     free_flow_s = env.road_model.merge_points[-1] / env.speed_limit_mps  # to the last merge: the exit's
     out = {}
     for lv in levels:
-        departures = delay_bound.episode_departures(env, lv, seeds)
+        departures = episode_departures(env, lv, seeds)
         out[lv] = {
-            key: statistics.fmean(delay_bound.queue_delay(d, cap[c], free_flow_s, env.episode_s) for d in departures)
+            key: statistics.fmean(queue_delay(d, cap[c], free_flow_s, env.episode_s) for d in departures)
             for key, c in (("discharge", "discharge_vph"), ("max_flow", "max_pre_breakdown_vph"))
         }
     free = run(base, "lc2013", {}, seeds, [level_name(FREE_FLOW)])

@@ -55,9 +55,7 @@ import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:  # this checkout's merge_rl, also when run as `python benchmarks/...`
-    sys.path.insert(0, str(ROOT))
+ROOT = Path(__file__).resolve().parents[1]  # the variants' processes run this checkout's merge_rl
 
 MOTORWAY_M = "24500112,24500113-AddedOnRampEdge,24500113,24500114-AddedOffRampEdge"
 MOTORWAY_RAMP = "119257908,119257909,24500113-AddedOnRampEdge,24500113,24500114-AddedOffRampEdge,24500114"

@@ -40,6 +40,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from merge_rl.analysis.runs import scalar
 from merge_rl.composition import compose
 from merge_rl.evaluation.evaluate import evaluate
 from merge_rl.stats import mean_ci95
@@ -194,8 +195,7 @@ def decisive(a) -> None:
     command_s = time.perf_counter() - t0
 
     def column(name):
-        path = run / "scalars" / f"{name}.csv"
-        return {int(f): float(v) for f, v in csv.reader(path.open())} if path.is_file() else {}
+        return {int(f): v for f, v in scalar(run, name)}
 
     wall, probe, decisive_share, entropy = (column(n) for n in ("wall_s", "probe_p_merge", "probe_decisive", "entropy"))
     rows = [

@@ -183,12 +183,16 @@ def measure_train(overrides: list[str], iterations: int) -> dict:
         if proc.returncode:
             raise RuntimeError(proc.stderr[-2000:])
 
-        def column(name):
-            rows = (run / "scalars" / f"{name}.csv").read_text().split()
-            return [float(r.split(",")[1]) for r in rows][1:]  # the first iteration starts the workers
+        try:
+            from merge_rl.analysis.runs import values
+        except ImportError:  # a --baseline checkout from before merge_rl.analysis: its CSV lines are step,value
 
-        collect, optimise = column("collect_s"), column("optimise_s")
-        wall_s = [float(r.split(",")[1]) for r in (run / "scalars" / "wall_s.csv").read_text().split()]
+            def values(run, name):
+                return [float(r.split(",")[1]) for r in (run / "scalars" / f"{name}.csv").read_text().split()]
+
+        # the first iteration starts the workers
+        collect, optimise = values(run, "collect_s")[1:], values(run, "optimise_s")[1:]
+        wall_s = values(run, "wall_s")
     phases = sum(collect) + sum(optimise)
     # wall-clock from the end of the first iteration to the end of the last: what a user waits for,
     # including what the loop does between the phases (checkpoints, validation, logging)

@@ -19,18 +19,12 @@ algorithm. Writes ``comparison.md`` and ``validation_curves.png`` into ``--out``
 from __future__ import annotations
 
 import argparse
-import csv
 import statistics
 from collections import defaultdict
 from pathlib import Path
 
+from merge_rl.analysis.runs import phase_median, read_results, scalar, values
 from merge_rl.stats import paired_comparison
-
-
-def scalars(run: Path, name: str) -> list[tuple[float, float]]:
-    """``(step, value)`` rows of one of the run's CSV scalars (empty when the run has none)."""
-    f = run / "scalars" / f"{name}.csv"
-    return [tuple(map(float, r.split(","))) for r in f.read_text().split()] if f.is_file() else []
 
 
 def run_row(
@@ -43,10 +37,10 @@ def run_row(
     validation_rules: dict[str, float],
     trained: str,
 ) -> dict:
-    val = scalars(run, "validation_mean_delay_s")
+    val = scalar(run, "validation_mean_delay_s")
     if not val:
         raise SystemExit(f"{run}: no validation_mean_delay_s scalars (train with logger.best_by=validation)")
-    wall = dict(scalars(run, "wall_s"))
+    wall = dict(scalar(run, "wall_s"))
     best_step, best = min(val, key=lambda r: r[1])
     row = {
         "algo": algo,
@@ -60,15 +54,11 @@ def run_row(
         first = next((s for s, v in val if v < delay), None)
         row[f"below_{rule}"] = (int(first), wall.get(first, float("nan")) / 60) if first is not None else None
     for name in ("entropy", "explained_variance"):
-        values = [v for _, v in scalars(run, name)]
-        row[name] = statistics.mean(values[-5:]) if values else float("nan")
+        logged = values(run, name)
+        row[name] = statistics.mean(logged[-5:]) if logged else float("nan")
     for name in ("optimise_s", "collect_s"):
-        values = [v for _, v in scalars(run, name)][1:]  # the first iteration starts the workers
-        row[name] = statistics.median(values) if values else float("nan")
-    rows = []
-    for path in (heldout, rules):
-        with path.open() as f:
-            rows.extend(csv.DictReader(f))
+        row[name] = phase_median(run, name)  # the first iteration starts the workers
+    rows = read_results([heldout, rules])
     for demand in demands:
         try:
             c = paired_comparison(rows, trained, demand=demand)
@@ -160,7 +150,7 @@ def main(argv=None) -> None:
     fig, ax = plt.subplots(figsize=(8, 4.5))
     colours = dict(zip(by_algo, plt.rcParams["axes.prop_cycle"].by_key()["color"]))
     for (algo, seed, run, _), r in zip(a.run, rows):
-        val = scalars(Path(run), "validation_mean_delay_s")
+        val = scalar(run, "validation_mean_delay_s")
         ax.plot(
             [s for s, _ in val],
             [v for _, v in val],

@@ -48,8 +48,8 @@ the rate is the arrival limit of a single inserting lane (SUMO's insertion at ``
 needs a larger gap than car-following at capacity), which is not the road's capacity.
 
 Each simulation runs in its own spawned process (libsumo allows one simulation per process), with
-the env's SUMO options (``merge_rl.envs.sumo_session.sumo_command``, restated here so that a
-measuring process does not import torch), ``--jobs`` at a time. Results go to
+the env's SUMO command line (``merge_rl.envs.sumo_session.sumo_command``, which imports without
+torch: a measuring process stays light), ``--jobs`` at a time. Results go to
 ``experiments/results/bottleneck_capacity.json``; CI runs the plumbing on a tiny budget
 (``tests/test_benchmarks.py``).
 """
@@ -68,23 +68,13 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
+# the inflow's split per case and road, shared with benchmarks/headroom.py's cells
+from merge_rl.analysis.capacity import CASES, merging_share
+
 DETECTOR_POS_M = 100.0  # E1 position on each lane of the exit edge, metres past its start (lane_drop: the merge point)
 LANE_END_M = 10.0  # "at the lane end": within this distance of the end of the ending lane ...
 WAITING_MPS = 0.5  # ... and slower than this (the env's stuck_distance_m / stuck_speed_mps)
-CASES = {  # name -> share of the demand entering on the ending lane
-    "merge": 0.5,  # both lanes feed the merge: the bottleneck capacity (ROAD_MERGING_SHARE where the road has one)
-    "continuing_lane_only": 0.0,  # contrast: one inserting lane, no merge (the insertion limit)
-}
 LEVELS = (0.8, 1.0, 1.2)
-# the share of a route's inflow on its merging lanes where the road's own differs from the lane drop's
-# half: the bottleneck's three merging entry lanes and one continuing lane take the inflow evenly, as
-# its preset says (conf/road/bottleneck.yaml) and as Flow feeds it
-ROAD_MERGING_SHARE = {"bottleneck": 0.75}
-
-
-def merging_share(road: str, case: str = "merge") -> float:
-    """The share of the inflow on the merging lanes in ``case`` on preset ``road``."""
-    return ROAD_MERGING_SHARE.get(road, CASES[case]) if case == "merge" else CASES[case]
 
 
 # the demand ramp (per lane of the exit edge): free flow, then steps from below any driver set's
@@ -135,38 +125,20 @@ def _exit_loops(road, work: Path) -> tuple[list[str], Path]:
 
 
 def _start_sumo(libsumo, road, routes: Path, additional: Path, ec, seed: int) -> None:
-    """The env's SUMO options (``merge_rl.envs.sumo_session.sumo_command``, restated: no torch here)."""
-    from merge_rl.scenario import sumo_binary
+    """The env's SUMO command line (:func:`merge_rl.envs.sumo_session.sumo_command`, which imports
+    without torch) with this run's routes, detectors and seed."""
+    from merge_rl.envs.sumo_session import SumoOptions, sumo_command
 
-    libsumo.start(
-        [
-            sumo_binary(),
-            "--net-file",
-            road.net_file,
-            "--route-files",
-            str(routes),
-            "--additional-files",
-            str(additional),
-            "--step-length",
-            str(ec.step_length_s),
-            "--time-to-teleport",
-            str(ec.time_to_teleport_s),
-            "--collision.mingap-factor",
-            "0",
-            "--collision.action",
-            getattr(ec.collision_action, "value", ec.collision_action),
-            "--collision.check-junctions",
-            "true",
-            "--no-step-log",
-            "true",
-            "--no-warnings",
-            "true",
-            "--duration-log.disable",
-            "true",
-            "--seed",
-            str(seed),
-        ]
+    opts = SumoOptions(
+        net_file=road.net_file,
+        step_length_s=ec.step_length_s,
+        time_to_teleport_s=ec.time_to_teleport_s,
+        collision_action=getattr(ec.collision_action, "value", ec.collision_action),
+        emergency_decel_mps2=ec.emergency_decel_mps2,
+        extra_args=tuple(ec.sumo_extra_args),
     )
+    command = [*sumo_command(opts), "--route-files", str(routes), "--additional-files", str(additional)]
+    libsumo.start([*command, "--seed", str(seed)])
 
 
 def measure_one(

@@ -30,11 +30,10 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))  # the preset of this checkout, whichever merge_rl is installed
+from merge_rl.scenario.drivers import DriversConfig, hdv_vtype_xml
+from merge_rl.scenario.network import PRESET_ROUTES, preset_network, sumo_binary
 
-from merge_rl.scenario.drivers import DriversConfig, hdv_vtype_xml  # noqa: E402
-from merge_rl.scenario.network import PRESET_ROUTES, preset_network, sumo_binary  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]  # this checkout's presets (conf/)
 
 STEP_S = 0.5
 HDV_MAX_SPEED_MPS = 25.0  # the env's speed_limit_mps, the humans' maxSpeed in every episode

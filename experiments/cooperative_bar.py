@@ -16,20 +16,12 @@ emergency brakes not above the best rule's.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import statistics
 from pathlib import Path
 
+from merge_rl.analysis.runs import read_results
 from merge_rl.stats import paired_comparison
-
-
-def read_rows(paths: list[Path]) -> list[dict]:
-    rows = []
-    for path in paths:
-        with path.open() as f:
-            rows.extend(csv.DictReader(f))
-    return rows
 
 
 def check(rows: list[dict], trained: str, demand: str, ratio: float) -> dict:
@@ -80,7 +72,7 @@ def main(argv=None) -> None:
     p.add_argument("--ratio", type=float, default=0.9)
     p.add_argument("--json", type=Path, default=None)
     a = p.parse_args(argv)
-    rows = read_rows(a.results)
+    rows = read_results(a.results)
     out = [check(rows, a.trained, d, a.ratio) for d in a.demand]
     print(
         f"| demand | seeds | best rule [s] | {a.trained} [s] | ratio | paired diff [s] (95% CI) | throughput vs best "

@@ -5,10 +5,10 @@
 
 Why: a score equal to a rule's can hide a policy that is that rule; this looks at the behaviour.
 The policy drives its own sampled rollouts on held-out seeds (``env.actions=cooperative``: 0 keep,
-1 merge, 2 keep and ease off, 3 merge and ease off); at every decision of every AV the script
-reads the actor's probabilities (``actor.get_dist``) and the AV's lane (ending = a lane that must
-merge: ego's merged flag 0) and distance to its merge point (``("agents","ego")[..., 1]`` x the
-road's approach length). Reported per lane and distance band (the last ending at the road's
+1 merge, 2 keep and ease off, 3 merge and ease off); at every decision of every AV the probe
+(:mod:`merge_rl.analysis.probes`) reads the actor's probabilities (``actor.get_dist``) and the AV's
+lane (ending = a lane that must merge: ego's merged flag 0) and distance to its merge point
+(``("agents","ego")[..., 1]`` x the road's approach length). Reported per lane and distance band (the last ending at the road's
 approach length): decisions, mean P(merge request) (actions 1 + 3; ending lane only),
 mean P(ease off) (actions 2 + 3), and the mean entropy over the legal actions. For a policy trained
 with ``env.merge_broadcast_m`` (a 4th ego feature: the merge area's mean speed), a second table:
@@ -23,33 +23,6 @@ from pathlib import Path
 BANDS_M = (0.0, 50.0, 100.0, 150.0, 200.0)  # band edges; the last band ends at the road's approach length
 BROADCAST_BANDS_MPS = (0.0, 10.0, 15.0, 20.0, 25.01)  # the merge area's mean speed
 UPSTREAM_M = 150.0
-
-
-def probe(actor, env, seeds):
-    """Per decision: ``(ending_lane, distance_m, p_merge, p_ease, entropy)`` tensors over ``seeds``, and the
-    road's approach length (``length_m``: the distance normaliser)."""
-    import torch
-    from torchrl.envs.utils import ExplorationType, set_exploration_type
-
-    out = {k: [] for k in ("ending", "distance", "p_merge", "p_ease", "entropy", "broadcast")}
-    length = env.config.road_model.approach_length_m
-    for seed in seeds:
-        env.set_seed(seed)
-        torch.manual_seed(seed)
-        with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
-            r = env.rollout(10_000, actor, break_when_any_done=True)
-            dist = actor.get_dist(r)
-        active = r["agents", "mask"]
-        probs = dist.probs
-        # on a lane that must merge (ego feature 2, the merged flag: a move over is legal on continuing lanes too)
-        out["ending"].append(r["agents", "ego"][..., 2][active] < 0.5)
-        out["distance"].append(r["agents", "ego"][..., 1][active] * length)
-        out["p_merge"].append((probs[..., 1] + probs[..., 3])[active])
-        out["p_ease"].append((probs[..., 2] + probs[..., 3])[active])
-        out["entropy"].append(dist.entropy()[active])
-        if r["agents", "ego"].shape[-1] > 3:  # env.merge_broadcast_m: the merge area's speed / limit
-            out["broadcast"].append(r["agents", "ego"][..., 3][active] * env.config.speed_limit_mps)
-    return {**{k: torch.cat(v) if v else None for k, v in out.items()}, "length_m": length}
 
 
 def broadcast_table(data) -> str:
@@ -100,6 +73,7 @@ def main(argv=None) -> None:
 
     import torch
 
+    from merge_rl.analysis.probes import cooperative, probe
     from merge_rl.envs import MergeEnv
     from merge_rl.training.checkpoints import checkpoint_config, resolve_checkpoint
     from merge_rl.training.policy import load_policy
@@ -116,7 +90,7 @@ def main(argv=None) -> None:
     env_cfg = dataclasses.replace(checkpoint_config(path).env, demand=a.demand, merge_hold_share=0.0)
     env = MergeEnv(env_cfg)
     try:
-        data = probe(load_policy(path, greedy=False, which=a.which), env, a.seeds)
+        data = cooperative(probe(load_policy(path, greedy=False, which=a.which), env, a.seeds))
         text = table(data) + ("" if data["broadcast"] is None else "\n\n" + broadcast_table(data))
     finally:
         env.close()

@@ -8,9 +8,9 @@ Why: the cooperative bar asks for a trained policy at <= 0.9x the best rule's me
 overloaded bottleneck the delay is set by how fast the merge discharges; no timing of merges or
 yields can beat the queue that the discharge rate implies. This script replays the exact
 departures of the evaluation's episodes (the env's episode seeds, ``merge_rl.scenario.demand``)
-through a FIFO point queue at the merge: each vehicle reaches it a free-flow time after its
-departure (the road's first merge point, from its furthest entry, at the speed limit) and is
-served at ``3600 / capacity`` s headways; its queueing delay is counted as the env's metric counts
+through a FIFO point queue at the merge (:mod:`merge_rl.analysis.bounds`): each vehicle reaches
+it a free-flow time after its departure (the road's first merge point, from its furthest entry, at
+the speed limit) and is served at ``3600 / capacity`` s headways; its queueing delay is counted as the env's metric counts
 delay: every vehicle due by the horizon, delay so far for those still queued at it. Reported per
 demand level and capacity: the mean queueing delay over the seeds, and what that implies for the bar.
 
@@ -25,55 +25,12 @@ from __future__ import annotations
 
 import argparse
 import csv
-import dataclasses
 import json
 import statistics
 from pathlib import Path
 
+from merge_rl.analysis.bounds import MEASURED_CAPACITY_VPH, capacity_for, episode_departures, queue_delay
 from merge_rl.composition import compose
-from merge_rl.envs.merge_env import demand_spec, episode_seed
-from merge_rl.scenario.demand import entry_shares, sample_departures
-
-MEASURED_CAPACITY_VPH = 2521.0  # experiments/results/bottleneck_capacity.json, LC2013 downstream of a queue
-
-
-def queue_delay(departures: list[float], capacity_vph: float, free_flow_s: float, horizon_s: float) -> float:
-    """Mean point-queue delay [s] at the merge of the vehicles due by ``horizon_s`` (delay so far at the horizon)."""
-    headway, free, delays = 3600.0 / capacity_vph, 0.0, []
-    for depart in departures:
-        arrive = depart + free_flow_s
-        start = max(arrive, free)
-        free = start + headway
-        delays.append(max(0.0, min(start, horizon_s) - min(arrive, horizon_s)))
-    return statistics.fmean(delays) if delays else 0.0
-
-
-def episode_departures(env, level: str, seeds: list[int]) -> list[list[float]]:
-    """Every vehicle's departure time [s] in the env's episode of each seed at demand ``level``."""
-    spec = demand_spec(dataclasses.replace(env, demand=level))  # the env's own episodes: its spec and seeds
-    shares = entry_shares(env.road_model.entry_lanes, env.road_model.route_shares, spec.merging_lane_share)
-    return [[t for t, _, _ in sample_departures(spec, episode_seed(s, 0), shares)] for s in seeds]
-
-
-def capacity_for(
-    target_s: float,
-    seeds_departures: list[list[float]],
-    free_flow_s: float,
-    horizon_s: float,
-    low: float,
-    high: float = 4000.0,
-) -> float:
-    """The smallest capacity [veh/h] whose mean queue delay is <= ``target_s`` (bisection)."""
-
-    def mean(c):
-        return statistics.fmean(queue_delay(d, c, free_flow_s, horizon_s) for d in seeds_departures)
-
-    if mean(low) <= target_s:
-        return low
-    for _ in range(40):
-        mid = (low + high) / 2
-        low, high = (low, mid) if mean(mid) <= target_s else (mid, high)
-    return high
 
 
 def best_rules(path: Path) -> dict[str, tuple[str, float]]:

@@ -45,7 +45,9 @@ import sys
 import time
 from pathlib import Path
 
-from torchrl.checkpoint import Checkpoint
+from merge_rl.analysis.probes import behaviour_row
+from merge_rl.analysis.probes import behaviour_table as _behaviour_table
+from merge_rl.analysis.runs import checkpoint_frames, checkpoints, latest_frames, phase_median, scalar
 
 #: the cooperative experiment as every algorithm trains it (its prior start, neighbour width and
 #: validation-seed checkpoint scores), the learning rate decaying linearly over each run's budget
@@ -99,19 +101,6 @@ def atomic_json(path: Path, data: dict) -> None:
     os.replace(tmp, path)
 
 
-def scalars(run: Path, name: str) -> list[tuple[float, float]]:
-    f = run / "scalars" / f"{name}.csv"
-    return [tuple(map(float, r.split(","))) for r in f.read_text().split()] if f.is_file() else []
-
-
-def latest_frames(run: Path) -> int:
-    folder = run / "checkpoints"
-    steps = (
-        [Checkpoint.manifest(p)["metadata"]["counters"]["frames"] for p in folder.iterdir()] if folder.is_dir() else []
-    )
-    return max(steps, default=0)
-
-
 def train(run: Path, overrides: list[str], seed: int, budget: int) -> None:
     """Train (or resume) ``run`` to ``budget`` frames; a resumed run keeps its stored config."""
     cmd = [sys.executable, "-m", "merge_rl.train"]
@@ -157,7 +146,7 @@ def run_one(name: str, overrides: list[str], seed: int, budget: int, a, phase: s
     train(run, overrides, seed, budget)
     train_s = time.time() - t0
     rows = score(run, a.selection_seeds, DEMANDS, run / "selection", a.eval_extra) if phase == "tune" else []
-    wall = scalars(run, "wall_s")
+    wall = scalar(run, "wall_s")
     data = {
         "name": name,
         "seed": seed,
@@ -165,9 +154,9 @@ def run_one(name: str, overrides: list[str], seed: int, budget: int, a, phase: s
         "budget": budget,
         "frames": latest_frames(run),
         "train_wall_s": wall[-1][1] if wall else train_s,
-        "optimise_s_median": statistics.median(v for _, v in scalars(run, "optimise_s")[1:] or [(0, float("nan"))]),
-        "collect_s_median": statistics.median(v for _, v in scalars(run, "collect_s")[1:] or [(0, float("nan"))]),
-        "validation_mean_delay_s": scalars(run, "validation_mean_delay_s"),
+        "optimise_s_median": phase_median(run, "optimise_s"),
+        "collect_s_median": phase_median(run, "collect_s"),
+        "validation_mean_delay_s": scalar(run, "validation_mean_delay_s"),
         "run_dir": str(run),
     }
     if rows:
@@ -261,7 +250,7 @@ def checkpoint_at(run: Path, wall_s: float) -> Path:
     among the checkpoints written by then (its first if none)."""
     from merge_rl.training.checkpoints import choose_checkpoint
 
-    wall = scalars(run, "wall_s")
+    wall = scalar(run, "wall_s")
     frames = max((int(step) for step, w in wall if w <= wall_s), default=0)
     return choose_checkpoint(run / "checkpoints", up_to=frames)[0]
 
@@ -289,7 +278,7 @@ def heldout(a) -> dict:
         equal_time = checkpoint_at(run, shortest)
         if entry.get("wall_clock_checkpoint") != str(equal_time):
             entry["wall_clock"] = score(equal_time, a.heldout_seeds, DEMANDS, run / "heldout_equal_time", a.eval_extra)
-            entry["wall_clock_frames"] = Checkpoint.manifest(equal_time)["metadata"]["counters"]["frames"]
+            entry["wall_clock_frames"] = checkpoint_frames(equal_time)
             entry["wall_clock_checkpoint"] = str(equal_time)
             atomic_json(cache, data)
     data["rules"] = heldout_rules(a)
@@ -334,11 +323,9 @@ def time_to_quality(a) -> str:
         run, entry = Path(r["run_dir"]), done.setdefault(path.stem, {"scored": {}})
         if "frames" in entry:
             continue
-        validation = dict(scalars(run, "validation_mean_delay_s"))
-        wall = dict(scalars(run, "wall_s"))
-        ckpts = sorted(
-            (Checkpoint.manifest(p)["metadata"]["counters"]["frames"], p) for p in (run / "checkpoints").iterdir()
-        )
+        validation = dict(scalar(run, "validation_mean_delay_s"))
+        wall = dict(scalar(run, "wall_s"))
+        ckpts = checkpoints(run)
         best = min(validation.values())
         candidates = [(f, p) for f, p in ckpts if validation.get(f, float("inf")) <= best * (1 + TTQ_MARGIN)]
         entry.update(frames=None, wall_s=None, candidates=len(candidates))
@@ -493,7 +480,7 @@ def ship(a) -> str:
                 rows = score(ckpt, a.selection_seeds, DEMANDS, Path(r["run_dir"]) / "ship", a.eval_extra)
                 scored[path.stem] = {
                     "checkpoint": str(ckpt),
-                    "frames": (Checkpoint.manifest(ckpt).get("metadata") or {}).get("counters", {}).get("frames", 0),
+                    "frames": checkpoint_frames(ckpt),
                     **{
                         d: statistics.fmean(float(x["mean_delay_s"]) for x in rows if x["demand"] == d) for d in DEMANDS
                     },
@@ -519,42 +506,24 @@ def ship(a) -> str:
 
 
 #: what each run's policy does, beside its score: P(merge request) on a lane that must merge, per
-#: distance band to its merge point [m], and P(ease off) per lane (cooperative_behaviour.py's probe)
-BEHAVIOUR_BANDS_M = ((0.0, 50.0), (50.0, 150.0), (150.0, float("inf")))
+#: distance band to its merge point (:data:`~merge_rl.analysis.probes.BEHAVIOUR_BANDS_M`), and P(ease
+#: off) per lane (:func:`merge_rl.analysis.probes.behaviour_row`, cooperative_behaviour.py's probe)
 BEHAVIOUR_SEEDS = (1000, 1001, 1002)
 
 
-def behaviour_row(data: dict) -> dict[str, float]:
-    """From a probe's per-decision tensors: mean P(merge request) of the AVs on an ending lane per
-    :data:`BEHAVIOUR_BANDS_M` band, mean P(ease off) on the ending and on the continuing lanes."""
-    ending, dist = data["ending"], data["distance"]
-    row = {}
-    for lo, hi in BEHAVIOUR_BANDS_M:
-        sel = ending & (dist >= lo) & (dist < hi)
-        row[f"p_merge_{lo:.0f}_{hi:.0f}"] = float(data["p_merge"][sel].mean()) if sel.any() else float("nan")
-    for lane, sel in (("ending", ending), ("continuing", ~ending)):
-        row[f"p_ease_{lane}"] = float(data["p_ease"][sel].mean()) if sel.any() else float("nan")
-    row["decisions"] = int(ending.numel())
-    return row
-
-
 def behaviour(a, phase: str) -> str:
-    """:func:`behaviour_row` of every ``phase`` run's chosen checkpoint (its own sampled rollouts at
-    high demand on :data:`BEHAVIOUR_SEEDS`), cached in ``behaviour_<phase>.json``; a markdown table."""
+    """:func:`~merge_rl.analysis.probes.behaviour_row` of every ``phase`` run's chosen checkpoint (its
+    own sampled rollouts at high demand on :data:`BEHAVIOUR_SEEDS`), cached in
+    ``behaviour_<phase>.json``; a markdown table."""
     import dataclasses
-    import importlib.util
 
     import torch
 
+    from merge_rl.analysis.probes import cooperative, probe
     from merge_rl.envs import MergeEnv
     from merge_rl.training.checkpoints import checkpoint_config, resolve_checkpoint
     from merge_rl.training.policy import load_policy
 
-    spec = importlib.util.spec_from_file_location(
-        "cooperative_behaviour", Path(__file__).with_name("cooperative_behaviour.py")
-    )
-    probe = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(probe)
     cache = a.out / f"behaviour_{phase}.json"
     rows = json.loads(cache.read_text()) if cache.is_file() else {}
     torch.set_num_threads(1)
@@ -564,7 +533,7 @@ def behaviour(a, phase: str) -> str:
         ckpt = resolve_checkpoint(json.loads(path.read_text())["run_dir"], "chosen")
         env = MergeEnv(dataclasses.replace(checkpoint_config(ckpt).env, demand="high", merge_hold_share=0.0))
         try:
-            rows[path.stem] = behaviour_row(probe.probe(load_policy(ckpt, greedy=False), env, BEHAVIOUR_SEEDS))
+            rows[path.stem] = behaviour_row(cooperative(probe(load_policy(ckpt, greedy=False), env, BEHAVIOUR_SEEDS)))
         finally:
             env.close()
         atomic_json(cache, rows)
@@ -572,22 +541,9 @@ def behaviour(a, phase: str) -> str:
 
 
 def behaviour_table(rows: dict) -> str:
-    """Markdown of :func:`behaviour_row`'s rows; a band where no AV of a run was left reads "none there"."""
-    bands = [f"{lo:.0f}-{hi:.0f} m".replace("-inf m", " m+") for lo, hi in BEHAVIOUR_BANDS_M]
-    lines = [
-        f"Each run's chosen checkpoint, its own sampled rollouts at high demand, seeds {list(BEHAVIOUR_SEEDS)}"
-        " (none there: no decision of the run in that band or lane).",
-        "",
-        "| run | " + " | ".join(f"P(merge) {b}" for b in bands) + " | P(ease off) ending | P(ease off) continuing |",
-        "|---|" + "---|" * (len(bands) + 2),
-    ]
-    for name, r in rows.items():
-        merge = [r[f"p_merge_{lo:.0f}_{hi:.0f}"] for lo, hi in BEHAVIOUR_BANDS_M]
-        ease = [r["p_ease_ending"], r["p_ease_continuing"]]
-        lines.append(
-            f"| {name} | " + " | ".join(f"{v:.3f}" if v == v else "none there" for v in [*merge, *ease]) + " |"
-        )
-    return "\n".join(lines) + "\n"
+    """Markdown of the behaviour rows on :data:`BEHAVIOUR_SEEDS`; a band where no AV of a run was left
+    reads "none there"."""
+    return _behaviour_table(rows, BEHAVIOUR_SEEDS)
 
 
 def main(argv=None) -> None:

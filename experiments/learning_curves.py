@@ -25,42 +25,32 @@ import numpy as np
 
 
 def read(run: Path, name: str) -> tuple[np.ndarray, np.ndarray]:
-    f = run / "scalars" / f"{name}.csv"
-    rows = [tuple(map(float, r.split(","))) for r in f.read_text().splitlines() if r] if f.is_file() else []
-    a = np.array(rows).reshape(-1, 2)
+    """``(steps, values)`` of one of the run's scalars as arrays (empty when the run has none)."""
+    from merge_rl.analysis.runs import scalar
+
+    a = np.array(scalar(run, name)).reshape(-1, 2)
     return a[:, 0], a[:, 1]
 
 
 def p_merge_within_d(checkpoint, overrides=(), seeds=(1000, 1001), which: str = "latest") -> float:
     """Mean P(merge) of ``checkpoint``'s policy on the right-lane decisions within d
     (``env.reward.merge_threshold_m``) of the merge point, on the states of a drive in which the
-    ``keep_lane`` rule drives and the policy is only asked: queues at the lane end, where the
-    action clearly matters and the policy's own rollouts rarely go."""
-    import torch
-    from torchrl.envs.utils import ExplorationType, set_exploration_type
-
+    ``keep_lane`` rule drives and the policy is only asked (:func:`merge_rl.analysis.probes.probe`,
+    ``states="keep_lane"``): queues at the lane end, where the action clearly matters and the
+    policy's own rollouts rarely go."""
+    from merge_rl.analysis.probes import probe, right_lane
     from merge_rl.composition import compose
     from merge_rl.envs import MergeEnv
-    from merge_rl.policies import make_rule_policy
     from merge_rl.training.policy import load_policy
 
     cfg = compose(list(overrides))
-    actor, driver = load_policy(checkpoint, greedy=False, which=which), make_rule_policy("keep_lane")
-    length, d = cfg.env.road_model.approach_length_m, cfg.env.reward.merge_threshold_m
-    env, p = MergeEnv(cfg.env), []
+    actor = load_policy(checkpoint, greedy=False, which=which)
+    env = MergeEnv(cfg.env)
     try:
-        for seed in seeds:
-            env.set_seed(seed)
-            torch.manual_seed(seed)
-            with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
-                r = actor(env.rollout(10_000, driver, break_when_any_done=True).exclude(("agents", "action")))
-                probs = actor.get_dist(r).probs
-            ego = r["agents", "ego"]  # [speed, distance / approach length, merged flag]
-            right = r["agents", "mask"] & r["agents", "action_mask"][..., 1] & (ego[..., 2] < 0.5)
-            p.append(probs[..., 1][right & (ego[..., 1] * length < d)])
+        p, _, distance = right_lane(probe(actor, env, seeds, "keep_lane"))
     finally:
         env.close()
-    p = torch.cat(p)
+    p = p[distance < cfg.env.reward.merge_threshold_m]
     return float(p.mean()) if len(p) else float("nan")
 
 

@@ -6,7 +6,8 @@
 The action does nothing once an AV is in the continuing lane (its only legal action is keep), so
 this script looks at right-lane decisions only (a legal merge request on a lane that must merge),
 on held-out seeds, read off the env's own TensorDicts (``("agents","ego")`` = [speed, distance /
-the road's approach length, merged flag], the actor's ``("agents","logits")``). Two sources of states:
+the road's approach length, merged flag], the actor's ``("agents","logits")``; the probe of
+:mod:`merge_rl.analysis.probes`). Two sources of states:
 
 * ``own``: the policy's own sampled rollouts (what training sees);
 * ``keep_lane``: states of a drive in which the AVs never merge (the ``keep_lane`` rule drives,
@@ -26,34 +27,10 @@ from pathlib import Path
 BANDS_M = (0.0, 25.0, 50.0, 100.0, 200.0, float("inf"))
 
 
-def probe(actor, env, seeds, states: str):
-    """``(p_merge, entropy, distance_m)`` of every right-lane decision over ``seeds``."""
-    import torch
-    from torchrl.envs.utils import ExplorationType, set_exploration_type
-
-    from merge_rl.policies import make_rule_policy
-
-    driver = actor if states == "own" else make_rule_policy("keep_lane")
-    length = env.config.road_model.approach_length_m
-    p_all, h_all, d_all = [], [], []
-    for seed in seeds:
-        env.set_seed(seed)
-        torch.manual_seed(seed)
-        with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
-            r = env.rollout(10_000, driver, break_when_any_done=True)
-            if states != "own":
-                r = actor(r.exclude(("agents", "action")))  # ask the policy on the rule's states
-        right = r["agents", "mask"] & r["agents", "action_mask"][..., 1] & (r["agents", "ego"][..., 2] < 0.5)
-        dist = actor.get_dist(r)
-        p_all.append(dist.probs[..., 1][right])
-        h_all.append(dist.entropy()[right])
-        d_all.append(r["agents", "ego"][..., 1][right] * length)
-    return torch.cat(p_all), torch.cat(h_all), torch.cat(d_all)
-
-
 def main() -> None:
     import torch
 
+    from merge_rl.analysis.probes import STATES, probe, right_lane
     from merge_rl.composition import compose
     from merge_rl.envs import MergeEnv
     from merge_rl.training.policy import load_policy
@@ -62,7 +39,7 @@ def main() -> None:
     parser.add_argument("checkpoints", nargs="+", help="run folders or checkpoint files")
     parser.add_argument("--seeds", type=int, nargs="+", default=[1000, 1001, 1002])
     parser.add_argument("--overrides", nargs="*", default=[], help="scenario overrides (default: the default config)")
-    parser.add_argument("--states", nargs="+", default=["own", "keep_lane"], choices=["own", "keep_lane"])
+    parser.add_argument("--states", nargs="+", default=list(STATES), choices=STATES)
     parser.add_argument("--out", default=None, help="also write the table to this markdown file")
     parser.add_argument(
         "--which",
@@ -86,7 +63,7 @@ def main() -> None:
     for ckpt in args.checkpoints:
         actor = load_policy(ckpt, greedy=False, which=args.which)
         for states in args.states:
-            p, h, dist = probe(actor, env, args.seeds, states)
+            p, h, dist = right_lane(probe(actor, env, args.seeds, states))
             cells = []
             for lo, hi in bands:
                 sel = (dist >= lo) & (dist < hi)

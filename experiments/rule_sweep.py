@@ -38,16 +38,12 @@ import statistics
 import time
 from pathlib import Path
 
+from merge_rl.analysis.rules import GRIDS  # rule -> parameter -> values
 from merge_rl.config import RuleConfig
 from merge_rl.evaluation.evaluate import compose_eval, make_jobs, run_job
 from merge_rl.stats import mean_ci95, paired_comparison
 
 SCENARIO = "cooperative"
-GRIDS: dict[str, dict[str, list[float]]] = {  # rule -> parameter -> values (each grid holds the default)
-    "zipper": {"zipper_m": [25, 50, 100, 150, 200, 300]},
-    "gap_acceptance": {"gap_headway_s": [0.5, 1.0, 1.5, 2.0, 3.0]},
-    "courtesy": {"courtesy_gap_m": [5, 10, 20], "courtesy_distance_m": [100, 150, 200, 300]},
-}
 LEVEL_KEYS = ("mean_delay_s", "throughput_vph", "merge_success_rate")  # means over seeds, per level
 COUNT_KEYS = ("collisions", "teleports", "emergency_brakes")  # sums over seeds, per level
 CRITERION = (

@@ -268,8 +268,7 @@ def test_policy_latency_times_both_policies_on_the_same_states(tmp_path):
 
 
 def test_delay_bound_queue_and_capacity_for_the_bar(tmp_path):
-    bound = script("experiments", "delay_bound")
-    capacity_for, queue_delay = bound.capacity_for, bound.queue_delay
+    from merge_rl.analysis.bounds import capacity_for, queue_delay
 
     # three vehicles 1 s apart into a 1,800 veh/h (2 s) server, 10 s away: queued 0, 1 and 2 s
     assert queue_delay([0.0, 1.0, 2.0], 1800.0, 10.0, 300.0) == 1.0
@@ -738,7 +737,9 @@ def test_fair_comparison_rescores_the_equal_wall_clock_checkpoint_when_a_shorter
     monkeypatch.setattr(fc, "checkpoint_at", lambda run, wall_s: run / f"{wall_s:.0f}")
     for name in ("p", "m"):
         (tmp_path / name / "checkpoints").mkdir(parents=True)
-    monkeypatch.setattr(fc.Checkpoint, "manifest", lambda p: {"metadata": {"counters": {"frames": 1}}})
+    from torchrl.checkpoint import Checkpoint  # what merge_rl.analysis.runs reads a checkpoint's steps from
+
+    monkeypatch.setattr(Checkpoint, "manifest", lambda p: {"metadata": {"counters": {"frames": 1}}})
     a = argparse.Namespace(out=out, runs=tmp_path / "runs", heldout_seeds=[1000], eval_extra=[])
     fc.heldout(a)
     assert scored == []  # alone, its own time: the cached rows stand
