@@ -2,7 +2,9 @@
 nothing: the evaluation rows (every column) equal the reference recorded by the code that hard-wired
 that road (``tests/data/lane_drop_reference.json``: every policy at seeds 1000-1001, medium and high
 demand; the ``trained`` rows are those of the shipped checkpoint, re-recorded when it is replaced,
-with every rule's row asserted unchanged). The smoke-training scalars (single-worker smoke runs, 480 steps) equal the reference recorded
+with every rule's row asserted unchanged; merge success and the vehicles standing at the stop line count
+the whole standing queue and the vehicles waiting to enter a merging lane as not merged, and the
+collisions are split by where SUMO saw them). The smoke-training scalars (single-worker smoke runs, 480 steps) equal the reference recorded
 by the current learner: a change of the learner that moves them is re-recorded on purpose with
 ``python tests/test_lane_drop_identity.py --record-smoke``, and says in its commit what moved."""
 

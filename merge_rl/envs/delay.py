@@ -84,6 +84,11 @@ class DelayLedger:
         """Due vehicles not inserted yet."""
         return len(self._waiting)
 
+    @property
+    def waiting_ids(self) -> set[str]:
+        """The due vehicles not inserted yet (read only)."""
+        return self._waiting
+
     def total(self, t: float) -> float:
         """Summed delay of every vehicle due at the last :meth:`advance` (to ``t``) [s]."""
         return self._fixed + len(self._waiting) * t - self._waiting_sched

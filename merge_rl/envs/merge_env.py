@@ -65,6 +65,7 @@ from merge_rl.envs.sumo_session import (
     SumoSession,
 )
 from merge_rl.scenario import AV_PREFIX, DemandSpec, write_routes
+from merge_rl.scenario.demand import departure_lanes
 from merge_rl.scenario.road import LANE_COLUMNS
 
 _COL = {name: i for i, name in enumerate(LANE_COLUMNS)}
@@ -76,6 +77,8 @@ DEFAULT_LANE_CHANGE_MODE = 1621  # SUMO's default (LC2013 decides)
 # off merging lanes, where routes split or lanes lead off them: SUMO's strategic changes (to keep the
 # route, e.g. onto an off-ramp) unless a TraCI request says otherwise; requests keep safety gaps
 ROUTE_LANE_CHANGE_MODE = 513
+
+QUEUE_GAP_M = 15.0  # the longest front-to-front spacing of two vehicles standing in one queue [m]
 
 METRICS = (
     "sim_time",  # simulation time at the end of the step [s]
@@ -89,13 +92,18 @@ METRICS = (
     "teleports",  # vehicles teleported by SUMO (jams)
     "merges",  # vehicles inserted on a merging lane that reached a continuing one
     "merge_failures",  # vehicles inserted on a merging lane that vanished (teleport/collision) before merging
-    "stuck",  # vehicles on a merging lane currently halted within env.stuck_distance_m of its merge point
+    # vehicles on merging lanes in the standing queue at their stop line: halted, the first within
+    # env.stuck_distance_m of the line (a lane end, or a junction's stop line), each next within QUEUE_GAP_M
+    "stuck",
     "overflow",  # AVs that found no free slot (left to SUMO's LC2013)
     "mean_speed",  # mean speed over the vehicles in the network [m/s]
     "av_collisions",  # AVs among the colliding vehicles
     "delay",  # delay accrued during the step by every due vehicle, waiting ones included [s] (envs/delay.py)
     "due",  # vehicles whose scheduled departure passed during the step
     "waiting",  # due vehicles not inserted yet (a jammed entry)
+    "waiting_to_merge",  # of those, the ones that would enter on a lane that must merge (never got on: not merged)
+    "lane_collisions",  # SUMO's collisions on a lane (rear-end, lane change), from its collision list
+    "junction_collisions",  # SUMO's collisions inside a junction (--collision.check-junctions)
     *(f"reward_{term}" for term in rewards.TERMS),  # each weighted reward term, summed over the acting agents
 )
 
@@ -244,10 +252,15 @@ class MergeEnv(EnvBase):
         route = self.route_file(seed)
         session.reset(route, seed)
         schedule = scheduled_departures(route)
+        entries = departure_lanes(route)
         if not self.config.route_file:
             route.unlink(missing_ok=True)  # SUMO has read it; a user's own file stays
         self.slots.reset()
         self.episode = _Episode(self.n_slots, seed, DelayLedger(schedule))
+        lanes = self.road.lanes
+        self.episode.merging_entries = frozenset(
+            v for v, lane in entries.items() if lane in lanes and lanes[lane].merging
+        )
         return self._zero_reset.clone()
 
     def close(self, *, raise_if_closed: bool = True) -> None:
@@ -367,6 +380,7 @@ class MergeEnv(EnvBase):
             lane=lanes[:, _COL["lateral"]].astype(np.int64),
             merging=lanes[:, _COL["merging"]] > 0,
             merge_s=lanes[:, _COL["merge_s"]],
+            stop_s=lanes[:, _COL["stop_s"]],
             change=np.where(
                 lanes[:, _COL["merging"]] > 0, lanes[:, _COL["merge_dir"]], lanes[:, _COL["move_dir"]]
             ).astype(np.int64),
@@ -382,6 +396,10 @@ class MergeEnv(EnvBase):
             if i is not None and road.merging[i]:
                 ep.right_unmerged.add(vid)
         merges = failures = 0
+        for vid in ev.teleported:  # a teleport is not a merge, wherever SUMO puts the vehicle back
+            if vid in ep.right_unmerged:
+                ep.right_unmerged.discard(vid)
+                failures += 1
         for vid in list(ep.right_unmerged):
             i = road.index.get(vid)
             if i is None or not road.merging[i]:
@@ -547,8 +565,11 @@ class MergeEnv(EnvBase):
         """The packed ``metrics`` vector of the step (names in :data:`METRICS`)."""
         cfg, ep = self.config, self.episode
         travel = sum(ev.arrive_times[v] - ep.depart_time.pop(v, ev.arrive_times[v]) for v in ev.arrived)
-        x, speed = road.x, road.speed
-        stuck = road.merging & (x >= road.merge_s - cfg.stuck_distance_m) & (speed < cfg.stuck_speed_mps)
+        speed = road.speed
+        stuck = standing_queue(road, cfg.stuck_speed_mps, cfg.stuck_distance_m)
+        waiting = ep.delay.waiting_ids
+        waiting_to_merge = sum(1 for v in waiting if v in ep.merging_entries)
+        junction = sum(1 for c in ev.collisions if c[0] == "junction")
         V = len(road.ids)
         return np.array(
             (
@@ -563,17 +584,40 @@ class MergeEnv(EnvBase):
                 len(ev.teleported),
                 merges,
                 failures,
-                int(stuck.sum()),
+                stuck,
                 overflow,
                 float(speed.sum()) / max(V, 1),
                 sum(1 for v in ev.colliding if v.startswith(AV_PREFIX)),
                 counts.delay_s,
                 counts.due,
                 counts.waiting,
+                waiting_to_merge,
+                len(ev.collisions) - junction,
+                junction,
                 *reward_sums,
             ),
             np.float32,
         )
+
+
+def standing_queue(road: "_Road", halted_mps: float, near_m: float) -> int:
+    """Vehicles on merging lanes standing in a queue at their stop line, wherever the line is (a lane's end,
+    or the stop line of the junction a lane joins through): per lane, the halted vehicle nearest the line
+    within ``near_m`` of it, and every halted one behind it within :data:`QUEUE_GAP_M` of the one ahead."""
+    halted = np.flatnonzero(road.merging & (road.speed < halted_mps))
+    if halted.size == 0:
+        return 0
+    n = 0
+    for key in set(zip(road.lane[halted].tolist(), road.stop_s[halted].tolist())):
+        on = halted[(road.lane[halted] == key[0]) & (road.stop_s[halted] == key[1])]
+        xs = np.sort(road.x[on])[::-1]
+        if xs[0] < key[1] - near_m:
+            continue
+        k = 1
+        while k < len(xs) and xs[k - 1] - xs[k] <= QUEUE_GAP_M:
+            k += 1
+        n += k
+    return n
 
 
 class _StepCounts(NamedTuple):
@@ -598,6 +642,7 @@ class _Road(NamedTuple):
     lane: np.ndarray  # lateral lane, 0 = the rightmost
     merging: np.ndarray  # bool: on a lane that must merge
     merge_s: np.ndarray  # the merge point its lane drives toward [m]
+    stop_s: np.ndarray  # merging lanes: the line its unmerged vehicles queue at [m] (Road.stop_s)
     change: np.ndarray  # the lane change of a merge (merging lanes) or a move over (others); 0: none
     adjacent: np.ndarray  # the lateral lane its leader / follower view calls adjacent
     av: np.ndarray  # bool
@@ -616,6 +661,7 @@ class _Episode:
         self.overflow: set[str] = set()  # AVs that found no slot (left to SUMO)
         self.route_kept: set[str] = set()  # AVs off merging lanes that keep their route themselves
         self.right_unmerged: set[str] = set()  # vehicles on the ending lane, not merged yet
+        self.merging_entries: frozenset[str] = frozenset()  # vehicles scheduled to enter on a merging lane
         self.depart_time: dict[str, float] = {}
         self.delay = delay or DelayLedger({})  # every due vehicle's delay (envs/delay.py)
         self.road: _Road | None = None  # the latest read of every vehicle on the road

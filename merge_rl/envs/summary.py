@@ -9,7 +9,9 @@ import torch
 from merge_rl.envs.merge_env import METRICS, metrics_dict
 
 SUMMARY_KEYS = (
-    "merge_success_rate",  # merged / (merged + failed + stuck at the lane end when the episode ends)
+    # merged / (merged + failed + standing at the stop line + waiting to enter a merging lane, at the end);
+    # a vehicle that never gets onto the road it must merge into is not merged
+    "merge_success_rate",
     "collisions_per_1000_veh",
     "emergency_brakes_per_1000_veh",
     "mean_speed_mps",  # vehicle-weighted over the episode
@@ -25,6 +27,9 @@ SUMMARY_KEYS = (
     "vehicles_arrived",
     "collisions",  # counts behind the per-1000 rates
     "emergency_brakes",
+    "lane_collisions",  # the collisions by where SUMO saw them: on a lane, inside a junction
+    "junction_collisions",
+    "waiting_to_merge_at_end",  # vehicles due on a merging entry lane but never inserted, at the end
 )
 HEADLINE_KEYS = SUMMARY_KEYS[:7]  # the headline metrics and the delay, in table order
 
@@ -37,10 +42,11 @@ def episode_summary(metrics: torch.Tensor, episode_s: float) -> dict[str, float]
     arrived = m["arrived"].sum().item()
     merged, failed = m["merges"].sum().item(), m["merge_failures"].sum().item()
     stuck = m["stuck"][-1].item() if len(m["stuck"]) else 0.0
+    waiting = m["waiting_to_merge"][-1].item() if len(m["waiting_to_merge"]) else 0.0
     veh = m["vehicles"].sum().item()
     per_1000 = 1000.0 / max(departed, 1.0)
     return {
-        "merge_success_rate": merged / max(merged + failed + stuck, 1.0),
+        "merge_success_rate": merged / max(merged + failed + stuck + waiting, 1.0),
         "collisions_per_1000_veh": m["collisions"].sum().item() * per_1000,
         "emergency_brakes_per_1000_veh": m["emergency_brakes"].sum().item() * per_1000,
         "mean_speed_mps": (m["mean_speed"] * m["vehicles"]).sum().item() / max(veh, 1.0),
@@ -54,4 +60,7 @@ def episode_summary(metrics: torch.Tensor, episode_s: float) -> dict[str, float]
         "vehicles_arrived": arrived,
         "collisions": m["collisions"].sum().item(),
         "emergency_brakes": m["emergency_brakes"].sum().item(),
+        "lane_collisions": m["lane_collisions"].sum().item(),
+        "junction_collisions": m["junction_collisions"].sum().item(),
+        "waiting_to_merge_at_end": waiting,
     }

@@ -123,3 +123,20 @@ def write_routes(
     path = Path(path)
     path.write_text("\n".join(lines) + "\n")
     return path
+
+
+def departure_lanes(route_file: str | Path) -> dict[str, str]:
+    """``{vehicle id: the lane id it enters on}`` of a route file's ``<vehicle>`` elements with a numeric
+    ``departLane`` (the first edge of its route, named or embedded); others are left out."""
+    import xml.etree.ElementTree as ET
+
+    root = ET.parse(route_file).getroot()
+    routes = {r.get("id"): r.get("edges", "").split() for r in root.iter("route") if r.get("id")}
+    out = {}
+    for el in root.iter("vehicle"):
+        lane = el.get("departLane", "")
+        inner = el.find("route")
+        edges = inner.get("edges", "").split() if inner is not None else routes.get(el.get("route"), [])
+        if lane.isdigit() and edges:
+            out[el.get("id")] = f"{edges[0]}_{lane}"
+    return out
