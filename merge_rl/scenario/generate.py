@@ -12,7 +12,8 @@ network like a user's (nothing here tells the env what the road is):
 - an acceleration lane that *ends* (no onward connection) or that *joins* the lane beside it at a
   priority junction through a *minor* link (``state="m"``), as netconvert draws many real ramps;
 - merge sections of 50-400 m, speed limits 20-33 m/s, curves (a constant heading change along the
-  road, radius 400 m and up), junction radii of 0-12 m, lanes spread from the right or the centre;
+  road, radius 400 m and up), junction radii of 0-12 m, lanes 3.0-3.75 m wide spread from the right or
+  the centre;
 - an exit after the merge (an exit lane leading only to an off-ramp, so the routes split) on some.
 
 :func:`generate_road` returns a :class:`GeneratedRoad`: the ``.net.xml`` (cached by its XML, as the
@@ -85,6 +86,7 @@ def _draw(rng: np.random.Generator) -> dict:
         "curve_left": bool(rng.random() < 0.5),
         "junction_radius_m": float(rng.choice([0.0, 0.0, 4.0, 8.0, 12.0])),
         "spread": "center" if rng.random() < 0.3 else "right",
+        "lane_width_m": round(float(rng.uniform(3.0, 3.75)), 2),
         "exit": bool(rng.random() < 0.3),
     }
     if layout == "lane_drop":
@@ -95,6 +97,8 @@ def _draw(rng: np.random.Generator) -> dict:
         f["ramp_lanes"] = 2 if rng.random() < 0.3 else 1
         f["ramp_m"] = round(float(rng.uniform(150.0, 350.0)), 0)
         f["accel_end"] = "joins" if rng.random() < 0.5 else "ends"
+        if layout == "junction":  # no acceleration lane
+            del f["accel_end"]
     return f
 
 
@@ -103,10 +107,10 @@ def _node(i: str, xy, radius: float | None = None, kind: str = "priority") -> st
     return f'  <node id="{i}" x="{xy[0]}" y="{xy[1]}" type="{kind}"{r}/>'
 
 
-def _edge(i, a, b, lanes, speed, priority, spread, shape) -> str:
+def _edge_xml(i, a, b, lanes, speed, priority, spread, shape, width=3.2) -> str:
     return (
         f'  <edge id="{i}" from="{a}" to="{b}" numLanes="{lanes}" speed="{speed}" priority="{priority}" '
-        f'spreadType="{spread}" shape="{shape}"/>'
+        f'spreadType="{spread}" width="{width}" shape="{shape}"/>'
     )
 
 
@@ -119,6 +123,11 @@ def road_xml(f: dict) -> tuple[dict[str, str], list[list[str]]]:
     k = 0.0 if f["curve_radius_m"] is None else (1 if f["curve_left"] else -1) / f["curve_radius_m"]
     path = _Path(k, 0.0)
     v, n, rad, spread = f["speed_mps"], f["through_lanes"], f["junction_radius_m"], f["spread"]
+    width = f.get("lane_width_m", 3.2)
+
+    def _edge(*args) -> str:  # every edge of the road with its drawn lane width
+        return _edge_xml(*args, width=width)
+
     nodes, edges, conns = [], [], []
     main: list[str] = []  # the motorway's edges, entry to the end of the merge
     ramp: list[str] = []
