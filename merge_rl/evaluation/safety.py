@@ -208,10 +208,10 @@ def run_cases(cases: Sequence[Case], discharge: float) -> list[dict]:
     return [run_case(c, discharge) for c in cases]
 
 
-def _discharge_or_refusal(road_seed: int) -> tuple[float | None, str]:
+def _discharge_or_refusal(road_seed: int, episode_s: float, warmup_s: float) -> tuple[float | None, str]:
     torch.set_num_threads(1)
     try:
-        return discharge_vph(road_seed), ""
+        return discharge_vph(road_seed, episode_s, warmup_s), ""
     except (RoadError, ConfigError) as exc:
         return None, str(exc)
 
@@ -223,14 +223,16 @@ def safety_suite(
     workers: int = 2,
     shipped: Sequence[str] | None = None,
     progress: Callable[[dict], None] | None = None,
+    discharge_s: tuple[float, float] = (300.0, 150.0),
 ) -> tuple[list[dict], list[dict]]:
     """``(rows, refusals)`` of the suite on ``roads`` (generated road seeds): one row per case (see
-    :data:`ROW_KEYS`), one refusal ``{"road", "reason"}`` per road the project cannot control."""
+    :data:`ROW_KEYS`), one refusal ``{"road", "reason"}`` per road the project cannot control;
+    ``discharge_s``: the discharge measurement's horizon and warm-up [s]."""
     policies = suite_policies(shipped)
     rows: list[dict] = []
     refusals: list[dict] = []
     with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
-        measured = {pool.submit(_discharge_or_refusal, r): r for r in roads}
+        measured = {pool.submit(_discharge_or_refusal, r, *discharge_s): r for r in roads}
         cases = {}
         for fut in as_completed(measured):
             r = measured[fut]
