@@ -128,8 +128,11 @@ def random_legal(td):
     """Merge with probability 1/2 where legal, else keep: the reference's random actions."""
     import torch
 
+    from merge_rl.actions import ACTION_SETS, IDLE
+
+    merge = ACTION_SETS["merge"].index("merge")  # the merge request of both built-in sets
     legal = td["agents", "action_mask"]
-    td["agents", "action"] = ((torch.rand(legal.shape[:-1]) < 0.5) & legal[..., 1]).long()
+    td["agents", "action"] = torch.where((torch.rand(legal.shape[:-1]) < 0.5) & legal[..., merge], merge, IDLE)
     return td
 
 

@@ -4,13 +4,13 @@
                                                 [--which chosen|latest|best] [--out table.md]
 
 Why: a score equal to a rule's can hide a policy that is that rule; this looks at the behaviour.
-The policy drives its own sampled rollouts on held-out seeds (``env.actions=cooperative``: 0 keep,
-1 merge, 2 keep and ease off, 3 merge and ease off); at every decision of every AV the probe
+The policy drives its own sampled rollouts on held-out seeds (``env.actions=cooperative``: keep,
+merge, keep and ease off, merge and ease off); at every decision of every AV the probe
 (:mod:`merge_rl.analysis.probes`) reads the actor's probabilities (``actor.get_dist``) and the AV's
 lane (ending = a lane that must merge: ego's merged flag 0) and distance to its merge point
-(``("agents","ego")[..., 1]`` x the road's approach length). Reported per lane and distance band (the last ending at the road's
-approach length): decisions, mean P(merge request) (actions 1 + 3; ending lane only),
-mean P(ease off) (actions 2 + 3), and the mean entropy over the legal actions. For a policy trained
+(the ego's distance feature x the road's approach length). Reported per lane and distance band (the last ending at the road's
+approach length): decisions, mean P(merge request) (its lane-change actions; ending lane only),
+mean P(ease off) (its ease-off actions), and the mean entropy over the legal actions. For a policy trained
 with ``env.merge_broadcast_m`` (a 4th ego feature: the merge area's mean speed), a second table:
 P(ease off) per lane at least 150 m upstream, by the broadcast speed: whether the policy reads it.
 """

@@ -7,8 +7,9 @@ dataclasses, i.e. once, before any SUMO or worker process starts. Every failure 
 
 It imports only the project's leaves: its errors (:mod:`merge_rl.errors`), the bounds from the road
 and the machine (:mod:`merge_rl.limits`), the road read from its network (:mod:`merge_rl.scenario.road`,
-sumolib), the checks of user-supplied route files (:mod:`merge_rl.scenario.files`) and the registered
-observations (:mod:`merge_rl.envs.observation`, numpy); nothing that imports torch, TorchRL or SUMO.
+sumolib), the checks of user-supplied route files (:mod:`merge_rl.scenario.files`), the registered
+observations (:mod:`merge_rl.observation_registry`) and action sets (:mod:`merge_rl.actions`, numpy);
+nothing that imports torch, TorchRL or SUMO.
 The registered rules are read when an evaluation config is validated.
 """
 
@@ -26,6 +27,7 @@ from typing import Any, Optional
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
+from merge_rl.actions import ACTION_SETS
 from merge_rl.errors import ConfigError, TrainingError  # noqa: F401 - re-exported: merge_rl.config.ConfigError
 from merge_rl.limits import check_collector, check_env, check_local_workers, check_training
 from merge_rl.observation_registry import OBSERVATIONS
@@ -49,8 +51,16 @@ class Control(str, Enum):
 
 
 class ActionSet(str, Enum):
+    """The command line's names of the registered action sets (:data:`merge_rl.actions.ACTION_SETS`:
+    the actions themselves); a set registered in code is usable from the command line with one line here."""
+
     merge = "merge"  # the paper's: keep lane / request a merge (only right-lane AVs have a choice)
     cooperative = "cooperative"  # lane intent x longitudinal intent (cruise / ease off): every AV acts
+
+
+_unregistered = sorted({a.value for a in ActionSet} - set(ACTION_SETS))
+if _unregistered:
+    raise ImportError(f"merge_rl.config.ActionSet names action sets that merge_rl.actions lacks: {_unregistered}")
 
 
 class CollectorBackend(str, Enum):
@@ -272,8 +282,8 @@ class EnvConfig:
 
     backend: Backend = Backend.libsumo
     control: Control = Control.rl
-    # merge: the paper's binary action and local observation; cooperative: (keep | merge) x (cruise |
-    # ease off), leader/follower observation in both lanes (envs/merge_env.py, envs/observation.py)
+    # a registered action set (merge_rl.actions.ACTION_SETS): merge, the paper's binary action (with the local
+    # observation); cooperative: (keep | merge) x (cruise | ease off), with the leader/follower observation
     actions: ActionSet = ActionSet.merge
     # a registered observation (merge_rl.observation_registry.OBSERVATIONS): local, the paper's K nearest within
     # range; leader_follower, the leader and follower in the own and the adjacent lane (scenario=cooperative)
@@ -405,7 +415,12 @@ class EnvConfig:
             f"must be 0 (off) or a length within the approach (0, {L:g}] m",
             self.merge_broadcast_m,
         )
-        _one_of(f"{prefix}.actions", self.actions, ActionSet)
+        _check(
+            getattr(self.actions, "value", self.actions) in ACTION_SETS,
+            f"{prefix}.actions",
+            f"must be one of {sorted(ACTION_SETS)} (registered action sets)",
+            self.actions,
+        )
         _check(
             self.observation in OBSERVATIONS,
             f"{prefix}.observation",

@@ -16,6 +16,18 @@ from typing import Callable, Union
 EGO_DIM = 3  # the paper's local view: speed, distance to the merge point, merged flag
 NEIGHBOUR_DIM = 4  # per neighbour: dx, dv, dlane, is_av
 
+#: ``("agents","ego")`` columns: speed / speed limit, distance to the merge point / approach length,
+#: merged flag (1 on a lane that need not merge); with ``env.merge_broadcast_m`` > 0 the env appends
+#: the merge area's mean speed / speed limit (column EGO_DIM)
+EGO_SPEED, EGO_DISTANCE, EGO_MERGED = range(EGO_DIM)
+EGO_BROADCAST = EGO_DIM
+#: ``("agents","neighbours")`` features: dx (or the bumper gap) / range, (v_j - v_i) / speed limit,
+#: lane_j - lane_i, is_av
+NB_DX, NB_DV, NB_DLANE, NB_AV = range(NEIGHBOUR_DIM)
+#: the neighbour rows of the leader / follower view, in order (``merge_rl.envs.observation.leader_follower_view``)
+LEADER_FOLLOWER = ("own_leader", "own_follower", "adjacent_leader", "adjacent_follower")
+ADJACENT_LEADER = LEADER_FOLLOWER.index("adjacent_leader")
+
 
 @dataclass(frozen=True)
 class Observation:

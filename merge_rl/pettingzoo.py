@@ -48,6 +48,7 @@ except ImportError as e:  # an optional extra: say which
     raise ImportError(f"merge_rl.pettingzoo needs the pettingzoo extra: pip install -e '.[pettingzoo]' ({e})") from e
 
 import merge_rl
+from merge_rl.actions import IDLE
 from merge_rl.envs.merge_env import MergeEnv, metrics_dict
 from merge_rl.scenario import AV_PREFIX
 
@@ -284,7 +285,7 @@ class MergeParallelEnv(ParallelEnv):
 
     def _empty_observation(self) -> dict[str, np.ndarray]:
         zero = self.env.observation_spec.zero()
-        zero["agents", "action_mask"][:, 0] = True  # keep: the only action of an empty slot
+        zero["agents", "action_mask"][:, IDLE] = True  # keep: the only action of an empty slot
         return {k: v[0] for k, v in self._rows(zero).items()}
 
     def _metrics(self, nxt: TensorDictBase) -> dict[str, float]:

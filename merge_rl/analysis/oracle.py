@@ -17,7 +17,8 @@ from merge_rl.envs import MergeEnv
 from merge_rl.envs.observation import MERGE_AREA_DOWNSTREAM_M
 from merge_rl.envs.summary import episode_summary
 from merge_rl.evaluation.evaluate import make_jobs, run_job
-from merge_rl.policies.rules import ADJACENT_LEADER
+from merge_rl.observation_registry import ADJACENT_LEADER, EGO_DISTANCE, EGO_MERGED, EGO_SPEED, NB_DLANE, NB_DX
+from merge_rl.policies.rules import COOPERATIVE, MOVE_OVER, act
 from merge_rl.scenario.road import Road
 
 AREAS = ("first", "last", "each")  # which merge points' areas trigger the easing off (OracleMeter)
@@ -113,24 +114,32 @@ class OracleMeter(nn.Module):
     def forward(
         self, ego: torch.Tensor, neighbours: torch.Tensor, neighbour_mask: torch.Tensor, action_mask: torch.Tensor
     ) -> torch.Tensor:
-        ending = ego[..., 2] < 0.5  # ego feature 2: in the continuing lane (merged)
-        merge = ending & (ego[..., 1] <= self.zipper)  # ego feature 1: distance to the merge / approach length
+        ending = ego[..., EGO_MERGED] < 0.5  # not in a continuing lane (merged) yet
+        merge = ending & (ego[..., EGO_DISTANCE] <= self.zipper)  # distance to the merge / approach length
         # the move-over courtesy (the courtesy rule's trigger): a continuing-lane AV near the merge with a
         # merger just ahead in the adjacent lane leaves the lane it comes into, where the road has a lane
         # to move to (the env makes the move over legal there only)
         lead = neighbours[..., ADJACENT_LEADER, :]
-        alongside = neighbour_mask[..., ADJACENT_LEADER] & (lead[..., 0] >= 0) & (lead[..., 0] <= self.move_over_gap)
-        move = ~ending & alongside & (lead[..., 2] != 0) & (ego[..., 1] <= self.move_over) & action_mask[..., 1]
+        alongside = (
+            neighbour_mask[..., ADJACENT_LEADER] & (lead[..., NB_DX] >= 0) & (lead[..., NB_DX] <= self.move_over_gap)
+        )
+        move = (
+            ~ending
+            & alongside
+            & (lead[..., NB_DLANE] != 0)
+            & (ego[..., EGO_DISTANCE] <= self.move_over)
+            & action_mask[..., MOVE_OVER]
+        )
         move &= self.move_over > 0
         if self.areas == "first":
             speed = self.merge_area_speed()
             slow = speed is not None and speed < self.trigger_mps
-            upstream = (ego[..., 1] >= self.upstream) & slow
+            upstream = (ego[..., EGO_DISTANCE] >= self.upstream) & slow
         else:
             upstream = self.upstream_of_slow(ego.shape[0])
         ease = upstream & (ending if self.lanes == "ending" else torch.ones_like(ending))
-        ease &= ego[..., 0] > self.hold
-        return (merge | move).long() + 2 * ease.long()  # 0 keep, 1 change lane, 2 keep + ease off, 3 both
+        ease &= ego[..., EGO_SPEED] > self.hold
+        return act(COOPERATIVE, merge | move, ease)  # keep, change lane, keep + ease off, or both
 
 
 def oracle_module(oracle: OracleMeter) -> TensorDictModule:

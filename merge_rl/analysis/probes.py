@@ -11,8 +11,9 @@ a policy trained with ``env.merge_broadcast_m``, the merge area's broadcast mean
 
 Read off it: :func:`right_lane` (the merge action set: P(merge) and entropy of the legal merge
 requests on an ending lane; ``experiments/merge_probability.py``, ``experiments/learning_curves.py``),
-:func:`cooperative` (the cooperative action set: P(merge request) = actions 1 + 3, P(ease off) =
-actions 2 + 3; ``experiments/cooperative_behaviour.py``) and :func:`behaviour_row` (the latter per
+:func:`cooperative` (the cooperative action set: P(merge request) = the sum over its lane-change
+actions, P(ease off) = the sum over its ease-off actions (:mod:`merge_rl.actions`);
+``experiments/cooperative_behaviour.py``) and :func:`behaviour_row` (the latter per
 distance band, one row per run: ``experiments/fair_comparison.py behaviour``).
 """
 
@@ -20,10 +21,18 @@ from __future__ import annotations
 
 import torch
 
-#: ``("agents","ego")`` columns: speed / limit, distance to the merge point / approach length, merged flag,
-#: (with ``env.merge_broadcast_m``) the merge area's mean speed / limit
-DISTANCE, MERGED, BROADCAST = 1, 2, 3
+from merge_rl.actions import ACTION_SETS
+from merge_rl.observation_registry import EGO_BROADCAST as BROADCAST
+from merge_rl.observation_registry import EGO_DISTANCE as DISTANCE
+from merge_rl.observation_registry import EGO_MERGED as MERGED
+
 STATES = ("own", "keep_lane")
+MERGE_SET, COOPERATIVE_SET = ACTION_SETS["merge"], ACTION_SETS["cooperative"]
+
+
+def probability(probs: torch.Tensor, actions) -> torch.Tensor:
+    """``probs[..., a]`` summed over the indices ``actions``, in their order."""
+    return sum(probs[..., a] for a in actions)
 
 
 def probe(actor, env, seeds, states: str = "own") -> dict:
@@ -39,6 +48,7 @@ def probe(actor, env, seeds, states: str = "own") -> dict:
         raise ValueError(f"states must be one of {STATES}, got {states!r}")
     driver = actor if states == "own" else make_rule_policy("keep_lane")
     length = env.config.road_model.approach_length_m
+    change = env.action_set.change_actions[0]  # its mask column: where the lane change is legal
     out = {k: [] for k in ("ending", "merge_legal", "distance", "probs", "entropy", "broadcast")}
     for seed in seeds:
         env.set_seed(seed)
@@ -51,7 +61,7 @@ def probe(actor, env, seeds, states: str = "own") -> dict:
         active, ego = r["agents", "mask"], r["agents", "ego"]
         # on a lane that must merge (the merged flag: a move over is legal on continuing lanes too)
         out["ending"].append(ego[..., MERGED][active] < 0.5)
-        out["merge_legal"].append(r["agents", "action_mask"][..., 1][active])
+        out["merge_legal"].append(r["agents", "action_mask"][..., change][active])
         out["distance"].append(ego[..., DISTANCE][active] * length)
         out["probs"].append(dist.probs[active])
         out["entropy"].append(dist.entropy()[active])
@@ -62,21 +72,21 @@ def probe(actor, env, seeds, states: str = "own") -> dict:
 
 def right_lane(data: dict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """``(p_merge, entropy, distance_m)`` of the probe's legal merge requests on an ending lane (the
-    merge action set: action 1 requests the merge)."""
+    merge action set: its lane change requests the merge)."""
     sel = data["ending"] & data["merge_legal"]
-    return data["probs"][:, 1][sel], data["entropy"][sel], data["distance"][sel]
+    return probability(data["probs"], MERGE_SET.change_actions)[sel], data["entropy"][sel], data["distance"][sel]
 
 
 def cooperative(data: dict) -> dict:
-    """The probe in the cooperative action set's terms (0 keep, 1 merge, 2 keep and ease off, 3
-    merge and ease off): ``ending``, ``distance``, ``p_merge`` (1 + 3), ``p_ease`` (2 + 3),
-    ``entropy``, ``broadcast`` per decision and ``length_m``."""
+    """The probe in the cooperative action set's terms (keep, merge, keep and ease off, merge and
+    ease off): ``ending``, ``distance``, ``p_merge`` (its lane-change actions), ``p_ease`` (its
+    ease-off actions), ``entropy``, ``broadcast`` per decision and ``length_m``."""
     probs = data["probs"]
     keep = ("ending", "distance", "entropy", "broadcast", "length_m")
     return {
         **{k: data[k] for k in keep},
-        "p_merge": probs[:, 1] + probs[:, 3],
-        "p_ease": probs[:, 2] + probs[:, 3],
+        "p_merge": probability(probs, COOPERATIVE_SET.change_actions),
+        "p_ease": probability(probs, COOPERATIVE_SET.ease_actions),
     }
 
 

@@ -7,16 +7,18 @@ holds a slot of ``("agents", ...)``. Its action (``env.actions``):
 - ``merge`` (the paper's): 0 keep lane / 1 request a merge toward the lane that continues (left
   or right, as the road says), executed by SUMO's lane-change model with safety gaps (lane-change
   mode 512); only AVs on a lane that must merge, with a lane beside it to merge into, have a choice.
-- ``cooperative``: :data:`COOPERATIVE_ACTIONS`, a lane intent (keep / change) times a longitudinal
-  intent (cruise: SUMO's car following / ease off: slow down at ``env.ease_off_decel_mps2`` over
-  the decision, through SUMO's safe speed control, so SUMO still prevents collisions); every AV
-  has a choice. The lane change is the merge on a merging lane and, on a continuing lane beside
+- ``cooperative``: a lane intent (keep / change) times a longitudinal intent (cruise: SUMO's car
+  following / ease off: slow down at ``env.ease_off_decel_mps2`` over the decision, through SUMO's
+  safe speed control, so SUMO still prevents collisions); every AV has a choice. The lane change is the merge on a merging lane and, on a continuing lane beside
   one that merges, the *move over* away from it (where the road has a lane there; SUMO changes
   only when it is safe), the courtesy that LC2013's drivers show and mode 512 switches off. The
   observation is the leader and follower in the own and the adjacent lane
   (:func:`~merge_rl.envs.observation.leader_follower_view`). With ``env.control=lc2013`` SUMO's
   LC2013 makes every AV lane change and the lane intent is ignored, but the ease-off intent still
   acts (the ``lc2013`` rule never eases off; an oracle that meters on top of LC2013 does).
+
+The sets are data (:mod:`merge_rl.actions`): each action's lane and longitudinal intent and its
+mask rule; the step and the action mask read them, so a registered set needs no line here.
 
 Keys:
 
@@ -50,10 +52,11 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from merge_rl.config import ActionSet, Backend, CollisionAction, Control, EnvConfig
+from merge_rl.actions import IDLE, action_set
+from merge_rl.config import Backend, CollisionAction, Control, EnvConfig
 from merge_rl.envs import reward as rewards
 from merge_rl.envs.delay import DelayLedger, scheduled_departures
-from merge_rl.envs.observation import OBSERVATIONS, LocalView, ObservationParams, merge_area_speed
+from merge_rl.envs.observation import EGO_SPEED, OBSERVATIONS, LocalView, ObservationParams, merge_area_speed
 from merge_rl.envs.slots import SlotTable
 from merge_rl.envs.sumo_session import (
     VAR_LANE_ID,
@@ -70,8 +73,6 @@ from merge_rl.scenario.road import LANE_COLUMNS
 
 _COL = {name: i for i, name in enumerate(LANE_COLUMNS)}
 
-MERGE_ACTIONS = ("keep", "merge")
-COOPERATIVE_ACTIONS = ("keep", "merge", "keep_ease_off", "merge_ease_off")  # index = lane + 2 * ease
 RL_LANE_CHANGE_MODE = 512  # no own lane-change decisions; TraCI requests respect safety gaps
 DEFAULT_LANE_CHANGE_MODE = 1621  # SUMO's default (LC2013 decides)
 # off merging lanes, where routes split or lanes lead off them: SUMO's strategic changes (to keep the
@@ -157,8 +158,11 @@ class MergeEnv(EnvBase):
             approach_length_m=self.road.approach_length_m,
         )
         self.demand = demand_spec(cfg)
-        self.cooperative = ActionSet(cfg.actions) == ActionSet.cooperative
-        self.actions = COOPERATIVE_ACTIONS if self.cooperative else MERGE_ACTIONS
+        self.action_set = acts = action_set(cfg.actions)  # env.actions: a registered set
+        self.actions = acts.names
+        self._changes, self._eases = acts.changes_lane, acts.eases_off  # indexed by the action
+        self._any_ease = bool(acts.eases_off.any())  # else: the env never controls a speed
+        self._always, self._with_change = acts.always_legal, acts.legal_with_lane_change
         obs = OBSERVATIONS[cfg.observation]  # env.observation: a registered one
         self.base_ego_dim, self.neighbour_dim = obs.ego_dim, obs.neighbour_dim
         self.ego_dim = obs.ego_dim + (cfg.merge_broadcast_m > 0)  # + the merge area's speed, broadcast
@@ -206,7 +210,7 @@ class MergeEnv(EnvBase):
         )
         self._zero_reset = self.observation_spec.zero()
         self._zero_reset.update(self.full_done_spec.zero())
-        self._zero_reset["agents", "action_mask"][:, 0] = True  # keep lane (and cruise) is always legal
+        self._zero_reset["agents", "action_mask"][:, IDLE] = True  # keep lane (and cruise) is always legal
 
     # -- lifecycle -----------------------------------------------------------------------
     def _set_seed(self, seed: int | None) -> None:
@@ -275,17 +279,17 @@ class MergeEnv(EnvBase):
     # -- step ----------------------------------------------------------------------------
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         cfg, session = self.config, self.session
-        if self._rl or self.cooperative:  # under env.control=lc2013 only the ease-off intent acts
+        if self._rl or self._any_ease:  # under env.control=lc2013 only the ease-off intent acts
             action = tensordict.get(("agents", "action")).numpy()
             ep = self.episode
-            legal, change = ep.merge_legal, ep.change_dir
+            legal, change = ep.change_legal, ep.change_dir
             for slot, vid in self.slots.occupied():
                 a = int(action[slot])
-                if self._rl and a % 2 == 1 and legal[slot]:  # a merge (or move-over) request; illegal: ignored
+                if self._rl and self._changes[a] and legal[slot]:  # a merge (or move-over) request; illegal: ignored
                     session.request_lane_change(vid, int(change[slot]), cfg.action_interval_s)
-                if not self.cooperative:
+                if not self._any_ease:
                     continue
-                if a >= 2:  # ease off: slow down smoothly over the decision interval
+                if self._eases[a]:  # ease off: slow down smoothly over the decision interval
                     target = max(0.0, ep.speed[slot] - cfg.ease_off_decel_mps2 * cfg.action_interval_s)
                     session.slow_down(vid, target, cfg.action_interval_s)
                     ep.easing.add(vid)
@@ -479,7 +483,8 @@ class MergeEnv(EnvBase):
             "target_gaps": np.zeros((N, 2), np.float32),
             "action_mask": np.zeros((N, len(self.actions)), bool),
         }
-        out["action_mask"][:, 0] = True  # keep lane: always legal (the only action of an empty slot)
+        out["action_mask"][:, IDLE] = True  # keep lane: always legal (the only action of an empty slot)
+        change_legal = np.zeros(N, bool)
         n = len(nxt)
         if n:
             sl = [s for s, _ in nxt]
@@ -492,20 +497,19 @@ class MergeEnv(EnvBase):
             out["neighbour_mask"][sl] = view.neighbour_mask[:n]
             out["mask"][sl] = True
             out["target_gaps"][sl] = view.target_gaps[:n]
-            self.episode.speed[sl] = view.ego[:n, 0] * self.config.speed_limit_mps
+            self.episode.speed[sl] = view.ego[:n, EGO_SPEED] * self.config.speed_limit_mps
             change = road.change[row_vehicles[:n]]
             self.episode.change_dir[sl] = change
             # a merge request only from a merging lane with a lane to merge into (and, for a held AV,
-            # within its hold distance); with the cooperative set, a move over where the road has one
+            # within its hold distance); with a move-over set (cooperative), a move over where the road has one
             merging = ~view.merged[:n]
             legal = merging & (change != 0) & (view.distance_m[:n] <= self.episode.hold_m[sl])
-            if self.cooperative:
+            if self.action_set.move_over:
                 legal |= ~merging & (change != 0)
-            out["action_mask"][sl, 1] = legal
-            if self.cooperative:  # ease off: always legal; merge while easing off: as a merge
-                out["action_mask"][sl, 2] = True
-                out["action_mask"][sl, 3] = legal
-        self.episode.merge_legal = out["action_mask"][:, 1].copy()
+            change_legal[sl] = legal
+            # each action by its mask rule: always, or where the lane change is legal
+            out["action_mask"][sl] = self._always | (self._with_change & legal[:, None])
+        self.episode.change_legal = change_legal
         return out
 
     def _count_step(self, now: float) -> "_StepCounts":
@@ -652,8 +656,8 @@ class _Episode:
     """Per-episode bookkeeping, kept out of ``EnvBase.__setattr__`` (costly on the hot path)."""
 
     def __init__(self, n_slots: int, seed: int = 0, delay: DelayLedger | None = None) -> None:
-        self.change_dir = np.zeros(n_slots, np.int64)  # the lane change of each slot's action 1 (+1 left, -1 right)
-        self.merge_legal = np.zeros(n_slots, bool)  # the last observation's action_mask[:, 1]
+        self.change_dir = np.zeros(n_slots, np.int64)  # each slot's lane change (+1 left, -1 right)
+        self.change_legal = np.zeros(n_slots, bool)  # the last observation's lane-change legality
         self.speed = np.zeros(n_slots)  # speed of each slot's AV at the last step [m/s]
         self.easing: set[str] = set()  # AVs whose speed the env controls (cooperative: easing off)
         self.hold_m = np.full(n_slots, np.inf)  # a merge is legal within this distance of the merge point

@@ -30,6 +30,14 @@ import numpy as np
 
 from merge_rl.observation_registry import (  # noqa: F401 - re-exported: register here, read by the config
     EGO_DIM,
+    EGO_DISTANCE,
+    EGO_MERGED,
+    EGO_SPEED,
+    LEADER_FOLLOWER,
+    NB_AV,
+    NB_DLANE,
+    NB_DV,
+    NB_DX,
     NEIGHBOUR_DIM,
     OBSERVATIONS,
     Observation,
@@ -93,9 +101,9 @@ def local_view(
     xa, va, la = x[agents], speed[agents], lane[agents]
     dist = np.maximum(merge_v[agents] - xa, 0.0)
     merged = merged_v[agents]
-    ego[:, 0] = va / p.speed_limit_mps
-    ego[:, 1] = np.minimum(dist / p.approach_length_m, 1.0)
-    ego[:, 2] = merged
+    ego[:, EGO_SPEED] = va / p.speed_limit_mps
+    ego[:, EGO_DISTANCE] = np.minimum(dist / p.approach_length_m, 1.0)
+    ego[:, EGO_MERGED] = merged
 
     dx = x[None, :] - xa[:, None]  # [A, V]
     adx = np.abs(dx)
@@ -112,10 +120,10 @@ def local_view(
     valid = np.isfinite(key[rows, order])
     nmask[:, :k] = valid
     feats = nb[:, :k]
-    feats[..., 0] = dx[rows, order] / p.neighbour_range_m
-    feats[..., 1] = (speed[order] - va[:, None]) / p.speed_limit_mps
-    feats[..., 2] = lane[order] - la[:, None]
-    feats[..., 3] = np.asarray(is_av, bool)[order]
+    feats[..., NB_DX] = dx[rows, order] / p.neighbour_range_m
+    feats[..., NB_DV] = (speed[order] - va[:, None]) / p.speed_limit_mps
+    feats[..., NB_DLANE] = lane[order] - la[:, None]
+    feats[..., NB_AV] = np.asarray(is_av, bool)[order]
     feats[~valid] = 0.0
 
     if with_gaps:  # in the lane a merge targets (own lane once merged)
@@ -170,9 +178,6 @@ def _gaps(dx, target, agents, speed, v_ego, vehicle_length_m: float = 5.0, cap_s
     return np.minimum(out, cap_s, out=out)
 
 
-LEADER_FOLLOWER = ("own_leader", "own_follower", "adjacent_leader", "adjacent_follower")
-
-
 def leader_follower_view(
     x,
     speed,
@@ -217,9 +222,9 @@ def leader_follower_view(
         j = key.argmin(1)
         found = np.isfinite(key[rows, j])
         gap = np.where(ahead, dx[rows, j] - vehicle_length_m, dx[rows, j] + vehicle_length_m)
-        nb[:, k, 0] = np.where(found, gap / p.neighbour_range_m, 0.0)
-        nb[:, k, 1] = np.where(found, (speed[j] - va) / p.speed_limit_mps, 0.0)
-        nb[:, k, 2] = np.where(found, lane[j] - la, 0)
-        nb[:, k, 3] = np.where(found, np.asarray(is_av, bool)[j], False)
+        nb[:, k, NB_DX] = np.where(found, gap / p.neighbour_range_m, 0.0)
+        nb[:, k, NB_DV] = np.where(found, (speed[j] - va) / p.speed_limit_mps, 0.0)
+        nb[:, k, NB_DLANE] = np.where(found, lane[j] - la, 0)
+        nb[:, k, NB_AV] = np.where(found, np.asarray(is_av, bool)[j], False)
         nmask[:, k] = found
     return dataclasses.replace(view, neighbours=nb, neighbour_mask=nmask)

@@ -1,12 +1,13 @@
 """Rule policies as TensorDict modules that act through the same env as the learned policy.
 
-Each writes ``("agents","action")`` [*B, N] (0 keep lane, 1 request a merge toward the lane that
-continues; with ``env.actions=cooperative`` also 2 keep and ease off, 3 change lane and ease off,
-where the change is a move over on a continuing lane) from the env's TensorDict, so every
-baseline is scored by the same env and metrics code on any road. The merging rules act only on
-AVs that still have to merge (ego feature 2, the merged flag, is 0). ``lc2013`` is not a
-module-level rule: it hands the AVs back to SUMO's own lane-change model through the env option
-``env.control=lc2013`` (its registered ``env_overrides``); its module only fills the action key.
+Each writes ``("agents","action")`` [*B, N] (an index of :mod:`merge_rl.actions`' sets: keep lane,
+request a merge toward the lane that continues; with ``env.actions=cooperative`` also keep and ease
+off, change lane and ease off, where the change is a move over on a continuing lane) from the env's
+TensorDict, so every baseline is scored by the same env and metrics code on any road. A rule of
+both sets decides with the merge set's actions, which open the cooperative set in the same order.
+The merging rules act only on AVs that still have to merge (the ego's merged flag is 0). ``lc2013``
+is not a module-level rule: it hands the AVs back to SUMO's own lane-change model through the env
+option ``env.control=lc2013`` (its registered ``env_overrides``); its module only fills the action key.
 Each rule is registered here (:mod:`merge_rl.policies.registry`), in the evaluation's table order.
 """
 
@@ -16,6 +17,14 @@ import torch
 from tensordict.nn import TensorDictModule
 from torch import nn
 
+from merge_rl.actions import ACTION_SETS, IDLE
+from merge_rl.observation_registry import (  # noqa: F401 - ADJACENT_LEADER: re-exported for the oracle
+    ADJACENT_LEADER,
+    EGO_DISTANCE,
+    EGO_MERGED,
+    NB_DLANE,
+    NB_DX,
+)
 from merge_rl.policies.registry import RULES, register  # noqa: F401 - RULES: re-exported for the config
 
 MASK = ("agents", "mask")
@@ -25,21 +34,32 @@ NEIGHBOURS = ("agents", "neighbours")
 NEIGHBOUR_MASK = ("agents", "neighbour_mask")
 ACTION = ("agents", "action")
 ACTION_MASK = ("agents", "action_mask")
-ADJACENT_LEADER = 2  # row of the leader in the adjacent lane (observation.LEADER_FOLLOWER)
+#: ``table[change, ease_off]`` -> the action index: of the sets every rule acts in, and of the cooperative set
+BOTH_SETS = ACTION_SETS["merge"].table
+COOPERATIVE = ACTION_SETS["cooperative"].table
+MOVE_OVER = ACTION_SETS["cooperative"].index("merge")  # the lane change: a move over on a continuing lane
+
+
+def act(table, change: torch.Tensor, ease_off: torch.Tensor | None = None) -> torch.Tensor:
+    """The action index (int64) of the lane intent ``change`` and the longitudinal intent ``ease_off``
+    (bool tensors; none: cruise) in an action set's ``table``."""
+    if ease_off is None:
+        ease_off = torch.zeros_like(change)
+    return torch.from_numpy(table)[change.long(), ease_off.long()]
 
 
 class KeepLane(nn.Module):
     def forward(self, mask: torch.Tensor) -> torch.Tensor:
-        return torch.zeros(mask.shape, dtype=torch.long)
+        return torch.full(mask.shape, IDLE, dtype=torch.long)
 
 
 def _unmerged(ego: torch.Tensor) -> torch.Tensor:
-    return ego[..., 2] < 0.5
+    return ego[..., EGO_MERGED] < 0.5
 
 
 class AlwaysMerge(nn.Module):
     def forward(self, ego: torch.Tensor) -> torch.Tensor:
-        return _unmerged(ego).long()
+        return act(BOTH_SETS, _unmerged(ego))
 
 
 class RandomLane(nn.Module):
@@ -50,7 +70,7 @@ class RandomLane(nn.Module):
         self.p, self.generator = p, generator
 
     def forward(self, mask: torch.Tensor) -> torch.Tensor:
-        return (torch.rand(mask.shape, generator=self.generator) < self.p).long()
+        return act(BOTH_SETS, torch.rand(mask.shape, generator=self.generator) < self.p)
 
 
 class GapAcceptance(nn.Module):
@@ -61,7 +81,7 @@ class GapAcceptance(nn.Module):
         self.headway_s = headway_s
 
     def forward(self, gaps: torch.Tensor, ego: torch.Tensor) -> torch.Tensor:
-        return ((gaps > self.headway_s).all(-1) & _unmerged(ego)).long()
+        return act(BOTH_SETS, (gaps > self.headway_s).all(-1) & _unmerged(ego))
 
 
 class Zipper(nn.Module):
@@ -69,10 +89,10 @@ class Zipper(nn.Module):
 
     def __init__(self, zipper_m: float = 100.0, approach_length_m: float = 300.0) -> None:
         super().__init__()
-        self.threshold = zipper_m / approach_length_m  # ego[..., 1] is distance / approach length
+        self.threshold = zipper_m / approach_length_m  # the ego's distance feature is distance / approach length
 
     def forward(self, ego: torch.Tensor) -> torch.Tensor:
-        return ((ego[..., 1] <= self.threshold) & _unmerged(ego)).long()
+        return act(BOTH_SETS, (ego[..., EGO_DISTANCE] <= self.threshold) & _unmerged(ego))
 
 
 class Courtesy(nn.Module):
@@ -89,18 +109,19 @@ class Courtesy(nn.Module):
         neighbour_range_m: float = 100.0,
     ) -> None:
         super().__init__()
-        self.gap = gap_m / neighbour_range_m  # neighbour feature 0 is the gap / range
+        self.gap = gap_m / neighbour_range_m  # the neighbour's dx feature is the gap / range
         self.distance = distance_m / approach_length_m
 
     def forward(
         self, ego: torch.Tensor, neighbours: torch.Tensor, neighbour_mask: torch.Tensor, action_mask: torch.Tensor
     ) -> torch.Tensor:
-        merged = ego[..., 2] > 0.5
+        merged = ego[..., EGO_MERGED] > 0.5
         lead = neighbours[..., ADJACENT_LEADER, :]
-        alongside = neighbour_mask[..., ADJACENT_LEADER] & (lead[..., 0] >= 0) & (lead[..., 0] <= self.gap)
-        yield_ = merged & alongside & (lead[..., 2] != 0) & (ego[..., 1] <= self.distance)
-        move_over = yield_ & action_mask[..., 1]  # 3: move over and ease off; 2: ease off
-        return torch.where(merged, 2 * yield_.long() + move_over.long(), torch.ones_like(ego[..., 0], dtype=torch.long))
+        alongside = neighbour_mask[..., ADJACENT_LEADER] & (lead[..., NB_DX] >= 0) & (lead[..., NB_DX] <= self.gap)
+        yield_ = merged & alongside & (lead[..., NB_DLANE] != 0) & (ego[..., EGO_DISTANCE] <= self.distance)
+        move_over = yield_ & action_mask[..., MOVE_OVER]  # where the move over is legal
+        # unmerged: merge; merged: ease off while yielding, moving over as well where it may
+        return act(COOPERATIVE, ~merged | move_over, yield_)
 
 
 def _module(net: nn.Module, *in_keys) -> TensorDictModule:

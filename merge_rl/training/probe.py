@@ -9,7 +9,7 @@ of their merge point. Training logs, after every update, the policy's mean P(mer
 (``probe_p_merge``; 0.5 for the untrained uniform policy, 1.0 for ``always_merge``), the share of
 those decisions with P(merge) >= 0.9 (``probe_decisive``) and their mean entropy (``probe_entropy``),
 so that the time to a decisive policy reads off any run's scalars. For the merge action set only
-(with ``env.actions=cooperative`` action 1 also means "move over").
+(with ``env.actions=cooperative`` the merge request also means "move over").
 """
 
 from __future__ import annotations
@@ -18,10 +18,13 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from merge_rl.actions import ACTION_SETS
 from merge_rl.models.actor import ACTION_MASK_KEY
+from merge_rl.observation_registry import EGO_DISTANCE as DISTANCE
+from merge_rl.observation_registry import EGO_MERGED as MERGED
 
-#: ``("agents","ego")`` columns: speed, distance to the merge point / approach length, merged flag
-DISTANCE, MERGED = 1, 2
+#: the merge request of the merge action set (the probe's action)
+MERGE = ACTION_SETS["merge"].index("merge")
 #: P(merge) from which a probe decision counts as decisive
 DECISIVE = 0.9
 
@@ -31,7 +34,7 @@ def merge_decisions(td: TensorDictBase, approach_length_m: float, within_m: floa
     ego = td.get(("agents", "ego"))
     return (
         td.get(("agents", "mask"))
-        & td.get(ACTION_MASK_KEY)[..., 1]
+        & td.get(ACTION_MASK_KEY)[..., MERGE]
         & (ego[..., MERGED] < 0.5)
         & (ego[..., DISTANCE] * approach_length_m <= within_m)
     )
@@ -65,7 +68,7 @@ def merge_probe(actor, states: TensorDictBase | None) -> dict[str, float]:
         return {}
     select = states.get(("agents", "probe"))
     dist = actor.get_dist(states.select(*actor.in_keys, strict=False))
-    p_merge = dist.probs[..., 1][select]
+    p_merge = dist.probs[..., MERGE][select]
     return {
         "probe_p_merge": float(p_merge.mean()),
         "probe_decisive": float((p_merge >= DECISIVE).float().mean()),

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 import torch
 
+from merge_rl.actions import ACTION_SETS
 from merge_rl.composition import compose
 from merge_rl.config import ConfigError
 from merge_rl.envs import metrics_dict, reward
-from merge_rl.envs.merge_env import COOPERATIVE_ACTIONS
 from merge_rl.envs.observation import EGO_DIM, ObservationParams, leader_follower_view, merge_area_speed
 from merge_rl.evaluation.evaluate import make_policy
 
@@ -26,7 +26,7 @@ def _constant(action: int):
 
 def test_masks_every_av_chooses_ease_off_and_only_the_ending_lane_may_merge(make_env):
     env = make_env(COOP)
-    assert env.action_spec["agents", "action"].space.n == len(COOPERATIVE_ACTIONS) == 4
+    assert env.action_spec["agents", "action"].space.n == ACTION_SETS["cooperative"].n_actions == 4
     env.set_seed(2)
     r = env.rollout(60, _constant(0), break_when_any_done=False)
     mask, legal, ego = r["agents", "mask"], r["agents", "action_mask"], r["agents", "ego"]
