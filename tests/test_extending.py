@@ -1,5 +1,6 @@
 """Each extension point takes one registration (docs/extending.md): a toy of each, registered here
-in the test file, runs end to end on SUMO: a rule, a reward term, an observation, a road preset."""
+in the test file, runs end to end on SUMO: a rule, a reward term, an observation, a road preset,
+an action set."""
 
 from __future__ import annotations
 
@@ -13,7 +14,9 @@ from merge_rl.composition import compose
 from merge_rl.envs import observation as observations
 from merge_rl.envs import reward
 from merge_rl.evaluation.evaluate import evaluate
+from merge_rl.observation_registry import EGO_DISTANCE, EGO_MERGED, EGO_SPEED
 from merge_rl.policies import RULES, register
+from merge_rl.policies.rules import BOTH_SETS, act
 
 
 class LateMerge(torch.nn.Module):
@@ -24,7 +27,7 @@ class LateMerge(torch.nn.Module):
         self.fraction = fraction
 
     def forward(self, ego: torch.Tensor) -> torch.Tensor:
-        return ((ego[..., 1] <= self.fraction) & (ego[..., 2] < 0.5)).long()
+        return act(BOTH_SETS, (ego[..., EGO_DISTANCE] <= self.fraction) & (ego[..., EGO_MERGED] < 0.5))
 
 
 @pytest.fixture
@@ -112,7 +115,7 @@ def test_a_registered_observation_is_what_the_env_emits(toy_observation):
         env.close()
     mask = r["agents", "mask"]
     assert mask.sum() > 20 and not r["agents", "neighbour_mask"].any()
-    assert (r["agents", "ego"][mask][:, 0] > 0).all()  # the ego features are still there
+    assert (r["agents", "ego"][mask][:, EGO_SPEED] > 0).all()  # the ego features are still there
 
 
 def test_a_road_preset_is_one_yaml(tmp_path):
@@ -141,3 +144,48 @@ def test_a_road_preset_is_one_yaml(tmp_path):
     finally:
         env.close()
     assert m["departed"].sum() > 20 and m["merges"].sum() > 0
+
+
+@pytest.fixture
+def toy_actions():
+    from merge_rl import actions
+
+    # no lane change at all: keep lane, or keep it and ease off
+    actions.register_action_set(
+        "toy_keep_or_ease", (actions.Action("keep"), actions.Action("ease_off", longitudinal=actions.EASE_OFF))
+    )
+    yield "toy_keep_or_ease"
+    actions.ACTION_SETS.pop("toy_keep_or_ease")
+
+
+def test_a_registered_action_set_is_what_the_env_takes(toy_actions):
+    import dataclasses
+
+    from merge_rl.envs import MergeEnv
+
+    cfg = compose(["env.episode_s=60", "env.demand=high"])
+    env = MergeEnv(dataclasses.replace(cfg.env, actions=toy_actions))
+
+    def constant(action):
+        def policy(td):
+            td["agents", "action"] = torch.full(td["agents", "mask"].shape, action, dtype=torch.long)
+            return td
+
+        return policy
+
+    runs = []
+    try:
+        assert env.action_spec["agents", "action"].space.n == 2 and env.actions == ("keep", "ease_off")
+        for action in (0, 1):  # keep / ease off, every AV, every step
+            env.set_seed(3)
+            runs.append(env.rollout(30, constant(action), break_when_any_done=False))
+    finally:
+        env.close()
+    for r in runs:
+        mask, legal, ego = r["agents", "mask"], r["agents", "action_mask"], r["agents", "ego"]
+        assert mask.sum() > 20 and legal[..., 0].all() and (legal[..., 1] == mask).all()  # both: always legal
+        both = mask & r["next", "agents", "mask"]
+        merged_now = r["next", "agents", "ego"][..., EGO_MERGED] > 0.5
+        assert not (both & (ego[..., EGO_MERGED] < 0.5) & merged_now).any()  # no lane change is ever requested
+    keep, ease = (r["agents", "ego"][r["agents", "mask"]][:, EGO_SPEED].mean() for r in runs)
+    assert ease < keep  # easing off slows the AVs down
