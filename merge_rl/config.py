@@ -734,7 +734,7 @@ class Config:
     resume: Optional[str] = None  # run dir or checkpoint to continue from
     # torch intra-op threads while optimising; None: the CPUs this process may run on (at most
     # torch's own default: OMP_NUM_THREADS, which Ray sets per job) that no other process is running
-    # on when the update starts (merge_rl.training.loop.idle_cpus). The collector's workers wait while
+    # on when the update starts (merge_rl.training.update.idle_cpus). The collector's workers wait while
     # the learner optimises, so their cores are free then (measured: the cooperative update 1.4x
     # faster with 2 threads than 1 on 2 cores; a thread on a CPU another process holds makes it
     # 13-18x slower). The float rounding of the update depends on it: 1 gives the same numbers on any machine

@@ -32,7 +32,7 @@ from merge_rl.envs.sumo_session import SumoError
 from merge_rl.envs.synthetic import SyntheticMergeEnv
 from merge_rl.objectives import build_learner
 from merge_rl.training.checkpoints import resolve_checkpoint
-from merge_rl.training.loop import make_buffer, optimise
+from merge_rl.training.update import make_buffer, optimise
 
 TRAIN = [sys.executable, "-m", "merge_rl.train", "experiment=smoke", "logger.eval_every=0"]
 FPB = 240  # experiment=smoke frames per batch
@@ -374,15 +374,15 @@ def test_cli_refuses_bad_input_in_a_line_without_traceback(cli_cases, small_run,
 def test_resume_takes_the_runs_stored_config_with_the_overrides_on_top(small_run):
     """Not the defaults: the run's own budget, batch, workers and model; an override on top, checked
     against the run's batch size (960 frames would be refused against the default batch of 2048)."""
-    from merge_rl.training.loop import compose_unvalidated, resumed_config
+    from merge_rl.training.resume import resumed_config
 
     plain = [f"resume={small_run}"]
-    cfg, changed = resumed_config(compose_unvalidated(plain), plain)
+    cfg, changed = resumed_config(compose(plain, validate=False), plain)
     assert changed == [] and cfg.resume == str(small_run)
     assert (cfg.collector.total_frames, cfg.collector.frames_per_batch, cfg.collector.workers) == (480, FPB, 1)
     assert (cfg.model.hidden, cfg.logger.eval_every, cfg.env.episode_s) == (32, 0, 90.0)
     extended = [*plain, "collector.total_frames=960"]
-    cfg, changed = resumed_config(compose_unvalidated(extended), extended)
+    cfg, changed = resumed_config(compose(extended, validate=False), extended)
     assert changed == ["collector.total_frames=960"] and cfg.collector.total_frames == 960
     assert cfg.collector.frames_per_batch == FPB and cfg.model.hidden == 32
     # a Config without its override list (the Python API): the fields that differ from the defaults

@@ -44,7 +44,6 @@ import torch
 from torchrl.envs import EnvBase
 from tqdm.auto import tqdm
 
-from merge_rl.composition import compose
 from merge_rl.config import BestBy, Config, ConfigError, TrainingError
 from merge_rl.envs import MergeEnv
 from merge_rl.envs.sumo_session import SumoError
@@ -55,8 +54,8 @@ from merge_rl.training.diagnostics import EpisodeTracker, batch_stats, traffic_s
 from merge_rl.training.heldout import evaluate_greedy, probe_states, score_checkpoint
 from merge_rl.training.logs import log_iteration, open_run, save_learning_curve
 from merge_rl.training.probe import merge_probe
-from merge_rl.training.resume import restore, resumed_config, run_folder  # noqa: F401 - resumed_config: see the end of the module
-from merge_rl.training.update import loss_keys, make_buffer, make_optimiser, optimise, update  # noqa: F401 - loss_keys, optimise: see the end
+from merge_rl.training.resume import restore, run_folder
+from merge_rl.training.update import make_buffer, make_optimiser, update
 
 
 def train(cfg: Config, env_fn: Callable[[], EnvBase] | None = None) -> dict:
@@ -190,12 +189,3 @@ def train(cfg: Config, env_fn: Callable[[], EnvBase] | None = None) -> dict:
 
 def _raise_interrupt(signum, frame):
     raise KeyboardInterrupt(f"signal {signum}")
-
-
-# -- names also importable from here (tests/test_reliability.py, tests/objectives/test_update_paths.py
-# import them so): resumed_config, loss_keys, optimise and this one; their homes are resume, update, composition
-
-
-def compose_unvalidated(overrides: list[str] | None = None):
-    """``merge_rl.composition.compose(overrides, validate=False)``."""
-    return compose(overrides, validate=False)

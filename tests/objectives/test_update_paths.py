@@ -18,7 +18,7 @@ from merge_rl.models.actor import PolicyNet
 from merge_rl.objectives import POCALoss, make_ippo_loss, make_mappo_loss
 from merge_rl.objectives.poca import decision_mask, reverse_scan
 from merge_rl.objectives.ppo_baselines import per_slot_returns
-from merge_rl.training.loop import loss_keys, make_optimiser
+from merge_rl.training.update import loss_keys, make_optimiser
 
 E, F, K, H, N = 3, 4, 5, 16, 6
 GAMMA, LMBDA = 0.9, 0.8
