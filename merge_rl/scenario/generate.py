@@ -102,6 +102,15 @@ def _draw(rng: np.random.Generator) -> dict:
     return f
 
 
+def _lane_line(left_of: int, lanes: int, width: float, spread: str) -> float:
+    """The lateral offset from the road's line of the shape line a one-lane edge must have to run on
+    lane ``lanes - 1 - left_of`` of an edge of ``lanes`` lanes (``left_of`` lanes left of it): netconvert
+    puts an edge's lanes right of its line (``spreadType="right"``) or around it (``"center"``)."""
+    if spread == "right":
+        return -left_of * width
+    return -(left_of - (lanes - 1) / 2.0) * width
+
+
 def _node(i: str, xy, radius: float | None = None, kind: str = "priority") -> str:
     r = "" if radius is None else f' radius="{radius}"'
     return f'  <node id="{i}" x="{xy[0]}" y="{xy[1]}" type="{kind}"{r}/>'
@@ -159,16 +168,21 @@ def road_xml(f: dict) -> tuple[dict[str, str], list[list[str]]]:
             last = "middle"
     else:
         mainline("motorway", "join", f["approach_m"], n)
-        # the ramp comes in from the right at a shallow angle, ramp_m long
+        # the ramp comes in from the right at a shallow angle, ramp_m long, and meets the lane it feeds
+        # (the acceleration lane, or the motorway's right lane) side by side, not across the others
         rl, R = f["ramp_lanes"], f["ramp_m"]
-        side = -(n * 3.2 / 2 + 25.0)
-        start = path.xy(s - R * 0.97, side)
+        feeds = n if f["layout"] == "on_ramp" else n - 1  # lanes left of the fed lane, on the edge after
+        end = _lane_line(feeds, n + 1 if f["layout"] == "on_ramp" else n, width, spread)
+        side = end - 25.0
+
+        def ramp_xy(t: float):  # t = 0 at the ramp's entry, 1 where it meets the road
+            return path.xy(s - R * 0.97 * (1 - t), end + (side - end) * (1 - t))
+
+        start = ramp_xy(0.0)
         nodes.append(_node("ramp_entry", start))
-        ramp_shape = f"{start[0]},{start[1]} " + " ".join(
-            "{},{}".format(*path.xy(s - R * 0.97 * (1 - t), side * (1 - t) ** 2)) for t in (0.5, 0.8, 1.0)
-        )
+        ramp_shape = " ".join("{},{}".format(*ramp_xy(t)) for t in (0.0, 0.5, 0.8, 1.0))
         if rl == 2:  # a two-lane ramp whose right lane ends: it narrows to one before the join
-            mid = path.xy(s - R * 0.97 * 0.5, side * 0.25)  # the shape's second point
+            mid = ramp_xy(0.5)  # the shape's second point
             nodes.append(_node("ramp_narrow", mid, rad))
             pts = ramp_shape.split()
             edges.append(_edge("ramp_wide", "ramp_entry", "ramp_narrow", 2, v * 0.8, 5, spread, " ".join(pts[:2])))
@@ -202,12 +216,13 @@ def road_xml(f: dict) -> tuple[dict[str, str], list[list[str]]]:
         nodes.append(_node("exit_open", path.xy(s + a), rad))
         nodes.append(_node("diverge", path.xy(s + a + 150.0), rad))
         nodes.append(_node("end", path.xy(s + D + 150.0)))
-        off_end = path.xy(s + a + 350.0, -(n * 3.2 / 2 + 60.0))
+        off_line = _lane_line(n, n + 1, width, spread)  # the off-ramp leaves from the exit lane
+        off_end = path.xy(s + a + 350.0, off_line - 60.0)
         nodes.append(_node("off_end", off_end))
         edges.append(_edge("downstream", frm, "exit_open", n, v, 10, spread, path.shape(s, s + a)))
         edges.append(_edge("exit_lane", "exit_open", "diverge", n + 1, v, 10, spread, path.shape(s + a, s + a + 150)))
         edges.append(_edge("onward", "diverge", "end", n, v, 10, spread, path.shape(s + a + 150, s + D + 150)))
-        d0 = path.xy(s + a + 150.0)
+        d0 = path.xy(s + a + 150.0, off_line)
         edges.append(
             _edge(
                 "off_ramp",
