@@ -306,7 +306,9 @@ class EnvConfig:
     demand_levels_vph: dict[str, float] = field(
         default_factory=lambda: {"low": 1000.0, "medium": 1800.0, "high": 2500.0}
     )  # total inflow over both lanes [veh/h]
-    right_lane_share: float = 0.5  # share of a route's inflow entering on its lanes that must merge (the ending lane)
+    # share of a route's inflow entering on its lanes that must merge (the ending lane): the route files'
+    # DemandSpec.merging_lane_share (one quantity; the field keeps its first name for stored configs)
+    right_lane_share: float = 0.5
     av_share: float = 0.3  # probability that a spawned vehicle is an AV
     # share of AVs held: a merge request is legal only within U(0, d) of the merge point (training's
     # exploring starts, set from collector.merge_hold_share; 0 = the paper's task, as evaluated)
@@ -755,17 +757,12 @@ def sync_env_groups(cfg) -> None:
     """The top-level ``road`` and ``drivers`` groups are the env's road and human drivers: one object
     each, validated with the env (a command-line override may have changed either copy)."""
     for name in ("road", "drivers"):
-        ours, envs = getattr(cfg, name), getattr(cfg.env, name)
-        if ours is None:
-            setattr(cfg, name, envs)
-        elif ours != envs:
-            setattr(cfg.env, name, ours)
-            cfg.env.validate()
-        else:
+        ours = getattr(cfg, name)
+        if ours is None:  # only the env's copy is set: the top level takes it
+            setattr(cfg, name, getattr(cfg.env, name))
+        else:  # the top-level group wins (equal or changed by an override), one object for both
             setattr(cfg.env, name, ours)
         cfg.env.validate()
-    else:
-        cfg.env.drivers = cfg.drivers
 
 
 def register_configs() -> None:

@@ -20,8 +20,10 @@ def zero_inactive(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     return torch.where(m, x, torch.zeros_like(x))
 
 
-def masked_mean(x: torch.Tensor, mask: torch.Tensor, dim: int = -2) -> torch.Tensor:
-    """Mean of ``x`` over ``dim`` where ``mask`` is True; zeros when nothing is.
+def masked_set_mean(x: torch.Tensor, mask: torch.Tensor, dim: int = -2) -> torch.Tensor:
+    """The mean feature vector of a set's members: ``x`` over ``dim`` where ``mask`` is True; zeros
+    when nothing is. A product with the mask (NaN-free inputs only; cf. the losses'
+    :func:`merge_rl.objectives.poca.selected_mean`, which reduces over entries and keeps NaN out).
 
     Args:
         x: ``[..., S, H]`` values (``dim`` indexes ``S``).
@@ -168,7 +170,7 @@ class EntityAttention(nn.Module):
         att = fused_attention(q, k, v, mask, pack).flatten(-2)  # [..., S, H]
         out = run_layers(self.norm, h + run_layers(self.proj, att))
         out = torch.where(keep, out, torch.zeros_like(out))
-        return out, masked_mean(out, mask)
+        return out, masked_set_mean(out, mask)
 
     def attend_counterfactual(self, own, other, mask: torch.Tensor, sets: torch.Tensor | None = None) -> torch.Tensor:
         """Pooled outputs ``[B, S, H]`` of the ``S`` sets ``X_i = {own_i} + {other_j : j != i}``.

@@ -42,9 +42,10 @@ GROUP_REWARDS = ("mean", "sum", "own_plus_mean")
 ADVANTAGES = ("counterfactual", "group_value")
 
 
-def masked_mean(x: torch.Tensor, mask: torch.Tensor, dim: int | None = None) -> torch.Tensor:
-    """Mean of ``x`` over the entries where ``mask`` (broadcast to ``x`` from the left) is True,
-    over all dims or over ``dim``; 0 where none is. ``torch.where``, not ``x * mask``: garbage
+def selected_mean(x: torch.Tensor, mask: torch.Tensor, dim: int | None = None) -> torch.Tensor:
+    """Mean of the entries of ``x`` that ``mask`` selects (broadcast to ``x`` from the left), over
+    all dims or over ``dim``; 0 where none is (a loss or a logged statistic; cf. the encoder's
+    :func:`merge_rl.models.attention.masked_set_mean`, a set's mean feature vector). ``torch.where``, not ``x * mask``: garbage
     (NaN, inf) in masked-out entries stays out of the mean and its gradient."""
     m = mask.reshape(mask.shape + (1,) * (x.ndim - mask.ndim)).expand_as(x)
     if dim is None:
@@ -403,7 +404,7 @@ class POCALoss(LossModule):
         ratio = log_ratio.exp()
         eps = self.clip_epsilon
         surrogate = torch.minimum(ratio * advantage, ratio.clamp(1 - eps, 1 + eps) * advantage)
-        entropy = masked_mean(dist.entropy(), decisions)
+        entropy = selected_mean(dist.entropy(), decisions)
 
         value, baseline = self._critic(td)
         old_v = td.get(k.value)
@@ -415,16 +416,16 @@ class POCALoss(LossModule):
         n_value = m.sum() + empty.sum()
         loss_value = (per_slot.sum() + per_empty.sum()) / n_value.clamp_min(1)
         d = decisions.unsqueeze(-1)
-        loss_baseline = masked_mean(self._critic_term(baseline, td.get(k.baseline), target, d), d)
+        loss_baseline = selected_mean(self._critic_term(baseline, td.get(k.baseline), target, d), d)
 
         with torch.no_grad():
-            clip_fraction = masked_mean(((ratio - 1).abs() > eps).to(ratio.dtype), decisions)
-            approx_kl = masked_mean((ratio - 1) - log_ratio, decisions)  # Schulman's k3 estimator
+            clip_fraction = selected_mean(((ratio - 1).abs() > eps).to(ratio.dtype), decisions)
+            approx_kl = selected_mean((ratio - 1) - log_ratio, decisions)  # Schulman's k3 estimator
             explained_variance = explained_var(value_slots, target, m)
             explained_variance_baseline = explained_var(baseline, target, d)
         return TensorDict(
             {
-                "loss_objective": -masked_mean(surrogate, decisions),
+                "loss_objective": -selected_mean(surrogate, decisions),
                 "loss_critic": self.critic_coeff * (loss_value + self.baseline_coeff * loss_baseline),
                 "loss_entropy": -self.entropy_coeff * entropy,
                 "entropy": entropy.detach(),

@@ -47,7 +47,7 @@ from torchrl.objectives.multiagent import IPPOLoss, MAPPOLoss
 
 from merge_rl.config import AlgoConfig, Leavers, ModelConfig, _one_of
 from merge_rl.models import make_agent_value_network, on_slots
-from merge_rl.objectives.poca import decision_mask, masked_mean, masked_standardize, next_step_values, reverse_scan
+from merge_rl.objectives.poca import decision_mask, masked_standardize, next_step_values, reverse_scan, selected_mean
 from merge_rl.objectives.registry import EnvDims, ppo_loss_kwargs, register
 
 LEAVERS = tuple(m.value for m in Leavers)
@@ -228,7 +228,7 @@ class _MergeTargets:
         out.set("approx_kl", out.get("kl_approx"))
         out.exclude("ESS", inplace=True)
         with torch.no_grad():  # logged entropy over the decisions, as POCALoss logs it (TorchRL's averages every slot)
-            out.set("entropy", masked_mean(dist.entropy(), decision_mask(tensordict)))
+            out.set("entropy", selected_mean(dist.entropy(), decision_mask(tensordict)))
             m = tensordict.get(("agents", "mask"))
             target = tensordict.get(self.tensor_keys.value_target)[m]
             resid = target - value[m]

@@ -10,7 +10,7 @@ from tensordict import TensorDictBase
 
 from merge_rl.envs import metrics_dict
 from merge_rl.models.actor import on_slots
-from merge_rl.objectives.poca import decision_mask, masked_mean
+from merge_rl.objectives.poca import decision_mask, selected_mean
 
 
 @torch.no_grad()
@@ -48,7 +48,7 @@ def batch_stats(batch: TensorDictBase) -> dict[str, float]:
     group reward of :class:`POCALoss`); ``agents``: mean active slots per step; ``episodes``:
     episode ends in the batch."""
     n = batch.get(("agents", "mask")).sum(-1)
-    team = masked_mean(team_rewards(batch), n > 0)
+    team = selected_mean(team_rewards(batch), n > 0)
     return dict(
         team_reward=float(team), agents=float(n.float().mean()), episodes=int(batch.get(("next", "done")).sum())
     )
@@ -76,7 +76,7 @@ def traffic_stats(batch: TensorDictBase) -> dict[str, float]:
 def team_rewards(batch: TensorDictBase) -> torch.Tensor:
     """``[*B, T]``: the mean reward of the active agents at each step (0 with none active): the
     team reward whose sum over an episode is its return (:class:`EpisodeTracker`, validation)."""
-    return masked_mean(batch.get(("next", "agents", "reward")).squeeze(-1), batch.get(("agents", "mask")), dim=-1)
+    return selected_mean(batch.get(("next", "agents", "reward")).squeeze(-1), batch.get(("agents", "mask")), dim=-1)
 
 
 class EpisodeTracker:

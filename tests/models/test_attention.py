@@ -2,14 +2,14 @@
 
 import torch
 
-from merge_rl.models.attention import EntityAttention, ObservationEncoder, masked_mean, run_layers
+from merge_rl.models.attention import EntityAttention, ObservationEncoder, masked_set_mean, run_layers
 
 
-def test_masked_mean_matches_hand_computation():
+def test_masked_set_mean_matches_hand_computation():
     x = torch.tensor([[[1.0, 2.0], [3.0, 4.0], [100.0, 100.0]]])
     mask = torch.tensor([[True, True, False]])
-    assert torch.equal(masked_mean(x, mask), torch.tensor([[2.0, 3.0]]))
-    assert torch.equal(masked_mean(x, torch.zeros_like(mask)), torch.zeros(1, 2))
+    assert torch.equal(masked_set_mean(x, mask), torch.tensor([[2.0, 3.0]]))
+    assert torch.equal(masked_set_mean(x, torch.zeros_like(mask)), torch.zeros(1, 2))
 
 
 def test_masked_entities_do_not_change_active_outputs():
