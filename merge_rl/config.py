@@ -289,6 +289,10 @@ class EnvConfig:
     # range; leader_follower, the leader and follower in the own and the adjacent lane (scenario=cooperative)
     observation: str = "local"
     ease_off_decel_mps2: float = 1.0  # cooperative "ease off": the AV slows down at this rate over the decision
+    # no speed command (ease off) on an AV within this many seconds of travel (and 10 m) of a junction whose link
+    # has foes, nor inside it: SUMO's junction model times its foes by the AV's own driving (docs/scenario.md);
+    # 0: no guard
+    junction_guard_s: float = 3.0
     max_agents: int = 16  # padded agent slots
     max_neighbours: int = 6  # padded neighbour set per agent
     neighbour_range_m: float = 8.0  # longitudinal range of the local observation [m] (paper: 8 m)
@@ -388,6 +392,8 @@ class EnvConfig:
             "ease_off_decel_mps2",
         ):
             _positive(f"{prefix}.{name}", getattr(self, name))
+        _finite(f"{prefix}.junction_guard_s", self.junction_guard_s)
+        _check(self.junction_guard_s >= 0, f"{prefix}.junction_guard_s", "must be >= 0 s", self.junction_guard_s)
         ratio = self.action_interval_s / self.step_length_s
         _check(
             abs(ratio - round(ratio)) < 1e-6,

@@ -289,11 +289,11 @@ class MergeEnv(EnvBase):
                     session.request_lane_change(vid, int(change[slot]), cfg.action_interval_s)
                 if not self._any_ease:
                     continue
-                if self._eases[a]:  # ease off: slow down smoothly over the decision interval
+                if self._eases[a] and not ep.guarded[slot]:  # ease off: slow down smoothly over the decision
                     target = max(0.0, ep.speed[slot] - cfg.ease_off_decel_mps2 * cfg.action_interval_s)
                     session.slow_down(vid, target, cfg.action_interval_s)
                     ep.easing.add(vid)
-                elif vid in ep.easing:  # cruise again: SUMO's car following takes over
+                elif vid in ep.easing:  # cruise again (or near a junction): SUMO's car following takes over
                     session.release_speed(vid)
                     ep.easing.discard(vid)
         events = session.advance(cfg.steps_per_action)
@@ -385,6 +385,8 @@ class MergeEnv(EnvBase):
             merging=lanes[:, _COL["merging"]] > 0,
             merge_s=lanes[:, _COL["merge_s"]],
             stop_s=lanes[:, _COL["stop_s"]],
+            junction_s=lanes[:, _COL["junction_s"]],
+            junction_end_s=lanes[:, _COL["junction_end_s"]],
             change=np.where(
                 lanes[:, _COL["merging"]] > 0, lanes[:, _COL["merge_dir"]], lanes[:, _COL["move_dir"]]
             ).astype(np.int64),
@@ -507,8 +509,14 @@ class MergeEnv(EnvBase):
             if self.action_set.move_over:
                 legal |= ~merging & (change != 0)
             change_legal[sl] = legal
-            # each action by its mask rule: always, or where the lane change is legal
+            # each action by its mask rule: always, or where the lane change is legal; easing off nowhere
+            # near a junction whose link has foes (see guarded_near_junction)
             out["action_mask"][sl] = self._always | (self._with_change & legal[:, None])
+            if self._any_ease and cfg.junction_guard_s > 0:
+                rows = row_vehicles[:n]
+                guarded = guarded_near_junction(road, rows, cfg.junction_guard_s)
+                self.episode.guarded[sl] = guarded
+                out["action_mask"][sl] &= ~(self._eases[None, :] & guarded[:, None])
         self.episode.change_legal = change_legal
         return out
 
@@ -604,6 +612,17 @@ class MergeEnv(EnvBase):
         )
 
 
+def guarded_near_junction(road: "_Road", rows, guard_s: float) -> np.ndarray:
+    """Whether each of the vehicles ``rows`` (road-array rows) is near or inside a junction whose link has
+    foes: within ``guard_s`` seconds of travel at its speed (and 10 m) of the junction, or on its internal
+    lanes. SUMO schedules a junction's foes by each vehicle's own approach (when it arrives, when it has
+    left); a speed command from outside after they have decided makes those times wrong, and a foe that
+    went on them meets it inside the junction. So the env gives no speed command there."""
+    x, v = road.x[rows], road.speed[rows]
+    start, end = road.junction_s[rows], road.junction_end_s[rows]
+    return (x >= start - np.maximum(v * guard_s, 10.0)) & (x <= end + 1e-6)
+
+
 def standing_queue(road: "_Road", halted_mps: float, near_m: float) -> int:
     """Vehicles on merging lanes standing in a queue at their stop line, wherever the line is (a lane's end,
     or the stop line of the junction a lane joins through): per lane, the halted vehicle nearest the line
@@ -647,6 +666,8 @@ class _Road(NamedTuple):
     merging: np.ndarray  # bool: on a lane that must merge
     merge_s: np.ndarray  # the merge point its lane drives toward [m]
     stop_s: np.ndarray  # merging lanes: the line its unmerged vehicles queue at [m] (Road.stop_s)
+    junction_s: np.ndarray  # where its way enters a junction through a link with foes [m]; inf: none ahead
+    junction_end_s: np.ndarray  # where that link's internal lanes end [m]
     change: np.ndarray  # the lane change of a merge (merging lanes) or a move over (others); 0: none
     adjacent: np.ndarray  # the lateral lane its leader / follower view calls adjacent
     av: np.ndarray  # bool
@@ -661,6 +682,7 @@ class _Episode:
         self.speed = np.zeros(n_slots)  # speed of each slot's AV at the last step [m/s]
         self.easing: set[str] = set()  # AVs whose speed the env controls (cooperative: easing off)
         self.hold_m = np.full(n_slots, np.inf)  # a merge is legal within this distance of the merge point
+        self.guarded = np.zeros(n_slots, bool)  # near or inside a junction with foes: no easing off (no speed command)
         self.rng = np.random.default_rng([seed, 7])  # draws the holds (its own stream: demand untouched)
         self.overflow: set[str] = set()  # AVs that found no slot (left to SUMO)
         self.route_kept: set[str] = set()  # AVs off merging lanes that keep their route themselves

@@ -53,6 +53,8 @@ LANE_COLUMNS = (
     "move_dir",
     "adjacent",
     "stop_s",
+    "junction_s",
+    "junction_end_s",
 )
 
 
@@ -79,6 +81,10 @@ class Lane:
     # merging lanes: s of the line its unmerged vehicles queue at: an ending lane's end (its merge point), a
     # joining lane's end before the junction (its merge point lies after it); others: their merge point
     stop_s: float = 0.0
+    # s where its way on enters a junction through a link that has foes there (a minor link that yields, or
+    # a major one others yield to), and where that link's internal lanes end; inf: no such junction ahead
+    junction_s: float = math.inf
+    junction_end_s: float = math.inf
 
 
 @dataclass(frozen=True, eq=False)
@@ -467,6 +473,7 @@ class _Builder:
                     move_dir.get(lid, 0),
                     adjacent,
                     stop_s.get(lid, merge_s[lid]),
+                    *self._foe_junction(lane, s0[e] + length[e], self.succ[e], reached),
                 )
                 for c in self._conns(lane, self.succ[e], reached):  # the internal lanes of its connections
                     via, start = c.getViaLaneID(), s0[e] + length[e]
@@ -492,6 +499,8 @@ class _Builder:
                                 0,
                                 frm.adjacent,
                                 frm.stop_s,
+                                frm.junction_s,
+                                frm.junction_end_s,
                             ),
                         )
                         start += counted
@@ -534,6 +543,25 @@ class _Builder:
             unreached=unreached,
             route_lane_changes=any(len(n) > 1 for n in self.succ.values()) or "exit" in kind.values(),
         )
+
+    def _foe_junction(self, lane, end_s: float, to_edges, reached) -> tuple[float, float]:
+        """``(junction_s, junction_end_s)`` of ``lane`` (see :class:`Lane`): its end, and the end of the
+        longest internal path of its connections that have foes at their junction; ``inf`` if none has."""
+        longest = None
+        for c in self._conns(lane, to_edges, reached):
+            foes = c.getJunction()._foes.get(c.getJunctionIndex(), "") if c.getJunction() is not None else ""
+            if "1" not in foes:
+                continue
+            total, via = 0.0, c.getViaLaneID()
+            while via:
+                v = self.net.getLane(via)
+                total += _counted(v.getLength())
+                nxt = [o.getViaLaneID() for o in v.getOutgoing() if o.getViaLaneID()]
+                via = nxt[0] if nxt else ""
+            longest = total if longest is None else max(longest, total)
+        if longest is None:
+            return math.inf, math.inf
+        return end_s, end_s + longest
 
     def _merge_section(self, lane_id: str, lanes: dict[str, Lane]) -> float:
         """Metres of the merging path ending at ``lane_id`` along which a merge is possible."""
