@@ -1,4 +1,4 @@
-# Top-level config of merge-rl's apps. The schema (merge_rl/config.py) type-checks every override.
+# Top-level config of merge-rl's apps. The schema (merge_rl/config/) type-checks every override.
 defaults:
   - schema
   - road: lane_drop

@@ -1,5 +1,5 @@
 # `python -m merge_rl.evaluate` and `python -m merge_rl.replay`. The schema (EvalConfig in
-# merge_rl/config.py) type-checks every override, env.* included.
+# merge_rl/config/evaluation.py) type-checks every override, env.* included.
 defaults:
   - evaluate_schema
   - road: lane_drop
