@@ -41,6 +41,7 @@ from merge_rl.config.checks import (
     check,
     finite,
     fraction,
+    integer,
     one_of,
     positive,
 )
@@ -114,6 +115,7 @@ __all__ = [
     "default_policies",
     "finite",
     "fraction",
+    "integer",
     "one_of",
     "policy_names",
     "positive",

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from enum import Enum
 from typing import Optional
 
-from merge_rl.config.checks import check, finite, fraction, one_of, positive
+from merge_rl.config.checks import check, finite, fraction, integer, one_of, positive
 
 
 class GroupReward(str, Enum):
@@ -81,12 +81,7 @@ class AlgoConfig:
         for name in ("gamma", "lmbda"):
             fraction(f"{prefix}.{name}", getattr(self, name))
         for name in ("epochs", "minibatch_size", "max_faulty_iterations"):
-            check(
-                isinstance(getattr(self, name), int) and getattr(self, name) > 0,
-                f"{prefix}.{name}",
-                "must be an integer > 0",
-                getattr(self, name),
-            )
+            integer(f"{prefix}.{name}", getattr(self, name))
         for name in ("entropy_coeff", "critic_coeff"):
             finite(f"{prefix}.{name}", getattr(self, name))
         check(
@@ -141,7 +136,7 @@ class ModelConfig:
             "must be null or a list of finite numbers",
             self.initial_action_logits,
         )
-        check(isinstance(self.hidden, int) and self.hidden > 0, "model.hidden", "must be an integer > 0", self.hidden)
+        integer("model.hidden", self.hidden)
         check(
             isinstance(self.heads, int) and self.heads > 0 and self.hidden % self.heads == 0,
             "model.heads",

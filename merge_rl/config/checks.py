@@ -31,6 +31,12 @@ def one_of(name: str, value: Any, options: type[Enum]) -> None:
     check(getattr(value, "value", value) in allowed, name, f"must be one of {sorted(allowed)}", value)
 
 
+def integer(name: str, value: Any, minimum: int = 1) -> None:
+    """An integer >= ``minimum`` ("must be an integer > 0" for the default 1)."""
+    bound = "> 0" if minimum == 1 else f">= {minimum}"
+    check(isinstance(value, int) and value >= minimum, name, f"must be an integer {bound}", value)
+
+
 def fraction(name: str, value: float) -> None:
     finite(name, value)
     check(0.0 <= value <= 1.0, name, "must be in [0, 1]", value)

@@ -11,7 +11,7 @@ from typing import Any, Optional
 from omegaconf import OmegaConf
 
 from merge_rl.actions import ACTION_SETS
-from merge_rl.config.checks import check, finite, fraction, positive
+from merge_rl.config.checks import check, finite, fraction, integer, positive
 from merge_rl.config.road_check import road_of
 from merge_rl.errors import ConfigError
 from merge_rl.limits import check_env
@@ -205,18 +205,8 @@ class EnvConfig:
         return int(round(self.action_interval_s / self.step_length_s))
 
     def validate(self, prefix: str = "env") -> None:
-        check(
-            isinstance(self.max_agents, int) and self.max_agents > 0,
-            f"{prefix}.max_agents",
-            "must be an integer > 0",
-            self.max_agents,
-        )
-        check(
-            isinstance(self.max_neighbours, int) and self.max_neighbours > 0,
-            f"{prefix}.max_neighbours",
-            "must be an integer > 0",
-            self.max_neighbours,
-        )
+        integer(f"{prefix}.max_agents", self.max_agents)
+        integer(f"{prefix}.max_neighbours", self.max_neighbours)
         for name in (
             "neighbour_range_m",
             "step_length_s",

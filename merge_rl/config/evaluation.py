@@ -11,7 +11,7 @@ from enum import Enum
 from pathlib import Path
 from typing import Optional
 
-from merge_rl.config.checks import check, one_of, positive
+from merge_rl.config.checks import check, integer, one_of, positive
 from merge_rl.config.env import ActionSet, EnvConfig, RoadConfig, sync_env_groups
 from merge_rl.limits import check_local_workers
 from merge_rl.scenario.drivers import DriversConfig
@@ -154,34 +154,17 @@ class EvalConfig:
             )
         check(len(set(self.demand)) == len(self.demand), "demand", "must not repeat a level", self.demand)
         for name in ("episodes", "workers"):
-            v = getattr(self, name)
-            check(isinstance(v, int) and v > 0, name, "must be an integer > 0", v)
+            integer(name, getattr(self, name))
         check_local_workers("workers", self.workers)
         positive("speed", self.speed)
         check(
             self.gif is None or str(self.gif).endswith(".gif"), "gif", "must be a path ending in .gif or null", self.gif
         )
-        check(
-            self.timespace_policy is None or self.timespace_policy in self.policies,
-            "timespace_policy",
-            f"must be one of policies={list(self.policies)}",
-            self.timespace_policy,
-        )
-        check(
-            self.timespace_compare is None or self.timespace_compare in self.policies,
-            "timespace_compare",
-            f"must be one of policies={list(self.policies)}",
-            self.timespace_compare,
-        )
-        check(
-            self.timespace_demand is None or self.timespace_demand in self.demand,
-            "timespace_demand",
-            f"must be one of demand={list(self.demand)}",
-            self.timespace_demand,
-        )
-        check(
-            self.timespace_seed is None or self.timespace_seed in self.seeds,
-            "timespace_seed",
-            f"must be one of seeds={list(self.seeds)}",
-            self.timespace_seed,
-        )
+        for name, among in (
+            ("timespace_policy", "policies"),
+            ("timespace_compare", "policies"),
+            ("timespace_demand", "demand"),
+            ("timespace_seed", "seeds"),
+        ):
+            value, options = getattr(self, name), getattr(self, among)
+            check(value is None or value in options, name, f"must be one of {among}={list(options)}", value)

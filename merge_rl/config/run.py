@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 from enum import Enum
 from typing import Optional
 
-from merge_rl.config.checks import check, fraction, one_of, positive
+from merge_rl.config.checks import check, fraction, integer, one_of, positive
 from merge_rl.errors import ConfigError
 from merge_rl.limits import check_collector
 
@@ -69,14 +69,8 @@ class CollectorConfig:
         one_of("collector.backend", self.backend, CollectorBackend)
         one_of("collector.on_worker_failure", self.on_worker_failure, WorkerFailure)
         for name in ("workers", "frames_per_batch", "total_frames"):
-            v = getattr(self, name)
-            check(isinstance(v, int) and v > 0, f"collector.{name}", "must be an integer > 0", v)
-        check(
-            isinstance(self.max_restarts, int) and self.max_restarts >= 0,
-            "collector.max_restarts",
-            "must be an integer >= 0",
-            self.max_restarts,
-        )
+            integer(f"collector.{name}", getattr(self, name))
+        integer("collector.max_restarts", self.max_restarts, minimum=0)
         positive("collector.cpus_per_worker", self.cpus_per_worker)
         fraction("collector.merge_hold_share", self.merge_hold_share)
         check(
@@ -134,11 +128,5 @@ class LoggerConfig:
         if package is not None and importlib.util.find_spec(package) is None:
             raise ConfigError(f"logger.backend={package} needs {package}, which is not installed: {install}")
         for name in ("checkpoint_every", "keep_checkpoints"):
-            v = getattr(self, name)
-            check(isinstance(v, int) and v > 0, f"logger.{name}", "must be an integer > 0", v)
-        check(
-            isinstance(self.eval_every, int) and self.eval_every >= 0,
-            "logger.eval_every",
-            "must be an integer >= 0",
-            self.eval_every,
-        )
+            integer(f"logger.{name}", getattr(self, name))
+        integer("logger.eval_every", self.eval_every, minimum=0)

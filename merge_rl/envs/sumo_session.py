@@ -270,29 +270,24 @@ class SumoSession:
         return float(self.api.simulation.getParameter("", f"stats.{name}"))
 
     # -- control -------------------------------------------------------------------------
-    def set_lane_change_mode(self, vehicle_id: str, mode: int) -> None:
+    def _command(self, name: str, *args) -> None:
+        """``api.vehicle.<name>(*args)``, a failure raised as :meth:`_error`'s ``SumoError``."""
         try:
-            self.api.vehicle.setLaneChangeMode(vehicle_id, mode)
+            getattr(self.api.vehicle, name)(*args)
         except Exception as exc:
             raise self._error(exc) from exc
+
+    def set_lane_change_mode(self, vehicle_id: str, mode: int) -> None:
+        self._command("setLaneChangeMode", vehicle_id, mode)
 
     def slow_down(self, vehicle_id: str, speed_mps: float, duration_s: float) -> None:
         """Change the speed linearly to ``speed_mps`` over ``duration_s``, within SUMO's safe speed."""
-        try:
-            self.api.vehicle.slowDown(vehicle_id, speed_mps, duration_s)
-        except Exception as exc:
-            raise self._error(exc) from exc
+        self._command("slowDown", vehicle_id, speed_mps, duration_s)
 
     def release_speed(self, vehicle_id: str) -> None:
         """Hand the speed back to SUMO's car-following model."""
-        try:
-            self.api.vehicle.setSpeed(vehicle_id, -1)
-        except Exception as exc:
-            raise self._error(exc) from exc
+        self._command("setSpeed", vehicle_id, -1)
 
     def request_lane_change(self, vehicle_id: str, direction: int, duration_s: float) -> None:
         """Ask SUMO's lane-change model to move ``direction`` lanes (+1 = left); it keeps safety gaps."""
-        try:
-            self.api.vehicle.changeLaneRelative(vehicle_id, direction, duration_s)
-        except Exception as exc:
-            raise self._error(exc) from exc
+        self._command("changeLaneRelative", vehicle_id, direction, duration_s)

@@ -64,17 +64,11 @@ class AgentValueNet(nn.Module):
         return zero_inactive(self.head(h), mask)
 
 
-def make_agent_value_network(
-    ego_dim: int = 3,
-    neighbour_dim: int = 4,
-    hidden: int = 64,
-    heads: int = 4,
-    centralised: bool = True,
-    neighbour_hidden: int | None = None,
-) -> TensorDictModule:
-    """``TensorDictModule`` over the actor's keys writing ``("agents","state_value")`` ``[*B, N, 1]``."""
+def make_agent_value_network(*args, **kwargs) -> TensorDictModule:
+    """``TensorDictModule`` over the actor's keys writing ``("agents","state_value")`` ``[*B, N, 1]``;
+    ``.module`` is the :class:`AgentValueNet` of these arguments (its own)."""
     return TensorDictModule(
-        AgentValueNet(ego_dim, neighbour_dim, hidden, heads, centralised, neighbour_hidden),
+        AgentValueNet(*args, **kwargs),
         in_keys=list(ACTOR_IN_KEYS),
         out_keys=[("agents", "state_value")],
     )

@@ -253,19 +253,12 @@ class _ValueOnly(nn.Module):
         return self.critic.value(ego, neighbours, neighbour_mask, mask)
 
 
-def make_critic(
-    ego_dim: int = 3,
-    neighbour_dim: int = 4,
-    hidden: int = 64,
-    heads: int = 4,
-    n_actions: int = 2,
-    neighbour_hidden: int | None = None,
-) -> TensorDictModule:
+def make_critic(*args, **kwargs) -> TensorDictModule:
     """``TensorDictModule`` over :data:`CRITIC_IN_KEYS` writing root ``"state_value"``
     ``[*B, 1]`` and ``("agents","baseline")`` ``[*B, N, 1]``; ``.module`` is the
-    :class:`POCACritic`."""
+    :class:`POCACritic` of these arguments (its own)."""
     return TensorDictModule(
-        POCACritic(ego_dim, neighbour_dim, hidden, heads, n_actions, neighbour_hidden),
+        POCACritic(*args, **kwargs),
         in_keys=list(CRITIC_IN_KEYS),
         out_keys=["state_value", ("agents", "baseline")],
     )

@@ -275,10 +275,9 @@ def make_ippo_loss(actor, *args, **kwargs) -> MergeIPPOLoss:
 
 
 @dataclass
-class MAPPOConfig(AlgoConfig):
-    """MAPPO (``conf/algo/mappo.yaml``): the shared PPO settings, a centralised value per agent."""
+class _PerAgentValueConfig(AlgoConfig):
+    """What MAPPO and IPPO share: the shared PPO settings and the target of an agent that leaves."""
 
-    name: str = "mappo"
     leavers: Leavers = Leavers.group_value  # an agent leaving the zone: see merge_rl.objectives.ppo_baselines
 
     def validate(self, prefix: str = "algo") -> None:
@@ -287,15 +286,17 @@ class MAPPOConfig(AlgoConfig):
 
 
 @dataclass
-class IPPOConfig(AlgoConfig):
+class MAPPOConfig(_PerAgentValueConfig):
+    """MAPPO (``conf/algo/mappo.yaml``): the shared PPO settings, a centralised value per agent."""
+
+    name: str = "mappo"
+
+
+@dataclass
+class IPPOConfig(_PerAgentValueConfig):
     """IPPO (``conf/algo/ippo.yaml``): the shared PPO settings, an independent value per agent."""
 
     name: str = "ippo"
-    leavers: Leavers = Leavers.group_value  # an agent leaving the zone: see merge_rl.objectives.ppo_baselines
-
-    def validate(self, prefix: str = "algo") -> None:
-        super().validate(prefix)
-        _one_of(f"{prefix}.leavers", self.leavers, Leavers)
 
 
 def build_ppo_loss(
