@@ -80,3 +80,16 @@ def test_road_xml_of_given_features_builds():
     f = dict(generate_road(0).features, layout="lane_drop", dropped_lanes=2, drop_side="left", through_lanes=2)
     xml, routes = road_xml(f)
     assert routes[0][:2] == ["approach", "middle"] and "<connection" in xml["con"]
+
+
+def test_an_on_ramp_meets_the_road_beside_it_not_across_it(roads):
+    """The ramp's link into the acceleration lane conflicts with no motorway link (a ramp drawn to the
+    road's line would cross every lane inside the junction)."""
+    from merge_rl.scenario.road import read_network
+
+    ramps = [g for g in roads if g.features["layout"] == "on_ramp"]
+    assert ramps
+    for g in ramps:
+        net = read_network(g.net_file)
+        (link,) = net.getEdge("ramp").getLane(0).getOutgoing()
+        assert "1" not in link.getJunction()._foes.get(link.getJunctionIndex(), ""), g.features
