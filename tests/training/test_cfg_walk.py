@@ -62,4 +62,4 @@ def test_the_walk_of_trains_cfg_has_at_most_25_stays_and_4_climbs(tmp_path):
     assert "merge_rl.training.loop.train" in stays
     assert len(stays) <= 25, sorted(stays)
     assert len(climbs) <= 4, sorted(climbs)
-    assert len(rooms) <= len(stays)
+    assert {"merge_rl.training.update.update", "merge_rl.training.collection.make_collector"} <= stays  # phases seen
