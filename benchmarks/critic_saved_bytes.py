@@ -58,10 +58,11 @@ def main(argv=None) -> None:
     import torch
 
     from merge_rl.models.critic import POCACritic
+    from merge_rl.models.sizes import ModelSizes
 
     torch.set_num_threads(1)
     torch.manual_seed(0)
-    critic = POCACritic(3, 4, a.hidden, a.heads, 2)
+    critic = POCACritic(ModelSizes(3, 4, a.hidden, a.heads, 2))
     n, k = a.slots, a.deciding
     value = saved_bytes(critic, a.steps, n, a.neighbours, None)
     one = saved_bytes(critic, a.steps, n, a.neighbours, 1)

@@ -5,12 +5,15 @@ from merge_rl.models.actor import ACTOR_IN_KEYS, PolicyNet, SamplingPolicy, make
 from merge_rl.models.agent_value import AgentValueNet, make_agent_value_network
 from merge_rl.models.attention import EntityAttention, ObservationEncoder, masked_set_mean, zero_inactive
 from merge_rl.models.critic import CRITIC_IN_KEYS, POCACritic, make_critic, make_value_module
+from merge_rl.models.sizes import DEFAULT_SIZES, ModelSizes
 
 __all__ = [
     "ACTOR_IN_KEYS",
     "AgentValueNet",
     "CRITIC_IN_KEYS",
+    "DEFAULT_SIZES",
     "EntityAttention",
+    "ModelSizes",
     "ObservationEncoder",
     "POCACritic",
     "PolicyNet",

@@ -16,6 +16,7 @@ from torchrl.modules import MaskedCategorical, ProbabilisticActor
 
 from merge_rl.models.attention import ObservationEncoder, per_active, run_layers
 from merge_rl.models.rollout_net import NumpyPolicyNet
+from merge_rl.models.sizes import DEFAULT_SIZES, ModelSizes
 
 #: Input keys of the actor, in the order ``PolicyNet.forward`` takes them.
 ACTOR_IN_KEYS = [
@@ -38,19 +39,11 @@ class PolicyNet(nn.Module):
     mask [*B, N])`` -> logits ``[*B, N, n_actions]`` (zeros in inactive slots).
     """
 
-    def __init__(
-        self,
-        ego_dim: int = 3,
-        neighbour_dim: int = 4,
-        hidden: int = 64,
-        heads: int = 4,
-        n_actions: int = 2,
-        initial_logits: list[float] | None = None,
-        neighbour_hidden: int | None = None,
-    ) -> None:
+    def __init__(self, sizes: ModelSizes = DEFAULT_SIZES, initial_logits: list[float] | None = None) -> None:
         super().__init__()
-        self.encoder = ObservationEncoder(ego_dim, neighbour_dim, hidden, heads, neighbour_hidden)
-        self.head = nn.Sequential(nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, n_actions))
+        hidden = sizes.hidden
+        self.encoder = ObservationEncoder.of(sizes)
+        self.head = nn.Sequential(nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, sizes.n_actions))
         if initial_logits is not None:  # start near a prior policy: small output weights, the prior as bias
             with torch.no_grad():
                 self.head[-1].weight.mul_(0.01)
@@ -77,14 +70,7 @@ class PolicyNet(nn.Module):
 
 
 def make_actor(
-    ego_dim: int = 3,
-    neighbour_dim: int = 4,
-    hidden: int = 64,
-    heads: int = 4,
-    n_actions: int = 2,
-    spec=None,
-    initial_logits: list[float] | None = None,
-    neighbour_hidden: int | None = None,
+    sizes: ModelSizes = DEFAULT_SIZES, spec=None, initial_logits: list[float] | None = None
 ) -> ProbabilisticActor:
     """Build the stochastic policy as a TorchRL ``ProbabilisticActor``.
 
@@ -94,10 +80,9 @@ def make_actor(
     action has log-probability 0 and entropy 0) and ``("agents","action_log_prob")`` ``[*B, N]``. Samples by default (``RANDOM``);
     under ``set_exploration_type(ExplorationType.DETERMINISTIC)`` it takes the argmax
     (the categorical's mode). ``spec``: optional action spec, passed to the actor.
-    ``neighbour_hidden``: width of the neighbour attention (:class:`ObservationEncoder`).
     """
     module = TensorDictModule(
-        PolicyNet(ego_dim, neighbour_dim, hidden, heads, n_actions, initial_logits, neighbour_hidden),
+        PolicyNet(sizes, initial_logits),
         in_keys=list(ACTOR_IN_KEYS),
         out_keys=[("agents", "logits")],
     )

@@ -15,6 +15,7 @@ from merge_rl.models.attention import (
     per_active,
     zero_inactive,
 )
+from merge_rl.models.sizes import DEFAULT_SIZES, ModelSizes
 
 
 class AgentValueNet(nn.Module):
@@ -30,18 +31,11 @@ class AgentValueNet(nn.Module):
     attention is permutation invariant and ignores masked entities), a fraction of the work.
     """
 
-    def __init__(
-        self,
-        ego_dim: int = 3,
-        neighbour_dim: int = 4,
-        hidden: int = 64,
-        heads: int = 4,
-        centralised: bool = True,
-        neighbour_hidden: int | None = None,
-    ) -> None:
+    def __init__(self, sizes: ModelSizes = DEFAULT_SIZES, centralised: bool = True) -> None:
         super().__init__()
-        self.encoder = ObservationEncoder(ego_dim, neighbour_dim, hidden, heads, neighbour_hidden)
-        self.agents = EntityAttention(hidden, hidden, heads) if centralised else None
+        hidden = sizes.hidden
+        self.encoder = ObservationEncoder.of(sizes)
+        self.agents = EntityAttention(hidden, hidden, sizes.heads) if centralised else None
         width = hidden + 1 if centralised else hidden
         self.head = nn.Sequential(nn.Linear(width, hidden), nn.ReLU(), nn.Linear(hidden, 1))
 

@@ -13,6 +13,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from merge_rl.models.sizes import ModelSizes
+
 
 def zero_inactive(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     """``x`` ``[*B, N, ...]`` with the entries where ``mask`` ``[*B, N]`` is False zeroed."""
@@ -301,6 +303,12 @@ class ObservationEncoder(nn.Module):
 
     ``forward(ego [..., E], neighbours [..., K, F], neighbour_mask [..., K])`` -> ``[..., H]``.
     """
+
+    @classmethod
+    def of(cls, sizes: ModelSizes, extra_ego: int = 0) -> ObservationEncoder:
+        """The encoder of a model of ``sizes``, its ego row ``extra_ego`` features wider (the critic's
+        observation-action encoder takes the one-hot action there)."""
+        return cls(sizes.ego_dim + extra_ego, sizes.neighbour_dim, sizes.hidden, sizes.heads, sizes.neighbour_hidden)
 
     def __init__(
         self, ego_dim: int, neighbour_dim: int, hidden: int = 64, heads: int = 4, neighbour_hidden: int | None = None

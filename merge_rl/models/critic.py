@@ -22,6 +22,7 @@ from torch.utils.checkpoint import checkpoint
 
 from merge_rl.models.actor import ACTION_MASK_KEY, ACTOR_IN_KEYS
 from merge_rl.models.attention import EntityAttention, ObservationEncoder, run_layers
+from merge_rl.models.sizes import DEFAULT_SIZES, ModelSizes
 
 #: Input keys of :class:`POCACritic`: the actor's keys, the actions and the legal actions.
 CRITIC_IN_KEYS = [*ACTOR_IN_KEYS, ("agents", "action"), ACTION_MASK_KEY]
@@ -42,22 +43,12 @@ class POCACritic(nn.Module):
     counterfactual sets (merged AVs drive on with one legal action).
     """
 
-    def __init__(
-        self,
-        ego_dim: int = 3,
-        neighbour_dim: int = 4,
-        hidden: int = 64,
-        heads: int = 4,
-        n_actions: int = 2,
-        neighbour_hidden: int | None = None,
-    ) -> None:
+    def __init__(self, sizes: ModelSizes = DEFAULT_SIZES) -> None:
         super().__init__()
-        self.n_actions = n_actions
-        self.obs_encoder = ObservationEncoder(ego_dim, neighbour_dim, hidden, heads, neighbour_hidden)
-        self.obs_action_encoder = ObservationEncoder(
-            ego_dim + n_actions, neighbour_dim, hidden, heads, neighbour_hidden
-        )
-        self.agents = EntityAttention(hidden, hidden, heads)
+        hidden, self.n_actions = sizes.hidden, sizes.n_actions
+        self.obs_encoder = ObservationEncoder.of(sizes)
+        self.obs_action_encoder = ObservationEncoder.of(sizes, extra_ego=sizes.n_actions)
+        self.agents = EntityAttention(hidden, hidden, sizes.heads)
         self.head = nn.Sequential(nn.Linear(hidden + 1, hidden), nn.ReLU(), nn.Linear(hidden, 1))
 
     def _pooled_head(self, pooled: torch.Tensor, count: torch.Tensor, n_slots: int) -> torch.Tensor:

@@ -10,7 +10,16 @@ from merge_rl.objectives.ppo_baselines import (
     make_ippo_loss,
     make_mappo_loss,
 )
-from merge_rl.objectives.registry import ALGORITHMS, Algorithm, EnvDims, algorithm, build_learner, env_dims, register
+from merge_rl.objectives.registry import (
+    ALGORITHMS,
+    Algorithm,
+    EnvDims,
+    algorithm,
+    build_learner,
+    env_dims,
+    model_sizes,
+    register,
+)
 
 __all__ = [
     "ALGORITHMS",
@@ -28,5 +37,6 @@ __all__ = [
     "make_ippo_loss",
     "make_mappo_loss",
     "masked_standardize",
+    "model_sizes",
     "register",
 ]

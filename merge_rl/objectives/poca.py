@@ -36,7 +36,7 @@ from torchrl.objectives.utils import distance_loss
 from merge_rl.config import Advantage, AlgoConfig, ConfigError, GroupReward, ModelConfig, _one_of
 from merge_rl.models.actor import ACTION_MASK_KEY, on_slots
 from merge_rl.models.critic import POCACritic, make_critic, make_value_module
-from merge_rl.objectives.registry import EnvDims, ppo_loss_kwargs, register
+from merge_rl.objectives.registry import EnvDims, model_sizes, ppo_loss_kwargs, register
 
 GROUP_REWARDS = ("mean", "sum", "own_plus_mean")
 ADVANTAGES = ("counterfactual", "group_value")
@@ -484,9 +484,7 @@ class POCAConfig(AlgoConfig):
 
 def build_poca_loss(actor: TensorDictModule, algo: POCAConfig, dims: EnvDims, model: ModelConfig) -> POCALoss:
     """POCA's loss: a fresh attention critic (V and the counterfactual baseline) around ``actor``."""
-    critic = make_critic(
-        dims.ego_dim, dims.neighbour_dim, model.hidden, model.heads, dims.n_actions, model.neighbour_hidden
-    )
+    critic = make_critic(model_sizes(dims, model))
     critic.module.checkpoint_sets = bool(algo.checkpoint_counterfactual)
     return POCALoss(
         actor,

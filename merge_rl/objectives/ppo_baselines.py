@@ -46,9 +46,9 @@ from torchrl.modules.value_norm import PopArtValueNorm
 from torchrl.objectives.multiagent import IPPOLoss, MAPPOLoss
 
 from merge_rl.config import AlgoConfig, Leavers, ModelConfig, _one_of
-from merge_rl.models import make_agent_value_network, on_slots
+from merge_rl.models import DEFAULT_SIZES, ModelSizes, make_agent_value_network, on_slots
 from merge_rl.objectives.poca import decision_mask, masked_standardize, next_step_values, reverse_scan, selected_mean
-from merge_rl.objectives.registry import EnvDims, ppo_loss_kwargs, register
+from merge_rl.objectives.registry import EnvDims, model_sizes, ppo_loss_kwargs, register
 
 LEAVERS = tuple(m.value for m in Leavers)
 
@@ -246,21 +246,12 @@ class MergeIPPOLoss(_MergeTargets, IPPOLoss):
 
 
 def make_ppo_loss(
-    actor,
-    ego_dim: int = 3,
-    neighbour_dim: int = 4,
-    hidden: int = 64,
-    heads: int = 4,
-    neighbour_hidden: int | None = None,
-    *,
-    centralised: bool,
-    **kwargs,
+    actor, sizes: ModelSizes = DEFAULT_SIZES, *, centralised: bool, **kwargs
 ) -> MergeMAPPOLoss | MergeIPPOLoss:
     """MAPPO (``centralised``: an attention value over every agent, :class:`MergeMAPPOLoss`) or IPPO
-    (an independent, own-observation value, :class:`MergeIPPOLoss`); ``kwargs`` go to the loss."""
-    critic = make_agent_value_network(
-        ego_dim, neighbour_dim, hidden, heads, centralised=centralised, neighbour_hidden=neighbour_hidden
-    )
+    (an independent, own-observation value, :class:`MergeIPPOLoss`) with a value net of ``sizes``;
+    ``kwargs`` go to the loss."""
+    critic = make_agent_value_network(sizes, centralised=centralised)
     return (MergeMAPPOLoss if centralised else MergeIPPOLoss)(actor, critic, **kwargs)
 
 
@@ -304,11 +295,7 @@ def build_ppo_loss(
 ):
     return make_ppo_loss(
         actor,
-        dims.ego_dim,
-        dims.neighbour_dim,
-        model.hidden,
-        model.heads,
-        model.neighbour_hidden,
+        model_sizes(dims, model),
         centralised=centralised,
         leavers=Leavers(algo.leavers).value,
         **ppo_loss_kwargs(algo),

@@ -20,7 +20,7 @@ from torchrl.envs import EnvBase
 from torchrl.objectives import LossModule
 
 from merge_rl.config import AlgoConfig, Config, ConfigError, CriticLoss, GroupReward, ModelConfig
-from merge_rl.models import make_actor
+from merge_rl.models import ModelSizes, make_actor
 
 
 @dataclass(frozen=True)
@@ -42,6 +42,13 @@ def env_dims(env: EnvBase) -> EnvDims:
         neighbour_dim=obs["neighbours"].shape[-1],
         n_actions=int(action.space.n),
         n_slots=obs["mask"].shape[-1],
+    )
+
+
+def model_sizes(dims: EnvDims, model: ModelConfig) -> ModelSizes:
+    """The sizes of every model of a run: the env's input and action sizes, the config's widths."""
+    return ModelSizes(
+        dims.ego_dim, dims.neighbour_dim, model.hidden, model.heads, dims.n_actions, model.neighbour_hidden
     )
 
 
@@ -112,13 +119,5 @@ def build_learner(cfg: Config, env: EnvBase) -> tuple[TensorDictModule, LossModu
             f"model.initial_action_logits has {len(prior)} values, the env has {dims.n_actions} "
             "actions: give one logit per action"
         )
-    actor = make_actor(
-        dims.ego_dim,
-        dims.neighbour_dim,
-        cfg.model.hidden,
-        cfg.model.heads,
-        dims.n_actions,
-        initial_logits=prior,
-        neighbour_hidden=cfg.model.neighbour_hidden,
-    )
+    actor = make_actor(model_sizes(dims, cfg.model), initial_logits=prior)
     return actor, algorithm(algo.name).build_loss(actor, algo, dims, cfg.model)

@@ -5,7 +5,7 @@ import torch
 from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from merge_rl.models import make_actor, make_critic, make_value_module
+from merge_rl.models import ModelSizes, make_actor, make_critic, make_value_module
 from merge_rl.models.critic import POCACritic
 
 E, F, N, K, H = 3, 4, 5, 6, 16
@@ -53,8 +53,8 @@ def nets(request):
     """Every property below holds with the neighbour attention as wide as the rest or narrower."""
     torch.manual_seed(0)
     return (
-        make_actor(E, F, hidden=H, heads=4, neighbour_hidden=request.param),
-        make_critic(E, F, hidden=H, heads=4, neighbour_hidden=request.param),
+        make_actor(ModelSizes(E, F, hidden=H, heads=4, neighbour_hidden=request.param)),
+        make_critic(ModelSizes(E, F, hidden=H, heads=4, neighbour_hidden=request.param)),
     )
 
 
@@ -223,14 +223,14 @@ def test_bucketed_critic_equals_one_call(nets):
 def test_initial_action_logits_start_the_actor_near_the_prior():
     torch.manual_seed(0)
     prior = torch.tensor([0.0, 1.5, -2.5, -2.5])
-    actor = make_actor(E, F, hidden=H, heads=4, n_actions=4, initial_logits=prior.tolist())
+    actor = make_actor(ModelSizes(E, F, hidden=H, heads=4, n_actions=4), initial_logits=prior.tolist())
     td = make_td(batch=(8,), n_active=N)
     td["agents", "action_mask"] = torch.ones(8, N, 4, dtype=torch.bool)
     with torch.no_grad():
         logits = actor(td)["agents", "logits"]
     probs = logits.softmax(-1)
     assert (probs - prior.softmax(-1)).abs().max() < 0.05  # every state near the prior's distribution
-    default = make_actor(E, F, hidden=H, heads=4, n_actions=4)
+    default = make_actor(ModelSizes(E, F, hidden=H, heads=4, n_actions=4))
     assert default.module[0].module.head[-1].bias.abs().max() < 1.0  # PyTorch's own init otherwise
 
 

@@ -12,8 +12,10 @@ import torch
 
 from merge_rl.models.attention import EntityAttention
 from merge_rl.models.critic import POCACritic
+from merge_rl.models.sizes import ModelSizes
 
 E, F, K, H, HEADS, A = 3, 4, 5, 16, 4, 3
+SIZES = ModelSizes(E, F, H, HEADS, A)
 
 
 def reference_critic(critic: POCACritic, ego, neighbours, neighbour_mask, mask, action):
@@ -70,7 +72,7 @@ def grads(module, outputs, weights):
 @pytest.mark.parametrize("bucket_rows, bucket_pairs", [(None, None), (5, None), (None, 60), (3, 20)])
 def test_critic_matches_the_one_set_per_agent_reference(bucket_rows, bucket_pairs):
     torch.manual_seed(0)
-    critic = POCACritic(E, F, H, HEADS, A)
+    critic = POCACritic(SIZES)
     critic.bucket_rows, critic.bucket_pairs = bucket_rows, bucket_pairs
     x = random_rows()
     mask = x[3]
@@ -88,7 +90,7 @@ def test_critic_matches_the_one_set_per_agent_reference(bucket_rows, bucket_pair
 
 def test_critic_keeps_leading_batch_dims():
     torch.manual_seed(0)
-    critic = POCACritic(E, F, H, HEADS, A)
+    critic = POCACritic(SIZES)
     x = random_rows(rows=12)
     v, b = critic(*(t.reshape(3, 4, *t.shape[1:]) for t in x))
     v_ref, b_ref = critic(*x)

@@ -7,9 +7,11 @@ import torch
 from tensordict.nn import TensorDictModule
 from torchrl.envs.utils import ExplorationType, exploration_type, set_exploration_type
 
-from merge_rl.models import ACTOR_IN_KEYS, SamplingPolicy, make_actor, rollout_policy
+from merge_rl.models import ACTOR_IN_KEYS, ModelSizes, SamplingPolicy, make_actor, rollout_policy
 from merge_rl.models.actor import ACTION_MASK_KEY
 from tests.models.test_actor_critic import E, F, H, make_td
+
+SIZES = ModelSizes(E, F, hidden=H, heads=4)
 
 
 def _draw(policy, td, seed):
@@ -22,7 +24,7 @@ def _draw(policy, td, seed):
 @pytest.mark.parametrize("n_actions", [2, 4])
 def test_same_actions_and_log_probs_as_the_actor(batch, n_actions):
     torch.manual_seed(0)
-    actor = make_actor(E, F, hidden=H, heads=4, n_actions=n_actions)
+    actor = make_actor(ModelSizes(E, F, hidden=H, heads=4, n_actions=n_actions))
     lean = rollout_policy(actor)
     assert isinstance(lean, SamplingPolicy)
     td = make_td(batch=batch, seed=3)
@@ -45,7 +47,7 @@ def test_same_actions_and_log_probs_as_the_actor(batch, n_actions):
 
 
 def test_shares_the_actors_parameters():
-    actor = make_actor(E, F, hidden=H, heads=4)
+    actor = make_actor(SIZES)
     lean = rollout_policy(actor)
     ours = dict(lean.named_parameters())
     assert len(ours) == len(list(actor.parameters()))
@@ -66,7 +68,7 @@ def test_other_policies_pass_through():
 def test_a_step_without_choices_skips_the_net():
     """Where no agent has two legal actions the only legal action is taken, log-probability 0,
     as the actor's draw gives, without running the net or drawing from torch's random stream."""
-    actor = make_actor(E, F, hidden=H, heads=4, n_actions=4)
+    actor = make_actor(ModelSizes(E, F, hidden=H, heads=4, n_actions=4))
     lean = rollout_policy(actor)
     td = make_td(batch=(3,), seed=2)
     legal = torch.zeros(*td["agents", "mask"].shape, 4, dtype=torch.bool)
@@ -115,7 +117,7 @@ def test_a_run_of_steps_draws_what_the_every_slot_draw_draws(n_actions):
     at every step, the same log-probabilities to float rounding, and the stream left where the
     every-slot draw leaves it (so every later step of a run draws the same too)."""
     torch.manual_seed(0)
-    actor = make_actor(E, F, hidden=H, heads=4, n_actions=n_actions)
+    actor = make_actor(ModelSizes(E, F, hidden=H, heads=4, n_actions=n_actions))
     lean, net = rollout_policy(actor), actor.module[0].module
     g = torch.Generator().manual_seed(11)
     steps = []
@@ -147,7 +149,7 @@ def test_the_numpy_net_follows_the_parameters_and_is_not_pickled():
     again when a parameter is replaced, computes the net's own logits (to float rounding) for any
     number of rows, and stays out of the pickled policy (each worker process takes its own)."""
     torch.manual_seed(0)
-    actor = make_actor(E, F, hidden=H, heads=4)
+    actor = make_actor(SIZES)
     lean, net = rollout_policy(actor), actor.module[0].module
     td = make_td(batch=(3,), n_active=5, seed=4)
     merge_legal = td["agents", "action_mask"][..., 1]

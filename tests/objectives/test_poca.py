@@ -8,10 +8,11 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torch import nn
 
-from merge_rl.models import make_actor, make_critic
+from merge_rl.models import ModelSizes, make_actor, make_critic
 from merge_rl.objectives import POCALoss
 
 E, F, K, H = 3, 4, 5, 16
+SIZES = ModelSizes(E, F, hidden=H, heads=4)
 
 
 class _Pass(nn.Module):
@@ -24,7 +25,7 @@ def stub_loss(**kw):
     critic = TensorDictModule(_Pass(), ["v", ("agents", "b")], ["state_value", ("agents", "baseline")])
     value = TensorDictModule(_Pass(), ["v"], ["state_value"])
     kw = {"gamma": 0.9, "lmbda": 0.5, "group_reward": "sum", "normalize_advantage": False, **kw}
-    return POCALoss(make_actor(E, F, hidden=H, heads=4), critic, value, **kw)
+    return POCALoss(make_actor(SIZES), critic, value, **kw)
 
 
 def stub_td(mask, reward, agent_done, next_v, root_done=None, root_term=None, root_trunc=None, b=None):
@@ -104,7 +105,7 @@ def test_zone_empties_and_refills_no_absorbing_zero():
 def test_value_loss_trains_the_empty_zone_value():
     """V regresses on the active agents' G and, at empty steps, on the empty-zone target."""
     torch.manual_seed(0)
-    actor, critic = make_actor(E, F, hidden=H, heads=4), make_critic(E, F, hidden=H, heads=4)
+    actor, critic = make_actor(SIZES), make_critic(SIZES)
     loss = POCALoss(actor, critic)
     td = traj(batch=(6,))
     td["agents", "mask"][2] = False  # an empty step
@@ -141,7 +142,7 @@ def test_reward_scale_scales_the_targets_and_own_plus_mean_adds_own_reward():
 def test_single_action_decisions_add_nothing_to_policy_loss_or_entropy():
     """Merged AVs (only keep legal) stay in the critic's group but out of the policy terms."""
     torch.manual_seed(0)
-    actor, critic = make_actor(E, F, hidden=H, heads=4), make_critic(E, F, hidden=H, heads=4)
+    actor, critic = make_actor(SIZES), make_critic(SIZES)
     loss = POCALoss(actor, critic)
     td = traj(batch=(8,))
     single = td["agents", "mask"].clone()
@@ -263,7 +264,7 @@ def traj(batch=(6,), seed=0):
 @pytest.fixture()
 def setup():
     torch.manual_seed(0)
-    actor, critic = make_actor(E, F, hidden=H, heads=4), make_critic(E, F, hidden=H, heads=4)
+    actor, critic = make_actor(SIZES), make_critic(SIZES)
     loss = POCALoss(actor, critic, clip_value=None)
     td = traj()
     with torch.no_grad():
@@ -369,8 +370,8 @@ def test_garbage_in_inactive_slots_changes_no_loss_or_gradient(setup):
 
 def test_forward_computes_targets_when_missing():
     torch.manual_seed(0)
-    actor = make_actor(E, F, hidden=H, heads=4)
-    loss = POCALoss(actor, make_critic(E, F, hidden=H, heads=4))
+    actor = make_actor(SIZES)
+    loss = POCALoss(actor, make_critic(SIZES))
     td = traj(batch=(2, 5))
     with torch.no_grad():
         actor(td)
@@ -397,7 +398,7 @@ def test_targets_reuse_the_next_steps_value_and_match_a_fresh_value_pass():
     from merge_rl.models.critic import make_value_module
 
     torch.manual_seed(0)
-    actor, critic = make_actor(E, F, hidden=H, heads=4), make_critic(E, F, hidden=H, heads=4)
+    actor, critic = make_actor(SIZES), make_critic(SIZES)
     td = chained_traj()
     with torch.no_grad():
         actor(td)

@@ -7,7 +7,7 @@ import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 
-from merge_rl.models import make_actor, make_critic
+from merge_rl.models import ModelSizes, make_actor, make_critic
 from merge_rl.models.actor import ACTOR_IN_KEYS
 from merge_rl.models.attention import EntityAttention
 from merge_rl.models.critic import POCACritic
@@ -15,6 +15,7 @@ from merge_rl.objectives import POCALoss
 from merge_rl.objectives.poca import decision_mask
 
 E, F, K, H, N = 3, 4, 5, 16, 6
+SIZES = ModelSizes(E, F, hidden=H, heads=4)
 
 
 def batch(steps=40, seed=0) -> TensorDict:
@@ -84,7 +85,7 @@ def test_counterfactual_sets_on_request_equal_the_full_rows():
 
 def test_critic_computes_baselines_of_the_choosing_agents_only(monkeypatch):
     torch.manual_seed(0)
-    critic = POCACritic(E, F, H, 4, 2)
+    critic = POCACritic(SIZES)
     td = batch()
     a = td["agents"]
     action = torch.randint(0, 2, (td.shape[0], N))
@@ -120,7 +121,7 @@ def test_critic_computes_baselines_of_the_choosing_agents_only(monkeypatch):
 @pytest.mark.parametrize("normalize_advantage", [True, False])
 def test_loss_and_gradients_for_the_decisions_equal_the_every_baseline_reference(normalize_advantage):
     torch.manual_seed(0)
-    actor, critic = make_actor(E, F, hidden=H, heads=4), make_critic(E, F, hidden=H, heads=4)
+    actor, critic = make_actor(SIZES), make_critic(SIZES)
     kw = {"normalize_advantage": normalize_advantage, "clip_value": 0.5}
     loss = POCALoss(actor, critic, **kw)
     reference = POCALoss(actor, every_baseline(critic), **kw)
@@ -154,7 +155,7 @@ def test_loss_and_gradients_for_the_decisions_equal_the_every_baseline_reference
 
 def test_a_batch_where_nobody_chooses_has_zero_baselines_and_finite_gradients():
     torch.manual_seed(0)
-    critic = POCACritic(E, F, H, 4, 2)
+    critic = POCACritic(SIZES)
     a = batch()["agents"]
     a["action_mask"][..., 1] = False  # every agent has one legal action
     v, b = critic(
@@ -170,7 +171,7 @@ def test_the_baselines_run_on_the_steps_with_a_choosing_agent_only(monkeypatch):
     every counterfactual call holds only such steps; with nobody choosing, its parameters still get
     gradients (zeros), as in the every-step computation, so that the optimiser treats them alike."""
     torch.manual_seed(0)
-    critic = POCACritic(E, F, H, 4, 2)
+    critic = POCACritic(SIZES)
     a = batch()["agents"]
     chooses = a["mask"] & (a["action_mask"].sum(-1) > 1)
     deciding = chooses.any(-1)
@@ -220,7 +221,7 @@ def test_checkpointed_counterfactual_sets_give_the_same_loss_and_gradients_savin
 
     assert compose([]).algo.checkpoint_counterfactual is False  # off by default
     torch.manual_seed(0)
-    actor, critic = make_actor(E, F, hidden=H, heads=4), make_critic(E, F, hidden=H, heads=4)
+    actor, critic = make_actor(SIZES), make_critic(SIZES)
     loss = POCALoss(actor, critic, clip_value=0.5)
     td = batch(steps=30, seed=4)
     if everyone_chooses:  # every active agent's set

@@ -6,10 +6,11 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 from torch import nn
 
-from merge_rl.models import make_actor
+from merge_rl.models import ModelSizes, make_actor
 from merge_rl.objectives import MergeIPPOLoss, MergeMAPPOLoss, make_ippo_loss, make_mappo_loss
 
 E, F, K, H, N = 3, 4, 5, 16, 4
+SIZES = ModelSizes(E, F, hidden=H, heads=4)
 
 
 class _Pass(nn.Module):
@@ -60,9 +61,7 @@ def hand_td():
 )
 def test_targets_by_hand_with_group_reward_under_each_leaver_rule(cls, leavers, leaver_target):
     critic = TensorDictModule(_Pass(), [("agents", "v")], [("agents", "state_value")])
-    loss = cls(
-        make_actor(E, F, hidden=H, heads=4), critic, gamma=0.9, lmbda=0.5, normalize_advantage=False, leavers=leavers
-    )
+    loss = cls(make_actor(SIZES), critic, gamma=0.9, lmbda=0.5, normalize_advantage=False, leavers=leavers)
     td = loss.compute_targets(hand_td())
     # mean group reward r = (2, 2). Slot 1 t1 (batch end): 2 + .9*8 = 9.2; t0: 2 + .9*(.5*7 + .5*9.2) = 9.29
     target = td["agents", "value_target"].squeeze(-1)
@@ -107,7 +106,7 @@ def test_a_leaver_into_an_empty_zone_takes_the_teams_return_through_the_empty_st
         ("absorbing", 1.0),
     ]:
         loss = MergeMAPPOLoss(
-            make_actor(E, F, hidden=H, heads=4),
+            make_actor(SIZES),
             critic,
             gamma=0.9,
             lmbda=0.5,
@@ -122,13 +121,13 @@ def test_a_leaver_into_an_empty_zone_takes_the_teams_return_through_the_empty_st
 def test_an_unknown_leaver_rule_is_refused():
     critic = TensorDictModule(_Pass(), [("agents", "v")], [("agents", "state_value")])
     with pytest.raises(ValueError, match="leavers must be one of"):
-        MergeMAPPOLoss(make_actor(E, F, hidden=H, heads=4), critic, leavers="vanish")
+        MergeMAPPOLoss(make_actor(SIZES), critic, leavers="vanish")
 
 
 def test_individual_reward_option():
     critic = TensorDictModule(_Pass(), [("agents", "v")], [("agents", "state_value")])
     loss = MergeIPPOLoss(
-        make_actor(E, F, hidden=H, heads=4),
+        make_actor(SIZES),
         critic,
         gamma=0.9,
         lmbda=0.5,
@@ -184,8 +183,8 @@ def traj(batch=(2, 5), seed=0):
 def loss_and_rollout(factory):
     """A fresh actor, ``factory``'s loss around it and :func:`traj` with the actor's actions."""
     torch.manual_seed(0)
-    actor = make_actor(E, F, hidden=H, heads=4)
-    loss = factory(actor, E, F, hidden=H, heads=4)
+    actor = make_actor(SIZES)
+    loss = factory(actor, SIZES)
     td = traj()
     with torch.no_grad():
         actor(td)
@@ -227,7 +226,7 @@ def test_value_net_on_the_active_slots_equals_every_slot(centralised):
     from merge_rl.models.agent_value import AgentValueNet
 
     torch.manual_seed(0)
-    net = AgentValueNet(E, F, H, 4, centralised, neighbour_hidden=8)
+    net = AgentValueNet(ModelSizes(E, F, H, 4, neighbour_hidden=8), centralised)
     ego, neighbours = torch.randn(3, 5, 12, E), torch.randn(3, 5, 12, K, F)
     neighbour_mask, mask = torch.rand(3, 5, 12, K) < 0.5, torch.rand(3, 5, 12) < 0.3
     mask[0, 0] = False

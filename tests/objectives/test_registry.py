@@ -12,7 +12,7 @@ from merge_rl.composition import compose
 from merge_rl.config import AlgoConfig, ConfigError
 from merge_rl.objectives import ALGORITHMS, IPPOConfig, MAPPOConfig, POCAConfig, POCALoss, register
 from merge_rl.objectives.ppo_baselines import MergeIPPOLoss, make_ippo_loss
-from merge_rl.objectives.registry import algo_config, build_learner, ppo_loss_kwargs
+from merge_rl.objectives.registry import algo_config, build_learner, model_sizes, ppo_loss_kwargs
 from merge_rl.training.checkpoints import checkpoint_config, resolve_checkpoint
 from merge_rl.training.loop import train
 from merge_rl.training.policy import load_policy
@@ -28,7 +28,7 @@ class ToyConfig(AlgoConfig):
 
 def build_toy_loss(actor, algo: ToyConfig, dims, model):
     kwargs = {**ppo_loss_kwargs(algo), "entropy_coeff": algo.toy_entropy_coeff}
-    return make_ippo_loss(actor, dims.ego_dim, dims.neighbour_dim, model.hidden, model.heads, **kwargs)
+    return make_ippo_loss(actor, model_sizes(dims, model), **kwargs)
 
 
 @pytest.fixture

@@ -13,7 +13,7 @@ from torch import nn
 import merge_rl.objectives.poca as poca_module
 import merge_rl.objectives.ppo_baselines as ppo_module
 import merge_rl.training.diagnostics as diagnostics
-from merge_rl.models import make_actor, make_critic
+from merge_rl.models import ModelSizes, make_actor, make_critic
 from merge_rl.models.actor import PolicyNet
 from merge_rl.objectives import POCALoss, make_ippo_loss, make_mappo_loss
 from merge_rl.objectives.poca import decision_mask, reverse_scan
@@ -21,6 +21,7 @@ from merge_rl.objectives.ppo_baselines import per_slot_returns
 from merge_rl.training.update import loss_keys, make_optimiser
 
 E, F, K, H, N = 3, 4, 5, 16, 6
+SIZES = ModelSizes(E, F, hidden=H, heads=4)
 GAMMA, LMBDA = 0.9, 0.8
 
 
@@ -91,7 +92,7 @@ def test_poca_targets_equal_the_step_by_step_recursion():
     td["agents", "b"] = torch.randn(*td.shape, N, 1, generator=g)
     critic = TensorDictModule(_Pass(), ["v", ("agents", "b")], ["state_value", ("agents", "baseline")])
     value = TensorDictModule(_Pass(), ["v"], ["state_value"])
-    loss = POCALoss(make_actor(E, F, hidden=H, heads=4), critic, value, gamma=GAMMA, lmbda=LMBDA)
+    loss = POCALoss(make_actor(SIZES), critic, value, gamma=GAMMA, lmbda=LMBDA)
     out = loss.compute_targets(td.clone())
 
     nxt, mask = td["next"], td["agents", "mask"]
@@ -166,11 +167,11 @@ def policy_rows(actor) -> list[int]:
 def learner(name):
     """``(actor, loss)``: a fresh actor (seeded) and POCA's, MAPPO's or IPPO's loss around it."""
     torch.manual_seed(0)
-    actor = make_actor(E, F, hidden=H, heads=4)
+    actor = make_actor(SIZES)
     if name == "poca":
-        return actor, POCALoss(actor, make_critic(E, F, hidden=H, heads=4), gamma=GAMMA, lmbda=LMBDA)
+        return actor, POCALoss(actor, make_critic(SIZES), gamma=GAMMA, lmbda=LMBDA)
     factory = {"mappo": make_mappo_loss, "ippo": make_ippo_loss}[name]
-    return actor, factory(actor, E, F, hidden=H, heads=4, gamma=GAMMA, lmbda=LMBDA)
+    return actor, factory(actor, SIZES, gamma=GAMMA, lmbda=LMBDA)
 
 
 def loss_and_gradients(loss, td):

@@ -5,7 +5,7 @@ import torch
 from tensordict import TensorDict
 
 from merge_rl.composition import compose
-from merge_rl.models import make_actor
+from merge_rl.models import ModelSizes, make_actor
 from merge_rl.training.probe import DECISIVE, keep_lane_states, merge_decisions, merge_probe
 
 E, F, K, N = 3, 4, 5, 4
@@ -49,7 +49,7 @@ def test_probe_keeps_active_unmerged_agents_with_a_legal_merge_within_d():
 
 def test_probe_reports_mean_p_merge_decisive_share_and_entropy():
     torch.manual_seed(0)
-    actor = make_actor(E, F, hidden=16, heads=4)
+    actor = make_actor(ModelSizes(E, F, hidden=16, heads=4))
     td = states(steps=30)
     select = torch.rand(30, N) > 0.5
     td["agents", "probe"] = select
