@@ -170,11 +170,15 @@ class SyntheticMergeEnv(EnvBase):
             - self.collision_penalty * (n_go >= 2).float()
             - self.timeout_penalty * timed_out.sum(-1, keepdim=True)
         )  # [B, 1]
+        return self._end_step(present, team, merged | timed_out)
+
+    def _end_step(self, present: torch.Tensor, team: torch.Tensor, leaving: torch.Tensor) -> TensorDictBase:
+        """The rest of a step, the same in every game: the agents ``present`` ``[B, N]`` at it get the
+        ``team`` reward ``[B, 1]``, the ``leaving`` ones ``[B, N]`` go, new agents arrive in the slots
+        empty during it (a leaver's slot waits one step), and the next step's observation."""
         reward = torch.where(present, team, 0.0).unsqueeze(-1)
-        leaving = merged | timed_out
-        free = ~present  # slots empty during this step (a leaver's slot waits one step)
         self._present = present & ~leaving
-        self._arrive(free & (self._rand(self.n_slots) < self.arrival_prob))
+        self._arrive(~present & (self._rand(self.n_slots) < self.arrival_prob))
         self._t = self._t + 1
         done = (self._t >= self.horizon).unsqueeze(-1)
         agents = self._observe()
@@ -235,29 +239,23 @@ class SyntheticCreditEnv(SyntheticMergeEnv):
         num_envs: int = 16,
         n_slots: int = 16,
         *,
-        ego_dim: int = 2,
-        neighbour_dim: int = 2,
         horizon: int = 32,
-        arrival_prob: float = 0.5,
         leave_prob: float = 0.1,
         n_neighbours: int | None = 3,
-        seed: int = 0,
-        device: str = "cpu",
+        **kwargs,
     ) -> None:
+        """``kwargs``: the other arguments of :class:`SyntheticMergeEnv` (``ego_dim``, ``neighbour_dim``,
+        ``arrival_prob``, ``seed``, ``device``), with its defaults; nobody here times out or collides."""
         # age is stored in the parent's ``_wait`` and observed as ``wait / max_wait``
         super().__init__(
             num_envs,
             n_slots,
-            ego_dim=ego_dim,
-            neighbour_dim=neighbour_dim,
             horizon=horizon,
-            arrival_prob=arrival_prob,
             max_wait=horizon,
             timeout_penalty=0.0,
             collision_penalty=0.0,
             n_neighbours=n_neighbours,
-            seed=seed,
-            device=device,
+            **kwargs,
         )
         self.leave_prob = leave_prob
 
@@ -267,19 +265,7 @@ class SyntheticCreditEnv(SyntheticMergeEnv):
         correct = present & (go == (self._features[..., 0] > 0.5))
         n = present.sum(-1, keepdim=True)
         team = correct.sum(-1, keepdim=True) / n.clamp_min(1)  # [B, 1]
-        reward = torch.where(present, team, 0.0).unsqueeze(-1)
         self._wait = self._wait + present.long()
         leaving = present & (self._rand(self.n_slots) < self.leave_prob)
-        free = ~present  # slots empty during this step (a leaver's slot waits one step)
-        self._present = present & ~leaving
         self._features[..., 0] = self._rand(self.n_slots)  # fresh gaps for the agents that stay
-        self._arrive(free & (self._rand(self.n_slots) < self.arrival_prob))
-        self._t = self._t + 1
-        done = (self._t >= self.horizon).unsqueeze(-1)
-        agents = self._observe()
-        agents.update({"reward": reward, "done": leaving.unsqueeze(-1), "terminated": leaving.unsqueeze(-1).clone()})
-        return TensorDict(
-            {"agents": agents, "done": done, "terminated": torch.zeros_like(done), "truncated": done.clone()},
-            batch_size=self.batch_size,
-            device=self.device,
-        )
+        return self._end_step(present, team, leaving)
