@@ -46,6 +46,17 @@ class Action:
                 raise ValueError(f"action {self.name!r}: {field} must be one of {allowed}, got {value!r}")
 
 
+def _per_action(field: str, value: str, doc: str) -> functools.cached_property:
+    """An :class:`ActionSet` property: ``[n_actions]`` bool, indexed by the action, where the
+    action's ``field`` is ``value`` (computed once per set: the env reads it every step)."""
+
+    def flags(self: ActionSet) -> np.ndarray:
+        return np.array([getattr(a, field) == value for a in self.actions])
+
+    flags.__doc__ = f"``[n_actions]`` bool, indexed by the action: {doc}."
+    return functools.cached_property(flags)
+
+
 @dataclass(frozen=True)
 class ActionSet:
     """A registered action set: its actions in index order and whether a lane change is also legal
@@ -75,25 +86,12 @@ class ActionSet:
         """The index of the action ``name``."""
         return self.names.index(name)
 
-    @functools.cached_property
-    def changes_lane(self) -> np.ndarray:
-        """``[n_actions]`` bool, indexed by the action: its lane intent is a change."""
-        return np.array([a.lane == CHANGE for a in self.actions])
-
-    @functools.cached_property
-    def eases_off(self) -> np.ndarray:
-        """``[n_actions]`` bool, indexed by the action: its longitudinal intent is to ease off."""
-        return np.array([a.longitudinal == EASE_OFF for a in self.actions])
-
-    @functools.cached_property
-    def always_legal(self) -> np.ndarray:
-        """``[n_actions]`` bool: legal for every AV (mask rule :data:`ALWAYS`)."""
-        return np.array([a.legal == ALWAYS for a in self.actions])
-
-    @functools.cached_property
-    def legal_with_lane_change(self) -> np.ndarray:
-        """``[n_actions]`` bool: legal where a lane change is (mask rule :data:`WHERE_LANE_CHANGE`)."""
-        return np.array([a.legal == WHERE_LANE_CHANGE for a in self.actions])
+    changes_lane = _per_action("lane", CHANGE, "its lane intent is a change")
+    eases_off = _per_action("longitudinal", EASE_OFF, "its longitudinal intent is to ease off")
+    always_legal = _per_action("legal", ALWAYS, "legal for every AV (mask rule :data:`ALWAYS`)")
+    legal_with_lane_change = _per_action(
+        "legal", WHERE_LANE_CHANGE, "legal where a lane change is (mask rule :data:`WHERE_LANE_CHANGE`)"
+    )
 
     @property
     def change_actions(self) -> tuple[int, ...]:
