@@ -13,6 +13,8 @@ import importlib
 from dataclasses import dataclass
 from typing import Callable, Union
 
+#: the general observation's speed scale [m/s] (merge_rl.envs.observation.general_view)
+GENERAL_SPEED_SCALE_MPS = 40.0
 EGO_DIM = 3  # the paper's local view: speed, distance to the merge point, merged flag
 NEIGHBOUR_DIM = 4  # per neighbour: dx, dv, dlane, is_av
 
@@ -42,6 +44,11 @@ class Observation:
     neighbour_dim: int = NEIGHBOUR_DIM
     min_neighbours: int = 1
     needs: str = ""  # why it needs min_neighbours, for the config's message
+    # the env's per-vehicle road arrays it takes as keywords besides merged / merge_s / adjacent
+    # (fields of the env's road read: stop_s, lanes_left, lanes_right, ...)
+    road_keywords: tuple[str, ...] = ()
+    # the speed its ego column EGO_SPEED is divided by [m/s]; None: the env's speed limit
+    speed_scale_mps: float | None = None
 
     @property
     def view(self) -> Callable:
@@ -62,9 +69,13 @@ def register_observation(
     neighbour_dim: int = NEIGHBOUR_DIM,
     min_neighbours: int = 1,
     needs: str = "",
+    road_keywords: tuple[str, ...] = (),
+    speed_scale_mps: float | None = None,
 ) -> Observation:
     """Register the observation ``name`` (``env.observation=<name>``); returns its entry."""
-    entry = OBSERVATIONS[name] = Observation(name, view, ego_dim, neighbour_dim, min_neighbours, needs)
+    entry = OBSERVATIONS[name] = Observation(
+        name, view, ego_dim, neighbour_dim, min_neighbours, needs, tuple(road_keywords), speed_scale_mps
+    )
     return entry
 
 
@@ -74,4 +85,13 @@ register_observation(
     "merge_rl.envs.observation:leader_follower_view",
     min_neighbours=4,
     needs="leader and follower in the own and the adjacent lane",
+)
+register_observation(
+    "general",
+    "merge_rl.envs.observation:general_view",
+    ego_dim=EGO_DIM + 6,  # + merge_rl.envs.observation.GENERAL_EGO
+    min_neighbours=4,
+    needs="leader and follower in the own and the adjacent lane",
+    road_keywords=("stop_s", "lanes_left", "lanes_right"),
+    speed_scale_mps=GENERAL_SPEED_SCALE_MPS,
 )

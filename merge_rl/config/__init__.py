@@ -48,12 +48,14 @@ from merge_rl.config.checks import (
 from merge_rl.config.env import (
     _DEFAULT_ROAD,
     ActionSet,
+    AvLaneChanges,
     Backend,
     CollisionAction,
     Control,
     EnvConfig,
     RewardConfig,
     RoadConfig,
+    RoadMixConfig,
     sync_env_groups,
 )
 from merge_rl.config.evaluation import (
@@ -79,6 +81,7 @@ __all__ = [
     "ActionSet",
     "Advantage",
     "AlgoConfig",
+    "AvLaneChanges",
     "Backend",
     "BestBy",
     "CheckpointChoice",
@@ -100,6 +103,7 @@ __all__ = [
     "ModelConfig",
     "RewardConfig",
     "RoadConfig",
+    "RoadMixConfig",
     "RuleConfig",
     "TrainingError",
     "WorkerFailure",

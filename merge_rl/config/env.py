@@ -3,6 +3,7 @@ road (:class:`RoadConfig`, built by :mod:`merge_rl.config.road_check`)."""
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from enum import Enum
 from pathlib import Path
@@ -42,6 +43,15 @@ class ActionSet(str, Enum):
 _unregistered = sorted({a.value for a in ActionSet} - set(ACTION_SETS))
 if _unregistered:
     raise ImportError(f"merge_rl.config.ActionSet names action sets that merge_rl.actions lacks: {_unregistered}")
+
+
+class AvLaneChanges(str, Enum):
+    """Which lane changes an AV under ``env.control=rl`` leaves to SUMO (docs/scenario.md)."""
+
+    policy = "policy"  # none: lane-change mode 512 (the paper's), SUMO changes only on the policy's request
+    # on lanes that need not merge, SUMO's strategic, cooperative, speed-gain and keep-right changes too
+    # (mode 597: what LC2013's drivers do beside a merge); on a merging lane every change stays the policy's (512)
+    sumo_off_merging = "sumo_off_merging"
 
 
 class CollisionAction(str, Enum):
@@ -115,6 +125,45 @@ _DEFAULT_ROAD = RoadConfig()
 
 
 @dataclass
+class RoadMixConfig:
+    """A distribution of roads (``env.mix``, :mod:`merge_rl.envs.road_mix`): each episode draws a road,
+    a demand level (a factor of that road's capacity) and an AV share. The checkpoint stores it."""
+
+    # each: a RoadConfig's fields, capacity_vph (the flow SUMO's drivers discharge from that road [veh/h]) and
+    # an optional weight (how often it is drawn relative to the others; 1)
+    roads: list[Any] = field(default_factory=list)
+    demand: list[str] = field(default_factory=lambda: ["low", "medium", "high"])  # the levels drawn
+    demand_factors: dict[str, float] = field(default_factory=lambda: {"low": 0.8, "medium": 1.0, "high": 1.2})
+    av_share: list[float] = field(default_factory=lambda: [0.3, 0.9])  # drawn uniformly in [lo, hi]
+
+    def validate(self, prefix: str = "env.mix") -> None:
+        for i, entry in enumerate(self.roads):
+            ok = hasattr(entry, "keys") and "capacity_vph" in entry
+            check(ok, f"{prefix}.roads[{i}]", "must be a road's fields with capacity_vph", entry)
+            unknown = set(entry) - {f.name for f in dataclasses.fields(RoadConfig)} - {"capacity_vph", "weight"}
+            check(not unknown, f"{prefix}.roads[{i}]", f"has no field(s) {sorted(unknown)}", entry)
+            positive(f"{prefix}.roads[{i}].capacity_vph", entry["capacity_vph"])
+            positive(f"{prefix}.roads[{i}].weight", entry.get("weight", 1.0))
+        check(len(self.demand) > 0, f"{prefix}.demand", "must name at least one level", self.demand)
+        for level in self.demand:
+            check(
+                level in self.demand_factors,
+                f"{prefix}.demand",
+                f"levels must be keys of {prefix}.demand_factors {sorted(self.demand_factors)}",
+                level,
+            )
+        for level, f in self.demand_factors.items():
+            positive(f"{prefix}.demand_factors.{level}", f)
+        lo_hi = list(self.av_share)
+        check(
+            len(lo_hi) == 2 and 0 <= lo_hi[0] <= lo_hi[1] <= 1,
+            f"{prefix}.av_share",
+            "must be [lo, hi] with 0 <= lo <= hi <= 1",
+            self.av_share,
+        )
+
+
+@dataclass
 class EnvConfig:
     """The merge scenario and its TorchRL environment (:mod:`merge_rl.envs.merge_env`) on its road (``road``)."""
 
@@ -126,6 +175,9 @@ class EnvConfig:
     # a registered observation (merge_rl.observation_registry.OBSERVATIONS): local, the paper's K nearest within
     # range; leader_follower, the leader and follower in the own and the adjacent lane (scenario=cooperative)
     observation: str = "local"
+    # which lane changes SUMO still makes for an AV (AvLaneChanges): policy, none; sumo_off_merging, its own
+    # cooperative / speed-gain / keep-right changes wherever the AV's lane need not merge
+    av_lane_changes: AvLaneChanges = AvLaneChanges.policy
     ease_off_decel_mps2: float = 1.0  # cooperative "ease off": the AV slows down at this rate over the decision
     # no speed command (ease off) on an AV within this many seconds of travel (and 10 m) of a junction whose link
     # has foes, nor inside it: SUMO's junction model times its foes by the AV's own driving (docs/scenario.md);
@@ -170,8 +222,12 @@ class EnvConfig:
     road: Any = None
     # the human drivers: the top-level `drivers` group (env.drivers: ${drivers}); None: drivers=krauss
     drivers: Any = None
+    # a distribution of roads drawn per episode (RoadMixConfig); no roads there: every episode on `road`
+    mix: RoadMixConfig = field(default_factory=RoadMixConfig)
 
     def __post_init__(self) -> None:
+        if isinstance(self.mix, dict):
+            self.mix = RoadMixConfig(**self.mix)
         if self.road is None or isinstance(self.road, RoadConfig):
             pass  # None: road=lane_drop (left None so that the schema's env.road stays untyped: ${road})
         elif isinstance(self.road, dict):
@@ -271,6 +327,8 @@ class EnvConfig:
             self.max_neighbours,
         )
         self.reward.validate(f"{prefix}.reward")
+        if self.mix.roads:
+            self.mix.validate(f"{prefix}.mix")
         check_env(self, road, prefix)  # upper bounds from the road and the machine
         if self.route_file is not None:
             self._check_route_file(road, prefix)

@@ -53,10 +53,11 @@ from torchrl.data import Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from merge_rl.actions import IDLE, action_set
-from merge_rl.config import Backend, CollisionAction, Control, EnvConfig
+from merge_rl.config import AvLaneChanges, Backend, CollisionAction, Control, EnvConfig
 from merge_rl.envs import reward as rewards
 from merge_rl.envs.delay import DelayLedger, scheduled_departures
 from merge_rl.envs.observation import EGO_SPEED, OBSERVATIONS, LocalView, ObservationParams, merge_area_speed
+from merge_rl.envs.road_mix import Draw, RoadMix, draw
 from merge_rl.envs.slots import SlotTable
 from merge_rl.envs.sumo_session import (
     VAR_LANE_ID,
@@ -78,6 +79,10 @@ DEFAULT_LANE_CHANGE_MODE = 1621  # SUMO's default (LC2013 decides)
 # off merging lanes, where routes split or lanes lead off them: SUMO's strategic changes (to keep the
 # route, e.g. onto an off-ramp) unless a TraCI request says otherwise; requests keep safety gaps
 ROUTE_LANE_CHANGE_MODE = 513
+# env.av_lane_changes=sumo_off_merging, off merging lanes: SUMO's strategic (1: it also keeps a speed-gain or
+# keep-right change out of a lane that ends), cooperative (4), speed-gain (16) and keep-right (64) changes, each
+# unless a TraCI request says otherwise; safety gaps kept (512)
+SUMO_OWN_LANE_CHANGE_MODE = 512 + 1 + 4 + 16 + 64
 
 QUEUE_GAP_M = 15.0  # the longest front-to-front spacing of two vehicles standing in one queue [m]
 
@@ -148,38 +153,50 @@ class MergeEnv(EnvBase):
         super().__init__(device=device, batch_size=torch.Size([]))
         self.config = cfg = config or EnvConfig()
         cfg.validate()
+        self.session: SumoSession | None = None
         self.n_slots = N = cfg.max_agents
         K = cfg.max_neighbours
-        self.road = cfg.road_model
-        self.obs_params = ObservationParams(
-            neighbour_range_m=cfg.neighbour_range_m,
-            max_neighbours=K,
-            speed_limit_mps=cfg.speed_limit_mps,
-            approach_length_m=self.road.approach_length_m,
-        )
-        self.demand = demand_spec(cfg)
+        self._mix = RoadMix(cfg) if cfg.mix.roads else None  # env.mix: a road drawn per episode
+        self.draw: Draw | None = None  # the current episode's road, demand level and AV share (env.mix)
         self.action_set = acts = action_set(cfg.actions)  # env.actions: a registered set
         self.actions = acts.names
         self._changes, self._eases = acts.changes_lane, acts.eases_off  # indexed by the action
         self._any_ease = bool(acts.eases_off.any())  # else: the env never controls a speed
         self._always, self._with_change = acts.always_legal, acts.legal_with_lane_change
-        obs = OBSERVATIONS[cfg.observation]  # env.observation: a registered one
+        self._obs = obs = OBSERVATIONS[cfg.observation]  # env.observation: a registered one
         self.base_ego_dim, self.neighbour_dim = obs.ego_dim, obs.neighbour_dim
         self.ego_dim = obs.ego_dim + (cfg.merge_broadcast_m > 0)  # + the merge area's speed, broadcast
         self._view = obs.view
+        self._view_road = obs.road_keywords  # the road arrays it takes besides merged / merge_s / adjacent
+        self._use(cfg)
         self.terms = rewards.term_names()  # the reward terms registered now, in the order they are summed
         self.metric_names = metric_names()
         self._make_specs(N, K)
-        self.session: SumoSession | None = None
         self.slots = SlotTable(N)
         self._seed = int(seed)
         self._episode = 0
         self.episode_seed: int | None = None
         self._workdir: Path | None = None
         self._rl = self.config.control in (Control.rl, "rl")
+        self._sumo_own = self._rl and AvLaneChanges(cfg.av_lane_changes) == AvLaneChanges.sumo_off_merging
         self._true, self._false = torch.ones(1, dtype=torch.bool), torch.zeros(1, dtype=torch.bool)
         self.episode = _Episode(N)
         self.gui = False  # True before the first reset: sumo-gui instead of sumo (env.backend=traci)
+
+    def _use(self, cfg: EnvConfig) -> None:
+        """Drive on ``cfg``'s road, speed limit and demand: what a drawn road (``env.mix``) changes."""
+        self.config = cfg
+        self.road = cfg.road_model
+        self.obs_params = ObservationParams(
+            neighbour_range_m=cfg.neighbour_range_m,
+            max_neighbours=cfg.max_neighbours,
+            speed_limit_mps=cfg.speed_limit_mps,
+            approach_length_m=self.road.approach_length_m,
+        )
+        self.demand = demand_spec(cfg)
+        self._speed_scale = self._obs.speed_scale_mps or cfg.speed_limit_mps  # ego[EGO_SPEED] x this = m/s
+        if self.session is not None:
+            self.session.use_network(self.road.net_file)
 
     # -- specs ---------------------------------------------------------------------------
     def _make_specs(self, N: int, K: int) -> None:
@@ -251,8 +268,11 @@ class MergeEnv(EnvBase):
         )
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
-        session = self._ensure_session()
         self.episode_seed = seed = self._next_episode_seed()
+        if self._mix is not None:
+            self.draw = draw(self._mix.mix, seed)
+            self._use(self._mix.variant(self.draw))
+        session = self._ensure_session()
         route = self.route_file(seed)
         session.reset(route, seed)
         schedule = scheduled_departures(route)
@@ -314,8 +334,8 @@ class MergeEnv(EnvBase):
         road = self._read_road(ev, now)
         self.episode.road = road  # the latest read, for callbacks (evaluation's trajectory recorder)
         merges, failures = self._count_merges(ev, road)
-        if self._rl and self.road.route_lane_changes:
-            self._keep_routes(road)
+        if self._rl and (self._sumo_own or self.road.route_lane_changes):
+            self._hand_over_lane_changes(road)
         acting, leaving, nxt, overflow = self._update_slots(road)
         counts = self._count_step(now)
         # one vectorised pass over the AVs that need an observation (next) or a reward (acting)
@@ -332,6 +352,7 @@ class MergeEnv(EnvBase):
             merged=~road.merging,
             merge_s=road.merge_s,
             adjacent=road.adjacent,
+            **{k: getattr(road, k) for k in self._view_road},
         )
         agents = self._observation(view, nxt, road, row_vehicles)
         agents["reward"], reward_sums = self._reward(view, rows, acting, ev, counts)
@@ -391,6 +412,8 @@ class MergeEnv(EnvBase):
                 lanes[:, _COL["merging"]] > 0, lanes[:, _COL["merge_dir"]], lanes[:, _COL["move_dir"]]
             ).astype(np.int64),
             adjacent=lanes[:, _COL["adjacent"]].astype(np.int64),
+            lanes_left=lanes[:, _COL["lanes_left"]],
+            lanes_right=lanes[:, _COL["lanes_right"]],
             av=np.array([vid.startswith(AV_PREFIX) for vid in ids], dtype=bool),
         )
 
@@ -416,15 +439,27 @@ class MergeEnv(EnvBase):
                     merges += 1
         return merges, failures
 
-    def _keep_routes(self, road: "_Road") -> None:
-        """AVs off merging lanes change lanes for their route themselves (an exit, a diverge): the
-        merge stays the policy's, keeping the route SUMO's."""
+    def _hand_over_lane_changes(self, road: "_Road") -> None:
+        """AVs off merging lanes get back the lane changes SUMO keeps: the route's (an exit, a
+        diverge) and, with ``env.av_lane_changes=sumo_off_merging``, its cooperative, speed-gain and
+        keep-right ones. The merge stays the policy's: an AV that comes onto a merging lane again is
+        back to mode 512 there."""
         kept, overflow = self.episode.route_kept, self.episode.overflow
+        if self._sumo_own:
+            mode = SUMO_OWN_LANE_CHANGE_MODE
+        else:
+            mode = ROUTE_LANE_CHANGE_MODE
         for i in np.flatnonzero(road.av & ~road.merging).tolist():
             vid = road.ids[i]
             if vid not in kept and vid not in overflow:  # an overflowing AV has all of LC2013 already
                 kept.add(vid)
-                self.session.set_lane_change_mode(vid, ROUTE_LANE_CHANGE_MODE)
+                self.session.set_lane_change_mode(vid, mode)
+        if self._sumo_own and kept:
+            for i in np.flatnonzero(road.av & road.merging).tolist():
+                vid = road.ids[i]
+                if vid in kept and vid not in overflow:
+                    kept.discard(vid)
+                    self.session.set_lane_change_mode(vid, RL_LANE_CHANGE_MODE)
 
     def _update_slots(self, road: "_Road"):
         """Acting at t -> continuing or leaving (left the zone or vanished); then new AVs take slots.
@@ -499,7 +534,7 @@ class MergeEnv(EnvBase):
             out["neighbour_mask"][sl] = view.neighbour_mask[:n]
             out["mask"][sl] = True
             out["target_gaps"][sl] = view.target_gaps[:n]
-            self.episode.speed[sl] = view.ego[:n, EGO_SPEED] * self.config.speed_limit_mps
+            self.episode.speed[sl] = view.ego[:n, EGO_SPEED] * self._speed_scale
             change = road.change[row_vehicles[:n]]
             self.episode.change_dir[sl] = change
             # a merge request only from a merging lane with a lane to merge into (and, for a held AV,
@@ -670,6 +705,8 @@ class _Road(NamedTuple):
     junction_end_s: np.ndarray  # where that link's internal lanes end [m]
     change: np.ndarray  # the lane change of a merge (merging lanes) or a move over (others); 0: none
     adjacent: np.ndarray  # the lateral lane its leader / follower view calls adjacent
+    lanes_left: np.ndarray  # car lanes beside its lane on its edge, to the left
+    lanes_right: np.ndarray  # ... and to the right
     av: np.ndarray  # bool
 
 
@@ -685,7 +722,7 @@ class _Episode:
         self.guarded = np.zeros(n_slots, bool)  # near or inside a junction with foes: no easing off (no speed command)
         self.rng = np.random.default_rng([seed, 7])  # draws the holds (its own stream: demand untouched)
         self.overflow: set[str] = set()  # AVs that found no slot (left to SUMO)
-        self.route_kept: set[str] = set()  # AVs off merging lanes that keep their route themselves
+        self.route_kept: set[str] = set()  # AVs off merging lanes that make SUMO's kept lane changes themselves
         self.right_unmerged: set[str] = set()  # vehicles on the ending lane, not merged yet
         self.merging_entries: frozenset[str] = frozenset()  # vehicles scheduled to enter on a merging lane
         self.depart_time: dict[str, float] = {}

@@ -33,6 +33,7 @@ from merge_rl.observation_registry import (  # noqa: F401 - re-exported: registe
     EGO_DISTANCE,
     EGO_MERGED,
     EGO_SPEED,
+    GENERAL_SPEED_SCALE_MPS,
     LEADER_FOLLOWER,
     NB_AV,
     NB_DLANE,
@@ -228,3 +229,64 @@ def leader_follower_view(
         nb[:, k, NB_AV] = np.where(found, np.asarray(is_av, bool)[j], False)
         nmask[:, k] = found
     return dataclasses.replace(view, neighbours=nb, neighbour_mask=nmask)
+
+
+#: the general view's fixed scales: the same number means the same on every road
+SPEED_SCALE_MPS = GENERAL_SPEED_SCALE_MPS
+DISTANCE_SCALE_M = 500.0
+LANES_SCALE = 4.0
+TIME_SCALE_S = 30.0
+#: the general view's ego columns after the first three (speed, distance to the merge point, merged)
+GENERAL_EGO = ("stop_distance", "joins", "lanes_left", "lanes_right", "speed_limit", "time_to_merge")
+
+
+def general_view(
+    x,
+    speed,
+    lane,
+    is_av,
+    agents,
+    p: ObservationParams,
+    with_gaps: bool = False,
+    *,
+    merged=None,
+    merge_s=None,
+    adjacent=None,
+    stop_s=None,
+    lanes_left=None,
+    lanes_right=None,
+) -> LocalView:
+    """:func:`leader_follower_view` in units that mean the same on every road (``env.observation=general``).
+
+    Speeds are over :data:`SPEED_SCALE_MPS`, distances over :data:`DISTANCE_SCALE_M` (clipped to 1),
+    not over the road's speed limit and approach length, and the road's own geometry follows
+    (:data:`GENERAL_EGO`): the distance to the line the lane's unmerged vehicles queue at, whether the
+    lane joins through a junction (1) or ends (0), the car lanes beside it to the left and to the right
+    (over :data:`LANES_SCALE`), the road's speed limit, and the time to the merge point at the current
+    speed (over :data:`TIME_SCALE_S`). The reward's ``local_speed`` stays over the road's limit.
+    """
+    fixed = dataclasses.replace(p, speed_limit_mps=SPEED_SCALE_MPS, approach_length_m=DISTANCE_SCALE_M)
+    view = leader_follower_view(
+        x, speed, lane, is_av, agents, fixed, with_gaps, merged=merged, merge_s=merge_s, adjacent=adjacent
+    )
+    agents = np.asarray(agents, dtype=np.int64)
+    A = len(agents)
+    ego = np.zeros((A, EGO_DIM + len(GENERAL_EGO)), np.float32)
+    ego[:, :EGO_DIM] = view.ego
+    if A:
+        n = len(np.asarray(x))
+        xa = np.asarray(x, dtype=np.float64)[agents]
+        va = np.asarray(speed, dtype=np.float64)[agents]
+        merge_v = _road_keywords(np.asarray(lane, dtype=np.int64), p, merged, merge_s, adjacent)[1][agents]
+        stop_v = merge_v if stop_s is None else np.asarray(stop_s, np.float64)[agents]
+        left = np.zeros(n) if lanes_left is None else np.asarray(lanes_left, np.float64)
+        right = np.zeros(n) if lanes_right is None else np.asarray(lanes_right, np.float64)
+        col = {name: EGO_DIM + i for i, name in enumerate(GENERAL_EGO)}
+        ego[:, col["stop_distance"]] = np.minimum(np.maximum(stop_v - xa, 0.0) / DISTANCE_SCALE_M, 1.0)
+        ego[:, col["joins"]] = (merge_v - stop_v > 1.0) & ~view.merged
+        ego[:, col["lanes_left"]] = np.minimum(left[agents] / LANES_SCALE, 1.0)
+        ego[:, col["lanes_right"]] = np.minimum(right[agents] / LANES_SCALE, 1.0)
+        ego[:, col["speed_limit"]] = p.speed_limit_mps / SPEED_SCALE_MPS
+        ego[:, col["time_to_merge"]] = np.minimum(view.distance_m / np.maximum(va, 1.0) / TIME_SCALE_S, 1.0)
+    local_speed = view.local_speed * (SPEED_SCALE_MPS / p.speed_limit_mps)
+    return dataclasses.replace(view, ego=ego, local_speed=local_speed)

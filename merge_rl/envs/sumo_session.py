@@ -157,6 +157,12 @@ class SumoSession:
         self._label = f"merge_rl_{os.getpid()}_{id(self)}"
 
     # -- lifecycle -----------------------------------------------------------------------
+    def use_network(self, net_file: str) -> None:
+        """Load ``net_file`` from the next :meth:`reset` on (a reload, not a restart)."""
+        if net_file != self.options.net_file:
+            self.options = dataclasses.replace(self.options, net_file=net_file)
+            self.command = sumo_command(self.options)
+
     def reset(self, route_file: Path, seed: int, extra: tuple[str, ...] = ()) -> None:
         """Start SUMO (first call) or load a new episode with ``route_file`` and ``seed``."""
         args = [*self.command[1:], "--route-files", str(route_file), "--seed", str(int(seed)), *extra]

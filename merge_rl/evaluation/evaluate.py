@@ -65,9 +65,12 @@ from merge_rl.training.policy import load_policy
 # env fields the trained policy takes from the evaluation config rather than from its checkpoint:
 # the road and the traffic (demand and the AV share: every policy meets the same vehicles; each AV acts on its
 # own observation, so a policy trained at one share runs at any), the horizon, the metric
-# definitions and the tooling (SUMO backend and extra args)
+# definitions and the tooling (SUMO backend and extra args); the road's speed limit (the traffic's
+# speeds) and no distribution of roads (env.mix: the evaluation's road is the one driven)
 EVAL_ENV_FIELDS = (
     "road",
+    "mix",
+    "speed_limit_mps",
     "demand",
     "demand_levels_vph",
     "av_share",
@@ -110,6 +113,8 @@ def policy_env(policy: str, demand: str, env: EnvConfig, trained_env: EnvConfig 
     """The env config a policy is scored in at ``demand`` (see the module docstring)."""
     if policy in TRAINED_POLICIES:
         base = dataclasses.replace(trained_env, **{f: getattr(env, f) for f in EVAL_ENV_FIELDS})
+        # it acts for every AV present: slots for as many as the evaluation's env has, at least its own
+        base.max_agents = max(trained_env.max_agents, env.max_agents)
     else:
         base = env
     base = dataclasses.replace(base, demand=demand)

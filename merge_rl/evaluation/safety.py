@@ -107,15 +107,24 @@ def road_overrides(road_seed: int, scenario: str = "default") -> list[str]:
 
 
 def discharge_vph(road_seed: int, episode_s: float = 300.0, warmup_s: float = 150.0) -> float:
-    """The road's discharge [veh/h]: SUMO's drivers only (LC2013, no AVs), at a steady overload of
-    :data:`DISCHARGE_FLOW_PER_LANE_VPH` per through lane, the vehicles leaving the road after ``warmup_s``."""
-    from merge_rl.envs import MergeEnv
-
+    """The discharge [veh/h] of generated road ``road_seed`` (:func:`road_discharge_vph`)."""
     g = generate_road(road_seed)
-    flow = DISCHARGE_FLOW_PER_LANE_VPH * g.features["through_lanes"]
+    return road_discharge_vph(road_overrides(road_seed), g.features["through_lanes"], episode_s, warmup_s)
+
+
+def road_discharge_vph(
+    overrides: Sequence[str], through_lanes: int, episode_s: float = 300.0, warmup_s: float = 150.0
+) -> float:
+    """A road's discharge [veh/h] (``overrides`` select it): SUMO's drivers only (LC2013, no AVs), at a
+    steady overload of :data:`DISCHARGE_FLOW_PER_LANE_VPH` per through lane, the vehicles leaving the
+    road after ``warmup_s``."""
+    from merge_rl.envs import MergeEnv
+    from merge_rl.envs.merge_env import metrics_dict
+
+    flow = DISCHARGE_FLOW_PER_LANE_VPH * through_lanes
     cfg = compose_eval(
         [
-            *road_overrides(road_seed),
+            *overrides,
             *rule("lc2013").env_overrides,
             "env.av_share=0",
             "env.flow_episode_jitter=0",
@@ -130,10 +139,7 @@ def discharge_vph(road_seed: int, episode_s: float = 300.0, warmup_s: float = 15
         env.set_seed(0)
         with torch.no_grad():
             r = env.rollout(10**7, break_when_any_done=True)
-        m = r["next", "metrics"]
-        from merge_rl.envs.merge_env import metrics_dict
-
-        d = metrics_dict(m)
+        d = metrics_dict(r["next", "metrics"])
         after = d["sim_time"] > warmup_s + 1e-6
         return float(d["arrived"][after].sum()) * 3600.0 / (episode_s - warmup_s)
     finally:

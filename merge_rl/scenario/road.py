@@ -55,6 +55,8 @@ LANE_COLUMNS = (
     "stop_s",
     "junction_s",
     "junction_end_s",
+    "lanes_left",
+    "lanes_right",
 )
 
 
@@ -85,6 +87,9 @@ class Lane:
     # a major one others yield to), and where that link's internal lanes end; inf: no such junction ahead
     junction_s: float = math.inf
     junction_end_s: float = math.inf
+    # car lanes beside it on its edge, to the left and to the right (an internal lane: its way on's)
+    lanes_left: int = 0
+    lanes_right: int = 0
 
 
 @dataclass(frozen=True, eq=False)
@@ -449,6 +454,7 @@ class _Builder:
         # -- the zone and the lanes
         zone_end = points[-1] + self.zone_downstream_m
         lanes_out: dict[str, Lane] = {}
+        beside_ids = {e: [x.getID() for x in car_lanes(net.getEdge(e))] for e in self.order}
         for e in self.order:
             for lane in lanes_of[e]:
                 lid = lane.getID()
@@ -474,6 +480,8 @@ class _Builder:
                     adjacent,
                     stop_s.get(lid, merge_s[lid]),
                     *self._foe_junction(lane, s0[e] + length[e], self.succ[e], reached),
+                    lanes_left=len(beside_ids[e]) - 1 - beside_ids[e].index(lid),
+                    lanes_right=beside_ids[e].index(lid),
                 )
                 for c in self._conns(lane, self.succ[e], reached):  # the internal lanes of its connections
                     via, start = c.getViaLaneID(), s0[e] + length[e]
@@ -501,6 +509,8 @@ class _Builder:
                                 frm.stop_s,
                                 frm.junction_s,
                                 frm.junction_end_s,
+                                frm.lanes_left,
+                                frm.lanes_right,
                             ),
                         )
                         start += counted
