@@ -93,20 +93,20 @@ def algo_config(algo: AlgoConfig) -> AlgoConfig:
     return cls(**{f.name: getattr(algo, f.name) for f in dataclasses.fields(algo)})
 
 
+#: The shared loss arguments that are the algo config's fields of the same name, as they are.
+PPO_LOSS_FIELDS = ("clip_epsilon", "entropy_coeff", "critic_coeff", "gamma", "lmbda", "clip_value")
+
+
 def ppo_loss_kwargs(algo: AlgoConfig) -> dict:
-    """The loss arguments every registered (PPO-family) algorithm shares."""
-    return dict(
-        clip_epsilon=algo.clip_epsilon,
-        entropy_coeff=algo.entropy_coeff,
-        critic_coeff=algo.critic_coeff,
-        gamma=algo.gamma,
-        lmbda=algo.lmbda,
-        clip_value=algo.clip_value,
-        group_reward=GroupReward(algo.group_reward).value,
-        reward_scale=algo.effective_reward_scale,
-        value_norm=bool(algo.value_norm),
-        loss_critic_type=CriticLoss(algo.critic_loss).value,
-    )
+    """The loss arguments every registered (PPO-family) algorithm shares: :data:`PPO_LOSS_FIELDS`,
+    then the ones the loss takes in another form than the config holds them."""
+    return {
+        **{name: getattr(algo, name) for name in PPO_LOSS_FIELDS},
+        "group_reward": GroupReward(algo.group_reward).value,
+        "reward_scale": algo.effective_reward_scale,
+        "value_norm": bool(algo.value_norm),
+        "loss_critic_type": CriticLoss(algo.critic_loss).value,
+    }
 
 
 def build_learner(cfg: Config, env: EnvBase) -> tuple[TensorDictModule, LossModule]:
