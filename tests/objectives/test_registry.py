@@ -10,9 +10,11 @@ import torch
 import merge_rl
 from merge_rl.composition import compose
 from merge_rl.config import AlgoConfig, ConfigError
+from merge_rl.envs import MergeEnv
+from merge_rl.models import DEFAULT_SIZES
 from merge_rl.objectives import ALGORITHMS, IPPOConfig, MAPPOConfig, POCAConfig, POCALoss, register
 from merge_rl.objectives.ppo_baselines import MergeIPPOLoss, make_ippo_loss
-from merge_rl.objectives.registry import algo_config, build_learner, model_sizes, ppo_loss_kwargs
+from merge_rl.objectives.registry import algo_config, build_learner, env_dims, model_sizes, ppo_loss_kwargs
 from merge_rl.training.checkpoints import checkpoint_config, resolve_checkpoint
 from merge_rl.training.loop import train
 from merge_rl.training.policy import load_policy
@@ -80,6 +82,11 @@ def test_a_toy_algorithm_registered_here_composes_trains_one_smoke_iteration_and
     assert action.shape == (env.n_slots,) and action.dtype == torch.long  # the toy's actor acts
     _, loss = build_learner(cfg, merge_rl.make_env(["experiment=smoke"]))
     assert isinstance(loss, MergeIPPOLoss) and float(loss.entropy_coeff) == pytest.approx(0.02)
+
+
+def test_a_model_built_with_the_default_sizes_is_the_default_runs():
+    cfg = compose([])
+    assert model_sizes(env_dims(MergeEnv(cfg.env)), cfg.model) == DEFAULT_SIZES
 
 
 def test_poca_is_built_with_its_baseline_coefficient():
