@@ -17,11 +17,11 @@ import argparse
 import csv
 from pathlib import Path
 
+from merge_rl.evaluation.road_suite import HELD_OUT_FIRST_SEED
 from merge_rl.evaluation.safety import road_discharge_vph
 
 #: presets, each with its through lanes (the lanes that continue past the merge)
 PRESETS = {"lane_drop": 1, "lane_drop_3": 2, "on_ramp": 2}
-HELD_OUT_FIRST_SEED = 500
 
 
 def generated_capacities(path: Path, max_through_lanes: int) -> list[dict]:
