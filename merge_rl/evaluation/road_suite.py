@@ -156,7 +156,11 @@ def markdown(table: Sequence[dict], per_policy: dict, reference: str = "lc2013")
             t = cell.get((road, p))
             vals.append("" if t is None else f"{t['mean_delay_s']:.1f} ({t['ratio']:.2f})")
         out.append(f"| {road} | " + " | ".join(vals) + " |")
-    out += ["", f"| policy | held-out roads | median ratio to {reference} | worst | collisions |", "|---|---|---|---|---|"]
+    out += [
+        "",
+        f"| policy | held-out roads | median ratio to {reference} | worst | collisions |",
+        "|---|---|---|---|---|",
+    ]
     for p in policies:
         s = per_policy[p]
         out.append(
