@@ -241,22 +241,11 @@ GENERAL_EGO = ("stop_distance", "joins", "lanes_left", "lanes_right", "speed_lim
 
 
 def general_view(
-    x,
-    speed,
-    lane,
-    is_av,
-    agents,
-    p: ObservationParams,
-    with_gaps: bool = False,
-    *,
-    merged=None,
-    merge_s=None,
-    adjacent=None,
-    stop_s=None,
-    lanes_left=None,
-    lanes_right=None,
+    x, speed, lane, is_av, agents, p: ObservationParams, with_gaps: bool = False, *, stop_s=None, **road
 ) -> LocalView:
-    """:func:`leader_follower_view` in units that mean the same on every road (``env.observation=general``).
+    """:func:`leader_follower_view` in units that mean the same on every road (``env.observation=general``);
+    ``road`` holds its keywords (merged, merge_s, adjacent) and the car lanes beside each vehicle's
+    lane (lanes_left, lanes_right).
 
     Speeds are over :data:`SPEED_SCALE_MPS`, distances over :data:`DISTANCE_SCALE_M` (clipped to 1),
     not over the road's speed limit and approach length, and the road's own geometry follows
@@ -265,10 +254,9 @@ def general_view(
     (over :data:`LANES_SCALE`), the road's speed limit, and the time to the merge point at the current
     speed (over :data:`TIME_SCALE_S`). The reward's ``local_speed`` stays over the road's limit.
     """
+    lanes_left, lanes_right = road.pop("lanes_left", None), road.pop("lanes_right", None)
     fixed = dataclasses.replace(p, speed_limit_mps=SPEED_SCALE_MPS, approach_length_m=DISTANCE_SCALE_M)
-    view = leader_follower_view(
-        x, speed, lane, is_av, agents, fixed, with_gaps, merged=merged, merge_s=merge_s, adjacent=adjacent
-    )
+    view = leader_follower_view(x, speed, lane, is_av, agents, fixed, with_gaps, **road)  # merged, merge_s, adjacent
     agents = np.asarray(agents, dtype=np.int64)
     A = len(agents)
     ego = np.zeros((A, EGO_DIM + len(GENERAL_EGO)), np.float32)
@@ -277,7 +265,8 @@ def general_view(
         n = len(np.asarray(x))
         xa = np.asarray(x, dtype=np.float64)[agents]
         va = np.asarray(speed, dtype=np.float64)[agents]
-        merge_v = _road_keywords(np.asarray(lane, dtype=np.int64), p, merged, merge_s, adjacent)[1][agents]
+        lanes = np.asarray(lane, dtype=np.int64)
+        merge_v = _road_keywords(lanes, p, road.get("merged"), road.get("merge_s"), road.get("adjacent"))[1][agents]
         stop_v = merge_v if stop_s is None else np.asarray(stop_s, np.float64)[agents]
         left = np.zeros(n) if lanes_left is None else np.asarray(lanes_left, np.float64)
         right = np.zeros(n) if lanes_right is None else np.asarray(lanes_right, np.float64)
