@@ -18,9 +18,10 @@ collector:
   merge_hold_share: 0.0
   total_frames: 300000
 logger:
-  # the best checkpoint by the team return on 4 held-out seeds, each drawing its road from the mix
+  # checkpoints scored by the team return on 8 held-out seeds, each drawing its road from the mix; the
+  # handed-out one is picked on 4 of them and confirmed on the other 4 (merge_rl/training/checkpoints.py)
   best_by: validation
-  eval_seeds: [900, 901, 902, 903]
+  eval_seeds: [900, 901, 902, 903, 904, 905, 906, 907]
   eval_every: 0
 model:
   # as experiment=cooperative: start near always-merge, a narrow neighbour attention

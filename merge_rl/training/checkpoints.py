@@ -116,8 +116,11 @@ def save_checkpoint(
 
 def choose_checkpoint(folder: Path, up_to: int | None = None) -> tuple[Path, str]:
     """``(checkpoint, why)``: the latest checkpoint of ``folder``, unless an earlier one scored
-    better on the same validation seeds by a paired 95% t-interval of the per-seed returns that
-    lies above zero (the seeds' traffic is the same for every checkpoint, so pairing removes it).
+    better by a paired 95% t-interval of the per-seed returns that lies above zero (the seeds'
+    traffic is the same for every checkpoint, so pairing removes it). Picked on some seeds, confirmed
+    on others: the challenger is the best earlier checkpoint on the first half of the validation
+    seeds, the interval is over the other half only, so that the best of many draws on the seeds it
+    was picked on does not pass for a better policy (which favours early checkpoints).
     ``up_to``: among the checkpoints of at most that many steps only (what the run would have
     handed out had it stopped there; its first checkpoint if none is that early).
 
@@ -144,9 +147,15 @@ def choose_checkpoint(folder: Path, up_to: int | None = None) -> tuple[Path, str
     earlier = {p: s for p, s in scores.items() if p != latest and s and len(s) == len(ours)}
     if not earlier:
         return latest, f"the latest (step {step(latest)}): no earlier checkpoint scored on the same seeds"
-    best = max(earlier, key=lambda p: sum(earlier[p]))
-    diff, half = mean_ci95(b - a for a, b in zip(ours, earlier[best]))
-    interval = f"return {diff:+.3g}, 95% CI ({diff - half:+.3g}, {diff + half:+.3g}) over {len(ours)} validation seeds"
+    pick = len(ours) // 2  # the seeds a challenger is picked on; the rest confirm it
+    if pick == 0:
+        return latest, f"the latest (step {step(latest)}): one validation seed cannot both pick and confirm"
+    best = max(earlier, key=lambda p: sum(earlier[p][:pick]))
+    diff, half = mean_ci95(b - a for a, b in zip(ours[pick:], earlier[best][pick:]))
+    interval = (
+        f"return {diff:+.3g}, 95% CI ({diff - half:+.3g}, {diff + half:+.3g}) over {len(ours) - pick} validation"
+        f" seeds other than the {pick} it was picked on"
+    )
     if half == half and diff - half > 0:  # NaN half width (one seed) never switches
         return best, f"step {step(best)}, better than the latest (step {step(latest)}) by a paired {interval}"
     return latest, (

@@ -1,4 +1,5 @@
-"""The checkpoint a run hands out: the latest, unless an earlier one is better by a paired interval."""
+"""The checkpoint a run hands out: the latest, unless an earlier one, picked on half of the validation
+seeds, is better on the other half by a paired interval."""
 
 from pathlib import Path
 
@@ -31,7 +32,7 @@ def test_noise_keeps_the_latest_even_where_an_earlier_mean_is_higher(tmp_path):
     run = write_run(tmp_path, {100: [-30.0, -20.0, -41.0, -25.0], 200: [-28.0, -26.0, -40.0, -29.0]})
     assert frames(resolve_checkpoint(run, "best")) == 100
     path, why = choose_checkpoint(run)
-    assert frames(path) == 200 and "not better by a paired" in why and "4 validation seeds" in why
+    assert frames(path) == 200 and "not better by a paired" in why and "2 validation seeds other than the 2" in why
 
 
 def test_an_earlier_checkpoint_better_on_every_seed_by_a_clear_margin_is_chosen(tmp_path, capsys):
@@ -90,3 +91,13 @@ def test_export_policy_keeps_the_loss_and_config_only_and_loads_the_same_policy(
     assert {p.name.split("-", 1)[1] for p in (dst / "components").iterdir()} == {"config", "loss"}
     with pytest.raises(ConfigError, match="exists"):
         export_policy(src, dst)
+
+
+def test_the_challenger_is_confirmed_on_seeds_it_was_not_picked_on(tmp_path):
+    # step 100 is far better on the two seeds it is picked on and no better on the other two: kept out
+    run = write_run(tmp_path, {100: [-10.0, -11.0, -40.0, -41.0], 200: [-30.0, -31.0, -40.5, -40.0]})
+    path, why = choose_checkpoint(run)
+    assert frames(path) == 200 and "not better by a paired" in why
+    # one seed can neither pick nor confirm
+    one = write_run(tmp_path / "one", {100: [-10.0], 200: [-30.0]})
+    assert frames(choose_checkpoint(one)[0]) == 200
