@@ -49,8 +49,9 @@ class AvLaneChanges(str, Enum):
     """Which lane changes an AV under ``env.control=rl`` leaves to SUMO (docs/scenario.md)."""
 
     policy = "policy"  # none: lane-change mode 512 (the paper's), SUMO changes only on the policy's request
-    # on lanes that need not merge, SUMO's strategic, cooperative, speed-gain and keep-right changes too
-    # (mode 597: what LC2013's drivers do beside a merge); on a merging lane every change stays the policy's (512)
+    # on lanes that need not merge, SUMO's strategic, cooperative, speed-gain and keep-right changes (mode 597:
+    # what LC2013's drivers do beside a merge), and the move over is SUMO's, not an action; on a merging lane
+    # every change stays the policy's (512)
     sumo_off_merging = "sumo_off_merging"
 
 

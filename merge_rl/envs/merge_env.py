@@ -541,7 +541,7 @@ class MergeEnv(EnvBase):
             # within its hold distance); with a move-over set (cooperative), a move over where the road has one
             merging = ~view.merged[:n]
             legal = merging & (change != 0) & (view.distance_m[:n] <= self.episode.hold_m[sl])
-            if self.action_set.move_over:
+            if self.action_set.move_over and not self._sumo_own:  # else SUMO's own cooperative changes move over
                 legal |= ~merging & (change != 0)
             change_legal[sl] = legal
             # each action by its mask rule: always, or where the lane change is legal; easing off nowhere

@@ -53,3 +53,23 @@ def test_sumo_keeps_its_own_changes_only_off_merging_lanes():
 def test_the_paper_leaves_sumo_no_lane_change():
     by_lane, _ = _modes("policy", steps=30)
     assert {m for _, m in by_lane} == {RL_LANE_CHANGE_MODE}
+
+
+def test_off_merging_lanes_the_move_over_is_sumos_not_an_action():
+    from merge_rl.actions import action_set
+
+    changes = torch.as_tensor(action_set("cooperative").changes_lane)
+    seen = {}
+    for lane_changes in ("policy", "sumo_off_merging"):
+        cfg = compose(
+            ["scenario=cooperative", "road=on_ramp", "env.episode_s=60", f"env.av_lane_changes={lane_changes}"]
+        )
+        env = MergeEnv(cfg.env)
+        try:
+            env.set_seed(1000)
+            r = env.rollout(40, break_when_any_done=True)
+        finally:
+            env.close()
+        live = r["next", "agents", "mask"] & (r["next", "agents", "ego"][..., 2] > 0.5)  # AVs off merging lanes
+        seen[lane_changes] = r["next", "agents", "action_mask"][live][:, changes].any().item()
+    assert seen == {"policy": True, "sumo_off_merging": False}
