@@ -149,6 +149,9 @@ class Config:
     logger: LoggerConfig = field(default_factory=LoggerConfig)
     run_dir: Optional[str] = None  # defaults to Hydra's run directory
     resume: Optional[str] = None  # run dir or checkpoint to continue from
+    # run dir or checkpoint whose learned weights (actor, critic, baseline) start this run: fine-tuning, with
+    # a fresh optimiser, schedule and counters (its chosen checkpoint; the model and env shapes must match)
+    init: Optional[str] = None
     # torch intra-op threads while optimising; None: the CPUs this process may run on (at most
     # torch's own default: OMP_NUM_THREADS, which Ray sets per job) that no other process is running
     # on when the update starts (merge_rl.training.update.idle_cpus). The collector's workers wait while
@@ -159,6 +162,12 @@ class Config:
 
     def __post_init__(self) -> None:
         sync_env_groups(self)
+        check(
+            self.init is None or self.resume is None,
+            "init",
+            "must be null with resume (a resumed run continues from its own weights)",
+            self.init,
+        )
         check(
             self.learner_threads is None or (isinstance(self.learner_threads, int) and self.learner_threads > 0),
             "learner_threads",

@@ -54,7 +54,7 @@ from merge_rl.training.diagnostics import EpisodeTracker, batch_stats, traffic_s
 from merge_rl.training.heldout import evaluate_greedy, probe_states, score_checkpoint
 from merge_rl.training.logs import log_iteration, open_run, save_learning_curve
 from merge_rl.training.probe import merge_probe
-from merge_rl.training.resume import restore, run_folder
+from merge_rl.training.resume import restore, run_folder, start_from
 from merge_rl.training.update import make_buffer, make_optimiser, update
 
 
@@ -91,6 +91,8 @@ def train(cfg: Config, env_fn: Callable[[], EnvBase] | None = None) -> dict:
     counters = {"iteration": 0, "frames": 0}
     checkpoint, rotation = learner_checkpoint(cfg, run_dir, loss, optimiser, scheduler)
     trained_s = restore(cfg, run_dir, checkpoint, counters) if cfg.resume else 0.0
+    if cfg.init:
+        start_from(cfg, checkpoint)
     logger = open_run(run_dir, cfg)
     if c.total_frames - counters["frames"] < c.frames_per_batch:
         print(f"nothing to do: {counters['frames']} of {c.total_frames} frames already trained")

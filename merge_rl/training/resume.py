@@ -115,19 +115,31 @@ def restore(cfg: Config, run_dir: Path, checkpoint: Checkpoint, counters: dict) 
     """Load the latest checkpoint of ``cfg.resume`` into the learner and ``counters``; the seconds
     of training it holds (0 for a checkpoint that does not record them)."""
     path = resolve_checkpoint(cfg.resume, "latest", field="resume")
+    _load(checkpoint, path, ["loss", "optimiser", "scheduler", "rng"], "resume")
+    metadata = Checkpoint.manifest(path)["metadata"]
+    counters.update(metadata["counters"])
+    _truncate_scalars(run_dir, counters["frames"])
+    return float(metadata.get("wall_s", 0.0))
+
+
+def start_from(cfg: Config, checkpoint: Checkpoint) -> Path:
+    """Load the learned weights of ``cfg.init``'s chosen checkpoint into the learner (fine-tuning: the
+    optimiser, schedule, counters and random state stay this run's own); returns the checkpoint."""
+    path = resolve_checkpoint(cfg.init, "chosen", field="init")
+    _load(checkpoint, path, ["loss"], "init")
+    return path
+
+
+def _load(checkpoint: Checkpoint, path: Path, components: list[str], field: str) -> None:
     try:
-        checkpoint.load(path, components=["loss", "optimiser", "scheduler", "rng"])
+        checkpoint.load(path, components=components)
     except RuntimeError as exc:  # weights of another env's observation (e.g. a synthetic game's run)
         if "size mismatch" not in str(exc):
             raise
         first = next(line.strip() for line in str(exc).splitlines() if "size mismatch" in line)
         raise ConfigError(
-            f"resume: checkpoint {str(path)!r} holds weights of other shapes than this run's env and model ({first})"
+            f"{field}: checkpoint {str(path)!r} holds weights of other shapes than this run's env and model ({first})"
         ) from None
-    metadata = Checkpoint.manifest(path)["metadata"]
-    counters.update(metadata["counters"])
-    _truncate_scalars(run_dir, counters["frames"])
-    return float(metadata.get("wall_s", 0.0))
 
 
 def _truncate_scalars(run_dir: Path, frames: int) -> None:
