@@ -213,6 +213,7 @@ def test_the_trained_policy_meets_the_evaluations_traffic_and_keeps_its_own_obse
     ).env
     env = policy_env("trained_sampled", "medium", asked, trained)
     assert (env.av_share, env.demand, env.episode_s) == (0.3, "medium", 120.0)  # the evaluation's traffic and horizon
-    assert (env.max_agents, env.neighbour_range_m) == (trained.max_agents, trained.neighbour_range_m)  # its own
+    assert env.neighbour_range_m == trained.neighbour_range_m  # its own observation
+    assert env.max_agents == 64 > trained.max_agents  # a slot for every AV the evaluation's env has slots for
     rule = policy_env("zipper", "medium", asked, trained)
     assert (rule.av_share, rule.demand, rule.max_agents) == (0.3, "medium", 64)

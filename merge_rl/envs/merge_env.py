@@ -138,6 +138,19 @@ def demand_spec(cfg: EnvConfig) -> DemandSpec:
     )
 
 
+def sumo_options(cfg: EnvConfig, net_file: str, gui: bool = False) -> SumoOptions:
+    """SUMO's command line for ``cfg`` on ``net_file``: what the env runs and the config check tries."""
+    return SumoOptions(
+        net_file=net_file,
+        step_length_s=cfg.step_length_s,
+        time_to_teleport_s=cfg.time_to_teleport_s,
+        collision_action=CollisionAction(cfg.collision_action).value,
+        emergency_decel_mps2=cfg.emergency_decel_mps2,
+        gui=gui,
+        extra_args=tuple(cfg.sumo_extra_args),
+    )
+
+
 def episode_seed(seed: int, episode: int) -> int:
     """The route seed of the ``episode``-th episode (from 0) after ``set_seed(seed)``."""
     state = np.random.SeedSequence([seed, episode]).generate_state(1)[0]
@@ -241,17 +254,8 @@ class MergeEnv(EnvBase):
     def _ensure_session(self) -> SumoSession:
         if self.session is None:
             cfg = self.config
-            opts = SumoOptions(
-                net_file=self.road.net_file,
-                step_length_s=cfg.step_length_s,
-                time_to_teleport_s=cfg.time_to_teleport_s,
-                collision_action=CollisionAction(cfg.collision_action).value,
-                emergency_decel_mps2=cfg.emergency_decel_mps2,
-                gui=self.gui,
-                extra_args=tuple(cfg.sumo_extra_args),
-            )
             self.session = SumoSession(
-                opts,
+                sumo_options(cfg, self.road.net_file, gui=self.gui),
                 backend=Backend(cfg.backend).value,
                 depart_lane_change_modes={AV_PREFIX: RL_LANE_CHANGE_MODE} if self._rl else None,
             )

@@ -27,9 +27,10 @@ from torchrl.collectors import Collector, MultiSyncCollector
 from torchrl.envs import EnvBase
 from torchrl.weight_update import SharedMemWeightSyncScheme
 
-from merge_rl.config import CollectorBackend, CollisionAction, Config, ConfigError, EnvConfig, WorkerFailure
+from merge_rl.config import CollectorBackend, Config, ConfigError, EnvConfig, WorkerFailure
 from merge_rl.envs import MergeEnv
-from merge_rl.envs.sumo_session import SumoError, SumoOptions, check_sumo_args
+from merge_rl.envs.merge_env import sumo_options
+from merge_rl.envs.sumo_session import SumoError, check_sumo_args
 from merge_rl.limits import floor2
 from merge_rl.models import rollout_policy
 
@@ -279,20 +280,9 @@ def _shutdown(collector) -> None:
 
 
 def check_sumo_extra_args(env: EnvConfig) -> None:
-    """``env.sumo_extra_args`` that SUMO accepts on the command line the env runs, else one
-    :class:`ConfigError` with SUMO's reason (:func:`merge_rl.envs.sumo_session.check_sumo_args`),
-    before any worker starts (SUMO would refuse them in every worker, with a traceback).
-
-    The options as :meth:`merge_rl.envs.merge_env.MergeEnv._ensure_session` builds them (keep the
-    two alike)."""
+    """``env.sumo_extra_args`` that SUMO accepts on the command line the env runs
+    (:func:`merge_rl.envs.merge_env.sumo_options`), else one :class:`ConfigError` with SUMO's reason
+    (:func:`merge_rl.envs.sumo_session.check_sumo_args`), before any worker starts (SUMO would refuse
+    them in every worker, with a traceback)."""
     if env.sumo_extra_args:
-        check_sumo_args(
-            SumoOptions(
-                net_file=env.road_model.net_file,
-                step_length_s=env.step_length_s,
-                time_to_teleport_s=env.time_to_teleport_s,
-                collision_action=CollisionAction(env.collision_action).value,
-                emergency_decel_mps2=env.emergency_decel_mps2,
-                extra_args=tuple(env.sumo_extra_args),
-            )
-        )
+        check_sumo_args(sumo_options(env, env.road_model.net_file))
