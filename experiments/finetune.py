@@ -52,7 +52,7 @@ def main(argv: list[str] | None = None) -> int:
             )
     discharge = discharge or discharge_vph(args.road)
     base = ["experiment=general", *road_training_overrides(args.road, discharge), f"seed={args.seed}"]
-    base += [f"collector.total_frames={args.frames}"]
+    base += [f"collector.total_frames={args.frames}", "logger.checkpoint_every=2"]
     cfg = compose(base)
     env = policy_env("lc2013", cfg.env.demand, cfg.env)
     lc2013 = {s: run_job(Job("lc2013", cfg.env.demand, s, 1, env))[0][0]["mean_delay_s"] for s in cfg.logger.eval_seeds}
