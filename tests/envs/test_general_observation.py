@@ -42,6 +42,13 @@ def _state():
     )
 
 
+ROAD_KEYS = ("merged", "merge_s", "adjacent", "stop_s", "lanes_left", "lanes_right")
+
+
+def _view(s, p):
+    return general_view(s["x"], s["speed"], s["lane"], s["is_av"], s["agents"], p, **{k: s[k] for k in ROAD_KEYS})
+
+
 def test_registered_with_its_sizes_and_road_arrays():
     entry = OBSERVATIONS["general"]
     assert entry.ego_dim == EGO_DIM + len(GENERAL_EGO)
@@ -51,16 +58,7 @@ def test_registered_with_its_sizes_and_road_arrays():
 
 def test_the_same_state_reads_the_same_on_roads_of_other_limits_and_lengths():
     s = _state()
-    a = general_view(
-        **{k: s[k] for k in ("x", "speed", "lane", "is_av", "agents")},
-        p=_params(25.0, 300.0),
-        **{k: s[k] for k in ("merged", "merge_s", "adjacent", "stop_s", "lanes_left", "lanes_right")},
-    )
-    b = general_view(
-        **{k: s[k] for k in ("x", "speed", "lane", "is_av", "agents")},
-        p=_params(33.0, 150.0),
-        **{k: s[k] for k in ("merged", "merge_s", "adjacent", "stop_s", "lanes_left", "lanes_right")},
-    )
+    a, b = _view(s, _params(25.0, 300.0)), _view(s, _params(33.0, 150.0))
     same = [c for c in range(a.ego.shape[1]) if c != COL["speed_limit"]]
     np.testing.assert_array_equal(a.ego[:, same], b.ego[:, same])
     np.testing.assert_array_equal(a.neighbours, b.neighbours)
@@ -86,20 +84,7 @@ def test_the_same_state_reads_the_same_on_roads_of_other_limits_and_lengths():
 
 def test_ego_columns_in_metres_seconds_and_lanes():
     s = _state()
-    v = general_view(
-        s["x"],
-        s["speed"],
-        s["lane"],
-        s["is_av"],
-        s["agents"],
-        _params(25.0, 300.0),
-        merged=s["merged"],
-        merge_s=s["merge_s"],
-        adjacent=s["adjacent"],
-        stop_s=s["stop_s"],
-        lanes_left=s["lanes_left"],
-        lanes_right=s["lanes_right"],
-    )
+    v = _view(s, _params(25.0, 300.0))
     ego = v.ego[0]
     assert ego[0] == pytest.approx(20.0 / SPEED_SCALE_MPS)
     assert ego[1] == pytest.approx(120.0 / DISTANCE_SCALE_M)
@@ -127,20 +112,7 @@ def test_ego_columns_in_metres_seconds_and_lanes():
 def test_a_lane_that_joins_through_a_junction_says_so():
     s = _state()
     s["stop_s"] = np.array([380.0, 400.0, 400.0])  # it queues at a stop line 20 m before the merge point
-    v = general_view(
-        s["x"],
-        s["speed"],
-        s["lane"],
-        s["is_av"],
-        s["agents"],
-        _params(25.0, 300.0),
-        merged=s["merged"],
-        merge_s=s["merge_s"],
-        adjacent=s["adjacent"],
-        stop_s=s["stop_s"],
-        lanes_left=s["lanes_left"],
-        lanes_right=s["lanes_right"],
-    )
+    v = _view(s, _params(25.0, 300.0))
     assert v.ego[0, COL["joins"]] == 1.0
     assert v.ego[0, COL["stop_distance"]] == pytest.approx(100.0 / DISTANCE_SCALE_M)
     assert v.ego[1, COL["joins"]] == 0.0  # merged: nothing to join
