@@ -12,6 +12,7 @@ import torch
 from merge_rl import compose
 from merge_rl.envs import MergeEnv
 from merge_rl.envs.merge_env import RL_LANE_CHANGE_MODE, SUMO_OWN_LANE_CHANGE_MODE
+from merge_rl.observation_registry import EGO_MERGED
 
 
 def _modes(lane_changes: str, steps: int = 60):
@@ -70,6 +71,8 @@ def test_off_merging_lanes_the_move_over_is_sumos_not_an_action():
             r = env.rollout(40, break_when_any_done=True)
         finally:
             env.close()
-        live = r["next", "agents", "mask"] & (r["next", "agents", "ego"][..., 2] > 0.5)  # AVs off merging lanes
+        live = r["next", "agents", "mask"] & (
+            r["next", "agents", "ego"][..., EGO_MERGED] > 0.5
+        )  # AVs off merging lanes
         seen[lane_changes] = r["next", "agents", "action_mask"][live][:, changes].any().item()
     assert seen == {"policy": True, "sumo_off_merging": False}
