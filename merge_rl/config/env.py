@@ -53,6 +53,11 @@ class AvLaneChanges(str, Enum):
     # what LC2013's drivers do beside a merge), and the move over is SUMO's, not an action; on a merging lane
     # every change stays the policy's (512)
     sumo_off_merging = "sumo_off_merging"
+    # as sumo_off_merging off merging lanes; on a merging lane the policy decides whether the AV may merge and SUMO
+    # how: a merge action turns SUMO's own changes on for the decision (mode 597: its strategic merge, which picks
+    # the gap, adapts the AV's speed to it and asks the blocking followers to make room), any other action holds
+    # the AV in its lane (512). The merge request of the other two is a TraCI change, none of which it does.
+    sumo_merges = "sumo_merges"
 
 
 class CollisionAction(str, Enum):
@@ -177,7 +182,8 @@ class EnvConfig:
     # range; leader_follower, the leader and follower in the own and the adjacent lane (scenario=cooperative)
     observation: str = "local"
     # which lane changes SUMO still makes for an AV (AvLaneChanges): policy, none; sumo_off_merging, its own
-    # cooperative / speed-gain / keep-right changes wherever the AV's lane need not merge
+    # cooperative / speed-gain / keep-right changes wherever the AV's lane need not merge; sumo_merges, those and,
+    # on a merging lane, the merge itself whenever the policy allows it
     av_lane_changes: AvLaneChanges = AvLaneChanges.policy
     ease_off_decel_mps2: float = 1.0  # cooperative "ease off": the AV slows down at this rate over the decision
     # no speed command (ease off) on an AV within this many seconds of travel (and 10 m) of a junction whose link

@@ -191,7 +191,10 @@ class MergeEnv(EnvBase):
         self.episode_seed: int | None = None
         self._workdir: Path | None = None
         self._rl = self.config.control in (Control.rl, "rl")
-        self._sumo_own = self._rl and AvLaneChanges(cfg.av_lane_changes) == AvLaneChanges.sumo_off_merging
+        lane_changes = AvLaneChanges(cfg.av_lane_changes)
+        # SUMO's own lane changes off merging lanes; with sumo_merges also the merge, when the action allows it
+        self._sumo_merges = self._rl and lane_changes == AvLaneChanges.sumo_merges
+        self._sumo_own = self._sumo_merges or (self._rl and lane_changes == AvLaneChanges.sumo_off_merging)
         self._true, self._false = torch.ones(1, dtype=torch.bool), torch.zeros(1, dtype=torch.bool)
         self.episode = _Episode(N)
         self.gui = False  # True before the first reset: sumo-gui instead of sumo (env.backend=traci)
@@ -309,7 +312,9 @@ class MergeEnv(EnvBase):
             legal, change = ep.change_legal, ep.change_dir
             for slot, vid in self.slots.occupied():
                 a = int(action[slot])
-                if self._rl and self._changes[a] and legal[slot]:  # a merge (or move-over) request; illegal: ignored
+                if self._sumo_merges:  # the merge allowed (SUMO's own, mode 597) or held (512) for this decision
+                    self._allow_merge(vid, bool(self._changes[a] and legal[slot]))
+                elif self._rl and self._changes[a] and legal[slot]:  # a merge (or move-over) request; illegal: ignored
                     session.request_lane_change(vid, int(change[slot]), cfg.action_interval_s)
                 if not self._any_ease:
                     continue
@@ -322,6 +327,19 @@ class MergeEnv(EnvBase):
                     ep.easing.discard(vid)
         events = session.advance(cfg.steps_per_action)
         return self._observe(events)
+
+    def _allow_merge(self, vid: str, allowed: bool) -> None:
+        """``env.av_lane_changes=sumo_merges``: a merging-lane AV may make SUMO's own merge (mode 597) or is
+        held in its lane (512); the mode is sent only when it changes."""
+        allowing = self.episode.merge_allowed
+        if allowed == (vid in allowing):
+            return
+        if allowed:
+            allowing.add(vid)
+            self.session.set_lane_change_mode(vid, SUMO_OWN_LANE_CHANGE_MODE)
+        else:
+            allowing.discard(vid)
+            self.session.set_lane_change_mode(vid, RL_LANE_CHANGE_MODE)
 
     @classmethod
     def _complete_done(cls, done_spec: Composite, data: TensorDictBase) -> TensorDictBase:
@@ -448,7 +466,7 @@ class MergeEnv(EnvBase):
         diverge) and, with ``env.av_lane_changes=sumo_off_merging``, its cooperative, speed-gain and
         keep-right ones. The merge stays the policy's: an AV that comes onto a merging lane again is
         back to mode 512 there."""
-        kept, overflow = self.episode.route_kept, self.episode.overflow
+        kept, overflow, allowing = self.episode.route_kept, self.episode.overflow, self.episode.merge_allowed
         if self._sumo_own:
             mode = SUMO_OWN_LANE_CHANGE_MODE
         else:
@@ -457,6 +475,7 @@ class MergeEnv(EnvBase):
             vid = road.ids[i]
             if vid not in kept and vid not in overflow:  # an overflowing AV has all of LC2013 already
                 kept.add(vid)
+                allowing.discard(vid)  # merged: off the merging lane its mode is the kept one
                 self.session.set_lane_change_mode(vid, mode)
         if self._sumo_own and kept:
             for i in np.flatnonzero(road.av & road.merging).tolist():
@@ -727,6 +746,7 @@ class _Episode:
         self.rng = np.random.default_rng([seed, 7])  # draws the holds (its own stream: demand untouched)
         self.overflow: set[str] = set()  # AVs that found no slot (left to SUMO)
         self.route_kept: set[str] = set()  # AVs off merging lanes that make SUMO's kept lane changes themselves
+        self.merge_allowed: set[str] = set()  # env.av_lane_changes=sumo_merges: merging-lane AVs SUMO may merge now
         self.right_unmerged: set[str] = set()  # vehicles on the ending lane, not merged yet
         self.merging_entries: frozenset[str] = frozenset()  # vehicles scheduled to enter on a merging lane
         self.depart_time: dict[str, float] = {}
