@@ -3,10 +3,12 @@ episodes (``logger.eval_seeds``, each drawing its road from the mix: the same ro
 checkpoints were scored on), beside each run's validation delay and wall clock.
 
     python experiments/general_validation.py runs/general_s0 runs/general_s1 [--out experiments/results/general/validation.json]
+                                             [--rules always_merge zipper]
 
 The run's validation is the team return's checkpoint score (``logger.best_by=validation``); its mean
 delay over those episodes is ``scalars/validation_mean_delay_s.csv``. Time to the rules' level is the
-run's ``wall_s`` at the first validation at or under lc2013's mean delay there.
+run's ``wall_s`` at the first validation at or under lc2013's mean delay there. ``--rules`` adds other
+rules on the same episodes, in the first run's env (its lane changes, its action set).
 """
 
 from __future__ import annotations
@@ -21,14 +23,14 @@ from merge_rl.evaluation.evaluate import Job, policy_env, run_job
 from merge_rl.training.checkpoints import checkpoint_config
 
 
-def lc2013_validation(run: Path) -> dict[int, float]:
-    """lc2013's mean delay on each validation seed of ``run``'s config."""
+def rule_validation(run: Path, rule: str = "lc2013") -> dict[int, float]:
+    """``rule``'s mean delay on each validation seed of ``run``'s config."""
     saved = checkpoints(run)
     if not saved:
         raise SystemExit(f"{run} has no checkpoint yet")
     cfg = checkpoint_config(saved[-1][1])
-    env = policy_env("lc2013", cfg.env.demand, cfg.env)
-    return {s: run_job(Job("lc2013", cfg.env.demand, s, 1, env))[0][0]["mean_delay_s"] for s in cfg.logger.eval_seeds}
+    env = policy_env(rule, cfg.env.demand, cfg.env)
+    return {s: run_job(Job(rule, cfg.env.demand, s, 1, env))[0][0]["mean_delay_s"] for s in cfg.logger.eval_seeds}
 
 
 def time_to_level(run: Path, level: float) -> dict:
@@ -50,10 +52,14 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("runs", nargs="+", type=Path)
     ap.add_argument("--out", type=Path, default=Path("experiments/results/general/validation.json"))
+    ap.add_argument("--rules", nargs="*", default=[], help="more rules on the same episodes")
     args = ap.parse_args(argv)
-    ref = lc2013_validation(args.runs[0])
+    ref = rule_validation(args.runs[0])
     level = statistics.fmean(ref.values())
     out = {"lc2013_by_seed": ref, "lc2013_mean_delay_s": level, "runs": {}}
+    for name in args.rules:
+        by_seed = rule_validation(args.runs[0], name)
+        out[f"{name}_by_seed"], out[f"{name}_mean_delay_s"] = by_seed, statistics.fmean(by_seed.values())
     for run in args.runs:
         out["runs"][str(run)] = time_to_level(run, level)
     args.out.parent.mkdir(parents=True, exist_ok=True)
