@@ -15,6 +15,8 @@ from typing import Callable, Union
 
 #: the general observation's speed scale [m/s] (merge_rl.envs.observation.general_view)
 GENERAL_SPEED_SCALE_MPS = 40.0
+#: ... and its distance scale [m] (distances over it, clipped to 1)
+GENERAL_DISTANCE_SCALE_M = 500.0
 EGO_DIM = 3  # the paper's local view: speed, distance to the merge point, merged flag
 NEIGHBOUR_DIM = 4  # per neighbour: dx, dv, dlane, is_av
 
@@ -49,6 +51,8 @@ class Observation:
     road_keywords: tuple[str, ...] = ()
     # the speed its ego column EGO_SPEED is divided by [m/s]; None: the env's speed limit
     speed_scale_mps: float | None = None
+    # the distance its ego column EGO_DISTANCE is divided by [m]; None: the road's approach length
+    distance_scale_m: float | None = None
 
     @property
     def view(self) -> Callable:
@@ -71,10 +75,19 @@ def register_observation(
     needs: str = "",
     road_keywords: tuple[str, ...] = (),
     speed_scale_mps: float | None = None,
+    distance_scale_m: float | None = None,
 ) -> Observation:
     """Register the observation ``name`` (``env.observation=<name>``); returns its entry."""
     entry = OBSERVATIONS[name] = Observation(
-        name, view, ego_dim, neighbour_dim, min_neighbours, needs, tuple(road_keywords), speed_scale_mps
+        name,
+        view,
+        ego_dim,
+        neighbour_dim,
+        min_neighbours,
+        needs,
+        tuple(road_keywords),
+        speed_scale_mps,
+        distance_scale_m,
     )
     return entry
 
@@ -94,4 +107,5 @@ register_observation(
     needs="leader and follower in the own and the adjacent lane",
     road_keywords=("stop_s", "lanes_left", "lanes_right"),
     speed_scale_mps=GENERAL_SPEED_SCALE_MPS,
+    distance_scale_m=GENERAL_DISTANCE_SCALE_M,
 )

@@ -6,8 +6,9 @@ or the states of a drive in which the ``keep_lane`` rule drives and the policy i
 (``states="keep_lane"``: queues at the lane end, which the policy's own rollouts rarely reach), on
 given seeds. Per decision of an active AV it keeps the lane (ending: a lane that must merge, ego's
 merged flag 0), whether a merge request is legal, the distance to the merge point (ego feature 1 x
-the road's approach length), the actor's probabilities over the actions and their entropy, and, for
-a policy trained with ``env.merge_broadcast_m``, the merge area's broadcast mean speed.
+its scale: the road's approach length, or the view's fixed one), the actor's probabilities over the
+actions and their entropy, and, for a policy trained with ``env.merge_broadcast_m``, the merge
+area's broadcast mean speed.
 
 Read off it: :func:`right_lane` (the merge action set: P(merge) and entropy of the legal merge
 requests on an ending lane; ``experiments/merge_probability.py``, ``experiments/learning_curves.py``),
@@ -25,6 +26,7 @@ from merge_rl.actions import ACTION_SETS
 from merge_rl.observation_registry import EGO_BROADCAST as BROADCAST
 from merge_rl.observation_registry import EGO_DISTANCE as DISTANCE
 from merge_rl.observation_registry import EGO_MERGED as MERGED
+from merge_rl.observation_registry import OBSERVATIONS
 
 STATES = ("own", "keep_lane")
 MERGE_SET, COOPERATIVE_SET = ACTION_SETS["merge"], ACTION_SETS["cooperative"]
@@ -38,7 +40,7 @@ def probability(probs: torch.Tensor, actions) -> torch.Tensor:
 def probe(actor, env, seeds, states: str = "own") -> dict:
     """Every decision of an active AV over ``seeds`` (see the module docstring): ``ending``,
     ``merge_legal`` [K] bool, ``distance`` [K] m, ``probs`` [K, actions], ``entropy`` [K] nats,
-    ``broadcast`` [K] m/s or None, and ``length_m`` (the road's approach length). ``env`` is a
+    ``broadcast`` [K] m/s or None, and ``length_m`` (the distance column's scale). ``env`` is a
     ``MergeEnv``; the caller closes it."""
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
@@ -47,7 +49,8 @@ def probe(actor, env, seeds, states: str = "own") -> dict:
     if states not in STATES:
         raise ValueError(f"states must be one of {STATES}, got {states!r}")
     driver = actor if states == "own" else make_rule_policy("keep_lane")
-    length = env.config.road_model.approach_length_m
+    # ego's distance column x this = metres: the view's own scale (a fixed one, the general view), else the road's
+    length = OBSERVATIONS[env.config.observation].distance_scale_m or env.config.road_model.approach_length_m
     change = env.action_set.change_actions[0]  # its mask column: where the lane change is legal
     out = {k: [] for k in ("ending", "merge_legal", "distance", "probs", "entropy", "broadcast")}
     for seed in seeds:

@@ -33,6 +33,7 @@ from merge_rl.observation_registry import (  # noqa: F401 - re-exported: registe
     EGO_DISTANCE,
     EGO_MERGED,
     EGO_SPEED,
+    GENERAL_DISTANCE_SCALE_M,
     GENERAL_SPEED_SCALE_MPS,
     LEADER_FOLLOWER,
     NB_AV,
@@ -233,7 +234,7 @@ def leader_follower_view(
 
 #: the general view's fixed scales: the same number means the same on every road
 SPEED_SCALE_MPS = GENERAL_SPEED_SCALE_MPS
-DISTANCE_SCALE_M = 500.0
+DISTANCE_SCALE_M = GENERAL_DISTANCE_SCALE_M
 LANES_SCALE = 4.0
 TIME_SCALE_S = 30.0
 #: the general view's ego columns after the first three (speed, distance to the merge point, merged)

@@ -73,7 +73,7 @@ def generated_road(seed: int, discharge: float, lane_changes: str) -> tuple[tupl
 
 
 @functools.lru_cache(maxsize=16)
-def _env(overrides: tuple[str, ...]):
+def road_env(overrides: tuple[str, ...]):
     """The evaluation config of a road, with slots for every AV (at most the cars its zone holds)."""
     cfg = compose_eval(list(overrides))
     cfg.env = dataclasses.replace(cfg.env, max_agents=min(SLOTS, road_slots(cfg.env.road_model)))
@@ -82,7 +82,7 @@ def _env(overrides: tuple[str, ...]):
 
 
 def _job(case: Case) -> Job:
-    cfg = _env(case.overrides)
+    cfg = road_env(case.overrides)
     if "=" in case.policy:
         ckpt = resolve_checkpoint(case.policy.split("=", 1)[1], "chosen")
         env = policy_env("trained_sampled", "high", cfg.env, checkpoint_env(ckpt))
