@@ -2,15 +2,16 @@
 # One policy for every road: `python -m merge_rl.train experiment=general`.
 # The cooperative scenario's actions and reward over a distribution of roads (conf/mix/general.yaml: the
 # presets and generated roads, demand at 0.8 / 1.0 / 1.2x each road's capacity, AV shares 0.3-0.9),
-# drawn per episode, with inputs that mean the same on every road (env.observation=general) and SUMO's
-# own lane changes off merging lanes (env.av_lane_changes=sumo_off_merging; docs/scenario.md).
+# drawn per episode, with inputs that mean the same on every road (env.observation=general), SUMO's
+# own lane changes off merging lanes and SUMO's own merge whenever the policy allows it
+# (env.av_lane_changes=sumo_merges; docs/scenario.md).
 defaults:
   - /mix@env.mix: general
   - override /scenario: cooperative
 
 env:
   observation: general
-  av_lane_changes: sumo_off_merging
+  av_lane_changes: sumo_merges
   max_agents: 64  # the mix's busiest roads; AVs beyond it are left to LC2013 (counted as overflow)
 algo:
   lr: 1.0e-3
@@ -24,6 +25,10 @@ logger:
   eval_seeds: [900, 901, 902, 903, 904, 905, 906, 907]
   eval_every: 0
 model:
-  # as experiment=cooperative: start near always-merge, a narrow neighbour attention
-  initial_action_logits: [0.0, 1.5, -2.5, -2.5]
+  # start at always-merge, which under sumo_merges is lc2013 on every road: a merging-lane AV allows the merge
+  # with p ~ 0.95 per decision, an AV eases off with p ~ 0.02 on a continuing lane and ~ 0.002 on a merging one
+  # (cooperative's prior, p ~ 0.79 and 0.03-0.07, started at 1.05-1.14x lc2013's delay on the validation seeds
+  # and stayed there for 30k steps); a narrow
+  # neighbour attention, as experiment=cooperative
+  initial_action_logits: [0.0, 3.0, -4.0, -4.0]
   neighbour_hidden: 32
