@@ -15,7 +15,6 @@ from merge_rl.envs import MergeEnv
 from merge_rl.envs.merge_env import RL_LANE_CHANGE_MODE, SUMO_OWN_LANE_CHANGE_MODE
 from merge_rl.observation_registry import EGO_MERGED
 
-
 MERGE = 1  # the cooperative set's merge (and cruise)
 
 
