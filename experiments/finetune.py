@@ -7,8 +7,8 @@ the rules' level (lc2013's mean delay on the runs' own validation episodes).
 Both runs are ``experiment=general`` on the one road (``env.mix.roads=[]``; a held-out generated road
 at 1.2x its measured discharge), the same seed, budget and validation seeds; one starts from
 ``--init``'s weights (``init=``), the other from the experiment's prior. Written: each run's folder
-and ``finetune.json`` (lc2013 per validation seed, each run's validation delays by step, the first
-step at or under lc2013's level).
+and ``finetune.json`` (lc2013 per validation seed, always_merge and ``--init`` with no training on the
+same episodes, each run's validation delays by step, the first step at or under lc2013's level).
 """
 
 from __future__ import annotations
@@ -22,9 +22,10 @@ from pathlib import Path
 
 from merge_rl import compose, train
 from merge_rl.analysis.runs import scalar
-from merge_rl.evaluation.evaluate import Job, policy_env, run_job
+from merge_rl.evaluation.evaluate import Job, checkpoint_env, policy_env, run_job
 from merge_rl.evaluation.road_suite import HELD_OUT_FIRST_SEED, HIGH_FACTOR
 from merge_rl.evaluation.safety import discharge_vph, road_overrides
+from merge_rl.training.checkpoints import resolve_checkpoint
 
 
 def road_training_overrides(road: int, discharge: float) -> list[str]:
@@ -61,6 +62,17 @@ def main(argv: list[str] | None = None) -> int:
         f"road {args.road}: discharge {discharge:.0f} veh/h, lc2013 {level:.2f} s on the validation seeds", flush=True
     )
     out = {"road": args.road, "discharge_vph": discharge, "lc2013_by_seed": lc2013, "lc2013_mean_delay_s": level}
+    # beside it, on the same episodes: the experiment's prior's rule and the --init policy with no training
+    env = policy_env("always_merge", cfg.env.demand, cfg.env)
+    seeds = cfg.logger.eval_seeds
+    out["always_merge_mean_delay_s"] = statistics.fmean(
+        run_job(Job("always_merge", cfg.env.demand, s, 1, env))[0][0]["mean_delay_s"] for s in seeds
+    )
+    init = resolve_checkpoint(args.init, "chosen")
+    env = policy_env("trained_sampled", cfg.env.demand, cfg.env, checkpoint_env(init))
+    out["zero_shot_mean_delay_s"] = statistics.fmean(
+        run_job(Job("trained_sampled", cfg.env.demand, s, 1, env, str(init)))[0][0]["mean_delay_s"] for s in seeds
+    )
     for name, extra in (("finetuned", [f"init={args.init}"]), ("scratch", [])):
         run_dir = args.out / name
         if not (run_dir / "scalars" / "validation_mean_delay_s.csv").is_file():
