@@ -15,6 +15,9 @@ env:
   max_agents: 64  # the mix's busiest roads; AVs beyond it are left to LC2013 (counted as overflow)
 algo:
   lr: 1.0e-3
+  # no entropy bonus: from a prior at always-merge the bonus only added holds and ease-offs (entropy 0.11-0.16 ->
+  # 0.13-0.19, validation 16.79-17.07 s after 98k steps; without it 16.61-16.66 s after 51k; lc2013 16.49)
+  entropy_coeff: 0.0
 collector:
   merge_hold_share: 0.0
   total_frames: 300000
