@@ -122,3 +122,29 @@ def test_no_agents():
     s = _state()
     v = general_view(s["x"], s["speed"], s["lane"], s["is_av"], np.zeros(0, int), _params(25.0, 300.0))
     assert v.ego.shape == (0, EGO_DIM + len(GENERAL_EGO))
+
+
+def test_the_registry_carries_the_scales_the_general_view_divides_by():
+    # what a reader of the ego columns (the behaviour probe) multiplies by to get metres and m/s back;
+    # the paper's views leave it to the road (its approach length) and the env (its speed limit)
+    general = OBSERVATIONS["general"]
+    assert (general.distance_scale_m, general.speed_scale_mps) == (DISTANCE_SCALE_M, SPEED_SCALE_MPS)
+    x, speed, lane, is_av, merged, merge_s = (np.asarray(v) for v in ([280.0], [10.0], [0], [True], [False], [400.0]))
+    view = general_view(
+        x,
+        speed,
+        lane,
+        is_av,
+        np.array([0]),
+        _params(30.0, 300.0),
+        False,
+        merged=merged,
+        merge_s=merge_s,
+        adjacent=np.array([1]),
+        stop_s=np.array([400.0]),
+        lanes_left=np.array([1]),
+        lanes_right=np.array([0]),
+    )
+    assert view.ego[0, 1] * general.distance_scale_m == pytest.approx(120.0)
+    assert view.ego[0, 0] * general.speed_scale_mps == pytest.approx(10.0)
+    assert OBSERVATIONS["local"].distance_scale_m is None and OBSERVATIONS["leader_follower"].distance_scale_m is None
