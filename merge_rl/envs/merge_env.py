@@ -7,6 +7,8 @@ holds a slot of ``("agents", ...)``. Its action (``env.actions``):
 - ``merge`` (the paper's): 0 keep lane / 1 request a merge toward the lane that continues (left
   or right, as the road says), executed by SUMO's lane-change model with safety gaps (lane-change
   mode 512); only AVs on a lane that must merge, with a lane beside it to merge into, have a choice.
+  With ``env.av_lane_changes=sumo_merges`` a merge action instead allows SUMO's own (strategic) merge for
+  the decision, and any other action holds the AV in its lane (docs/scenario.md).
 - ``cooperative``: a lane intent (keep / change) times a longitudinal intent (cruise: SUMO's car
   following / ease off: slow down at ``env.ease_off_decel_mps2`` over the decision, through SUMO's
   safe speed control, so SUMO still prevents collisions); every AV has a choice. The lane change is the merge on a merging lane and, on a continuing lane beside
