@@ -14,7 +14,6 @@ same episodes, each run's validation delays by step, the first step at or under 
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import statistics
 import sys
@@ -23,8 +22,8 @@ from pathlib import Path
 from merge_rl import compose, train
 from merge_rl.analysis.runs import scalar
 from merge_rl.evaluation.evaluate import Job, checkpoint_env, policy_env, run_job
-from merge_rl.evaluation.road_suite import HELD_OUT_FIRST_SEED, HIGH_FACTOR
-from merge_rl.evaluation.safety import discharge_vph, road_overrides
+from merge_rl.evaluation.road_suite import HELD_OUT_FIRST_SEED, HIGH_FACTOR, known_discharge
+from merge_rl.evaluation.safety import road_overrides
 from merge_rl.training.checkpoints import resolve_checkpoint
 
 
@@ -44,14 +43,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.road < HELD_OUT_FIRST_SEED:
         ap.error(f"--road must be a held-out road (>= {HELD_OUT_FIRST_SEED})")
     args.out.mkdir(parents=True, exist_ok=True)
-    known = args.out.parent / "discharge.csv"
-    discharge = None
-    if known.is_file():
-        with known.open() as f:
-            discharge = next(
-                (float(r["discharge_vph"]) for r in csv.DictReader(f) if int(r["road"]) == args.road), None
-            )
-    discharge = discharge or discharge_vph(args.road)
+    discharge = known_discharge(args.road, args.out.parent / "discharge.csv")
     base = ["experiment=general", *road_training_overrides(args.road, discharge), f"seed={args.seed}"]
     base += [f"collector.total_frames={args.frames}", "logger.checkpoint_every=2"]
     cfg = compose(base)

@@ -14,7 +14,6 @@ always_merge's row would read P(merge) 1 everywhere and P(ease off) 0.
 from __future__ import annotations
 
 import argparse
-import csv
 from pathlib import Path
 
 import torch
@@ -23,21 +22,18 @@ from merge_rl.analysis.probes import BEHAVIOUR_BANDS_M, cooperative, probe
 from merge_rl.config import AvLaneChanges
 from merge_rl.envs import MergeEnv
 from merge_rl.evaluation.evaluate import checkpoint_env, policy_env
-from merge_rl.evaluation.road_suite import HELD_OUT_FIRST_SEED, PRESETS, generated_road, preset_road, road_env
-from merge_rl.evaluation.safety import discharge_vph
+from merge_rl.evaluation.road_suite import (
+    HELD_OUT_FIRST_SEED,
+    PRESETS,
+    generated_road,
+    known_discharge,
+    preset_road,
+    road_env,
+)
 from merge_rl.training.checkpoints import resolve_checkpoint
 from merge_rl.training.policy import load_policy
 
 DISCHARGES = Path("experiments/results/general/discharge.csv")
-
-
-def _discharge(road: int) -> float:
-    if DISCHARGES.is_file():
-        with DISCHARGES.open() as f:
-            for r in csv.DictReader(f):
-                if int(r["road"]) == road and r["discharge_vph"]:
-                    return float(r["discharge_vph"])
-    return discharge_vph(road)
 
 
 def behaviour(data: dict) -> list[float]:
@@ -71,7 +67,9 @@ def main(argv: list[str] | None = None) -> int:
         roads.append(
             (
                 f"generated_{seed}",
-                generated_road(seed, _discharge(seed), AvLaneChanges(trained.av_lane_changes).value)[0],
+                generated_road(seed, known_discharge(seed, DISCHARGES), AvLaneChanges(trained.av_lane_changes).value)[
+                    0
+                ],
             )
         )
     bands = [f"{lo:.0f}-{hi:.0f} m".replace("-inf m", " m+") for lo, hi in BEHAVIOUR_BANDS_M]

@@ -10,16 +10,18 @@ slots for every AV present (``env.max_agents``), and the same lane changes are l
 
 from __future__ import annotations
 
+import csv
 import dataclasses
 import functools
 import statistics
 import traceback
+from pathlib import Path
 from typing import Sequence
 
 import torch
 
 from merge_rl.evaluation.evaluate import Job, checkpoint_env, compose_eval, policy_env, run_job
-from merge_rl.evaluation.safety import road_overrides
+from merge_rl.evaluation.safety import discharge_vph, road_overrides
 from merge_rl.limits import road_slots
 from merge_rl.training.checkpoints import resolve_checkpoint
 
@@ -59,6 +61,18 @@ class Case:
 
 def preset_road(preset: str, lane_changes: str) -> tuple[str, ...]:
     return (f"road={preset}", "scenario=cooperative", "demand=[high]", f"env.av_lane_changes={lane_changes}")
+
+
+def known_discharge(road: int, path: str | Path) -> float:
+    """Generated road ``road``'s discharge [veh/h] as ``experiments/general.py`` recorded it in ``path``
+    (its ``discharge.csv``), or measured now when it is not there."""
+    path = Path(path)
+    if path.is_file():
+        with path.open() as f:
+            for r in csv.DictReader(f):
+                if int(r["road"]) == road and r["discharge_vph"]:
+                    return float(r["discharge_vph"])
+    return discharge_vph(road)
 
 
 def generated_road(seed: int, discharge: float, lane_changes: str) -> tuple[tuple[str, ...], float]:

@@ -61,3 +61,11 @@ def test_a_trained_policy_gets_slots_for_every_av_of_the_evaluated_road():
     trained = dataclasses.replace(env, max_agents=16)
     assert policy_env("trained_sampled", "high", env, trained).max_agents == 96
     assert policy_env("trained_sampled", "high", dataclasses.replace(env, max_agents=8), trained).max_agents == 16
+
+
+def test_a_recorded_discharge_is_read_not_measured_again(tmp_path):
+    from merge_rl.evaluation.road_suite import known_discharge
+
+    path = tmp_path / "discharge.csv"
+    path.write_text("road,discharge_vph,refused\n501,5568.0,\n502,4680.0,\n")
+    assert known_discharge(502, path) == 4680.0
