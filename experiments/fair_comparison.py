@@ -1,7 +1,7 @@
 """The learners compared on equal terms: the same tuning budget, the same selection rule, fresh seeds.
 
     python experiments/fair_comparison.py tune  [--budget 102400] [--only ALGO ...]   # settings x algorithms, tuning seed
-    python experiments/fair_comparison.py final [--budget 200000]                     # tuned setting x fresh seeds
+    python experiments/fair_comparison.py final [--budget 200000] [--tune-dir DIR]    # tuned setting x fresh seeds
     python experiments/fair_comparison.py report                                      # final runs on held-out seeds
     python experiments/fair_comparison.py table                                       # markdown from what is done
     python experiments/fair_comparison.py behaviour [--of tune|final]                 # what each run's policy does
@@ -180,7 +180,7 @@ def tuned(a) -> dict[str, str]:
 
     best = {}
     for algo in ALGOS:
-        done = {s: a.out / "tune" / f"{algo}_{s}_s{TUNING_SEED}.json" for s in a.settings}
+        done = {s: (a.tune_dir or a.out) / "tune" / f"{algo}_{s}_s{TUNING_SEED}.json" for s in a.settings}
         runs = {s: json.loads(p.read_text()) for s, p in done.items() if p.is_file()}
         if len(runs) < len(a.settings):
             continue
@@ -561,6 +561,9 @@ def main(argv=None) -> None:
     p.add_argument("--reps", type=int, default=2000, help="bootstrap resamples of the across-seed statistics")
     p.add_argument("--extra", nargs="*", default=[], help="overrides after every run's own (a test's small budget)")
     p.add_argument("--eval-extra", nargs="*", default=[], help="overrides of the selection's evaluation")
+    p.add_argument(
+        "--tune-dir", type=Path, default=None, help="final: take each algorithm's tuned setting from this --out"
+    )
     p.add_argument("--runs", type=Path, default=Path("runs/fair_comparison"))
     p.add_argument("--out", type=Path, default=Path("experiments/results/fair_comparison"))
     p.add_argument("--pretrained", type=Path, default=Path("pretrained"), help="ship: where the policies go")
