@@ -29,9 +29,11 @@ logger:
   eval_every: 0
 model:
   # start at always-merge, which under sumo_merges is lc2013 on every road: a merging-lane AV allows the merge
-  # with p ~ 0.95 per decision, an AV eases off with p ~ 0.02 on a continuing lane and ~ 0.002 on a merging one
-  # (cooperative's prior, p ~ 0.79 and 0.03-0.07, started at 1.05-1.14x lc2013's delay on the validation seeds
-  # and stayed there for 30k steps); a narrow
+  # with p ~ 0.95 per decision, an AV eases off with p ~ 0.0025 on a continuing lane. Ease-offs have no measured
+  # value under sumo_merges and their noise costs: at p 0.014 on continuing lanes always_merge loses 0.58 s on
+  # lane_drop, at 0.05 2.27 s (experiments/sampling_noise.py, tuning seeds); a prior of -4 (p 0.018) kept p 0.014
+  # after 51k steps (validation 16.61-16.66 s; this prior 16.17-16.33 s; lc2013 16.49). The cooperative prior
+  # (p ~ 0.79, ease-off 0.03-0.07) started at 1.05-1.14x lc2013's delay and stayed there for 30k steps. A narrow
   # neighbour attention, as experiment=cooperative
-  initial_action_logits: [0.0, 3.0, -4.0, -4.0]
+  initial_action_logits: [0.0, 3.0, -6.0, -6.0]
   neighbour_hidden: 32
