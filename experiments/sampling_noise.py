@@ -1,8 +1,8 @@
 """What a sampled policy's small deviations from always-merge cost: always_merge with random holds on the
 merging lane and random ease-offs, on a preset's tuning seeds (never the held-out ones), the same traffic
-for each variant, under ``env.av_lane_changes=sumo_merges``.
+for each variant, under ``env.av_lane_changes=sumo_merges`` (or ``--lane-changes``).
 
-    python experiments/sampling_noise.py [--roads lane_drop on_ramp] [--seeds 900 ... 907]
+    python experiments/sampling_noise.py [--roads lane_drop on_ramp] [--seeds 900 ... 907] [--lane-changes sumo_merges]
                                          [--out experiments/results/general_merges/sampling_noise.md]
 
 A variant holds a merging-lane AV with p ``hold`` per decision (a merge not allowed at that decision) and
@@ -68,12 +68,13 @@ def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--roads", nargs="*", default=["lane_drop", "on_ramp"])
     p.add_argument("--seeds", nargs="*", type=int, default=list(range(900, 908)))
+    p.add_argument("--lane-changes", default="sumo_merges", help="env.av_lane_changes of every control")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--out", type=Path, default=Path("experiments/results/general_merges/sampling_noise.md"))
     a = p.parse_args(argv)
     policies = [*RULES, *VARIANTS]
     cases = [
-        Case(road, "preset", preset_road(road, "sumo_merges"), policy, seed, 0.0)
+        Case(road, "preset", preset_road(road, a.lane_changes), policy, seed, 0.0)
         for road in a.roads
         for policy in policies
         for seed in a.seeds
@@ -84,7 +85,7 @@ def main(argv=None) -> None:
     if errors:
         raise SystemExit(f"{len(errors)} episodes raised, e.g. {errors[0]}")
     lines = [
-        f"Seeds {a.seeds[0]}-{a.seeds[-1]}, high demand, `env.av_lane_changes=sumo_merges`; "
+        f"Seeds {a.seeds[0]}-{a.seeds[-1]}, high demand, `env.av_lane_changes={a.lane_changes}`; "
         "the paired difference to always_merge, mean (sd) over the seeds.",
         "",
         "| road | control | hold | ease-off merging / continuing | mean delay [s] | vs always_merge [s] | collisions |",
