@@ -309,6 +309,11 @@ def at_level(rows: list[dict], rules: list[dict], rule: str = "lc2013") -> tuple
     return bool(h == h and d - h <= 0), d, h
 
 
+def algorithm_of(name: str) -> str:
+    """The algorithm (or ablation) of a run named ``<algorithm>_<setting>``: the longest that fits."""
+    return max((k for k in [*ALGOS, *ABLATION] if name.startswith(f"{k}_")), key=len, default=name)
+
+
 def time_to_quality(a) -> str:
     """Per final run: the first checkpoint, in training order, at lc2013's level on the held-out
     seeds (:func:`at_level`), its steps and its training wall-clock. Candidates are the checkpoints
@@ -320,6 +325,8 @@ def time_to_quality(a) -> str:
     done = json.loads(cache.read_text()) if cache.is_file() else {}
     for path in sorted((a.out / "final").glob("*.json")):
         r = json.loads(path.read_text())
+        if a.only is not None and algorithm_of(r["name"]) not in a.only:
+            continue
         run, entry = Path(r["run_dir"]), done.setdefault(path.stem, {"scored": {}})
         if "frames" in entry:
             continue
@@ -552,7 +559,7 @@ def main(argv=None) -> None:
     p.add_argument("phase", choices=phases)
     p.add_argument("--of", default="final", choices=["tune", "final"], help="behaviour: of the tuning or final runs")
     p.add_argument("--budget", type=int, default=None, help="frames per run (tune: 102400, final: 200000)")
-    p.add_argument("--only", nargs="*", default=None, help="algorithms (or the ablation) to run")
+    p.add_argument("--only", nargs="*", default=None, help="algorithms (or the ablation) to run or time")
     p.add_argument("--settings", nargs="*", default=list(SETTINGS), choices=list(SETTINGS), help="settings to tune")
     p.add_argument("--selection-seeds", nargs="*", type=int, default=list(SELECTION_SEEDS))
     p.add_argument("--final-seeds", nargs="*", type=int, default=list(FINAL_SEEDS))
