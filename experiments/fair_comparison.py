@@ -325,7 +325,7 @@ def time_to_quality(a) -> str:
     done = json.loads(cache.read_text()) if cache.is_file() else {}
     for path in sorted((a.out / "final").glob("*.json")):
         r = json.loads(path.read_text())
-        if a.only is not None and algorithm_of(r["name"]) not in a.only:
+        if a.only is not None and algorithm_of(path.stem.rsplit("_s", 1)[0]) not in a.only:
             continue
         run, entry = Path(r["run_dir"]), done.setdefault(path.stem, {"scored": {}})
         if "frames" in entry:

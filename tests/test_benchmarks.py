@@ -808,7 +808,11 @@ def test_fair_comparison_time_to_quality_is_the_first_candidate_at_lc2013s_level
         return rows("trained_sampled", held[frames])
 
     monkeypatch.setattr(fc, "score", fake_score)
-    a = argparse.Namespace(out=out, runs=tmp_path / "runs", heldout_seeds=seeds, eval_extra=[], ttq_max=6)
+    a = argparse.Namespace(
+        out=out, runs=tmp_path / "runs", heldout_seeds=seeds, eval_extra=[], ttq_max=6, only=["mappo"]
+    )
+    assert "poca" not in fc.time_to_quality(a) and scored == []  # --only mappo: POCA's run is not timed
+    a.only = None
     text = fc.time_to_quality(a)
     assert scored == [2000, 3000]  # in order, stopping at the first at the level
     assert "| poca_lr_1e-3_s3 | 3,000 | 3.0 | +0.0 (" in text and "| 2 / 3 |" in text
