@@ -646,7 +646,7 @@ def test_fair_comparison_report_pairs_each_algorithm_with_lc2013_and_poca(tmp_pa
             }
     fc.atomic_json(out / "heldout.json", {"runs": runs, "rules": rows("lc2013", 10.0)})
     monkeypatch.setattr(fc, "checkpoint_at", lambda run, wall_s: run / "equal_time")  # the cached rows' checkpoint
-    a = argparse.Namespace(out=out, runs=tmp_path / "runs", heldout_seeds=seeds, eval_extra=[], reps=100)
+    a = argparse.Namespace(out=out, runs=tmp_path / "runs", heldout_seeds=seeds, eval_extra=[], reps=100, tune_dir=None)
     text = fc.report(a)
     samples = text.split("### equal wall-clock")[0].split("| algorithm | IQM")[0]
     lines = {line.split(" | ")[0].strip("| "): line for line in samples.splitlines()}
@@ -711,7 +711,7 @@ def test_fair_comparison_keeps_the_recipe_unless_a_setting_is_better_by_a_paired
     write("poca", "value_norm", [v - 0.5 for v in base])  # better on every episode by 0.5 s: chosen
     write("mappo", "value_norm", [base[0] - 6, base[1] + 4, base[2] - 6, base[3] + 4])  # lower mean, noise
     write("ippo", "value_norm", [v + 1 for v in base])
-    a = argparse.Namespace(out=out, settings=["recipe", "value_norm"])
+    a = argparse.Namespace(out=out, settings=["recipe", "value_norm"], tune_dir=None)
     assert fc.tuned(a) == {"poca": "value_norm", "mappo": "recipe", "ippo": "recipe"}
 
 
@@ -765,7 +765,7 @@ def test_fair_comparison_report_states_each_algorithms_tuning_budget(tmp_path):
             sel = {d: {"920": 20.0 if setting == "recipe" else 10.0, "921": 21.0} for d in fc.DEMANDS}
             data = {"selection": sel, "selection_mean_delay_s": 18.0, "frames": 102400, "train_wall_s": wall}
             fc.atomic_json(out / "tune" / f"{algo}_{setting}_s0.json", data)
-    a = argparse.Namespace(out=out, settings=["recipe", "value_norm"])
+    a = argparse.Namespace(out=out, settings=["recipe", "value_norm"], tune_dir=None)
     rows = {line.split(" | ")[0].strip("| "): line for line in fc.tuning_budget(a)}
     # two settings each, 2 x 102,400 steps, 15 minutes; value_norm not better by a paired interval (n = 4)
     assert rows["mappo"] == "| mappo | 2 | 204,800 | 15 | recipe |"
