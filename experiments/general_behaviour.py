@@ -62,16 +62,10 @@ def main(argv: list[str] | None = None) -> int:
     path = resolve_checkpoint(args.checkpoint, "chosen")
     actor = load_policy(str(path), greedy=False)
     trained = checkpoint_env(path)
-    roads = [(p, preset_road(p, AvLaneChanges(trained.av_lane_changes).value)) for p in args.presets]
+    lane_changes = AvLaneChanges(trained.av_lane_changes).value
+    roads = [(p, preset_road(p, lane_changes)) for p in args.presets]
     for seed in range(args.first_road, args.first_road + args.roads):
-        roads.append(
-            (
-                f"generated_{seed}",
-                generated_road(seed, known_discharge(seed, DISCHARGES), AvLaneChanges(trained.av_lane_changes).value)[
-                    0
-                ],
-            )
-        )
+        roads.append((f"generated_{seed}", generated_road(seed, known_discharge(seed, DISCHARGES), lane_changes)[0]))
     bands = [f"{lo:.0f}-{hi:.0f} m".replace("-inf m", " m+") for lo, hi in BEHAVIOUR_BANDS_M]
     lines = [
         f"{path}, high demand, seeds {args.seeds}, the policy's own sampled rollouts (-: no decision there)",

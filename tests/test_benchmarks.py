@@ -713,6 +713,10 @@ def test_fair_comparison_keeps_the_recipe_unless_a_setting_is_better_by_a_paired
     write("ippo", "value_norm", [v + 1 for v in base])
     a = argparse.Namespace(out=out, settings=["recipe", "value_norm"], tune_dir=None)
     assert fc.tuned(a) == {"poca": "value_norm", "mappo": "recipe", "ippo": "recipe"}
+    # --tune-dir: another comparison's final runs take their settings from this one's tuning
+    other = argparse.Namespace(out=tmp_path / "other", settings=["recipe", "value_norm"], tune_dir=out)
+    assert fc.tuned(other) == fc.tuned(a)
+    assert fc.tuned(argparse.Namespace(out=tmp_path / "other", settings=["recipe"], tune_dir=None)) == {}
 
 
 def test_fair_comparison_rescores_the_equal_wall_clock_checkpoint_when_a_shorter_run_of_the_seed_lands(
