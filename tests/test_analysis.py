@@ -180,3 +180,20 @@ def test_the_scripts_import_the_library_never_each_other():
         p.relative_to(ROOT).as_posix() for p in SCRIPTS if any(m.startswith("merge_rl.analysis") for m in _imports(p))
     }
     assert {"benchmarks/headroom.py", "experiments/fair_comparison.py", "experiments/delay_bound.py"} <= users
+
+
+def test_paired_against_labels_runs_and_pairs_by_seed(tmp_path):
+    paired = _script("experiments", "paired_against")
+    header = "policy,demand,seed,mean_delay_s\n"
+    rules, run = tmp_path / "rules.csv", tmp_path / "run.csv"
+    rules.write_text(header + "".join(f"always_merge,medium,{s},{10 + s}\nzipper,medium,{s},{9 + s}\n" for s in range(3)))
+    run.write_text(header + "".join(f"trained_sampled,medium,{s},{10.5 + s}\n" for s in range(3)))
+    rows = paired.load([str(rules), f"{run}=poca_s0"])
+    assert {r["policy"] for r in rows} == {"always_merge", "zipper", "poca_s0"}
+    text = paired.table(rows, "always_merge", ["medium"])
+    assert "| medium | zipper | 3 | 10.00 | 11.00 | 0.909 | -1.00 (" in text
+    assert "| medium | poca_s0 | 3 | 11.50 | 11.00 | 1.045 | +0.50 (" in text
+    with pytest.raises(SystemExit, match="reference"):
+        paired.table(rows, "lc2013", ["medium"])
+    with pytest.raises(SystemExit, match="no results file"):
+        paired.load([str(tmp_path / "missing.csv")])
