@@ -186,7 +186,9 @@ def test_paired_against_labels_runs_and_pairs_by_seed(tmp_path):
     paired = _script("experiments", "paired_against")
     header = "policy,demand,seed,mean_delay_s\n"
     rules, run = tmp_path / "rules.csv", tmp_path / "run.csv"
-    rules.write_text(header + "".join(f"always_merge,medium,{s},{10 + s}\nzipper,medium,{s},{9 + s}\n" for s in range(3)))
+    rules.write_text(
+        header + "".join(f"always_merge,medium,{s},{10 + s}\nzipper,medium,{s},{9 + s}\n" for s in range(3))
+    )
     run.write_text(header + "".join(f"trained_sampled,medium,{s},{10.5 + s}\n" for s in range(3)))
     rows = paired.load([str(rules), f"{run}=poca_s0"])
     assert {r["policy"] for r in rows} == {"always_merge", "zipper", "poca_s0"}
