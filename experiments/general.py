@@ -5,10 +5,13 @@ out of training (:mod:`merge_rl.evaluation.road_suite`), high demand, the same s
                                   [--roads 20] [--first-road 500] [--seeds 1000 ... 1009]
                                   [--presets lane_drop lane_drop_3 on_ramp] [--lane-changes sumo_off_merging]
                                   [--workers 2] [--out experiments/results/general]
+                                  [--rule-overrides rules.zipper_m=150 ...]
 
 First each held-out road's discharge (``discharge.csv``, kept between runs; a road the project refuses
 is a line of ``refusals.csv``), then one episode per road, control and seed: ``results.csv`` (rows as
 they come in ``results.partial.csv``; rows already there are not run again) and ``summary.md``.
+``--rule-overrides`` go to every road's evaluation config (the rules' parameters, e.g. a tuned
+zipper distance): give such a run its own ``--out``, as its rows keep the rules' names.
 """
 
 from __future__ import annotations
@@ -73,6 +76,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--lane-changes", default="sumo_off_merging")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", type=Path, default=Path("experiments/results/general"))
+    ap.add_argument("--rule-overrides", nargs="*", default=[], help="evaluation overrides of every road (rules.*)")
     args = ap.parse_args(argv)
     if args.first_road < HELD_OUT_FIRST_SEED:
         ap.error(f"--first-road must be >= {HELD_OUT_FIRST_SEED}: roads below it are in the training mix")
@@ -84,11 +88,12 @@ def main(argv: list[str] | None = None) -> int:
         w.writerow(["road", "reason"])
         w.writerows(sorted(refused.items()))
     policies = [*(args.rules if args.rules is not None else rules_of("cooperative")), *args.checkpoint]
-    roads = [(p, "preset", preset_road(p, args.lane_changes), 3030.0) for p in args.presets]
+    extra = tuple(args.rule_overrides)
+    roads = [(p, "preset", preset_road(p, args.lane_changes) + extra, 3030.0) for p in args.presets]
     for s in seeds:
         if s in discharge:
             over, flow = generated_road(s, discharge[s], args.lane_changes)
-            roads.append((f"generated_{s}", "held_out", over, flow))
+            roads.append((f"generated_{s}", "held_out", over + extra, flow))
     cases = [Case(r, k, o, p, s, f) for r, k, o, f in roads for p in policies for s in args.seeds]
     partial_path = args.out / "results.partial.csv"
     rows = []
