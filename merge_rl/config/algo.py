@@ -125,9 +125,14 @@ class ModelConfig:
     # None: hidden. Narrower makes a cooperative update cheaper (experiment=cooperative: 32)
     neighbour_hidden: Optional[int] = None
     # a prior policy to start from: the actor's initial logits per action (the env's action order),
-    # its output layer's weights scaled by 0.01 so that every state starts near softmax(prior);
-    # None: PyTorch's default initialisation (near uniform)
+    # its output layer's weights scaled by initial_output_scale so that every state starts near
+    # softmax(prior); None: PyTorch's default initialisation (near uniform)
     initial_action_logits: Optional[list[float]] = None
+    # with a prior: the factor on the output layer's initial weights. Small, every state starts at the
+    # prior; but the layers below learn through these weights, so their gradients are as small (after
+    # 204,800 steps at 0.01 the actor's first layer was still at its initial scale and its logits the
+    # same in every state: docs/results/general.md#trying-to-beat-always_merge)
+    initial_output_scale: float = 0.01
 
     def __post_init__(self) -> None:
         check(
@@ -135,6 +140,12 @@ class ModelConfig:
             "model.initial_action_logits",
             "must be null or a list of finite numbers",
             self.initial_action_logits,
+        )
+        check(
+            isinstance(self.initial_output_scale, (int, float)) and 0 < self.initial_output_scale <= 1,
+            "model.initial_output_scale",
+            "must be a number in (0, 1]",
+            self.initial_output_scale,
         )
         integer("model.hidden", self.hidden)
         check(

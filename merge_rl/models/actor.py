@@ -39,14 +39,16 @@ class PolicyNet(nn.Module):
     mask [*B, N])`` -> logits ``[*B, N, n_actions]`` (zeros in inactive slots).
     """
 
-    def __init__(self, sizes: ModelSizes = DEFAULT_SIZES, initial_logits: list[float] | None = None) -> None:
+    def __init__(
+        self, sizes: ModelSizes = DEFAULT_SIZES, initial_logits: list[float] | None = None, output_scale: float = 0.01
+    ) -> None:
         super().__init__()
         hidden = sizes.hidden
         self.encoder = ObservationEncoder.of(sizes)
         self.head = nn.Sequential(nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, sizes.n_actions))
         if initial_logits is not None:  # start near a prior policy: small output weights, the prior as bias
             with torch.no_grad():
-                self.head[-1].weight.mul_(0.01)
+                self.head[-1].weight.mul_(output_scale)
                 self.head[-1].bias.copy_(torch.as_tensor(initial_logits, dtype=self.head[-1].bias.dtype))
 
     def forward(self, ego, neighbours, neighbour_mask, mask) -> torch.Tensor:
@@ -70,7 +72,10 @@ class PolicyNet(nn.Module):
 
 
 def make_actor(
-    sizes: ModelSizes = DEFAULT_SIZES, spec=None, initial_logits: list[float] | None = None
+    sizes: ModelSizes = DEFAULT_SIZES,
+    spec=None,
+    initial_logits: list[float] | None = None,
+    output_scale: float = 0.01,
 ) -> ProbabilisticActor:
     """Build the stochastic policy as a TorchRL ``ProbabilisticActor``.
 
@@ -82,7 +87,7 @@ def make_actor(
     (the categorical's mode). ``spec``: optional action spec, passed to the actor.
     """
     module = TensorDictModule(
-        PolicyNet(sizes, initial_logits),
+        PolicyNet(sizes, initial_logits, output_scale),
         in_keys=list(ACTOR_IN_KEYS),
         out_keys=[("agents", "logits")],
     )

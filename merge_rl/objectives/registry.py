@@ -119,5 +119,5 @@ def build_learner(cfg: Config, env: EnvBase) -> tuple[TensorDictModule, LossModu
             f"model.initial_action_logits has {len(prior)} values, the env has {dims.n_actions} "
             "actions: give one logit per action"
         )
-    actor = make_actor(model_sizes(dims, cfg.model), initial_logits=prior)
+    actor = make_actor(model_sizes(dims, cfg.model), initial_logits=prior, output_scale=cfg.model.initial_output_scale)
     return actor, algorithm(algo.name).build_loss(actor, algo, dims, cfg.model)

@@ -234,6 +234,21 @@ def test_initial_action_logits_start_the_actor_near_the_prior():
     assert default.module[0].module.head[-1].bias.abs().max() < 1.0  # PyTorch's own init otherwise
 
 
+def test_the_initial_output_scale_sets_how_far_states_start_from_the_prior():
+    sizes, prior = ModelSizes(E, F, hidden=H, heads=4, n_actions=4), [0.0, 1.5, -2.5, -2.5]
+    heads = []
+    for scale in (None, 0.01, 1.0):
+        torch.manual_seed(0)
+        kwargs = {} if scale is None else {"output_scale": scale}
+        heads.append(make_actor(sizes, initial_logits=prior, **kwargs).module[0].module.head[-1])
+    torch.manual_seed(0)
+    plain = make_actor(sizes).module[0].module.head[-1]
+    torch.testing.assert_close(heads[0].weight, heads[1].weight, rtol=0, atol=0)  # 0.01 is the default
+    torch.testing.assert_close(heads[1].weight, plain.weight * 0.01)
+    torch.testing.assert_close(heads[2].weight, plain.weight)  # 1: PyTorch's init, the prior as bias only
+    assert heads[2].bias.tolist() == prior
+
+
 @pytest.mark.parametrize("batch", [(), (40,)])
 def test_rollout_logits_equal_the_forward(nets, batch):
     """The collectors' path (every active agent attends, no packing) gives the loss's logits,

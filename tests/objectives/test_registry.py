@@ -98,6 +98,12 @@ def test_poca_is_built_with_its_baseline_coefficient():
     assert isinstance(loss, POCALoss) and float(loss.baseline_coeff) == 0.25
 
 
+def test_the_initial_output_scale_must_be_in_0_1():
+    for bad in ("0", "1.5", "-0.1"):
+        with pytest.raises(ConfigError, match="model.initial_output_scale"):
+            compose([f"model.initial_output_scale={bad}"])
+
+
 def test_initial_action_logits_must_match_the_env_actions():
     from merge_rl.envs import MergeEnv
 
