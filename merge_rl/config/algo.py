@@ -129,9 +129,9 @@ class ModelConfig:
     # softmax(prior); None: PyTorch's default initialisation (near uniform)
     initial_action_logits: Optional[list[float]] = None
     # with a prior: the factor on the output layer's initial weights. Small, every state starts at the
-    # prior; but the layers below learn through these weights, so their gradients are as small (after
-    # 204,800 steps at 0.01 the actor's first layer was still at its initial scale and its logits the
-    # same in every state: docs/results/general.md#trying-to-beat-the-always-merge-rule)
+    # prior; but the layers below learn through these weights (after 204,800 steps at 0.01 a policy's
+    # probabilities were the same in every state, at 1.0 a seed read its distance to the merge:
+    # docs/results/general.md#trying-to-beat-the-always-merge-rule)
     initial_output_scale: float = 0.01
 
     def __post_init__(self) -> None:
