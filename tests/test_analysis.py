@@ -199,3 +199,14 @@ def test_paired_against_labels_runs_and_pairs_by_seed(tmp_path):
         paired.table(rows, "lc2013", ["medium"])
     with pytest.raises(SystemExit, match="no results file"):
         paired.load([str(tmp_path / "missing.csv")])
+    suite = tmp_path / "suite.csv"
+    suite.write_text(
+        "road,policy,seed,mean_delay_s\n"
+        + "".join(f"on_ramp,lc2013,{s},{2 + s}\non_ramp,zipper,{s},{1 + s}\n" for s in range(2))
+    )
+    by_road = paired.table(paired.load([str(suite)], "road"), "lc2013", ["on_ramp"], "road")
+    assert (
+        by_road.startswith("| road | policy |") and "| on_ramp | zipper | 2 | 1.50 | 2.50 | 0.600 | -1.00 (" in by_road
+    )
+    with pytest.raises(SystemExit, match="no column 'road'"):
+        paired.load([str(rules)], "road")
