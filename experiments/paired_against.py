@@ -33,7 +33,11 @@ def load(specs: list[str], group: str = "demand") -> list[dict]:
         path, _, label = spec.partition("=")
         if not Path(path).is_file():
             raise SystemExit(f"no results file at {path}")
-        for r in read_results([path]):
+        file_rows = read_results([path])
+        trained = {r["policy"] for r in file_rows} & set(TRAINED_POLICIES)
+        if label and len(trained) > 1:
+            raise SystemExit(f"{path} has rows of {sorted(trained)}: one trained policy per labelled file")
+        for r in file_rows:
             if label and r["policy"] in TRAINED_POLICIES:
                 r = {**r, "policy": label}
             if group not in r:

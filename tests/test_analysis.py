@@ -197,6 +197,10 @@ def test_paired_against_labels_runs_and_pairs_by_seed(tmp_path):
     assert "| medium | poca_s0 | 3 | 11.50 | 11.00 | 1.045 | +0.50 (" in text
     with pytest.raises(SystemExit, match="reference"):
         paired.table(rows, "lc2013", ["medium"])
+    both = tmp_path / "both.csv"
+    both.write_text(header + "trained,medium,0,10\ntrained_sampled,medium,0,11\n")
+    with pytest.raises(SystemExit, match="one trained policy per labelled file"):
+        paired.load([f"{both}=poca"])
     with pytest.raises(SystemExit, match="no results file"):
         paired.load([str(tmp_path / "missing.csv")])
     suite = tmp_path / "suite.csv"

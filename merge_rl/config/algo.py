@@ -142,7 +142,9 @@ class ModelConfig:
             self.initial_action_logits,
         )
         check(
-            isinstance(self.initial_output_scale, (int, float)) and 0 < self.initial_output_scale <= 1,
+            isinstance(self.initial_output_scale, (int, float))
+            and not isinstance(self.initial_output_scale, bool)
+            and 0 < self.initial_output_scale <= 1,
             "model.initial_output_scale",
             "must be a number in (0, 1]",
             self.initial_output_scale,
