@@ -2,11 +2,14 @@
 
 Each action of a set is a lane intent (:data:`KEEP` / :data:`CHANGE`), a longitudinal intent
 (:data:`CRUISE` / :data:`EASE_OFF`) and the rule that makes it legal in the env's ``action_mask``
-(:data:`ALWAYS` / :data:`WHERE_LANE_CHANGE`: where a lane change is legal). What the env does
+(:data:`ALWAYS` / :data:`WHERE_LANE_CHANGE`: where a lane change is legal / :data:`WHERE_HOLD`). What the env does
 with them (:mod:`merge_rl.envs.merge_env`): a change requests the lane change the road allows (the
 merge from a merging lane; with a set whose ``move_over`` is on, also the move over from a
 continuing lane beside one that merges), an ease off slows the AV down at
-``env.ease_off_decel_mps2`` over the decision. Action :data:`IDLE` (0) of every set keeps the lane
+``env.ease_off_decel_mps2`` over the decision, and a :data:`HOLD` keeps the lane and makes the merge
+illegal over the next ``env.hold_action_m`` metres (a commitment of several decisions in one: legal
+on a merging lane where a merge is, while that distance ends at least ``env.stuck_distance_m``
+before the merge point). Action :data:`IDLE` (0) of every set keeps the lane
 and cruises, legal always: the only action of an empty slot.
 
 The env, the rules, the probes and the analyses read the indices here; the models read the number
@@ -21,9 +24,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-KEEP, CHANGE = "keep", "change"  # lane intents
+KEEP, CHANGE, HOLD = "keep", "change", "hold"  # lane intents (hold: keep, the merge illegal for a distance)
 CRUISE, EASE_OFF = "cruise", "ease_off"  # longitudinal intents: SUMO's car following / slow down
-ALWAYS, WHERE_LANE_CHANGE = "always", "where_lane_change"  # mask rules
+ALWAYS, WHERE_LANE_CHANGE, WHERE_HOLD = "always", "where_lane_change", "where_hold"  # mask rules
 IDLE = 0  # keep lane and cruise in every set: legal always, the only action of an empty slot
 
 
@@ -38,12 +41,14 @@ class Action:
 
     def __post_init__(self) -> None:
         for field, value, allowed in (
-            ("lane", self.lane, (KEEP, CHANGE)),
+            ("lane", self.lane, (KEEP, CHANGE, HOLD)),
             ("longitudinal", self.longitudinal, (CRUISE, EASE_OFF)),
-            ("legal", self.legal, (ALWAYS, WHERE_LANE_CHANGE)),
+            ("legal", self.legal, (ALWAYS, WHERE_LANE_CHANGE, WHERE_HOLD)),
         ):
             if value not in allowed:
                 raise ValueError(f"action {self.name!r}: {field} must be one of {allowed}, got {value!r}")
+        if (self.lane == HOLD) != (self.legal == WHERE_HOLD):
+            raise ValueError(f"action {self.name!r}: a hold, and only a hold, is legal by the rule {WHERE_HOLD!r}")
 
 
 def _per_action(field: str, value: str, doc: str) -> functools.cached_property:
@@ -87,16 +92,23 @@ class ActionSet:
         return self.names.index(name)
 
     changes_lane = _per_action("lane", CHANGE, "its lane intent is a change")
+    holds = _per_action("lane", HOLD, "its lane intent is a hold")
     eases_off = _per_action("longitudinal", EASE_OFF, "its longitudinal intent is to ease off")
     always_legal = _per_action("legal", ALWAYS, "legal for every AV (mask rule :data:`ALWAYS`)")
     legal_with_lane_change = _per_action(
         "legal", WHERE_LANE_CHANGE, "legal where a lane change is (mask rule :data:`WHERE_LANE_CHANGE`)"
     )
+    legal_with_hold = _per_action("legal", WHERE_HOLD, "legal where a hold is (mask rule :data:`WHERE_HOLD`)")
 
     @property
     def change_actions(self) -> tuple[int, ...]:
         """The indices whose lane intent is a change (P(lane change) is the sum of their probabilities)."""
         return tuple(int(i) for i in np.flatnonzero(self.changes_lane))
+
+    @property
+    def hold_actions(self) -> tuple[int, ...]:
+        """The indices whose lane intent is a hold."""
+        return tuple(int(i) for i in np.flatnonzero(self.holds))
 
     @property
     def ease_actions(self) -> tuple[int, ...]:
@@ -106,9 +118,12 @@ class ActionSet:
     @functools.cached_property
     def table(self) -> np.ndarray:
         """``[2, 2]`` int64: ``table[change, ease_off]`` is the index of the action with that lane and
-        longitudinal intent (-1 where the set has none), for policies that decide the two intents."""
+        longitudinal intent (-1 where the set has none), for policies that decide the two intents
+        (holds are not in it)."""
         out = np.full((2, 2), -1, np.int64)
         for i, a in enumerate(self.actions):
+            if a.lane == HOLD:
+                continue
             out[int(a.lane == CHANGE), int(a.longitudinal == EASE_OFF)] = i
         return out
 
@@ -142,5 +157,11 @@ register_action_set(
         Action("keep_ease_off", KEEP, EASE_OFF),
         Action("merge_ease_off", CHANGE, EASE_OFF, WHERE_LANE_CHANGE),
     ),
+    move_over=True,
+)
+# the cooperative set and a hold: zipper's move (stay in the ending lane for a stretch) as one decision
+register_action_set(
+    "cooperative_hold",
+    (*ACTION_SETS["cooperative"].actions, Action("hold", HOLD, legal=WHERE_HOLD)),
     move_over=True,
 )

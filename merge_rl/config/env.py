@@ -38,6 +38,7 @@ class ActionSet(str, Enum):
 
     merge = "merge"  # the paper's: keep lane / request a merge (only right-lane AVs have a choice)
     cooperative = "cooperative"  # lane intent x longitudinal intent (cruise / ease off): every AV acts
+    cooperative_hold = "cooperative_hold"  # cooperative and a hold: the merge illegal for env.hold_action_m
 
 
 _unregistered = sorted({a.value for a in ActionSet} - set(ACTION_SETS))
@@ -186,6 +187,8 @@ class EnvConfig:
     # on a merging lane, the merge itself whenever the policy allows it
     av_lane_changes: AvLaneChanges = AvLaneChanges.policy
     ease_off_decel_mps2: float = 1.0  # cooperative "ease off": the AV slows down at this rate over the decision
+    # cooperative_hold's "hold": the AV keeps its lane and its merge is illegal over the next this many metres
+    hold_action_m: float = 100.0
     # no speed command (ease off) on an AV within this many seconds of travel (and 10 m) of a junction whose link
     # has foes, nor inside it: SUMO's junction model times its foes by the AV's own driving (docs/scenario.md);
     # 0: no guard
@@ -305,6 +308,7 @@ class EnvConfig:
             fraction(f"{prefix}.{name}", getattr(self, name))
         finite(f"{prefix}.time_to_teleport_s", self.time_to_teleport_s)
         finite(f"{prefix}.merge_broadcast_m", self.merge_broadcast_m)
+        positive(f"{prefix}.hold_action_m", self.hold_action_m)
         positive(f"{prefix}.speed_limit_mps", self.speed_limit_mps)
         road = self.road_model
         L = road.approach_length_m

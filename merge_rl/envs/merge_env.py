@@ -18,6 +18,10 @@ holds a slot of ``("agents", ...)``. Its action (``env.actions``):
   (:func:`~merge_rl.envs.observation.leader_follower_view`). With ``env.control=lc2013`` SUMO's
   LC2013 makes every AV lane change and the lane intent is ignored, but the ease-off intent still
   acts (the ``lc2013`` rule never eases off; an oracle that meters on top of LC2013 does).
+- ``cooperative_hold``: the cooperative set and a *hold* (action 4): keep the lane and make the merge
+  illegal over the next ``env.hold_action_m`` metres, a late merge as one decision instead of one
+  hold per decision (legal where a merge is, while the stretch ends ``env.stuck_distance_m`` before
+  the merge point, so that no hold outlasts the lane).
 
 The sets are data (:mod:`merge_rl.actions`): each action's lane and longitudinal intent and its
 mask rule; the step and the action mask read them, so a registered set needs no line here.
@@ -27,7 +31,7 @@ Keys:
 - ``("agents","ego")`` [N,3] ([N,4] with ``env.merge_broadcast_m`` > 0), ``("agents","neighbours")`` [N,K,4], ``("agents","neighbour_mask")``
   [N,K], ``("agents","mask")`` [N] (slot holds an acting AV), ``("agents","target_gaps")`` [N,2]
   (lead/lag time headways in the continuing lane, for the gap-acceptance rule only),
-  ``("agents","action_mask")`` [N,A] (A = 2 or 4 actions; legal actions, TorchRL's ``MaskedCategorical`` convention:
+  ``("agents","action_mask")`` [N,A] (A = 2, 4 or 5 actions; legal actions, TorchRL's ``MaskedCategorical`` convention:
   keep is always legal, a merge request only on a merging lane and, for an AV drawn to be held
   (``env.merge_hold_share``), only once it is within its hold distance of the merge point),
   ``("agents","action")`` [N] in {0..A-1} (with the cooperative set, a move over is legal where the road has one),
@@ -178,6 +182,7 @@ class MergeEnv(EnvBase):
         self._changes, self._eases = acts.changes_lane, acts.eases_off  # indexed by the action
         self._any_ease = bool(acts.eases_off.any())  # else: the env never controls a speed
         self._always, self._with_change = acts.always_legal, acts.legal_with_lane_change
+        self._holds, self._with_hold = acts.holds, acts.legal_with_hold
         self._obs = obs = OBSERVATIONS[cfg.observation]  # env.observation: a registered one
         self.base_ego_dim, self.neighbour_dim = obs.ego_dim, obs.neighbour_dim
         self.ego_dim = obs.ego_dim + (cfg.merge_broadcast_m > 0)  # + the merge area's speed, broadcast
@@ -314,6 +319,8 @@ class MergeEnv(EnvBase):
             legal, change = ep.change_legal, ep.change_dir
             for slot, vid in self.slots.occupied():
                 a = int(action[slot])
+                if self._rl and self._holds[a] and ep.hold_legal[slot]:  # a hold: no merge over the next metres
+                    ep.hold_m[slot] = ep.distance_m[slot] - cfg.hold_action_m
                 if self._sumo_merges:  # the merge allowed (SUMO's own, mode 597) or held (512) for this decision
                     self._allow_merge(vid, bool(self._changes[a] and legal[slot]))
                 elif self._rl and self._changes[a] and legal[slot]:  # a merge (or move-over) request; illegal: ignored
@@ -546,7 +553,7 @@ class MergeEnv(EnvBase):
             "action_mask": np.zeros((N, len(self.actions)), bool),
         }
         out["action_mask"][:, IDLE] = True  # keep lane: always legal (the only action of an empty slot)
-        change_legal = np.zeros(N, bool)
+        change_legal, hold_legal = np.zeros(N, bool), np.zeros(N, bool)
         n = len(nxt)
         if n:
             sl = [s for s, _ in nxt]
@@ -564,20 +571,27 @@ class MergeEnv(EnvBase):
             self.episode.change_dir[sl] = change
             # a merge request only from a merging lane with a lane to merge into (and, for a held AV,
             # within its hold distance); with a move-over set (cooperative), a move over where the road has one
-            merging = ~view.merged[:n]
-            legal = merging & (change != 0) & (view.distance_m[:n] <= self.episode.hold_m[sl])
+            merging, distance = ~view.merged[:n], view.distance_m[:n]
+            merge_legal = merging & (change != 0) & (distance <= self.episode.hold_m[sl])
+            legal = merge_legal.copy()
             if self.action_set.move_over and not self._sumo_own:  # else SUMO's own cooperative changes move over
                 legal |= ~merging & (change != 0)
             change_legal[sl] = legal
-            # each action by its mask rule: always, or where the lane change is legal; easing off nowhere
-            # near a junction whose link has foes (see guarded_near_junction)
-            out["action_mask"][sl] = self._always | (self._with_change & legal[:, None])
+            # a hold where a merge is, when its stretch ends env.stuck_distance_m before the merge point
+            hold = merge_legal & (distance - cfg.hold_action_m >= cfg.stuck_distance_m)
+            hold_legal[sl] = hold
+            self.episode.distance_m[sl] = distance
+            # each action by its mask rule: always, where the lane change is legal, or where a hold is;
+            # easing off nowhere near a junction whose link has foes (see guarded_near_junction)
+            out["action_mask"][sl] = (
+                self._always | (self._with_change & legal[:, None]) | (self._with_hold & hold[:, None])
+            )
             if self._any_ease and cfg.junction_guard_s > 0:
                 rows = row_vehicles[:n]
                 guarded = guarded_near_junction(road, rows, cfg.junction_guard_s)
                 self.episode.guarded[sl] = guarded
                 out["action_mask"][sl] &= ~(self._eases[None, :] & guarded[:, None])
-        self.episode.change_legal = change_legal
+        self.episode.change_legal, self.episode.hold_legal = change_legal, hold_legal
         return out
 
     def _count_step(self, now: float) -> "_StepCounts":
@@ -741,6 +755,8 @@ class _Episode:
     def __init__(self, n_slots: int, seed: int = 0, delay: DelayLedger | None = None) -> None:
         self.change_dir = np.zeros(n_slots, np.int64)  # each slot's lane change (+1 left, -1 right)
         self.change_legal = np.zeros(n_slots, bool)  # the last observation's lane-change legality
+        self.hold_legal = np.zeros(n_slots, bool)  # ... and hold legality (env.actions=cooperative_hold)
+        self.distance_m = np.zeros(n_slots)  # each slot's distance to its merge point at the last step [m]
         self.speed = np.zeros(n_slots)  # speed of each slot's AV at the last step [m/s]
         self.easing: set[str] = set()  # AVs whose speed the env controls (cooperative: easing off)
         self.hold_m = np.full(n_slots, np.inf)  # a merge is legal within this distance of the merge point
