@@ -10,7 +10,9 @@ merge, keep and ease off, merge and ease off); at every decision of every AV the
 lane (ending = a lane that must merge: ego's merged flag 0) and distance to its merge point
 (the ego's distance feature x the road's approach length). Reported per lane and distance band (the last ending at the road's
 approach length): decisions, mean P(merge request) (its lane-change actions; ending lane only),
-mean P(ease off) (its ease-off actions), and the mean entropy over the legal actions. For a policy trained
+mean P(ease off) (its ease-off actions), and the mean entropy over the legal actions; for a policy of
+``env.actions=cooperative_hold`` also mean P(hold) and the share of ending-lane decisions inside a hold
+(the merge masked). For a policy trained
 with ``env.merge_broadcast_m`` (a 4th ego feature: the merge area's mean speed), a second table:
 P(ease off) per lane at least 150 m upstream, by the broadcast speed: whether the policy reads it.
 """
@@ -48,9 +50,12 @@ def broadcast_table(data) -> str:
 
 
 def table(data) -> str:
+    hold = data.get("p_hold") is not None  # env.actions=cooperative_hold: P(hold) and the share held
+    extra = " P(hold) | inside a hold |" if hold else ""
     lines = [
-        "| lane | distance to the merge point [m] | decisions | P(merge request) | P(ease off) | entropy [nats] |",
-        "|---|---|---|---|---|---|",
+        "| lane | distance to the merge point [m] | decisions | P(merge request) | P(ease off) | entropy [nats] |"
+        + extra,
+        "|---|---|---|---|---|---|" + ("---|---|" if hold else ""),
     ]
     length = data["length_m"]
     edges = [*(b for b in BANDS_M if b < length), length + 0.01]
@@ -61,10 +66,17 @@ def table(data) -> str:
             if n == 0:
                 continue
             p_merge = f"{float(data['p_merge'][sel].mean()):.3f}" if ending else "-"
-            lines.append(
+            row = (
                 f"| {lane} | {lo:.0f}-{min(hi, length):.0f} | {n} | {p_merge} | "
                 f"{float(data['p_ease'][sel].mean()):.3f} | {float(data['entropy'][sel].mean()):.3f} |"
             )
+            if hold:  # inside a hold: an ending-lane decision whose merge is masked
+                row += (
+                    f" {float(data['p_hold'][sel].mean()):.3f} | {float((~data['merge_legal'][sel]).float().mean()):.2f} |"
+                    if ending
+                    else " - | - |"
+                )
+            lines.append(row)
     return "\n".join(lines)
 
 

@@ -70,7 +70,8 @@ def probe(actor, env, seeds, states: str = "own") -> dict:
         out["entropy"].append(dist.entropy()[active])
         if ego.shape[-1] > BROADCAST:  # env.merge_broadcast_m: the merge area's speed / limit
             out["broadcast"].append(ego[..., BROADCAST][active] * env.config.speed_limit_mps)
-    return {**{k: torch.cat(v) if v else None for k, v in out.items()}, "length_m": length}
+    holds = env.action_set.hold_actions  # env.actions=cooperative_hold: the hold's index
+    return {**{k: torch.cat(v) if v else None for k, v in out.items()}, "length_m": length, "holds": holds}
 
 
 def right_lane(data: dict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -83,13 +84,16 @@ def right_lane(data: dict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
 def cooperative(data: dict) -> dict:
     """The probe in the cooperative action set's terms (keep, merge, keep and ease off, merge and
     ease off): ``ending``, ``distance``, ``p_merge`` (its lane-change actions), ``p_ease`` (its
-    ease-off actions), ``entropy``, ``broadcast`` per decision and ``length_m``."""
-    probs = data["probs"]
-    keep = ("ending", "distance", "entropy", "broadcast", "length_m")
+    ease-off actions), ``entropy``, ``broadcast`` per decision and ``length_m``; with a hold
+    (``env.actions=cooperative_hold``, which opens with the same four) also ``p_hold`` and
+    ``merge_legal``, else ``p_hold`` None."""
+    probs, holds = data["probs"], data.get("holds", ())
+    keep = ("ending", "distance", "entropy", "broadcast", "length_m", "merge_legal")
     return {
         **{k: data[k] for k in keep},
         "p_merge": probability(probs, COOPERATIVE_SET.change_actions),
         "p_ease": probability(probs, COOPERATIVE_SET.ease_actions),
+        "p_hold": probability(probs, holds) if holds else None,
     }
 
 
