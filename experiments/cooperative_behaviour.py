@@ -12,7 +12,7 @@ lane (ending = a lane that must merge: ego's merged flag 0) and distance to its 
 approach length): decisions, mean P(merge request) (its lane-change actions; ending lane only),
 mean P(ease off) (its ease-off actions), and the mean entropy over the legal actions; for a policy of
 ``env.actions=cooperative_hold`` also mean P(hold) and the share of ending-lane decisions inside a hold
-(the merge masked). For a policy trained
+(the merge masked); its P(merge request) and P(hold) are then over the decisions outside a hold. For a policy trained
 with ``env.merge_broadcast_m`` (a 4th ego feature: the merge area's mean speed), a second table:
 P(ease off) per lane at least 150 m upstream, by the broadcast speed: whether the policy reads it.
 """
@@ -65,15 +65,16 @@ def table(data) -> str:
             n = int(sel.sum())
             if n == 0:
                 continue
-            p_merge = f"{float(data['p_merge'][sel].mean()):.3f}" if ending else "-"
+            free = sel & data["merge_legal"] if hold else sel  # with a hold: the decisions outside one
+            p_merge = f"{float(data['p_merge'][free].mean()):.3f}" if ending and int(free.sum()) else "-"
             row = (
                 f"| {lane} | {lo:.0f}-{min(hi, length):.0f} | {n} | {p_merge} | "
                 f"{float(data['p_ease'][sel].mean()):.3f} | {float(data['entropy'][sel].mean()):.3f} |"
             )
             if hold:  # inside a hold: an ending-lane decision whose merge is masked
                 row += (
-                    f" {float(data['p_hold'][sel].mean()):.3f} | {float((~data['merge_legal'][sel]).float().mean()):.2f} |"
-                    if ending
+                    f" {float(data['p_hold'][free].mean()):.3f} | {float((~data['merge_legal'][sel]).float().mean()):.2f} |"
+                    if ending and int(free.sum())
                     else " - | - |"
                 )
             lines.append(row)
