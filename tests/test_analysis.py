@@ -214,3 +214,21 @@ def test_paired_against_labels_runs_and_pairs_by_seed(tmp_path):
     )
     with pytest.raises(SystemExit, match="no column 'road'"):
         paired.load([str(rules)], "road")
+
+
+def test_distil_rule_writes_a_checkpoint_whose_policy_is_the_rule_softened(tmp_path, capsys):
+    from merge_rl.training.policy import load_policy
+
+    distil = _script("experiments", "distil_rule")
+    out = tmp_path / "zipper"
+    overrides = ["experiment=cooperative", "env.av_lane_changes=sumo_merges", "env.episode_s=90"]
+    distil.main([str(out), "--seeds", "0", "--epochs", "150", "--p", "0.9", *overrides])
+    line = capsys.readouterr().out
+    p_choice = float(line.split("mean P(the rule's action) ")[1].split()[0])
+    assert 0.6 < p_choice < 0.97  # the rule's lane intent, softened towards --p
+    actor = load_policy(out, greedy=True)  # a checkpoint that the policy loader (and init=) reads
+    assert any(p.abs().sum() > 0 for p in actor.parameters())
+    with pytest.raises(SystemExit, match="exists"):
+        distil.main([str(out), *overrides])
+    with pytest.raises(SystemExit, match="--p"):
+        distil.main([str(tmp_path / "other"), "--p", "0.3", *overrides])
