@@ -177,7 +177,8 @@ class EnvConfig:
     backend: Backend = Backend.libsumo
     control: Control = Control.rl
     # a registered action set (merge_rl.actions.ACTION_SETS): merge, the paper's binary action (with the local
-    # observation); cooperative: (keep | merge) x (cruise | ease off), with the leader/follower observation
+    # observation); cooperative: (keep | merge) x (cruise | ease off), with the leader/follower observation;
+    # cooperative_hold: those and a hold (the merge masked over the next hold_action_m)
     actions: ActionSet = ActionSet.merge
     # a registered observation (merge_rl.observation_registry.OBSERVATIONS): local, the paper's K nearest within
     # range; leader_follower, the leader and follower in the own and the adjacent lane (scenario=cooperative)
